@@ -1,0 +1,104 @@
+"""The one input checker: every public function converts its array arguments here.
+
+Messages name the argument, the expected and the actual shape or value, and what to do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt.errors import InputError, InputTypeError
+
+Shape = Sequence[int | None]
+
+
+def as_array(
+    x: Any,
+    name: str,
+    shape: Shape | None = None,
+    *,
+    allow_nan: bool = False,
+    allow_inf: bool = False,
+    copy: bool = False,
+) -> NDArray[np.float64]:
+    """Return ``x`` as a float64 array of the given shape, or raise an error naming ``name``.
+
+    Parameters
+    ----------
+    x : array_like
+        The value to check.
+    name : str
+        The argument's name, as the caller's user knows it.
+    shape : sequence of int or None, optional
+        Expected shape; ``None`` entries match any length. ``None`` accepts any shape.
+    allow_nan : bool
+        Whether NaN entries are allowed (NaN marks an untracked image point).
+    allow_inf : bool
+        Whether infinite entries are allowed.
+    copy : bool
+        Return a copy even when ``x`` already is a float64 array.
+    """
+    if isinstance(x, (str, bytes, dict, set)) or x is None:
+        raise InputTypeError(
+            f"{name} must be an array of numbers, got {type(x).__name__}: {x!r:.60}"
+        )
+    try:
+        arr = np.array(x, dtype=np.float64, copy=True) if copy else np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise InputTypeError(
+            f"{name} must be an array of numbers, got {type(x).__name__} that numpy cannot "
+            f"convert to float64 ({e})"
+        ) from e
+    if shape is not None:
+        expected = tuple(shape)
+        ok = arr.ndim == len(expected) and all(
+            e is None or e == a for e, a in zip(expected, arr.shape, strict=False)
+        )
+        if not ok:
+            shown = "(" + ", ".join("any" if e is None else str(e) for e in expected) + (
+                ",)" if len(expected) == 1 else ")"
+            )
+            raise InputError(f"{name} must have shape {shown}, got shape {arr.shape}")
+    if not allow_nan and np.isnan(arr).any():
+        raise InputError(
+            f"{name} must not contain NaN (found {int(np.isnan(arr).sum())} NaN entries)"
+        )
+    if not allow_inf and np.isinf(arr).any():
+        raise InputError(
+            f"{name} must be finite (found {int(np.isinf(arr).sum())} infinite entries)"
+        )
+    return arr
+
+
+def as_rng(rng: Any, name: str = "rng") -> np.random.Generator:
+    """Return a ``numpy.random.Generator`` from a Generator, an int seed or None."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)):
+        return np.random.default_rng(rng)
+    raise InputTypeError(
+        f"{name} must be a numpy.random.Generator, an int seed or None, got {type(rng).__name__}"
+    )
+
+
+def check_positive(value: Any, name: str, *, integer: bool = False, allow_zero: bool = False) -> Any:
+    """Check that a scalar setting is a positive number (or int), naming it in the error."""
+    kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    if isinstance(value, bool) or not isinstance(value, kinds):
+        want = "an int" if integer else "a number"
+        raise InputTypeError(f"{name} must be {want}, got {type(value).__name__}: {value!r}")
+    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InputError(f"{name} must be {bound}, got {value!r}")
+    return value
+
+
+def check_choice(value: Any, name: str, choices: Sequence[str]) -> str:
+    """Check that ``value`` is one of ``choices`` (strings), naming the options in the error."""
+    if not isinstance(value, str) or value not in choices:
+        raise InputError(f"{name} must be one of {sorted(choices)}, got {value!r}")
+    return value
