@@ -1,0 +1,108 @@
+"""The ``uvsopt`` command: list, run, bench, view."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from uvsopt.errors import UvsoptError
+
+
+def _summary(metrics: dict, out_dir: Path) -> str:
+    lines = [f"uvsopt run {metrics.get('scenario')} (seed {metrics.get('seed')})", ""]
+    width = max(len(k) for k in metrics)
+    for k, v in metrics.items():
+        if isinstance(v, (dict, list)):
+            v = json.dumps(v)[:60]
+        elif isinstance(v, float):
+            v = f"{v:.4g}"
+        lines.append(f"  {k:<{width}}  {v}")
+    lines += ["", f"written to {out_dir}/:"]
+    for p in sorted(out_dir.iterdir()):
+        if p.is_file():
+            lines.append(f"  {p.name}")
+    return "\n".join(lines)
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from uvsopt.scenario import list_scenarios, resolve_scenario_path
+
+    for name in list_scenarios():
+        desc = tomllib.loads(resolve_scenario_path(name).read_text()).get("description", "")
+        print(f"{name:<28} {desc}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from uvsopt.scenario import run_scenario
+
+    out = run_scenario(args.scenario, seed=args.seed, out=args.out, overrides=args.set or (),
+                       view=args.view, progress=True)
+    if args.summary:
+        print(_summary(out.metrics, out.out_dir))
+    else:
+        print(json.dumps({k: out.metrics[k] for k in ("scenario", "seed", "success")
+                          if k in out.metrics}))
+        print(f"written to {out.out_dir}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from uvsopt.bench import run_bench
+
+    run_bench(quick=args.quick, out=Path(args.out))
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from uvsopt.viz.meshcat import replay
+
+    replay(Path(args.dir))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="uvsopt", description="Uncalibrated visual servoing and planning for robot arms."
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=_cmd_list)
+    r = sub.add_parser("run", help="run a scenario (a shipped name or a TOML path)")
+    r.add_argument("scenario")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario key with a TOML value, e.g. camera.fx=480")
+    r.add_argument("--view", action="store_true", help="show the run in a live meshcat viewer")
+    r.add_argument("--summary", action="store_true", help="print a one-screen summary")
+    r.set_defaults(func=_cmd_run)
+    b = sub.add_parser("bench", help="benchmarks, reported as ratios against peers")
+    b.add_argument("--quick", action="store_true")
+    b.add_argument("--out", default="bench.json")
+    b.set_defaults(func=_cmd_bench)
+    v = sub.add_parser("view", help="replay a finished run in the live viewer")
+    v.add_argument("dir")
+    v.set_defaults(func=_cmd_view)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args))
+    except UvsoptError as e:
+        print(f"uvsopt: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

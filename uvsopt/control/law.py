@@ -1,0 +1,69 @@
+"""The uncalibrated visual servoing law (SPEC.md section 1, (4.3)).
+
+One discrete step is ``dq = -lambda * pinv(J) @ (s - s_goal)``. Rows whose features are not
+tracked (NaN) are left out of the step rather than fed in as numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, check_positive
+
+Array = NDArray[np.float64]
+
+
+def uvs_step(
+    J: Array,
+    s: Array,
+    s_goal: Array,
+    gain: float = 0.3,
+    *,
+    max_step: float | None = None,
+    rcond: float = 1e-6,
+) -> Array:
+    """One step of the pseudo-inverse UVS law.
+
+    Parameters
+    ----------
+    J : array (M, N)
+        Estimated visual-motor Jacobian.
+    s, s_goal : array (M,)
+        Current and goal features in pixels; NaN coordinates are left out.
+    gain : float
+        The gain lambda (0 < lambda <= 1 for a discrete step).
+    max_step : float, optional
+        If given, the step is scaled down so that its largest joint change is at most this
+        (radians); the direction is kept.
+    rcond : float
+        Relative cut-off of small singular values in the pseudo-inverse.
+
+    Returns
+    -------
+    dq : array (N,)
+    """
+    J = as_array(J, "J", (None, None))
+    M, N = J.shape
+    s = as_array(s, "s", (M,), allow_nan=True)
+    s_goal = as_array(s_goal, "s_goal", (M,))
+    check_positive(gain, "gain")
+    e = s - s_goal
+    rows = np.isfinite(e) & np.isfinite(J).all(axis=1)
+    if not rows.any():
+        return np.zeros(N)
+    dq = -gain * (np.linalg.pinv(J[rows], rcond=rcond) @ e[rows])
+    if max_step is not None:
+        check_positive(max_step, "max_step")
+        peak = float(np.max(np.abs(dq)))
+        if peak > max_step:
+            dq *= max_step / peak
+    return dq
+
+
+def image_error_rms(s: Array, s_goal: Array) -> float:
+    """RMS over tracked points of the point-to-goal distance in pixels (NaN if none tracked)."""
+    d = (np.asarray(s, float) - np.asarray(s_goal, float)).reshape(-1, 2)
+    per_point = np.sqrt((d**2).sum(axis=1))
+    per_point = per_point[np.isfinite(per_point)]
+    return float(np.sqrt(np.mean(per_point**2))) if len(per_point) else float("nan")

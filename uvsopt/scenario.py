@@ -1,0 +1,422 @@
+"""Scenario files: TOML -> validated settings -> world, task and runner -> metrics.
+
+A scenario is a TOML file (shipped under ``scenarios/`` or anywhere on disk). Every key has a
+type and a default in :data:`SCHEMA`; unknown keys and values of the wrong type are refused
+with a :class:`~uvsopt.errors.ScenarioError` that names the key. ``--set a.b=value`` overrides
+take TOML values (``--set camera.mount_rpy=[0.05,-0.04,0.1]``).
+
+This module joins the two sides of the boundary: it builds the simulated world (ground truth)
+and hands the controller only its readings.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvsopt.errors import ScenarioError
+
+log = logging.getLogger(__name__)
+
+SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+_OBJECT = {
+    "shape": "square",
+    "size": 0.1,
+    "frame": "start_camera",
+    "center": [0.0, 0.0, 0.6],
+    "normal": [0.0, 0.0, -1.0],
+    "rotation": 0.0,
+    "points": [[0.0]],
+}
+
+#: Every key a scenario may set, with its default (the default fixes the type).
+SCHEMA: dict[str, Any] = {
+    "name": "",
+    "description": "",
+    "kind": "servo",
+    "robot": {
+        "model": "wam4",
+        "locked_joints": {"": 0.0},
+        "start": [0.0],
+        "joint_noise": 0.0,
+    },
+    "camera": {
+        "fx": 600.0,
+        "fy": 600.0,
+        "cx": 320.0,
+        "cy": 240.0,
+        "width": 640,
+        "height": 480,
+        "mount_link": "camera_link",
+        "mount_xyz": [0.0, 0.0, 0.0],
+        "mount_rpy": [0.0, 0.0, 0.0],
+    },
+    "target": dict(_OBJECT),
+    "obstacles": [dict(_OBJECT, tracked=[0], shape="triangle", center=[0.0, 0.0, 0.3])],
+    "task": {
+        "goal": [0.0],
+        "goal_px": [30.0, 60.0],
+        "goal_fov_margin_px": 40.0,
+    },
+    "tracker": {
+        "noise_px": 0.5,
+        "outlier_rate": 0.0,
+        "outlier_types": ["lost"],
+        "offset_px": 100.0,
+        "lost_value": "nan",
+        "border_px": 0.0,
+    },
+    "controller": {
+        "jacobian": "broyden",
+        "law": "pinv",
+        "gain": 0.3,
+        "max_step": 0.05,
+        "alpha": 1.0,
+        "delta": 0.02,
+        "max_steps": 300,
+        "tol_px": 0.5,
+        "settle_steps": 1,
+    },
+    "experiment": {"": 0.0},
+}
+
+#: Keys whose value is an open table (any key, values of the given default's type).
+_OPEN_TABLES = {"robot.locked_joints", "experiment"}
+#: Keys whose value is a list of tables, each checked against the default's first item.
+_TABLE_LISTS = {"obstacles"}
+
+
+def _type_name(v: Any) -> str:
+    return {bool: "boolean", int: "integer", float: "float", str: "string", list: "array",
+            dict: "table"}.get(type(v), type(v).__name__)
+
+
+def _check_value(key: str, value: Any, default: Any) -> Any:
+    """Check ``value`` against the type of ``default``; return it (ints widened to float)."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{key} must be a boolean, got {_type_name(value)} {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{key} must be a number, got {_type_name(value)} {value!r}")
+        return float(value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{key} must be an integer, got {_type_name(value)} {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ScenarioError(f"{key} must be a string, got {_type_name(value)} {value!r}")
+        return value
+    if isinstance(default, list):
+        if not isinstance(value, list):
+            raise ScenarioError(f"{key} must be an array, got {_type_name(value)} {value!r}")
+        item_default = default[0] if default else 0.0
+        return [_check_value(f"{key}[{i}]", v, item_default) for i, v in enumerate(value)]
+    raise ScenarioError(f"{key}: no type rule for default {default!r}")  # pragma: no cover
+
+
+def _strip_index(key: str) -> str:
+    import re
+
+    return re.sub(r"\[\d+\]", "", key)
+
+
+def _merge(key: str, base: Any, override: Any, schema: Any) -> Any:
+    """Merge ``override`` onto ``base`` under ``schema``, refusing unknown keys."""
+    if isinstance(schema, dict):
+        if not isinstance(override, dict):
+            raise ScenarioError(f"{key or 'scenario'} must be a table, got {override!r}")
+        if _strip_index(key) in _OPEN_TABLES:
+            # Open tables take any key. The experiment table holds a runner's own settings,
+            # which the runner checks (see uvsopt.runners); the others are typed by SCHEMA.
+            item = next(iter(schema.values()))
+            out = dict(base) if isinstance(base, dict) else {}
+            for k, v in override.items():
+                out[k] = v if key == "experiment" else _check_value(f"{key}.{k}", v, item)
+            return out
+        out = dict(base)
+        for k, v in override.items():
+            sub = f"{key}.{k}" if key else k
+            if k not in schema:
+                valid = ", ".join(sorted(schema))
+                raise ScenarioError(f"unknown scenario key {sub!r}; valid keys here: {valid}")
+            out[k] = _merge(sub, base.get(k), v, schema[k])
+        return out
+    if _strip_index(key) in _TABLE_LISTS:
+        if not isinstance(override, list) or not all(isinstance(x, dict) for x in override):
+            raise ScenarioError(f"{key} must be an array of tables, got {override!r}")
+        item = schema[0]
+        defaults = {k: v for k, v in item.items() if k != "points"}
+        return [
+            _merge(f"{key}[{i}]", dict(defaults), x, item) for i, x in enumerate(override)
+        ]
+    return _check_value(key, override, schema)
+
+
+def _defaults() -> dict[str, Any]:
+    d = copy.deepcopy(SCHEMA)
+    d["robot"]["locked_joints"] = {}
+    d["robot"]["start"] = []
+    d["task"]["goal"] = []
+    d["target"].pop("points")
+    d["obstacles"] = []
+    d["experiment"] = {}
+    return d
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """Parse one ``--set key=value`` (value in TOML syntax; a bare word is a string)."""
+    if "=" not in item:
+        raise ScenarioError(f"--set takes key=value, got {item!r}")
+    key, raw = item.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ScenarioError(f"--set needs a key before '=', got {item!r}")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.split("."), value
+
+
+def _nest(path: list[str], value: Any) -> dict[str, Any]:
+    out: Any = value
+    for p in reversed(path):
+        out = {p: out}
+    return out
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A shipped scenario's file by name, or the given path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    shipped = SCENARIOS_DIR / f"{name_or_path}.toml"
+    if shipped.exists():
+        return shipped
+    raise ScenarioError(
+        f"scenario {str(name_or_path)!r} is neither a TOML file nor a shipped scenario; "
+        f"shipped: {', '.join(list_scenarios())}"
+    )
+
+
+def list_scenarios() -> list[str]:
+    """Names of the shipped scenarios."""
+    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+
+
+def load_scenario(
+    name_or_path: str | Path, overrides: Sequence[str] | Mapping[str, Any] = ()
+) -> dict[str, Any]:
+    """Load, merge onto defaults, apply overrides and validate a scenario.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A shipped scenario name (see :func:`list_scenarios`) or a path to a TOML file.
+    overrides : sequence of "key=value" strings, or a mapping of dotted keys to values
+    """
+    path = resolve_scenario_path(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML ({e})") from e
+    cfg = _merge("", _defaults(), raw, SCHEMA)
+    items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
+    for key, value in items:
+        parts = key.split(".") if isinstance(key, str) else list(key)
+        cfg = _merge("", cfg, _nest(parts, value), SCHEMA)
+    if not cfg["name"]:
+        cfg["name"] = path.stem
+    from uvsopt.runners import RUNNERS
+
+    if cfg["kind"] not in RUNNERS:
+        raise ScenarioError(f"kind must be one of {sorted(RUNNERS)}, got {cfg['kind']!r}")
+    return cfg
+
+
+@dataclass
+class RunOutput:
+    """What :func:`run_scenario` returns: the metrics and where the files went."""
+
+    metrics: dict[str, Any]
+    out_dir: Path
+    files: list[Path]
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if np.isfinite(v) else None
+    return x
+
+
+def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
+    """Write metrics.json (NaN and infinity written as null, keys in insertion order)."""
+    path.write_text(json.dumps(_jsonable(dict(metrics)), indent=2) + "\n")
+
+
+def run_scenario(
+    name_or_path: str | Path,
+    *,
+    seed: int = 0,
+    out: str | Path | None = None,
+    overrides: Sequence[str] | Mapping[str, Any] = (),
+    view: bool = False,
+    progress: bool = False,
+) -> RunOutput:
+    """Run a scenario and write ``metrics.json``, figures and the recorded scene to ``out``."""
+    import time
+
+    from uvsopt.runners import RUNNERS
+
+    cfg = load_scenario(name_or_path, overrides)
+    out_dir = Path(out) if out is not None else Path("runs") / cfg["name"]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runner: Callable[..., dict[str, Any]] = RUNNERS[cfg["kind"]]
+    t0 = time.perf_counter()
+    metrics = runner(cfg, seed=seed, out_dir=out_dir, view=view, progress=progress)
+    wall = time.perf_counter() - t0
+    ordered = {"scenario": cfg["name"], "seed": seed, **metrics, "wall_time_s": wall}
+    write_metrics(out_dir / "metrics.json", ordered)
+    (out_dir / "scenario.json").write_text(json.dumps(_jsonable(cfg), indent=2) + "\n")
+    files = sorted(p for p in out_dir.iterdir() if p.is_file())
+    return RunOutput(metrics=ordered, out_dir=out_dir, files=files)
+
+
+# --- the simulated side: world and task from a validated scenario ----------------------------
+
+
+def _place(obj: Mapping[str, Any], start_camera: np.ndarray, key: str) -> np.ndarray:
+    """World points (n, 3) of a target or obstacle table."""
+    from uvsopt.sim.scene import planar_points
+
+    frame = obj["frame"]
+    if frame not in ("world", "start_camera"):
+        raise ScenarioError(f"{key}.frame must be 'world' or 'start_camera', got {frame!r}")
+    R, t = (np.eye(3), np.zeros(3)) if frame == "world" else (start_camera[:3, :3],
+                                                                start_camera[:3, 3])
+    if "points" in obj:
+        local = np.asarray(obj["points"], float)
+        if local.ndim != 2 or local.shape[1] != 3:
+            raise ScenarioError(f"{key}.points must be an array of [x, y, z], got {obj['points']}")
+        return local @ R.T + t
+    for name, n in (("center", 3), ("normal", 3)):
+        if len(obj[name]) != n:
+            raise ScenarioError(f"{key}.{name} must have {n} numbers, got {obj[name]}")
+    center = R @ np.asarray(obj["center"], float) + t
+    normal = R @ np.asarray(obj["normal"], float)
+    return planar_points(obj["shape"], center, normal, obj["size"], obj["rotation"])
+
+
+def build_world(cfg: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
+    """The simulated world and the start configuration of a validated scenario."""
+    from uvsopt.sim.camera import CameraMount, PinholeCamera
+    from uvsopt.sim.robot import Robot
+    from uvsopt.sim.scene import Obstacle, Scene
+    from uvsopt.sim.tracker import Tracker, TrackerSettings
+    from uvsopt.sim.world import World
+
+    r, c, tr = cfg["robot"], cfg["camera"], cfg["tracker"]
+    robot = Robot.load(r["model"], locked_joints=r["locked_joints"] or None)
+    q0 = np.asarray(r["start"], float) if r["start"] else robot.neutral()
+    if q0.shape != (robot.n_joints,):
+        raise ScenarioError(
+            f"robot.start must have {robot.n_joints} joint values for {r['model']}, got "
+            f"{len(q0)}"
+        )
+    if not robot.within_limits(q0):
+        raise ScenarioError(f"robot.start {q0.tolist()} is outside the joint limits")
+    for name in ("mount_xyz", "mount_rpy"):
+        if len(c[name]) != 3:
+            raise ScenarioError(f"camera.{name} must have 3 numbers, got {c[name]}")
+    camera = PinholeCamera(c["fx"], c["fy"], c["cx"], c["cy"], c["width"], c["height"])
+    mount = CameraMount(c["mount_link"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]))
+    if c["mount_link"] not in robot.frame_names():
+        raise ScenarioError(
+            f"camera.mount_link must be a frame of {r['model']}, got {c['mount_link']!r}"
+        )
+    start_camera = robot.frame_pose(q0, mount.link) @ mount.link_from_camera
+    target = _place(cfg["target"], start_camera, "target")
+    obstacles = []
+    for i, o in enumerate(cfg["obstacles"]):
+        poly = _place(o, start_camera, f"obstacles[{i}]")
+        tracked = tuple(o.get("tracked", [])) or tuple(range(len(poly)))
+        obstacles.append(Obstacle(poly, tracked, name=f"obstacle{i}"))
+    tracker = Tracker(
+        TrackerSettings(
+            noise_px=tr["noise_px"],
+            outlier_rate=tr["outlier_rate"],
+            outlier_types=tuple(tr["outlier_types"]),
+            offset_px=tr["offset_px"],
+            lost_value=tr["lost_value"],
+            border_px=tr["border_px"],
+        )
+    )
+    world = World(robot, camera, Scene(target, tuple(obstacles)), mount=mount, tracker=tracker)
+    return world, q0
+
+
+def random_goal(
+    world: Any,
+    q0: np.ndarray,
+    rng: np.random.Generator,
+    px_range: Sequence[float] = (30.0, 60.0),
+    fov_margin_px: float = 40.0,
+    max_tries: int = 200,
+) -> np.ndarray:
+    """A goal configuration whose image moves each point ``px_range`` pixels from the start's.
+
+    Sim side only: the goal *configuration* records the goal image and judges the run; the
+    controller is given only that image.
+    """
+    lo, hi = float(px_range[0]), float(px_range[1])
+    s0 = world.true_features(q0).reshape(-1, 2)
+    for _ in range(max_tries):
+        d = rng.normal(size=q0.shape)
+        d /= np.linalg.norm(d)
+        want = rng.uniform(lo, hi)
+        a, b = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (a + b)
+            disp = np.linalg.norm(world.true_features(q0 + mid * d).reshape(-1, 2) - s0, axis=1)
+            if np.nanmean(disp) < want:
+                a = mid
+            else:
+                b = mid
+        q = q0 + 0.5 * (a + b) * d
+        disp = np.linalg.norm(world.true_features(q).reshape(-1, 2) - s0, axis=1)
+        gt = world.ground_truth(q)
+        if (
+            world.robot.within_limits(q, 0.05)
+            and np.all(np.isfinite(disp))
+            and np.all((disp >= lo - 1) & (disp <= hi + 1))
+            and np.all(gt.fov_margin_px >= fov_margin_px)
+            and not gt.occluded.any()
+        ):
+            return q
+    raise ScenarioError(
+        f"could not draw a goal moving every point {lo}-{hi} px with all points "
+        f"{fov_margin_px} px inside the image in {max_tries} tries; check task.goal_px"
+    )
