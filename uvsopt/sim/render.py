@@ -1,0 +1,677 @@
+"""The simulated camera image (OpenCV) and a colour-blob tracker that reads it back.
+
+The renderer turns already-projected pixel coordinates into a BGR image: target dots on a
+background, obstacles drawn over them (an obstacle is closer to the camera than the target).
+The blob tracker recovers the dot centres from such an image by colour threshold, connected
+components and a sub-pixel centroid, and associates them with the previous frame's points inside a
+gate. Tracking failures then arise from the image itself, as on a real robot: a similar-coloured
+obstacle creates a blob the tracker can lock onto, a jump larger than the gate loses the point,
+and two points that cross can swap.
+
+Pixel convention (OpenCV's): the pixel in row ``i`` and column ``j`` has its centre at
+``(u, v) = (j, i)``, so the image covers ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``. The tracker reports
+centres in the same convention, so rendering and tracking a dot returns its coordinates.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from uvsopt._validation import as_array, as_rng, check_positive
+from uvsopt.errors import InputError, InputTypeError, UvsoptError
+
+__all__ = [
+    "RenderStyle",
+    "render_image",
+    "make_texture",
+    "render_textured",
+    "BlobTrackerSettings",
+    "detect_blobs",
+    "BlobTracker",
+]
+
+logger = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+Image = NDArray[np.uint8]
+Colour = tuple[int, int, int]
+
+# Fixed-point fraction bits for OpenCV drawing: 1/256 px resolution of centres and radii.
+_SHIFT = 8
+# Obstacles are rasterised at this many sub-pixels per pixel and averaged down, which gives their
+# edges an exact coverage (OpenCV's own anti-aliased polygon fill is fattened by about half a
+# pixel and biased towards the bottom-right). Its fill rule adds ~1/(2 * factor) px per edge.
+_SUPERSAMPLE = 8
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check_colour(value: Any, name: str) -> Colour:
+    ok = (
+        isinstance(value, (tuple, list))
+        and len(value) == 3
+        and all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) for c in value)
+    )
+    if not ok:
+        raise InputTypeError(f"{name} must be a (B, G, R) tuple of three ints, got {value!r}")
+    if not all(0 <= int(c) <= 255 for c in value):
+        raise InputError(f"{name} channels must lie in [0, 255], got {tuple(value)!r}")
+    return (int(value[0]), int(value[1]), int(value[2]))
+
+
+def _check_image_size(image_size: Any) -> tuple[int, int]:
+    ok = (
+        isinstance(image_size, (tuple, list, np.ndarray))
+        and len(image_size) == 2
+        and all(isinstance(n, (int, np.integer)) and not isinstance(n, bool) for n in image_size)
+    )
+    if not ok:
+        raise InputTypeError(
+            f"image_size must be (width, height) as two ints, got {image_size!r:.60}"
+        )
+    width, height = (int(n) for n in image_size)
+    if width <= 0 or height <= 0:
+        raise InputError(f"image_size must be positive (width, height), got {(width, height)}")
+    return width, height
+
+
+def _check_image(image: Any, name: str = "image") -> Image:
+    if not isinstance(image, np.ndarray):
+        raise InputTypeError(
+            f"{name} must be a numpy array of shape (H, W, 3), dtype uint8, got "
+            f"{type(image).__name__}"
+        )
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise InputError(f"{name} must have shape (H, W, 3) (BGR), got shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise InputTypeError(f"{name} must have dtype uint8, got {image.dtype}")
+    return np.ascontiguousarray(image)
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+@dataclass(frozen=True)
+class RenderStyle:
+    """How the simulated camera image looks. Colours are (B, G, R), as OpenCV stores them.
+
+    Attributes
+    ----------
+    background : (int, int, int)
+        Colour of everything that is neither target nor obstacle.
+    target_colour : (int, int, int)
+        Colour of the target's dots (what the blob tracker looks for).
+    obstacle_colour : (int, int, int)
+        Default colour of obstacles (``render_image`` can colour each obstacle on its own).
+    dot_radius_px : float
+        Radius of each target dot in pixels (constant, whatever the depth).
+    line_width_px : float
+        Width of an obstacle given by two vertices (a bar seen edge-on, or a cable).
+    antialias : bool
+        Partial-coverage edges (sub-pixel accurate); False gives hard 0/1 edges.
+    """
+
+    background: Colour = (40, 40, 40)
+    target_colour: Colour = (0, 220, 255)
+    obstacle_colour: Colour = (60, 60, 200)
+    dot_radius_px: float = 6.0
+    line_width_px: float = 5.0
+    antialias: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("background", "target_colour", "obstacle_colour"):
+            _check_colour(getattr(self, name), f"style.{name}")
+        check_positive(self.dot_radius_px, "style.dot_radius_px")
+        check_positive(self.line_width_px, "style.line_width_px")
+        if not isinstance(self.antialias, bool):
+            raise InputTypeError(f"style.antialias must be a bool, got {self.antialias!r}")
+
+
+def _clip_polygon(P: Array, lo: Array, hi: Array) -> Array:
+    """Sutherland-Hodgman clip of a polygon (V, 2) to the box ``lo <= p <= hi``.
+
+    Projected vertices near the camera plane can lie millions of pixels away, which would overflow
+    OpenCV's fixed-point coordinates; clipping to a box a little larger than the image keeps the
+    visible part exact.
+    """
+    for axis in (0, 1):
+        for bound, inside_is_below in ((lo[axis], False), (hi[axis], True)):
+            if len(P) == 0:
+                return P
+            inside = P[:, axis] <= bound if inside_is_below else P[:, axis] >= bound
+            if inside.all():
+                continue
+            out: list[Array] = []
+            for i in range(len(P)):
+                cur, prev = P[i], P[i - 1]
+                if inside[i] != inside[i - 1]:
+                    t = (bound - prev[axis]) / (cur[axis] - prev[axis])
+                    out.append(prev + t * (cur - prev))
+                if inside[i]:
+                    out.append(cur)
+            P = np.array(out).reshape(-1, 2)
+    return P
+
+
+def _bar_polygon(p0: Array, p1: Array, width: float) -> Array:
+    """The rectangle (4, 2) of the given width whose mid-line is the segment p0-p1."""
+    d = p1 - p0
+    length = float(np.hypot(d[0], d[1]))
+    d = d / length if length > 1e-12 else np.array([1.0, 0.0])
+    n = 0.5 * width * np.array([-d[1], d[0]])
+    return np.array([p0 + n, p1 + n, p1 - n, p0 - n])
+
+
+def _polygon_coverage(
+    P: Array, width: int, height: int
+) -> tuple[NDArray[np.uint8], tuple[slice, slice]]:
+    """Coverage (h, w) of each pixel by polygon P (V, 2), 0..255, on its bounding box in the image.
+
+    Returns the coverage and the (rows, cols) slices of the image it applies to; the coverage is
+    empty when the polygon misses the image.
+    """
+    x0 = max(int(np.floor(P[:, 0].min() + 0.5)), 0)
+    x1 = min(int(np.floor(P[:, 0].max() + 0.5)) + 1, width)
+    y0 = max(int(np.floor(P[:, 1].min() + 0.5)), 0)
+    y1 = min(int(np.floor(P[:, 1].max() + 0.5)) + 1, height)
+    box = (slice(y0, max(y1, y0)), slice(x0, max(x1, x0)))
+    if x1 <= x0 or y1 <= y0:
+        return np.zeros((0, 0), np.uint8), box
+    F = _SUPERSAMPLE
+    fine = np.zeros(((y1 - y0) * F, (x1 - x0) * F), np.uint8)
+    # sub-pixel k of the box spans original [x0 - 0.5 + k/F, x0 - 0.5 + (k+1)/F]; its centre sits
+    # at sub-pixel coordinate k, hence this map from image to sub-pixel coordinates
+    Q = (P - np.array([x0, y0]) + 0.5) * F - 0.5
+    pts = np.round(Q * (1 << _SHIFT)).astype(np.int32).reshape(-1, 1, 2)
+    cv2.fillPoly(fine, [pts], 255, cv2.LINE_8, _SHIFT)
+    return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA), box
+
+
+def _draw_polygon(
+    img: Image, P: Array, colour: Colour, antialias: bool, width: int, height: int
+) -> None:
+    guard = float(max(width, height))
+    P = _clip_polygon(P, np.array([-guard, -guard]), np.array([width + guard, height + guard]))
+    if len(P) < 3:
+        return
+    cov, box = _polygon_coverage(P, width, height)
+    if cov.size == 0:
+        return
+    region = img[box]
+    fill = np.asarray(colour, np.uint8)
+    if not antialias:
+        np.copyto(region, fill, where=(cov >= 128)[..., None])
+        return
+    np.copyto(region, fill, where=(cov == 255)[..., None])
+    # only the rim is blended, which keeps a large obstacle as cheap as a small one
+    rim = (cov > 0) & (cov < 255)
+    a = cov[rim].astype(np.float64)[:, None] / 255.0
+    blended = region[rim] * (1.0 - a) + np.asarray(colour, np.float64) * a
+    region[rim] = np.rint(blended).astype(np.uint8)
+
+
+def _check_obstacles(obstacles_px: Any) -> list[Array]:
+    if isinstance(obstacles_px, np.ndarray) and obstacles_px.ndim == 2:
+        raise InputError(
+            f"obstacles_px must be a list of (V, 2) polygons, got one array of shape "
+            f"{obstacles_px.shape}; wrap a single obstacle in a list"
+        )
+    try:
+        items = list(obstacles_px)
+    except TypeError as e:
+        raise InputTypeError(
+            f"obstacles_px must be a list of (V, 2) polygons, got {type(obstacles_px).__name__}"
+        ) from e
+    polygons = []
+    for i, poly in enumerate(items):
+        name = f"obstacles_px[{i}]"
+        P = as_array(poly, name, (None, 2), allow_nan=True)
+        if len(P) < 2:
+            raise InputError(
+                f"{name} must have at least 2 vertices (2: a bar, >= 3: a polygon), got {len(P)}"
+            )
+        if not np.isfinite(P).all():
+            raise InputError(
+                f"{name} must be finite; clip the obstacle to the camera's near plane before "
+                f"projecting (found non-finite vertices {np.flatnonzero(~np.isfinite(P).all(1))})"
+            )
+        polygons.append(P)
+    return polygons
+
+
+def _check_depth_order(depth_order: Any, n: int) -> list[int]:
+    if depth_order is None:
+        return list(range(n))
+    order = np.asarray(depth_order)
+    if order.shape != (n,) or not np.issubdtype(order.dtype, np.integer):
+        raise InputError(
+            f"depth_order must be {n} ints (one per obstacle), got {depth_order!r:.60}"
+        )
+    if sorted(order.tolist()) != list(range(n)):
+        raise InputError(
+            f"depth_order must be a permutation of 0..{n - 1} (farthest obstacle first), got "
+            f"{order.tolist()}"
+        )
+    return order.tolist()
+
+
+def _draw_obstacles(
+    img: Image,
+    obstacles_px: Any,
+    style: RenderStyle,
+    obstacle_colours: Sequence[Colour] | None,
+    depth_order: Sequence[int] | None,
+) -> None:
+    polygons = _check_obstacles(obstacles_px)
+    n = len(polygons)
+    if obstacle_colours is None:
+        colours = [style.obstacle_colour] * n
+    else:
+        colours = list(obstacle_colours)
+        if len(colours) != n:
+            raise InputError(
+                f"obstacle_colours must give one colour per obstacle ({n}), got {len(colours)}"
+            )
+        colours = [_check_colour(c, f"obstacle_colours[{i}]") for i, c in enumerate(colours)]
+    height, width = img.shape[:2]
+    for i in _check_depth_order(depth_order, n):
+        P = polygons[i]
+        if len(P) == 2:
+            P = _bar_polygon(P[0], P[1], style.line_width_px)
+        _draw_polygon(img, P, colours[i], style.antialias, width, height)
+
+
+def render_image(
+    target_px: Any,
+    obstacles_px: Any,
+    image_size: tuple[int, int],
+    *,
+    target_visible: Any = None,
+    style: RenderStyle | None = None,
+    obstacle_colours: Sequence[Colour] | None = None,
+    depth_order: Sequence[int] | None = None,
+) -> Image:
+    """Draw the simulated camera image: target dots, then the obstacles over them.
+
+    Parameters
+    ----------
+    target_px : array_like, shape (m, 2)
+        Pixel centres (u, v) of the target's dots; a row with NaN is not drawn.
+    obstacles_px : sequence of array_like, each shape (V, 2)
+        Projected obstacle outlines. V >= 3: a filled polygon (vertices in order, either
+        orientation); V == 2: a bar of width ``style.line_width_px`` along the segment. Obstacles
+        are closer to the camera than the target, so they cover its dots. Vertices must be finite:
+        clip an obstacle to the near plane before projecting it.
+    image_size : (int, int)
+        (width, height) of the image in pixels.
+    target_visible : array_like of bool, shape (m,), optional
+        False for dots not to draw (e.g. behind the camera). Default: all finite rows.
+    style : RenderStyle, optional
+        Colours, dot radius, anti-aliasing. Default ``RenderStyle()``.
+    obstacle_colours : sequence of (B, G, R), optional
+        One colour per obstacle; default ``style.obstacle_colour`` for all.
+    depth_order : sequence of int, optional
+        Drawing order of the obstacles, farthest first (a permutation of their indices), so a
+        nearer obstacle covers a farther one. Default: the order given.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+        The BGR image.
+
+    Examples
+    --------
+    >>> img = render_image([[320.3, 240.7]], [[[300, 200], [340, 200], [340, 220]]], (640, 480))
+    >>> img.shape
+    (480, 640, 3)
+    """
+    style = RenderStyle() if style is None else style
+    if not isinstance(style, RenderStyle):
+        raise InputTypeError(f"style must be a RenderStyle, got {type(style).__name__}")
+    width, height = _check_image_size(image_size)
+    S = as_array(target_px, "target_px", (None, 2), allow_nan=True)
+    visible = np.isfinite(S).all(axis=1)
+    if target_visible is not None:
+        mask = np.asarray(target_visible)
+        if mask.shape != (len(S),) or mask.dtype != np.bool_:
+            raise InputError(
+                f"target_visible must be a bool array of shape ({len(S)},), got dtype "
+                f"{mask.dtype} shape {mask.shape}"
+            )
+        visible &= mask
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = style.background
+    r = float(style.dot_radius_px)
+    line = cv2.LINE_AA if style.antialias else cv2.LINE_8
+    scale = 1 << _SHIFT
+    for u, v in S[visible]:
+        # dots that cannot touch the image are skipped: far-off centres overflow fixed point
+        if -0.5 - r - 1 < u < width - 0.5 + r + 1 and -0.5 - r - 1 < v < height - 0.5 + r + 1:
+            centre = (int(round(u * scale)), int(round(v * scale)))
+            cv2.circle(img, centre, int(round(r * scale)), style.target_colour, -1, line, _SHIFT)
+    _draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
+    return img
+
+
+def make_texture(size_px: tuple[int, int] = (256, 256), *, rng: Any = None) -> Image:
+    """A random, corner-rich BGR texture for a planar target (ORB and other point features).
+
+    Parameters
+    ----------
+    size_px : (int, int)
+        (width, height) of the texture in pixels.
+    rng : numpy.random.Generator, int or None
+        Seed or generator; the same seed gives the same texture.
+
+    Returns
+    -------
+    ndarray, shape (height, width, 3), uint8
+    """
+    width, height = _check_image_size(size_px)
+    gen = as_rng(rng)
+    tex = np.empty((height, width, 3), np.uint8)
+    tex[:] = (128, 128, 128)
+    # rectangles and filled triangles give sharp corners at many scales; ~1 shape per 400 px^2
+    n_shapes = max(8, width * height // 400)
+    for _ in range(n_shapes):
+        colour = tuple(int(c) for c in gen.integers(0, 256, 3))
+        kind = gen.integers(0, 3)
+        size = gen.uniform(0.02, 0.15) * min(width, height)
+        c = gen.uniform((0.0, 0.0), (width, height))
+        if kind == 0:
+            p0 = np.round(c - size / 2).astype(int)
+            p1 = np.round(c + size / 2).astype(int)
+            cv2.rectangle(tex, tuple(p0.tolist()), tuple(p1.tolist()), colour, -1)
+        elif kind == 1:
+            pts = np.round(c + gen.uniform(-size, size, (3, 2))).astype(np.int32)
+            cv2.fillPoly(tex, [pts.reshape(-1, 1, 2)], colour)
+        else:
+            cv2.circle(tex, tuple(np.round(c).astype(int).tolist()), int(size / 2) + 1, colour, -1)
+    return tex
+
+
+def render_textured(
+    corners_px: Any,
+    image_size: tuple[int, int],
+    *,
+    texture: Image | None = None,
+    obstacles_px: Any = (),
+    style: RenderStyle | None = None,
+    obstacle_colours: Sequence[Colour] | None = None,
+    depth_order: Sequence[int] | None = None,
+    rng: Any = None,
+) -> Image:
+    """Draw a textured planar target (for point-feature trackers such as ORB), then obstacles.
+
+    The texture is mapped onto the image quadrilateral of the target's corners by the plane's
+    homography, which is exact for a planar target under a pinhole camera.
+
+    Parameters
+    ----------
+    corners_px : array_like, shape (4, 2)
+        Pixel positions of the texture's corners: top-left, top-right, bottom-right,
+        bottom-left of the texture image. All four must be in front of the camera.
+    image_size : (int, int)
+        (width, height) of the image in pixels.
+    texture : ndarray, shape (h, w, 3), uint8, optional
+        The target's appearance; default ``make_texture(rng=rng)``.
+    obstacles_px, style, obstacle_colours, depth_order
+        As in :func:`render_image`.
+    rng : numpy.random.Generator, int or None
+        Seed for the default texture.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+    """
+    style = RenderStyle() if style is None else style
+    if not isinstance(style, RenderStyle):
+        raise InputTypeError(f"style must be a RenderStyle, got {type(style).__name__}")
+    width, height = _check_image_size(image_size)
+    C = as_array(corners_px, "corners_px", (4, 2))
+    if texture is None:
+        texture = make_texture(rng=rng)
+    else:
+        texture = _check_image(texture, "texture")
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = style.background
+    # signed area of the quad: an edge-on (degenerate) target shows nothing, and a homography
+    # through it would be singular
+    x, y = C[:, 0], C[:, 1]
+    area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    if abs(area) >= 1.0:
+        th, tw = texture.shape[:2]
+        src = np.array(
+            [[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32
+        )
+        H = cv2.getPerspectiveTransform(src, C.astype(np.float32))
+        interp = cv2.INTER_LINEAR if style.antialias else cv2.INTER_NEAREST
+        warped = cv2.warpPerspective(
+            texture, H, (width, height), flags=interp, borderMode=cv2.BORDER_REPLICATE
+        )
+        # bilinear sampling of an all-ones texture with a zero border is 0.5 exactly on the
+        # texture's outline, which makes it the coverage of each image pixel
+        a = cv2.warpPerspective(
+            np.ones((th, tw), np.float32), H, (width, height), flags=cv2.INTER_LINEAR
+        )
+        if not style.antialias:
+            a = (a >= 0.5).astype(np.float32)
+        blended = img * (1.0 - a[..., None]) + warped * a[..., None]
+        img = np.clip(np.rint(blended), 0, 255).astype(np.uint8)
+    _draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
+    return img
+
+
+# --------------------------------------------------------------------------- tracking
+
+
+@dataclass(frozen=True)
+class BlobTrackerSettings:
+    """Settings of the colour-blob tracker.
+
+    Attributes
+    ----------
+    target_colour : (int, int, int)
+        (B, G, R) colour of the dots; the default matches ``RenderStyle``.
+    colour_tolerance : int
+        A pixel belongs to a blob when every channel is within this of ``target_colour``
+        (a box in BGR). Anti-aliased rims beyond it still weigh in the sub-pixel centroid.
+    min_area_px, max_area_px : float
+        Connected components outside this area range are not blobs (specks; large
+        same-coloured regions).
+    max_jump_px : float
+        Gate: a blob farther than this from a point's last known position cannot be that point.
+    """
+
+    target_colour: Colour = (0, 220, 255)
+    colour_tolerance: int = 40
+    min_area_px: float = 5.0
+    max_area_px: float = 2000.0
+    max_jump_px: float = 40.0
+
+    def __post_init__(self) -> None:
+        _check_colour(self.target_colour, "settings.target_colour")
+        check_positive(self.colour_tolerance, "settings.colour_tolerance", integer=True)
+        check_positive(self.min_area_px, "settings.min_area_px", allow_zero=True)
+        check_positive(self.max_area_px, "settings.max_area_px")
+        check_positive(self.max_jump_px, "settings.max_jump_px")
+        if self.max_area_px < self.min_area_px:
+            raise InputError(
+                f"settings.max_area_px ({self.max_area_px}) must be >= settings.min_area_px "
+                f"({self.min_area_px})"
+            )
+
+
+def _refined_centroid(
+    image: Image, labels: NDArray[np.int32], k: int, stats: NDArray[np.int32], target: Array
+) -> Array:
+    """Sub-pixel centre of blob ``k``: centroid weighted by each pixel's estimated coverage.
+
+    A pixel's coverage alpha solves colour = alpha * target + (1 - alpha) * background, with the
+    background the median colour just outside the blob. The binary mask alone loses the
+    anti-aliased rim and is off by up to ~0.2 px for a 6 px dot; the weighted centroid is within
+    ~0.05 px.
+    """
+    x, y, w, h = (int(t) for t in stats[k, :4])
+    H, W = labels.shape
+    x0, y0, x1, y1 = max(x - 3, 0), max(y - 3, 0), min(x + w + 3, W), min(y + h + 3, H)
+    lab = labels[y0:y1, x0:x1]
+    own = (lab == k).astype(np.uint8)
+    rim = cv2.dilate(own, np.ones((3, 3), np.uint8), iterations=2).astype(bool)
+    ring = (lab == 0) & ~rim
+    fallback = np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0])
+    ys, xs = np.nonzero(own)
+    binary = np.array([xs.mean() + x0, ys.mean() + y0]) if len(xs) else fallback
+    if ring.sum() < 4:
+        return binary
+    patch = image[y0:y1, x0:x1].astype(np.float64)
+    background = np.median(patch[ring], axis=0)
+    d = target - background
+    dd = float(d @ d)
+    if dd < 1e2:  # background the colour of the target: coverage is unobservable
+        return binary
+    alpha = np.clip((patch - background) @ d / dd, 0.0, 1.0)
+    # the rim may reach into a neighbouring blob: only this blob's pixels and background count
+    alpha[~(rim & ((lab == 0) | own.astype(bool)))] = 0.0
+    total = alpha.sum()
+    if total <= 0.0:
+        return binary
+    gy, gx = np.mgrid[y0:y1, x0:x1]
+    return np.array([(alpha * gx).sum() / total, (alpha * gy).sum() / total])
+
+
+def detect_blobs(image: Any, settings: BlobTrackerSettings | None = None) -> Array:
+    """Centres of the target-coloured blobs in an image.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+        BGR image.
+    settings : BlobTrackerSettings, optional
+        Colour, tolerance and area range. Default ``BlobTrackerSettings()``.
+
+    Returns
+    -------
+    ndarray, shape (B, 2)
+        Sub-pixel centres (u, v) of the B blobs found, in pixels, in no particular order.
+    """
+    settings = BlobTrackerSettings() if settings is None else settings
+    img = _check_image(image)
+    target = np.asarray(settings.target_colour, np.int32)
+    tol = settings.colour_tolerance
+    lo = np.clip(target - tol, 0, 255).astype(np.uint8)
+    hi = np.clip(target + tol, 0, 255).astype(np.uint8)
+    mask = cv2.inRange(img, lo, hi)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    centres = []
+    for k in range(1, n):
+        area = stats[k, cv2.CC_STAT_AREA]
+        if settings.min_area_px <= area <= settings.max_area_px:
+            centres.append(_refined_centroid(img, labels, k, stats, target.astype(np.float64)))
+    return np.array(centres, np.float64).reshape(-1, 2)
+
+
+class BlobTracker:
+    """Tracks m coloured dots from frame to frame by blob detection and gated association.
+
+    Each frame, the blobs of the target colour are found (:func:`detect_blobs`) and assigned to
+    the points one-to-one, minimising the total distance to each point's last known position
+    (Hungarian method), with a blob farther than ``max_jump_px`` never assigned. A point with no
+    blob in its gate reads NaN; it keeps its last known position, so it is re-acquired when a blob
+    reappears within the gate of where it was lost (e.g. after an occlusion).
+
+    Parameters
+    ----------
+    n_points : int
+        Number m of tracked points.
+    settings : BlobTrackerSettings, optional
+        Default ``BlobTrackerSettings()``.
+
+    Attributes
+    ----------
+    s_ : ndarray, shape (2m,) or None
+        The last reading ``[u1, v1, u2, v2, ...]`` (NaN: not tracked); None before ``reset``.
+    last_seen_ : ndarray, shape (m, 2) or None
+        Where each point was last tracked: the centre of its search gate.
+    blobs_ : ndarray, shape (B, 2) or None
+        The blobs found in the last frame.
+
+    Examples
+    --------
+    >>> tracker = BlobTracker(2)
+    >>> tracker.reset([100.0, 100.0, 200.0, 120.0])
+    >>> img = render_image([[101.2, 99.5], [198.7, 121.0]], [], (320, 240))
+    >>> s = tracker.track(img)   # close to [101.2, 99.5, 198.7, 121.0]
+    """
+
+    def __init__(self, n_points: int, settings: BlobTrackerSettings | None = None) -> None:
+        check_positive(n_points, "n_points", integer=True)
+        settings = BlobTrackerSettings() if settings is None else settings
+        if not isinstance(settings, BlobTrackerSettings):
+            raise InputTypeError(
+                f"settings must be a BlobTrackerSettings, got {type(settings).__name__}"
+            )
+        self.n_points = int(n_points)
+        self.settings = settings
+        self.s_: Array | None = None
+        self.last_seen_: Array | None = None
+        self.blobs_: Array | None = None
+
+    def reset(self, s_init: Any) -> None:
+        """Start tracking from known positions (the user clicks the dots in the first image).
+
+        Parameters
+        ----------
+        s_init : array_like, shape (2m,)
+            Initial positions ``[u1, v1, u2, v2, ...]`` in pixels, all finite.
+        """
+        s = as_array(s_init, "s_init", (2 * self.n_points,), copy=True)
+        self.s_ = s
+        self.last_seen_ = s.reshape(-1, 2).copy()
+        self.blobs_ = None
+
+    def track(self, image: Any) -> Array:
+        """Read the image features of the next frame.
+
+        Parameters
+        ----------
+        image : ndarray, shape (H, W, 3), uint8
+            BGR camera image.
+
+        Returns
+        -------
+        ndarray, shape (2m,)
+            ``[u1, v1, u2, v2, ...]`` in pixels; NaN for a point with no blob in its gate.
+        """
+        if self.last_seen_ is None:
+            raise UvsoptError(
+                "BlobTracker.track called before reset(s_init): give the start points first"
+            )
+        blobs = detect_blobs(image, self.settings)
+        self.blobs_ = blobs
+        m = self.n_points
+        s = np.full((m, 2), np.nan)
+        if len(blobs):
+            gate = float(self.settings.max_jump_px)
+            dist = np.linalg.norm(self.last_seen_[:, None, :] - blobs[None, :, :], axis=2)
+            # an out-of-gate pair costs more than any set of in-gate pairs, so the assignment
+            # first maximises the number of points tracked, then minimises the total jump
+            big = gate * (m + 1) + 1.0
+            rows, cols = linear_sum_assignment(np.where(dist <= gate, dist, big))
+            keep = dist[rows, cols] <= gate
+            s[rows[keep]] = blobs[cols[keep]]
+        tracked = np.isfinite(s[:, 0])
+        self.last_seen_[tracked] = s[tracked]
+        if not tracked.all():
+            logger.debug("blob tracker lost points %s", np.flatnonzero(~tracked).tolist())
+        self.s_ = s.reshape(-1)
+        return self.s_.copy()
