@@ -25,6 +25,9 @@ class _Runners(Mapping[str, Runner]):
         mod, fn = _REGISTRY[kind].split(":")
         return getattr(importlib.import_module(f"uvsopt.runners.{mod}"), fn)
 
+    def __contains__(self, kind: object) -> bool:
+        return kind in _REGISTRY
+
     def __iter__(self) -> Iterator[str]:
         return iter(_REGISTRY)
 
