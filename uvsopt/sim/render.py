@@ -44,12 +44,20 @@ Array = NDArray[np.float64]
 Image = NDArray[np.uint8]
 Colour = tuple[int, int, int]
 
-# Fixed-point fraction bits for OpenCV drawing: 1/256 px resolution of centres and radii.
+# Fixed-point fraction bits for OpenCV drawing: 1/256 px resolution of vertices.
 _SHIFT = 8
-# Obstacles are rasterised at this many sub-pixels per pixel and averaged down, which gives their
-# edges an exact coverage (OpenCV's own anti-aliased polygon fill is fattened by about half a
-# pixel and biased towards the bottom-right). Its fill rule adds ~1/(2 * factor) px per edge.
+# Dots and obstacles are rasterised at this many sub-pixels per pixel and averaged down, which
+# gives each pixel its covered fraction to 1/64. OpenCV's own anti-aliased drawing is fattened by
+# about half a pixel (a circle of radius 6 covers the area of one of radius 6.5) and its polygon
+# fill is biased towards the bottom-right; at 8 sub-pixels its inclusive fill rule moves an edge
+# outwards by 1/16 px on average, at most 1/8 px.
 _SUPERSAMPLE = 8
+# A dot is a 64-gon: its area is within 0.2 % of the circle's (radius error 0.1 %).
+_UNIT_CIRCLE = np.stack(
+    [np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False)),
+     np.sin(np.linspace(0, 2 * np.pi, 64, endpoint=False))],
+    axis=1,
+)
 
 
 # --------------------------------------------------------------------------- checks
@@ -351,13 +359,13 @@ def render_image(
     img = np.empty((height, width, 3), np.uint8)
     img[:] = style.background
     r = float(style.dot_radius_px)
-    line = cv2.LINE_AA if style.antialias else cv2.LINE_8
-    scale = 1 << _SHIFT
     for u, v in S[visible]:
-        # dots that cannot touch the image are skipped: far-off centres overflow fixed point
-        if -0.5 - r - 1 < u < width - 0.5 + r + 1 and -0.5 - r - 1 < v < height - 0.5 + r + 1:
-            centre = (int(round(u * scale)), int(round(v * scale)))
-            cv2.circle(img, centre, int(round(r * scale)), style.target_colour, -1, line, _SHIFT)
+        # dots that cannot touch the image are skipped: clipping them would be wasted work
+        if -0.5 - r < u < width - 0.5 + r and -0.5 - r < v < height - 0.5 + r:
+            _draw_polygon(
+                img, np.array([u, v]) + r * _UNIT_CIRCLE, style.target_colour, style.antialias,
+                width, height,
+            )
     _draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
     return img
 
@@ -512,7 +520,12 @@ class BlobTrackerSettings:
 
 
 def _refined_centroid(
-    image: Image, labels: NDArray[np.int32], k: int, stats: NDArray[np.int32], target: Array
+    image: Image,
+    labels: NDArray[np.int32],
+    k: int,
+    stats: NDArray[np.int32],
+    target: Array,
+    tol: int,
 ) -> Array:
     """Sub-pixel centre of blob ``k``: centroid weighted by each pixel's estimated coverage.
 
@@ -540,6 +553,10 @@ def _refined_centroid(
     if dd < 1e2:  # background the colour of the target: coverage is unobservable
         return binary
     alpha = np.clip((patch - background) @ d / dd, 0.0, 1.0)
+    # a pixel off the target-background line (an obstacle's colour, or its blend with the dot)
+    # is not part of the dot, however its projection on that line falls
+    off_line = patch - background - alpha[..., None] * d
+    alpha[np.einsum("ijk,ijk->ij", off_line, off_line) > float(tol) ** 2] = 0.0
     # the rim may reach into a neighbouring blob: only this blob's pixels and background count
     alpha[~(rim & ((lab == 0) | own.astype(bool)))] = 0.0
     total = alpha.sum()
@@ -576,7 +593,9 @@ def detect_blobs(image: Any, settings: BlobTrackerSettings | None = None) -> Arr
     for k in range(1, n):
         area = stats[k, cv2.CC_STAT_AREA]
         if settings.min_area_px <= area <= settings.max_area_px:
-            centres.append(_refined_centroid(img, labels, k, stats, target.astype(np.float64)))
+            centres.append(
+                _refined_centroid(img, labels, k, stats, target.astype(np.float64), tol)
+            )
     return np.array(centres, np.float64).reshape(-1, 2)
 
 
