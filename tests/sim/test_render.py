@@ -114,6 +114,7 @@ def test_depth_order_puts_the_nearer_obstacle_on_top():
         NO_DOTS, obstacles, (60, 40), obstacle_colours=[red, green], depth_order=[1, 0]
     )
     assert tuple(img[20, 25]) == red
+    assert (render_image(NO_DOTS, [], (8, 8), depth_order=[]) == BG).all()
 
 
 # --------------------------------------------------------------------------- textured target

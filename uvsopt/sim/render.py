@@ -201,7 +201,8 @@ def _polygon_coverage(
     Q = (P - np.array([x0, y0]) + 0.5) * F - 0.5
     pts = np.round(Q * (1 << _SHIFT)).astype(np.int32).reshape(-1, 1, 2)
     cv2.fillPoly(fine, [pts], 255, cv2.LINE_8, _SHIFT)
-    return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA), box
+    coarse = cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    return np.asarray(coarse, np.uint8), box
 
 
 def _draw_polygon(
@@ -260,6 +261,8 @@ def _check_depth_order(depth_order: Any, n: int) -> list[int]:
     if depth_order is None:
         return list(range(n))
     order = np.asarray(depth_order)
+    if n == 0 and order.size == 0:
+        return []
     if order.shape != (n,) or not np.issubdtype(order.dtype, np.integer):
         raise InputError(
             f"depth_order must be {n} ints (one per obstacle), got {depth_order!r:.60}"
@@ -588,7 +591,9 @@ def detect_blobs(image: Any, settings: BlobTrackerSettings | None = None) -> Arr
     lo = np.clip(target - tol, 0, 255).astype(np.uint8)
     hi = np.clip(target + tol, 0, 255).astype(np.uint8)
     mask = cv2.inRange(img, lo, hi)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, cc_labels, cc_stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    labels = np.asarray(cc_labels, np.int32)
+    stats = np.asarray(cc_stats, np.int32)
     centres = []
     for k in range(1, n):
         area = stats[k, cv2.CC_STAT_AREA]
