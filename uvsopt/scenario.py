@@ -66,6 +66,7 @@ SCHEMA: dict[str, Any] = {
         "goal": [0.0],
         "goal_px": [30.0, 60.0],
         "goal_fov_margin_px": 40.0,
+        "goal_frames": 10,
     },
     "tracker": {
         "noise_px": 0.5,
@@ -80,11 +81,12 @@ SCHEMA: dict[str, Any] = {
         "law": "pinv",
         "gain": 0.3,
         "max_step": 0.05,
-        "alpha": 1.0,
+        "alpha": 0.5,
         "delta": 0.02,
         "max_steps": 300,
-        "tol_px": 0.5,
-        "settle_steps": 1,
+        "tol_px": 1.2,
+        "settle_steps": 10,
+        "min_step": 0.01,
     },
     "experiment": {"": 0.0},
 }

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_positive
 from uvsopt.control.law import image_error_rms, uvs_step
+from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import broyden_update, orthogonal_jacobian
 
 Array = NDArray[np.float64]
@@ -71,14 +72,19 @@ class BroydenSource:
         Initial estimate, e.g. from :func:`orthogonal_motions`.
     alpha : float
         Update rate, 0 < alpha <= 1.
+    min_step : float
+        Steps with a joint change (2-norm, radians) below this are not used for an update:
+        on a tiny step the feature change is mostly tracker noise, and dividing it by
+        ``dq^T dq`` would blow the estimate up.
     """
 
-    def __init__(self, J0: Array, alpha: float = 1.0) -> None:
+    def __init__(self, J0: Array, alpha: float = 0.5, min_step: float = 1e-2) -> None:
         self.J = as_array(J0, "J0", (None, None), copy=True)
         check_positive(alpha, "alpha")
         if alpha > 1:
-            raise ValueError(f"alpha must be in (0, 1], got {alpha!r}")
+            raise InputError(f"alpha must be in (0, 1], got {alpha!r}")
         self.alpha = float(alpha)
+        self.min_step = float(check_positive(min_step, "min_step", allow_zero=True))
         self._prev: tuple[Array, Array] | None = None
 
     def estimate(self, q: Array, s: Array) -> JacobianEstimate:
@@ -88,6 +94,8 @@ class BroydenSource:
     def observe(self, q: Array, s: Array) -> None:
         if self._prev is not None:
             q0, s0 = self._prev
+            if np.linalg.norm(q - q0) < self.min_step:
+                return  # keep the old reference: the secant grows until it is informative
             ds = s - s0
             rows = np.isfinite(ds)
             if rows.all():
@@ -200,7 +208,9 @@ def run_servo(
     q = arm.read_joints()
     s = camera.read_features()
     if s.shape != s_goal.shape:
-        raise ValueError(f"s_goal must have shape {s.shape} like the features, got {s_goal.shape}")
+        raise InputError(
+            f"s_goal must have shape {s.shape} like the features, got {s_goal.shape}"
+        )
     source.observe(q, s)
     for t in range(settings.max_steps + 1):
         t0 = time.perf_counter()

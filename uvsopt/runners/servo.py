@@ -27,9 +27,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
             raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
     else:
         q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"])
-    # Teach by showing: the goal image is one tracker reading at the goal configuration,
-    # which the controller is never told.
-    s_goal = world.read(q_goal, rng).s
+    # Teach by showing: the goal image is the mean of a few tracker readings at the goal
+    # configuration, which the controller is never told.
+    s_goal = np.mean([world.read(q_goal, rng).s for _ in range(task["goal_frames"])], axis=0)
     s_goal_true = world.true_features(q_goal)
     system = SimulatedSystem(world, q0, rng=rng, joint_noise=cfg["robot"]["joint_noise"])
     settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
@@ -40,7 +40,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         raise ScenarioError(f"controller.law must be 'pinv', got {ctl['law']!r}")
     n_init = len(system.log)
     J0 = orthogonal_motions(system, system, ctl["delta"])
-    source = BroydenSource(J0, ctl["alpha"])
+    source = BroydenSource(J0, ctl["alpha"], ctl["min_step"])
     result = run_servo(system, system, s_goal, source, pinv_law(ctl["gain"], ctl["max_step"]),
                        settings)
     servo_log = system.log[n_init + 2 * world.n_joints:]
