@@ -85,7 +85,9 @@ def as_rng(rng: Any, name: str = "rng") -> np.random.Generator:
     )
 
 
-def check_positive(value: Any, name: str, *, integer: bool = False, allow_zero: bool = False) -> Any:
+def check_positive(
+    value: Any, name: str, *, integer: bool = False, allow_zero: bool = False
+) -> Any:
     """Check that a scalar setting is a positive number (or int), naming it in the error."""
     kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
     if isinstance(value, bool) or not isinstance(value, kinds):

@@ -75,6 +75,17 @@ SCHEMA: dict[str, Any] = {
         "offset_px": 100.0,
         "lost_value": "nan",
         "border_px": 0.0,
+        "outlier_start_step": 0,
+    },
+    "database": {
+        "samples": 0,
+        "center": [0.0],
+        "radius": 0.1,
+        "rate_hz": 10.0,
+        "speed": 0.3,
+        "outlier_fraction": 0.0,
+        "outlier_types": ["lost"],
+        "repeat_tol": 1e-6,
     },
     "controller": {
         "jacobian": "broyden",
@@ -87,6 +98,19 @@ SCHEMA: dict[str, Any] = {
         "tol_px": 1.2,
         "settle_steps": 10,
         "min_step": 0.01,
+        "estimator": "gm",
+        "k": 100,
+        "grow": True,
+        "variants": [""],
+        "mu": 1.0,
+        "joint_margin": 0.05,
+        "zeta_fov": 10.0,
+        "zeta_vov": 10.0,
+        "influence_fov": 40.0,
+        "influence_vov": 40.0,
+        "xi": 15.0,
+        "slack_weight": 1e4,
+        "solver": "qpoases",
     },
     "experiment": {"": 0.0},
 }
@@ -171,6 +195,8 @@ def _defaults() -> dict[str, Any]:
     d["robot"]["locked_joints"] = {}
     d["robot"]["start"] = []
     d["task"]["goal"] = []
+    d["database"]["center"] = []
+    d["controller"]["variants"] = []
     d["target"].pop("points")
     d["obstacles"] = []
     d["experiment"] = {}

@@ -44,6 +44,13 @@ class Camera(Protocol):
     def read_features(self) -> Array: ...
 
 
+@runtime_checkable
+class ObstacleCamera(Protocol):
+    """A tracker that also follows obstacles: each obstacle's tracked vertices (2 V_k,)."""
+
+    def read_obstacle_features(self) -> tuple[Array, ...]: ...
+
+
 @dataclass
 class JacobianEstimate:
     """What a Jacobian source returns at a reading."""
@@ -53,12 +60,16 @@ class JacobianEstimate:
     replaced: NDArray[np.bool_]  # (m,) points of the reading replaced
     ok: bool = True
     status: str = "ok"
+    s_obstacles: tuple[Array, ...] = ()   # each (2 V_k,), lost vertices replaced
+    J_obstacles: tuple[Array, ...] = ()   # each (2 V_k, N)
 
 
 class JacobianSource(Protocol):
     """Where the loop's Jacobian comes from: a secant update, or a memory of readings."""
 
-    def estimate(self, q: Array, s: Array) -> JacobianEstimate: ...
+    def estimate(
+        self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
+    ) -> JacobianEstimate: ...
 
     def observe(self, q: Array, s: Array) -> None: ...
 
@@ -87,7 +98,9 @@ class BroydenSource:
         self.min_step = float(check_positive(min_step, "min_step", allow_zero=True))
         self._prev: tuple[Array, Array] | None = None
 
-    def estimate(self, q: Array, s: Array) -> JacobianEstimate:
+    def estimate(
+        self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
+    ) -> JacobianEstimate:
         m = len(s) // 2
         return JacobianEstimate(J=self.J.copy(), s=s, replaced=np.zeros(m, bool))
 
@@ -104,6 +117,86 @@ class BroydenSource:
                 # Update only the tracked rows: an untracked point says nothing about its motion.
                 self.J[rows] = broyden_update(self.J[rows], q - q0, ds[rows], self.alpha)
         self._prev = (q.copy(), s.copy())
+
+
+class MemorySource:
+    """Robust Jacobians and outlier replacement from visual-motor memories (SPEC.md A.2-A.8).
+
+    At each reading: the robust local Jacobian of the target (and of each obstacle) from the K
+    nearest stored samples in joint space, the reading's outlier points labelled and replaced,
+    and -- with ``grow`` -- the reading appended to the memories (with its outlier points
+    replaced, so one mis-tracked frame does not become a stored outlier).
+
+    Parameters
+    ----------
+    target_db : VisualMotorDatabase
+        The target's memory (P, N) -> (P, M).
+    obstacle_dbs : sequence of VisualMotorDatabase
+        One per obstacle, aligned with ``target_db`` on q.
+    k : int
+        Neighbours per estimate (SPEC.md: 100).
+    estimator : str
+        M-estimator name ("gm" default; "ls" is the LLS baseline).
+    grow : bool
+        Append every reading to the memories.
+    """
+
+    def __init__(
+        self,
+        target_db: Any,
+        obstacle_dbs: Sequence[Any] = (),
+        *,
+        k: int = 100,
+        estimator: str = "gm",
+        grow: bool = True,
+        replacement: str | None = None,
+    ) -> None:
+        self.target_db = target_db
+        self.obstacle_dbs = tuple(obstacle_dbs)
+        self.k = int(check_positive(k, "k", integer=True))
+        self.estimator = estimator
+        self.grow = grow
+        self.replacement = replacement
+        self._last_J: Array | None = None
+        self._last_J_obstacles: tuple[Array, ...] = ()
+
+    def estimate(
+        self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
+    ) -> JacobianEstimate:
+        est = self.target_db.estimate(q, s, self.k, self.estimator,
+                                      replacement=self.replacement)
+        J, status = est.J, est.status
+        if not est.ok or not np.isfinite(J).all():
+            # Keep servoing on the last good Jacobian rather than on garbage; say so.
+            status = f"{est.status}; last good Jacobian kept" if self._last_J is not None else (
+                est.status)
+            J = self._last_J if self._last_J is not None else np.zeros_like(J)
+        else:
+            self._last_J = J
+        s_used = est.s if np.isfinite(est.s).all() else np.where(np.isfinite(est.s), est.s, s)
+        so_used, J_obs = [], []
+        for i, db in enumerate(self.obstacle_dbs):
+            so = s_obstacles[i] if i < len(s_obstacles) else None
+            eo = db.estimate(q, so, self.k, self.estimator, replacement=self.replacement)
+            Jo = eo.J
+            if not eo.ok or not np.isfinite(Jo).all():
+                prev = self._last_J_obstacles
+                Jo = prev[i] if i < len(prev) else np.zeros_like(Jo)
+            so_used.append(eo.s)
+            J_obs.append(Jo)
+        self._last_J_obstacles = tuple(J_obs)
+        if self.grow and np.isfinite(s_used).all():
+            if self.target_db.add(q, s_used):
+                for db, so in zip(self.obstacle_dbs, so_used, strict=True):
+                    db.add(q, so)
+        ok = bool(np.isfinite(J).all() and np.any(J))
+        return JacobianEstimate(
+            J=J, s=s_used, replaced=np.asarray(est.outlier_points, bool), ok=ok, status=status,
+            s_obstacles=tuple(so_used), J_obstacles=tuple(J_obs),
+        )
+
+    def observe(self, q: Array, s: Array) -> None:
+        """Nothing to do: the memory learns in :meth:`estimate`, once outliers are replaced."""
 
 
 def orthogonal_motions(arm: Arm, camera: Camera, delta: float = 0.02) -> Array:
@@ -132,7 +225,34 @@ def pinv_law(gain: float = 0.3, max_step: float | None = 0.05) -> StepLaw:
     """The unconstrained pseudo-inverse law of SPEC.md section 1 as a loop step law."""
 
     def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
-        return uvs_step(est.J, est.s, s_goal, gain, max_step=max_step), {}
+        if not est.ok:
+            return np.zeros(len(q)), {"law_status": "no_jacobian"}
+        return uvs_step(est.J, est.s, s_goal, gain, max_step=max_step), {"law_status": "ok"}
+
+    return law
+
+
+def qp_law(servo: Any) -> StepLaw:
+    """The constrained QP step (:class:`uvsopt.control.qp.QPServo`) as a loop step law.
+
+    Points the memory could not replace (still NaN) are held at their goal value, so they
+    neither drive the step nor enter the QP as numbers.
+    """
+
+    def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
+        if not est.ok:
+            return np.zeros(len(q)), {"law_status": "no_jacobian"}
+        s_used = np.where(np.isfinite(est.s), est.s, s_goal)
+        obstacles = [np.where(np.isfinite(so), so, 0.0) for so in est.s_obstacles]
+        res = servo.step(q, s_used, s_goal, est.J, s_obstacles=obstacles,
+                         J_obstacles=list(est.J_obstacles))
+        info = {
+            "law_status": res.status,
+            "qp_solve_time": res.solve_time,
+            "max_slack": float(np.max(res.slack)) if len(res.slack) else 0.0,
+            "n_active": int(np.sum(res.active)),
+        }
+        return res.dq, info
 
     return law
 
@@ -212,9 +332,12 @@ def run_servo(
             f"s_goal must have shape {s.shape} like the features, got {s_goal.shape}"
         )
     source.observe(q, s)
+    read_obstacles = camera.read_obstacle_features if isinstance(camera, ObstacleCamera) else (
+        lambda: ())
+    so = read_obstacles()
     for t in range(settings.max_steps + 1):
         t0 = time.perf_counter()
-        est = source.estimate(q, s)
+        est = source.estimate(q, s, so)
         err = image_error_rms(est.s, s_goal)
         tracked = bool(np.isfinite(est.s).any())
         lost_for = 0 if tracked else lost_for + 1
@@ -244,6 +367,7 @@ def run_servo(
         arm.command(dq)
         q = arm.read_joints()
         s = camera.read_features()
+        so = read_obstacles()
         source.observe(q, s)
         for cb in callbacks:
             cb(t, q, s)

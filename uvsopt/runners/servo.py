@@ -1,23 +1,160 @@
-"""The servo runner: one closed-loop run from a start to a goal image, judged by ground truth."""
+"""The servo runner: closed-loop runs from a start to a goal image, judged by ground truth.
+
+A scenario may list controller ``variants`` ("gm+qp", "ls+qp", "gm+pinv", "broyden+pinv"): each
+runs on the same world, start, goal image, initial memory and noise seed; the first is the
+reported method (top-level metrics), the others are baselines under ``baselines.<variant>``.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from uvsopt.control.loop import BroydenSource, LoopSettings, orthogonal_motions, pinv_law, run_servo
+from uvsopt.control.loop import (
+    BroydenSource,
+    LoopResult,
+    LoopSettings,
+    MemorySource,
+    orthogonal_motions,
+    pinv_law,
+    qp_law,
+    run_servo,
+)
 from uvsopt.errors import ScenarioError
+from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.runners.judge import judge, save_trajectory
 from uvsopt.scenario import build_world, random_goal
-from uvsopt.sim.world import SimulatedSystem
+from uvsopt.sim.explore import explore
+from uvsopt.sim.tracker import inject_outliers
+from uvsopt.sim.world import SimulatedSystem, World
 from uvsopt.viz import plots
+
+LAWS = ("pinv", "qp")
+
+
+@dataclass
+class VariantRun:
+    name: str
+    result: LoopResult
+    log: list[Any]
+    metrics: dict[str, Any]
+
+
+def parse_variant(text: str) -> tuple[str, str]:
+    """'gm+qp' -> ('gm', 'qp'); the Jacobian part is an estimator name or 'broyden'."""
+    parts = text.split("+")
+    if len(parts) != 2 or parts[1] not in LAWS or (
+        parts[0] != "broyden" and parts[0] not in ESTIMATORS
+    ):
+        raise ScenarioError(
+            f"controller.variants entries must be '<jacobian>+<law>' with jacobian in "
+            f"{['broyden', *sorted(ESTIMATORS)]} and law in {list(LAWS)}, got {text!r}"
+        )
+    return parts[0], parts[1]
+
+
+def build_memory(cfg: dict[str, Any], world: World, q0: np.ndarray,
+                 rng: np.random.Generator, progress: bool) -> tuple[Any, list[Any], dict]:
+    """Explore and fill the target and obstacle memories (with the scenario's outliers)."""
+    d = cfg["database"]
+    if d["samples"] <= 0:
+        raise ScenarioError("database.samples must be > 0 for a memory-based controller")
+    center = np.asarray(d["center"], float) if d["center"] else q0
+    if center.shape != q0.shape:
+        raise ScenarioError(f"database.center must have {len(q0)} values, got {len(center)}")
+    exp = explore(world, center, d["radius"], d["samples"], rate_hz=d["rate_hz"],
+                  speed=d["speed"], rng=rng, progress=progress)
+    info = {"database_samples": len(exp.q)}
+    S = exp.s
+    if d["outlier_fraction"] > 0:
+        per_type = d["outlier_fraction"] / len(d["outlier_types"])
+        for kind in d["outlier_types"]:
+            S, _ = inject_outliers(S, kind, per_type, rng)
+        info["database_outlier_fraction"] = d["outlier_fraction"]
+    from uvsopt.memory import VisualMotorDatabase
+
+    target = VisualMotorDatabase(world.n_joints, world.n_features, repeat_tol=d["repeat_tol"])
+    target.extend(exp.q, S)
+    obstacles = []
+    for so in exp.s_obstacles:
+        db = VisualMotorDatabase(world.n_joints, so.shape[1], repeat_tol=d["repeat_tol"])
+        db.extend(exp.q, so)
+        obstacles.append(db)
+    return target, obstacles, info
+
+
+def _qp_settings(ctl: dict[str, Any]) -> Any:
+    from uvsopt.control.qp import QPSettings
+
+    return QPSettings(
+        lam=ctl["gain"], mu=ctl["mu"], dq_max=ctl["max_step"], joint_margin=ctl["joint_margin"],
+        zeta_fov=ctl["zeta_fov"], zeta_vov=ctl["zeta_vov"], influence_fov=ctl["influence_fov"],
+        influence_vov=ctl["influence_vov"], xi=ctl["xi"], slack_weight=ctl["slack_weight"],
+        solver=ctl["solver"],
+    )
+
+
+def run_variant(
+    cfg: dict[str, Any], world: World, q0: np.ndarray, q_goal: np.ndarray, s_goal: np.ndarray,
+    variant: str, memory: tuple[Any, list[Any]] | None, seed: int,
+) -> VariantRun:
+    """One closed-loop run of one controller variant, judged by ground truth."""
+    ctl = cfg["controller"]
+    jac, law_name = parse_variant(variant)
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]),
+                             joint_noise=cfg["robot"]["joint_noise"],
+                             outlier_start_step=cfg["tracker"]["outlier_start_step"])
+    settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
+                            settle_steps=ctl["settle_steps"])
+    n_skip = 0
+    if jac == "broyden":
+        J0 = orthogonal_motions(system, system, ctl["delta"])
+        n_skip = 1 + 2 * world.n_joints
+        source: Any = BroydenSource(J0, ctl["alpha"], ctl["min_step"])
+    else:
+        if memory is None:
+            raise ScenarioError("a memory-based variant needs database.samples > 0")
+        target_db, obstacle_dbs = memory
+        source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
+                              estimator=jac, grow=ctl["grow"])
+        n_skip = 0
+    if law_name == "qp":
+        from uvsopt.control.qp import QPServo
+
+        servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
+                        world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
+                        settings=_qp_settings(ctl))
+        law = qp_law(servo)
+    else:
+        law = pinv_law(ctl["gain"], ctl["max_step"])
+    result = run_servo(system, system, s_goal, source, law, settings)
+    log = system.log[n_skip:] if n_skip else system.log
+    s_goal_true = world.true_features(q_goal)
+    m = judge(world, log, s_goal_true, q_goal)
+    infeasible = sum(1 for i in result.info if i.get("law_status") in ("soft", "solver_failed"))
+    qp_times = [i["qp_solve_time"] for i in result.info if "qp_solve_time" in i]
+    safe = m["occluded_steps"] == 0 and m["fov_exit_steps"] == 0 and (
+        m["joint_limit_violations"] == 0)
+    metrics = {
+        "success": bool(result.converged and m["final_image_error_px"] < 1.0 and safe),
+        "status": result.status,
+        "steps": result.steps,
+        **m,
+        "initial_image_error_px": float(result.error_px[0]),
+        "replaced_points": int(result.replaced.sum()),
+        "qp_infeasible_steps": int(infeasible),
+        "median_step_time_ms": float(np.median(result.step_time) * 1e3),
+        "median_qp_solve_time_ms": float(np.median(qp_times) * 1e3) if qp_times else None,
+    }
+    return VariantRun(variant, result, log, metrics)
 
 
 def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         progress: bool = False) -> dict[str, Any]:
-    """Run one servo scenario; write figures and trajectory.npz; return metrics."""
+    """Run one servo scenario (every variant); write figures and trajectory.npz."""
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
     task, ctl = cfg["task"], cfg["controller"]
@@ -29,43 +166,43 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"])
     # Teach by showing: the goal image is the mean of a few tracker readings at the goal
     # configuration, which the controller is never told.
-    s_goal = np.mean([world.read(q_goal, rng).s for _ in range(task["goal_frames"])], axis=0)
-    s_goal_true = world.true_features(q_goal)
-    system = SimulatedSystem(world, q0, rng=rng, joint_noise=cfg["robot"]["joint_noise"])
-    settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
-                            settle_steps=ctl["settle_steps"])
-    if ctl["jacobian"] != "broyden":
-        raise ScenarioError(f"controller.jacobian must be 'broyden', got {ctl['jacobian']!r}")
-    if ctl["law"] != "pinv":
-        raise ScenarioError(f"controller.law must be 'pinv', got {ctl['law']!r}")
-    n_init = len(system.log)
-    J0 = orthogonal_motions(system, system, ctl["delta"])
-    source = BroydenSource(J0, ctl["alpha"], ctl["min_step"])
-    result = run_servo(system, system, s_goal, source, pinv_law(ctl["gain"], ctl["max_step"]),
-                       settings)
-    servo_log = system.log[n_init + 2 * world.n_joints:]
-    metrics = judge(world, servo_log, s_goal_true, q_goal)
-    metrics = {
-        "success": bool(result.converged and metrics["final_image_error_px"] < 1.0),
-        "status": result.status,
-        "steps": result.steps,
-        **metrics,
-        "initial_image_error_px": float(result.error_px[0]),
-        "median_step_time_ms": float(np.median(result.step_time) * 1e3),
-        "jacobian_error_rel": float(
-            np.linalg.norm(source.J - world.true_jacobian(system.q))
-            / np.linalg.norm(world.true_jacobian(system.q))
-        ),
-    }
-    save_trajectory(out_dir / "trajectory.npz", world, servo_log, s_goal=s_goal,
-                    q_goal=q_goal, error_px=result.error_px)
-    true_traj = np.array([r.s_true for r in servo_log])
-    plots.servo_figure(
-        out_dir / "servo", true_traj, s_goal_true,
-        {"measured (servoed on)": result.error_px},
-        world.camera.image_size,
-        title=f"{cfg['name']}: {ctl['jacobian']} UVS, seed {seed}",
-        obstacles=[o for o in world.true_obstacle_features(q0)],
-        tol_px=ctl["tol_px"],
+    s_goal = np.nanmean(
+        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
     )
+    variants = ctl["variants"] or [
+        f"{'broyden' if ctl['jacobian'] == 'broyden' else ctl['estimator']}+{ctl['law']}"
+    ]
+    for v in variants:
+        parse_variant(v)
+    memory, mem_info = None, {}
+    if any(parse_variant(v)[0] != "broyden" for v in variants):
+        target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
+        memory = (target_db, obstacle_dbs)
+    runs = [run_variant(cfg, world, q0, q_goal, s_goal, v, memory, seed) for v in variants]
+    main = runs[0]
+    metrics: dict[str, Any] = {"variant": main.name, **main.metrics, **mem_info}
+    if len(runs) > 1:
+        metrics["baselines"] = {r.name: r.metrics for r in runs[1:]}
+    save_trajectory(out_dir / "trajectory.npz", world, main.log, s_goal=s_goal, q_goal=q_goal,
+                    error_px=main.result.error_px)
+    s_goal_true = world.true_features(q_goal)
+    plots.servo_figure(
+        out_dir / "servo", np.array([r.s_true for r in main.log]), s_goal_true,
+        {r.name: r.result.error_px for r in runs}, world.camera.image_size,
+        title=f"{cfg['name']}: {main.name}, seed {seed}",
+        obstacles=list(world.true_obstacle_features(q0)), tol_px=ctl["tol_px"],
+        extra_trajectories={r.name: np.array([x.s_true for x in r.log]) for r in runs[1:]},
+        position_error_m={
+            r.name: np.array([np.linalg.norm(x.camera_pose[:3, 3]
+                                             - world.camera_pose(q_goal)[:3, 3]) for x in r.log])
+            for r in runs
+        },
+        zeta_fov=ctl["zeta_fov"],
+    )
+    try:
+        from uvsopt.viz.meshcat import record_scene
+    except ImportError:  # the viewer module is optional at this point of the build
+        record_scene = None
+    if record_scene is not None:
+        record_scene(out_dir / "scene.html", world, main.log, s_goal=s_goal, q_goal=q_goal)
     return metrics

@@ -16,7 +16,7 @@ Array = NDArray[np.float64]
 
 
 def rpy_matrix(rpy: Array) -> Array:
-    """Rotation matrix of roll-pitch-yaw angles (URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    """Rotation matrix of roll-pitch-yaw angles (URDF: R = Rz(yaw) Ry(pitch) Rx(roll))."""
     r, p, y = (float(a) for a in rpy)
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     return np.array(

@@ -140,6 +140,8 @@ class Tracker:
         s_true: Array,
         visible: NDArray[np.bool_],
         rng: np.random.Generator,
+        *,
+        outliers: bool = True,
     ) -> tuple[Array, NDArray[np.bool_]]:
         """One reading of the target.
 
@@ -150,6 +152,8 @@ class Tracker:
         visible : bool array (m,)
             Ground-truth visibility (in front, inside the image, not occluded).
         rng : numpy.random.Generator
+        outliers : bool
+            Whether this frame may carry an injected outlier (a scenario can start them late).
 
         Returns
         -------
@@ -166,7 +170,7 @@ class Tracker:
         lost_idx = np.repeat(lost, 2)
         s[lost_idx] = np.nan
         outlier = np.zeros(m, bool)
-        if st.outlier_rate > 0 and rng.random() < st.outlier_rate:
+        if outliers and st.outlier_rate > 0 and rng.random() < st.outlier_rate:
             tracked = np.flatnonzero(visible)
             if len(tracked):
                 p = int(rng.choice(tracked))

@@ -151,14 +151,16 @@ class World:
         border = self.tracker.settings.border_px
         return gt.in_front & self.camera.in_image(px, border) & ~gt.occluded
 
-    def read(self, q: Array, rng: np.random.Generator | int | None = None) -> Reading:
+    def read(
+        self, q: Array, rng: np.random.Generator | int | None = None, *, outliers: bool = True
+    ) -> Reading:
         """A tracker reading at ``q``: noisy target and obstacle features with outliers."""
         rng = as_rng(rng)
         gt = self.ground_truth(q)
         px = gt.s_true.reshape(-1, 2)
         border = self.tracker.settings.border_px
         visible = gt.in_front & self.camera.in_image(px, border) & ~gt.occluded
-        s, outlier = self.tracker.read(gt.s_true, visible, rng)
+        s, outlier = self.tracker.read(gt.s_true, visible, rng, outliers=outliers)
         noise = self.tracker.settings.noise_px
         obstacles = []
         for so in self.true_obstacle_features(q):
@@ -196,6 +198,7 @@ class SimulatedSystem:
     q: Array
     rng: np.random.Generator = field(default_factory=np.random.default_rng)
     joint_noise: float = 0.0
+    outlier_start_step: int = 0
     log: list[StepRecord] = field(default_factory=list)
     _last: Reading | None = None
 
@@ -205,7 +208,9 @@ class SimulatedSystem:
         self._record(False)
 
     def _record(self, outside: bool) -> None:
-        self._last = self.world.read(self.q, self.rng)
+        self._last = self.world.read(
+            self.q, self.rng, outliers=len(self.log) >= self.outlier_start_step
+        )
         gt = self.world.ground_truth(self.q)
         self.log.append(
             StepRecord(
@@ -232,10 +237,15 @@ class SimulatedSystem:
         self._record(outside)
 
     # --- camera protocol ----------------------------------------------------------------
+    @property
+    def last_reading(self) -> Reading:
+        """The reading at the current configuration (recorded at every command)."""
+        if self._last is None:  # pragma: no cover - set in __post_init__
+            raise RuntimeError("SimulatedSystem has no reading yet")
+        return self._last
+
     def read_features(self) -> Array:
-        assert self._last is not None
-        return self._last.s.copy()
+        return self.last_reading.s.copy()
 
     def read_obstacle_features(self) -> tuple[Array, ...]:
-        assert self._last is not None
-        return tuple(s.copy() for s in self._last.s_obstacles)
+        return tuple(s.copy() for s in self.last_reading.s_obstacles)

@@ -112,12 +112,29 @@ def servo_figure(
     title: str,
     obstacles: Sequence[Array] = (),
     tol_px: float | None = None,
+    extra_trajectories: Mapping[str, Array] | None = None,
+    position_error_m: Mapping[str, Array] | None = None,
+    zeta_fov: float | None = 10.0,
 ) -> list[Path]:
-    """The servo run figure: image-space trajectories and the error norm per step."""
+    """The servo run figure: image-space trajectories, image error and camera position error.
+
+    ``s_traj`` (T, M) is the reported method's true feature trajectory; ``extra_trajectories``
+    are baselines' (drawn dashed in their own colours).
+    """
+    n = 3 if position_error_m else 2
     with plt.rc_context(STYLE):
-        fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
-        image_trajectories(a, s_traj, s_goal, image_size, obstacles=obstacles)
-        a.set_title("image-space trajectories")
+        fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2))
+        a, b = axes[0], axes[1]
+        image_trajectories(a, s_traj, s_goal, image_size, obstacles=obstacles,
+                           fov_margin=zeta_fov, label=next(iter(error_px), "target points"))
+        palette = ["#ff7f0e", "#8c564b", "#e377c2", "#17becf"]
+        for k, (name, traj) in enumerate((extra_trajectories or {}).items()):
+            for i in range(traj.shape[1] // 2):
+                a.plot(traj[:, 2 * i], traj[:, 2 * i + 1], "--", color=palette[k % 4], lw=1,
+                       label=name if i == 0 else None)
+        if extra_trajectories:
+            a.legend(loc="best", fontsize=8)
+        a.set_title("image-space trajectories (ground truth)")
         for name, e in error_px.items():
             b.semilogy(np.arange(len(e)), e, label=name)
         if tol_px:
@@ -126,5 +143,13 @@ def servo_figure(
         b.set_ylabel("RMS image error [px]")
         b.set_title("image error per step")
         b.legend()
+        if position_error_m:
+            c = axes[2]
+            for name, e in position_error_m.items():
+                c.plot(np.arange(len(e)), 100 * np.asarray(e), label=name)
+            c.set_xlabel("step")
+            c.set_ylabel("camera position error [cm]")
+            c.set_title("end-effector (camera) error, ground truth")
+            c.legend()
         fig.suptitle(title)
         return save(fig, path)
