@@ -192,8 +192,9 @@ def test_empty_database_queries():
     assert len(db) == 0 and db.q.shape == (0, 2) and db.s.shape == (0, 2)
 
 
-def test_radius_includes_the_boundary_and_sorts():
-    db = VisualMotorDatabase(1, 1, buffer_size=1)
+@pytest.mark.parametrize("buffer_size", [1, 100], ids=["tree", "buffer"])
+def test_radius_includes_the_boundary_and_sorts(buffer_size):
+    db = VisualMotorDatabase(1, 1, buffer_size=buffer_size)
     db.extend([[0.0], [0.5], [-1.0], [2.0]], np.zeros((4, 1)))
     idx, dist = db.radius([0.0], 1.0)
     np.testing.assert_array_equal(idx, [0, 1, 2])
@@ -571,3 +572,26 @@ def test_estimate_passes_the_k_nearest_samples(stub_outliers):
     for b in range(5):
         np.testing.assert_array_equal(Q_nb[b], db.q[np.argsort(brute_distances(db, Qb[b]))[:7]])
     assert kwargs == {"estimator": "gm", "max_iter": 3}
+
+
+def test_estimate_recovers_a_linear_visual_motor_map_and_replaces_an_offset_point():
+    # Known answer with the real estimator: on s = A q + b every local fit is exact, and a
+    # point offset by 100 px is an outlier whose first-order transfer is its true value.
+    rng = np.random.default_rng(5)
+    A = rng.normal(0.0, 100.0, (8, 4))
+    b = rng.uniform(100.0, 500.0, 8)
+    db = VisualMotorDatabase(4, 8, buffer_size=64)
+    Q = rng.uniform(-1.0, 1.0, (1200, 4))
+    db.extend(Q[:1000], Q[:1000] @ A.T + b)
+    for q in Q[1000:]:
+        db.add(q, q @ A.T + b)
+    q = np.array([0.1, 0.2, -0.3, 0.05])
+    s_true = A @ q + b
+    s_seen = s_true.copy()
+    s_seen[2:4] += 100.0
+    est = db.estimate(q, s_seen, k=50, replacement="transfer")
+    np.testing.assert_allclose(est.J, A, atol=1e-6)
+    assert est.outlier_points.tolist() == [False, True, False, False]
+    np.testing.assert_allclose(est.s, s_true, atol=1e-6)
+    batch = db.estimate_batch(Q[:3] + 0.01, k=40)
+    np.testing.assert_allclose(batch.J, np.broadcast_to(A, (3, 8, 4)), atol=1e-6)
