@@ -194,7 +194,7 @@ def test_polygon_distance_matches_sampled_boundary_and_inside_test(
     p = np.array(point)
     res = polygon_signed_distance(p[None], poly)
     nearest = _edge_distances(p, poly).min()
-    assert abs(res.d[0]) == pytest.approx(nearest, abs=0.05)
+    assert abs(res.d[0]) == pytest.approx(nearest, abs=0.1)  # sampling spacing <= 0.08 px
     assume(abs(res.d[0]) > 1e-3)
     assert (res.d[0] < 0) == Path(poly).contains_point(p)
 
@@ -203,9 +203,16 @@ def test_polygon_distance_matches_sampled_boundary_and_inside_test(
 @given(star_polygons(), st.lists(st.floats(0, 600), min_size=2, max_size=2))
 def test_polygon_gradients_equal_finite_differences(poly: np.ndarray, point: list[float]) -> None:
     p = np.array(point)
-    ed = np.sort(_edge_distances(p, poly))
-    # away from kinks: the boundary itself and the medial axis (two edges equally near)
-    assume(ed[0] > 1e-2 and ed[1] - ed[0] > 1e-2)
+    # closest point of each edge; kinks are the boundary itself and the medial axis (two
+    # different boundary points equally near; a vertex shared by two edges is no kink)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    t = np.clip(np.einsum("kj,kj->k", p - a, b - a) / np.einsum("kj,kj->k", b - a, b - a), 0, 1)
+    c = a + t[:, None] * (b - a)
+    dist = np.linalg.norm(c - p, axis=1)
+    order = np.argsort(dist)
+    assume(dist[order[0]] > 1e-2)
+    near = dist - dist[order[0]] < 1e-2
+    assume(np.linalg.norm(c[near] - c[order[0]], axis=1).max() < 1e-9)
     res = polygon_signed_distance(p[None], poly)
     h = 1e-6
 
