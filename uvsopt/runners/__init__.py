@@ -17,6 +17,7 @@ Runner = Callable[..., dict[str, Any]]
 #: kind -> "module:function" under uvsopt.runners
 _REGISTRY: dict[str, str] = {
     "servo": "servo:run",
+    "jacobian": "jacobian:run",
 }
 
 

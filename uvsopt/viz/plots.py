@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -152,4 +153,150 @@ def servo_figure(
             c.set_title("end-effector (camera) error, ground truth")
             c.legend()
         fig.suptitle(title)
+        return save(fig, path)
+
+
+_EST_COLOURS = {"gm": "#1f77b4", "ls": "#d62728", "bw": "#2ca02c", "huber": "#9467bd",
+                "cauchy": "#ff7f0e", "l1": "#8c564b"}
+_EST_LABELS = {"gm": "IRLS-GM", "ls": "LLS", "bw": "IRLS-BW", "huber": "IRLS-Huber",
+               "cauchy": "IRLS-Cauchy", "l1": "IRLS-L1"}
+
+
+def error_vs_figure(
+    path: Path, grid: Mapping[str, dict], axis: str, values: Sequence[float],
+    types: Sequence[str], estimators: Sequence[str], *, fixed: float, title: str,
+) -> list[Path]:
+    """Normalized Jacobian error (median and quartiles) vs K or vs outlier fraction, per type.
+
+    ``grid`` keys are "estimator|k|type|fraction" (see uvsopt.runners.jacobian).
+    """
+    with plt.rc_context(STYLE):
+        n = len(types) + 1
+        fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.8))
+        panels = [("clean", "no outliers: relative error vs true J", "relative_error_true")] + [
+            (t, f"{t} outliers", "normalized_error_orth") for t in types]
+        for ax, (kind, label, metric) in zip(axes, panels, strict=True):
+            for est in estimators:
+                xs, med, lo, hi = [], [], [], []
+                for v in values:
+                    k, f = (v, fixed) if axis == "k" else (fixed, v)
+                    key = f"{est}|{int(k)}|{'clean' if (kind == 'clean' or f == 0) else kind}|" \
+                          f"{0 if (kind == 'clean' or f == 0) else f:g}"
+                    if key not in grid or grid[key][metric]["median"] is None:
+                        continue
+                    g = grid[key][metric]
+                    xs.append(100 * v if axis == "fraction" else v)
+                    med.append(g["median"])
+                    lo.append(g["q25"])
+                    hi.append(g["q75"])
+                c = _EST_COLOURS.get(est)
+                ax.plot(xs, med, "o-", color=c, label=_EST_LABELS.get(est, est), ms=4)
+                ax.fill_between(xs, lo, hi, color=c, alpha=0.15)
+            ax.set_xlabel("K (neighbours)" if axis == "k" else "outliers [%]")
+            ax.set_ylabel("relative error" if metric == "relative_error_true"
+                          else "normalized error (vs J_R)")
+            if metric != "relative_error_true":
+                ax.set_yscale("log")
+                ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
+            ax.set_title(label)
+            ax.legend()
+        fig.suptitle(title)
+        return save(fig, path)
+
+
+def estimator_boxes(
+    path: Path, grid: Mapping[str, dict], types: Sequence[str], fractions: Sequence[float],
+    estimators: Sequence[str], k: int, *, title: str,
+) -> list[Path]:
+    """Box-like summaries (median, quartiles) of the normalized error per estimator."""
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, len(types), figsize=(5.5 * len(types), 4), squeeze=False)
+        width = 0.8 / max(len(estimators), 1)
+        for ax, kind in zip(axes[0], types, strict=True):
+            for j, est in enumerate(estimators):
+                for i, f in enumerate(fractions):
+                    g = grid.get(f"{est}|{k}|{kind}|{f:g}")
+                    if not g or g["normalized_error_orth"]["median"] is None:
+                        continue
+                    s = g["normalized_error_orth"]
+                    x = i + (j - (len(estimators) - 1) / 2) * width
+                    ax.bar(x, s["q75"] - s["q25"], width * 0.9, bottom=s["q25"],
+                           color=_EST_COLOURS.get(est), alpha=0.35,
+                           label=_EST_LABELS.get(est, est) if i == 0 else None)
+                    ax.plot([x - width * 0.45, x + width * 0.45], [s["median"]] * 2,
+                            color=_EST_COLOURS.get(est), lw=2)
+            ax.set_xticks(range(len(fractions)), [f"{100 * f:.0f} %" for f in fractions])
+            ax.set_yscale("log")
+            ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
+            ax.set_xlabel("outliers")
+            ax.set_ylabel("normalized error (median, quartiles)")
+            ax.set_title(f"{kind} outliers, K = {k}")
+            ax.legend(fontsize=8)
+        fig.suptitle(title)
+        return save(fig, path)
+
+
+def timing_figure(path: Path, timing: Mapping[str, Any], ks: Sequence[int],
+                  estimators: Sequence[str], *, title: str) -> list[Path]:
+    """Time per estimate and IRLS iterations vs K."""
+    with plt.rc_context(STYLE):
+        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+        for est in estimators:
+            t = [timing[f"{est}|{k}"]["time_ms"] for k in ks]
+            c = _EST_COLOURS.get(est)
+            a.plot(ks, [x["median"] for x in t], "o-", color=c, label=_EST_LABELS.get(est, est))
+            a.fill_between(ks, [x["q25"] for x in t], [x["q75"] for x in t], color=c, alpha=0.2)
+            it = [timing[f"{est}|{k}"]["iterations"]["median"] for k in ks]
+            b.plot(ks, it, "o-", color=c, label=_EST_LABELS.get(est, est))
+        a.axhspan(10, 25, color="0.85", label="source: 10-25 ms at K = 100")
+        a.set_yscale("log")
+        a.set_xlabel("K (neighbours)")
+        a.set_ylabel("time per estimate [ms]")
+        a.set_title("time per estimate (K+1 point-wise fit + replacement)")
+        a.legend()
+        b.set_xlabel("K (neighbours)")
+        b.set_ylabel("IRLS iterations (median)")
+        b.set_title("iterations")
+        b.legend()
+        fig.suptitle(title)
+        return save(fig, path)
+
+
+def replacement_figure(path: Path, rep: Mapping[str, Any], types: Sequence[str],
+                       fractions: Sequence[float], estimator: str, replacements: Sequence[str],
+                       *, title: str) -> list[Path]:
+    """Detection rate, false positives, replacement error and Jacobian error per type and %."""
+    metrics = [("detection_rate", "detection rate", False),
+               ("false_positive_rate", "false positive rate", False),
+               ("replacement_error_px", "replacement error [px]", True),
+               ("normalized_error_orth", "normalized Jacobian error", True)]
+    type_colours = {"lost": "#2ca02c", "offset": "#1f77b4", "swap": "#d62728"}
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
+        width = 0.8 / max(len(types), 1)
+        for ax, (key, label, logy) in zip(axes, metrics, strict=True):
+            for j, kind in enumerate(types):
+                for i, f in enumerate(fractions):
+                    repl = replacements[0]
+                    g = rep.get(f"{estimator}|{repl}|{kind}|{f:g}")
+                    if not g or g[key]["median"] is None:
+                        continue
+                    s = g[key]
+                    x = i + (j - (len(types) - 1) / 2) * width
+                    ax.bar(x, max(s["q75"] - s["q25"], 1e-3), width * 0.9, bottom=s["q25"],
+                           color=type_colours.get(kind), alpha=0.35,
+                           label=kind if i == 0 else None)
+                    ax.plot([x - width * 0.45, x + width * 0.45], [s["median"]] * 2,
+                            color=type_colours.get(kind), lw=2)
+                    ax.plot(x, s["mean"], "k.", ms=4)
+            ax.set_xticks(range(len(fractions)), [f"{100 * f:.0f} %" for f in fractions])
+            if logy:
+                ax.set_yscale("log")
+            ax.set_xlabel("outliers")
+            ax.set_ylabel(label)
+            ax.set_title(label)
+            ax.legend(fontsize=8)
+        fig.suptitle(f"{title} ({_EST_LABELS.get(estimator, estimator)}, "
+                     f"{replacements[0]} replacement; bar = quartiles, line = median, "
+                     f"dot = mean)")
         return save(fig, path)

@@ -1,0 +1,327 @@
+"""Experiments E1-E6 of SPEC.md section 7: robust Jacobian accuracy, speed, outlier handling.
+
+One runner, ``kind = "jacobian"``, with ``experiment.mode`` one of:
+
+- ``vs_k`` (E1, Fig. 7.2): error vs K with ``fraction`` outliers of each type;
+- ``vs_outliers`` (E2, Fig. 7.3): error vs outlier fraction at one K;
+- ``estimators`` (E3, Fig. 7.4): every M-estimator (and the peers, with ``peers = true``);
+- ``timing`` (E4, Fig. 7.5): time per estimate vs K, iterations, batch throughput;
+- ``replacement`` (E5/E6, Figs. 7.6-7.10): outlier detection, replacement error, Jacobian
+  error with the query corrupted too.
+
+Every trial draws a query configuration inside the explored region of a database built by
+exploration of the simulated arm (tracker noise, no outliers), takes its K nearest neighbours,
+corrupts a fraction of them (SPEC.md section 4), and compares the estimate with the
+orthogonal-motion reference J_R (2.14)-(2.15), as the source does, and with the simulator's
+true Jacobian. The normalized error is nu / median nu of the same estimator, same K, on the
+clean version of the same neighbourhoods.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvsopt.errors import ScenarioError
+from uvsopt.estimation.mestimators import ESTIMATORS
+from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
+from uvsopt.scenario import build_world
+from uvsopt.sim.explore import explore
+from uvsopt.sim.tracker import OUTLIER_TYPES, inject_outliers
+from uvsopt.viz import plots
+
+MODES = ("vs_k", "vs_outliers", "estimators", "timing", "replacement")
+
+DEFAULTS: dict[str, Any] = {
+    "mode": "vs_k",
+    "trials": 100,
+    "samples": 5000,
+    "radius": 0.1,
+    "k": 100,
+    "ks": [10, 20, 40, 60, 80, 100, 150, 200],
+    "fraction": 0.3,
+    "fractions": [0.0, 0.1, 0.2, 0.3, 0.4, 0.45, 0.5],
+    "types": ["lost", "offset", "swap"],
+    "estimators": ["gm", "ls"],
+    "replacements": ["transfer", "median"],
+    "delta": 0.02,
+    "peers": False,
+    "query_inside": 0.8,
+    "lost_value": "zero",
+}
+
+
+def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
+    exp = dict(DEFAULTS)
+    for key, value in cfg["experiment"].items():
+        if key not in DEFAULTS:
+            raise ScenarioError(
+                f"unknown scenario key 'experiment.{key}'; valid keys here: "
+                f"{', '.join(sorted(DEFAULTS))}"
+            )
+        default = DEFAULTS[key]
+        ok = (isinstance(value, bool) == isinstance(default, bool)) and (
+            isinstance(value, type(default)) or (isinstance(default, float)
+                                                 and isinstance(value, int))
+        )
+        if not ok:
+            raise ScenarioError(
+                f"experiment.{key} must be of type {type(default).__name__}, got {value!r}"
+            )
+        exp[key] = value
+    if exp["mode"] not in MODES:
+        raise ScenarioError(f"experiment.mode must be one of {list(MODES)}, got {exp['mode']!r}")
+    for t in exp["types"]:
+        if t not in OUTLIER_TYPES:
+            raise ScenarioError(f"experiment.types entries must be in {list(OUTLIER_TYPES)}: {t!r}")
+    for e in exp["estimators"]:
+        if e not in ESTIMATORS:
+            raise ScenarioError(
+                f"experiment.estimators entries must be in {sorted(ESTIMATORS)}: {e!r}"
+            )
+    if exp["trials"] < 1:
+        raise ScenarioError(f"experiment.trials must be >= 1, got {exp['trials']}")
+    return exp
+
+
+@dataclass
+class Trial:
+    """One query and its neighbourhood, with both reference Jacobians."""
+
+    q: np.ndarray          # (N,)
+    s: np.ndarray          # (M,) clean reading at q (tracker noise)
+    s_true: np.ndarray     # (M,)
+    q_nb: np.ndarray       # (K_max, N) nearest first
+    s_nb: np.ndarray       # (K_max, M)
+    J_true: np.ndarray     # (M, N)
+    J_orth: np.ndarray     # (M, N) orthogonal exploratory motions, noisy readings
+
+
+def draw_trials(world: Any, db: Any, q0: np.ndarray, exp: dict[str, Any], k_max: int,
+                seed: int, progress: bool) -> list[Trial]:
+    """Query configurations inside the explored box, their neighbourhoods and references."""
+    trials = []
+    r = exp["radius"] * exp["query_inside"]
+    lo = np.maximum(q0 - r, world.robot.lower + 0.05)
+    hi = np.minimum(q0 + r, world.robot.upper - 0.05)
+    it = range(exp["trials"])
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="trials", unit="trial", leave=False)
+    for i in it:
+        rng = np.random.default_rng([seed, i])
+        q = rng.uniform(lo, hi)
+        reading = world.read(q, rng, outliers=False)
+        idx, _ = db.neighbours(q, k_max)
+        cols = []
+        for j in range(world.n_joints):
+            dqj = np.zeros(world.n_joints)
+            dqj[j] = exp["delta"]
+            cols.append((world.read(q + dqj, rng, outliers=False).s - reading.s) / exp["delta"])
+        trials.append(Trial(q, reading.s, reading.s_true, db.q[idx].copy(), db.s[idx].copy(),
+                            world.true_jacobian(q), np.array(cols).T))
+    return trials
+
+
+def _corrupt(tr: Trial, k: int, kind: str, fraction: float, rng: np.random.Generator,
+             query: bool, lv: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Neighbours (k, M) and query (M,) with outliers; masks of the corrupted points.
+
+    ``lv`` is how a lost point reads: the source's zeros (a tracker reporting (0, 0) looks
+    like a reading) or this project's NaN (which the estimator leaves out).
+    """
+    S, mask = inject_outliers(tr.s_nb[:k], kind, fraction, rng, lost_value=lv) if (
+        fraction > 0) else (tr.s_nb[:k], np.zeros((k, tr.s.size // 2), bool))
+    s = tr.s.copy()
+    qmask = np.zeros(tr.s.size // 2, bool)
+    if query:
+        s1, m1 = inject_outliers(s[None], kind, 1.0, rng, lost_value=lv)
+        s, qmask = s1[0], m1[0]
+    return S, s, mask, qmask
+
+
+def _errors(J: np.ndarray, tr: Trial) -> tuple[float, float]:
+    if not np.isfinite(J).all():
+        return float("nan"), float("nan")
+    return float(np.linalg.norm(J - tr.J_orth)), float(np.linalg.norm(J - tr.J_true))
+
+
+def _summary(x: Sequence[float]) -> dict[str, float | None]:
+    a = np.asarray(x, float)
+    a = a[np.isfinite(a)]
+    if not len(a):
+        return {"median": None, "q25": None, "q75": None, "mean": None, "n": 0}
+    return {"median": float(np.median(a)), "q25": float(np.percentile(a, 25)),
+            "q75": float(np.percentile(a, 75)), "mean": float(np.mean(a)), "n": int(len(a))}
+
+
+def _accuracy_grid(trials: list[Trial], ks: Sequence[int], fractions: Sequence[float],
+                   types: Sequence[str], estimators: Sequence[str], seed: int,
+                   lost_value: str = "zero") -> dict[str, Any]:
+    """nu (both references) for every (estimator, K, type, fraction), and clean baselines."""
+    raw: dict[tuple, list[tuple[float, float]]] = {}
+    for i, tr in enumerate(trials):
+        for k in ks:
+            for est in estimators:
+                e = local_estimate(tr.q, tr.s, tr.q_nb[:k], tr.s_nb[:k], estimator=est)
+                raw.setdefault((est, k, "clean", 0.0), []).append(_errors(e.J, tr))
+            for kind in types:
+                for f in fractions:
+                    if f == 0:
+                        continue
+                    rng = np.random.default_rng([seed, i, k, OUTLIER_TYPES.index(kind),
+                                                 int(round(1000 * f))])
+                    S, s, _, _ = _corrupt(tr, k, kind, f, rng, False, lost_value)
+                    for est in estimators:
+                        e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est)
+                        raw.setdefault((est, k, kind, f), []).append(_errors(e.J, tr))
+    out: dict[str, Any] = {}
+    for (est, k, kind, f), vals in raw.items():
+        v = np.array(vals)
+        clean = np.array(raw[(est, k, "clean", 0.0)])
+        norm_orth = v[:, 0] / np.nanmedian(clean[:, 0])
+        norm_true = v[:, 1] / np.nanmedian(clean[:, 1])
+        rel_true = v[:, 1] / np.array([np.linalg.norm(t.J_true) for t in trials])
+        out[f"{est}|{k}|{kind}|{f:g}"] = {
+            "estimator": est, "k": k, "type": kind, "fraction": f,
+            "normalized_error_orth": _summary(norm_orth),
+            "normalized_error_true": _summary(norm_true),
+            "relative_error_true": _summary(rel_true),
+            "nu_orth": _summary(v[:, 0]),
+        }
+    return out
+
+
+def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequence[str],
+            seed: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k in ks:
+        for est in estimators:
+            times, iters = [], []
+            for i, tr in enumerate(trials):
+                rng = np.random.default_rng([seed, i, k])
+                S, s, _, _ = _corrupt(tr, k, "offset", 0.3, rng, True, "zero")
+                t0 = time.perf_counter()
+                e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est)
+                times.append(time.perf_counter() - t0)
+                iters.append(e.fit.n_iter)
+            out[f"{est}|{k}"] = {"estimator": est, "k": k,
+                                 "time_ms": _summary(np.array(times) * 1e3),
+                                 "iterations": _summary(iters)}
+    # The online path: kNN in the database + the K+1 point-wise fit + replacement.
+    k = 100 if 100 in ks else ks[len(ks) // 2]
+    times = []
+    for tr in trials:
+        t0 = time.perf_counter()
+        db.estimate(tr.q, tr.s, k)
+        times.append(time.perf_counter() - t0)
+    out["db_estimate_gm"] = {"k": k, "time_ms": _summary(np.array(times) * 1e3)}
+    Q = np.array([t.q for t in trials])
+    S = np.array([t.s for t in trials])
+    idx, _ = db.neighbours_batch(Q, k)
+    t0 = time.perf_counter()
+    local_estimate_batch(Q, S, db.q[idx], db.s[idx])
+    dt = time.perf_counter() - t0
+    out["batch_queries_per_s"] = len(trials) / dt
+    return out
+
+
+def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types: Sequence[str],
+                 estimators: Sequence[str], replacements: Sequence[str], seed: int,
+                 clean_nu: dict[str, float], lost_value: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for kind in types:
+        for f in fractions:
+            for est in estimators:
+                for repl in replacements:
+                    det, fp, rep_err, norm, qdet = [], [], [], [], []
+                    for i, tr in enumerate(trials):
+                        rng = np.random.default_rng([seed, i, OUTLIER_TYPES.index(kind),
+                                                     int(round(1000 * f))])
+                        S, s, mask, qmask = _corrupt(tr, k, kind, f, rng, True, lost_value)
+                        e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est,
+                                           replacement=repl)
+                        labels = ~e.fit.inliers  # (K+1, m): query last
+                        truth = np.vstack([mask, qmask[None]])
+                        if truth.any():
+                            det.append(float(labels[truth].mean()))
+                        fp.append(float(labels[~truth].mean()))
+                        qdet.append(float(e.outlier_points[qmask].mean()))
+                        p = int(np.flatnonzero(qmask)[0])
+                        rep_err.append(float(np.linalg.norm(
+                            e.s[2 * p:2 * p + 2] - tr.s_true[2 * p:2 * p + 2])))
+                        norm.append(_errors(e.J, tr)[0] / clean_nu[est])
+                    out[f"{est}|{repl}|{kind}|{f:g}"] = {
+                        "estimator": est, "replacement": repl, "type": kind, "fraction": f,
+                        "detection_rate": _summary(det),
+                        "query_detection_rate": _summary(qdet),
+                        "false_positive_rate": _summary(fp),
+                        "replacement_error_px": _summary(rep_err),
+                        "normalized_error_orth": _summary(norm),
+                    }
+    return out
+
+
+def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
+        progress: bool = False) -> dict[str, Any]:
+    """Run one Jacobian experiment; write its figure; return metrics."""
+    exp = experiment_settings(cfg)
+    if exp["lost_value"] not in ("zero", "nan"):
+        raise ScenarioError(f"experiment.lost_value must be 'zero' or 'nan', got "
+                            f"{exp['lost_value']!r}")
+    world, q0 = build_world(cfg)
+    exploration = explore(world, q0, exp["radius"], exp["samples"],
+                          rng=np.random.default_rng([seed, 7]), progress=progress)
+    db, _ = exploration.databases()
+    mode = exp["mode"]
+    ks = sorted(set(exp["ks"])) if mode in ("vs_k", "timing") else [exp["k"]]
+    trials = draw_trials(world, db, q0, exp, max(ks), seed, progress)
+    metrics: dict[str, Any] = {"mode": mode, "trials": len(trials), "database_samples": len(db),
+                               "explored_radius_rad": exp["radius"],
+                               "lost_value": exp["lost_value"]}
+    if mode == "timing":
+        metrics["timing"] = _timing(trials, db, ks, exp["estimators"], seed)
+        plots.timing_figure(out_dir / "jacobian_timing", metrics["timing"], ks,
+                            exp["estimators"], title=f"{cfg['name']}: time per estimate vs K")
+        metrics["success"] = True
+        return metrics
+    if mode == "replacement":
+        clean = _accuracy_grid(trials, [exp["k"]], [0.0], [], exp["estimators"], seed)
+        clean_nu = {e: clean[f"{e}|{exp['k']}|clean|0"]["nu_orth"]["median"]
+                    for e in exp["estimators"]}
+        fr = [f for f in exp["fractions"] if f > 0]
+        metrics["replacement"] = _replacement(trials, exp["k"], fr, exp["types"],
+                                              exp["estimators"], exp["replacements"], seed,
+                                              clean_nu, exp["lost_value"])
+        plots.replacement_figure(out_dir / "outlier_replacement", metrics["replacement"],
+                                 exp["types"], fr, exp["estimators"][0], exp["replacements"],
+                                 title=f"{cfg['name']}: outlier detection and replacement")
+        metrics["success"] = True
+        return metrics
+    fractions = [exp["fraction"]] if mode == "vs_k" else exp["fractions"]
+    grid = _accuracy_grid(trials, ks, fractions, exp["types"], exp["estimators"], seed,
+                          exp["lost_value"])
+    metrics["grid"] = grid
+    if mode == "vs_k":
+        plots.error_vs_figure(out_dir / "jacobian_vs_k", grid, "k", ks, exp["types"],
+                              exp["estimators"], fixed=exp["fraction"],
+                              title=f"{cfg['name']}: Jacobian error vs K, "
+                                    f"{exp['fraction']:.0%} outliers")
+    elif mode == "vs_outliers":
+        plots.error_vs_figure(out_dir / "jacobian_vs_outliers", grid, "fraction",
+                              exp["fractions"], exp["types"], exp["estimators"], fixed=exp["k"],
+                              title=f"{cfg['name']}: Jacobian error vs outlier fraction, "
+                                    f"K = {exp['k']}")
+    else:
+        plots.estimator_boxes(out_dir / "estimator_comparison", grid, exp["types"],
+                              [f for f in exp["fractions"] if f > 0], exp["estimators"],
+                              exp["k"], title=f"{cfg['name']}: M-estimators compared")
+    metrics["success"] = True
+    return metrics
