@@ -57,7 +57,7 @@ import io
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -160,7 +160,7 @@ class QPSettings:
     slack_tol: float = 1e-3
     centering_weight: float = 0.0
     solver: str = "qpoases"
-    solver_options: Mapping[str, Any] | None = field(default=None)
+    solver_options: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         check_positive(self.lam, "lam")
@@ -172,6 +172,7 @@ class QPSettings:
                 f"got {self.dq_max!r}"
             )
         check_positive(self.joint_margin, "joint_margin", allow_zero=True)
+        check_positive(self.xi, "xi")
         for kind in ("fov", "vov"):
             zeta = check_positive(getattr(self, f"zeta_{kind}"), f"zeta_{kind}", allow_zero=True)
             influence = check_positive(getattr(self, f"influence_{kind}"), f"influence_{kind}")
@@ -180,7 +181,6 @@ class QPSettings:
                     f"influence_{kind} must be > zeta_{kind} (the damper acts between them), "
                     f"got influence_{kind} = {influence!r}, zeta_{kind} = {zeta!r}"
                 )
-            check_positive(self.xi, "xi")
             if self.xi > influence - zeta:
                 raise InputError(
                     f"xi must be <= influence_{kind} - zeta_{kind} = {influence - zeta!r} px, "
@@ -277,6 +277,12 @@ class QPServo:
     ------
     SolverError
         If the CasADi plugin cannot be loaded or the QP cannot be built.
+
+    Notes
+    -----
+    The QP's sparsity is fixed here for the sizes given; :meth:`step` only refills its numbers
+    and warm-starts from the previous solution. One instance holds one solver memory and its
+    buffers: use one instance per thread.
 
     Examples
     --------
@@ -548,16 +554,16 @@ class QPServo:
         # p[o[6]:] keeps the previous solution and multipliers: the warm start.
         t0 = time.perf_counter()
         try:
-            sol = self._solve(p)
+            out = self._solve(p)
             solve_time = time.perf_counter() - t0
             stats = self._solve.stats()
-        except RuntimeError as e:
-            logger.warning("QP solver %s raised, safe stop: %s", st.solver, e)
+        except RuntimeError as err:
+            logger.warning("QP solver %s raised, safe stop: %s", st.solver, err)
             p[o[6] :] = 0.0
             return self._stop(
-                "solver_failed", m_all, f"error: {e}", time.perf_counter() - t0, engaged
+                "solver_failed", m_all, f"error: {err}", time.perf_counter() - t0, engaged
             )
-        sol = np.asarray(sol, dtype=np.float64).reshape(-1)
+        sol = np.asarray(out, dtype=np.float64).reshape(-1)
         x = sol[: o[5] - o[4]]
         solver_status = str(stats.get("return_status", ""))
         if not stats.get("success", False) or not np.isfinite(sol).all():
