@@ -1,0 +1,168 @@
+"""What every scenario key means: unit and description, and the docs/scenarios.md generator.
+
+``SCHEMA`` in :mod:`uvsopt.scenario` fixes each key's type and default; this table says what it
+is for. A test checks that every key of the schema is described here and that
+docs/scenarios.md is the output of :func:`scenarios_markdown`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: dotted key -> (unit, description)
+KEY_DOCS: dict[str, tuple[str, str]] = {
+    "name": ("", "scenario name (default: the file's stem)"),
+    "description": ("", "one line shown by `uvsopt list`"),
+    "kind": ("", "which runner: `servo`, `jacobian`, `planning`, `trifocal`, ..."),
+    "robot.model": ("", "`wam4`, `puma560`, `ur5` or a path to a URDF"),
+    "robot.locked_joints": ("rad", "joints fixed at a value, e.g. `{wam_j3 = 0.0}` (E9, 3-DOF)"),
+    "robot.start": ("rad", "start configuration (empty: the robot's neutral configuration)"),
+    "robot.joint_noise": ("rad", "standard deviation of noise on the joint readings"),
+    "camera.fx": ("px", "focal length along u"),
+    "camera.fy": ("px", "focal length along v"),
+    "camera.cx": ("px", "principal point u"),
+    "camera.cy": ("px", "principal point v"),
+    "camera.width": ("px", "image width"),
+    "camera.height": ("px", "image height"),
+    "camera.mount_link": ("", "robot frame the camera is fixed to (eye-in-hand)"),
+    "camera.mount_xyz": ("m", "camera position in the mount frame"),
+    "camera.mount_rpy": ("rad", "camera orientation in the mount frame (roll, pitch, yaw)"),
+    "target.shape": ("", "`square`, `rectangle`, `triangle`, `line`, `six` (general position)"),
+    "target.size": ("m", "edge length of the unit layout"),
+    "target.frame": ("", "`start_camera` (relative to the camera at the start) or `world`"),
+    "target.center": ("m", "centre of the planar object in that frame"),
+    "target.normal": ("", "plane normal in that frame"),
+    "target.rotation": ("rad", "in-plane rotation"),
+    "target.points": ("m", "explicit points `[[x, y, z], ...]` in that frame (overrides shape)"),
+    "obstacles": ("", "array of tables `[[obstacles]]`, each with the target's keys and `tracked`"),
+    "obstacles.tracked": ("", "indices of the tracked vertices (default: all)"),
+    "task.goal": ("rad", "goal configuration that records the goal image (empty: random)"),
+    "task.goal_px": ("px", "range of the per-point image displacement of a random goal"),
+    "task.goal_fov_margin_px": ("px", "a random goal keeps every point this far inside the image"),
+    "task.goal_frames": ("", "tracker frames averaged into the goal image (teach by showing)"),
+    "tracker.noise_px": ("px", "Gaussian noise on every coordinate"),
+    "tracker.outlier_rate": ("", "fraction of frames with one outlier point"),
+    "tracker.outlier_types": ("", "drawn from `lost`, `offset`, `swap` (SPEC.md section 4)"),
+    "tracker.offset_px": ("px", "size of an offset outlier"),
+    "tracker.lost_value": ("", "a lost point reads `nan` or `zero` (the source's)"),
+    "tracker.border_px": ("px", "points closer than this to the border are lost"),
+    "tracker.outlier_start_step": ("", "first servo step with tracker outliers (E8: 60)"),
+    "database.samples": ("", "readings recorded by random exploration (0: no memory)"),
+    "database.center": ("rad", "centre of the explored joint box (empty: the start)"),
+    "database.radius": ("rad", "half-width of the explored joint box"),
+    "database.rate_hz": ("Hz", "exploration recording rate"),
+    "database.speed": ("rad/s", "exploration joint speed"),
+    "database.outlier_fraction": ("", "fraction of stored samples corrupted (one point each)"),
+    "database.outlier_types": ("", "types of the stored outliers"),
+    "database.repeat_tol": ("rad", "a sample within this of a stored q is rejected as a repeat"),
+    "controller.jacobian": ("", "`broyden` or `memory`"),
+    "controller.law": ("", "`pinv` (SPEC.md (4.3)) or `qp` (constrained step)"),
+    "controller.gain": ("", "the gain lambda of the UVS law (the QP's `lam`)"),
+    "controller.max_step": ("rad", "largest joint change per step"),
+    "controller.alpha": ("", "Broyden update rate"),
+    "controller.delta": ("rad", "orthogonal exploratory motion per joint"),
+    "controller.max_steps": ("", "step budget"),
+    "controller.tol_px": ("px", "RMS image error counted as converged"),
+    "controller.settle_steps": ("", "consecutive steps under tolerance to stop"),
+    "controller.min_step": ("rad", "Broyden: smaller steps are not used for an update"),
+    "controller.estimator": ("", "M-estimator: `gm`, `bw`, `huber`, `cauchy`, `l1`, `ls`"),
+    "controller.k": ("", "neighbours per robust estimate"),
+    "controller.grow": ("", "append every reading to the memory"),
+    "controller.variants": ("", "`<jacobian>+<law>` runs on the same seed, e.g. `gm+qp`, `ls+qp`"),
+    "controller.mu": ("px^2/rad^2", "QP damping of the joint step"),
+    "controller.joint_margin": ("rad", "joint-limit safety margin"),
+    "controller.zeta_fov": ("px", "FOV safety distance (SPEC.md: 10 px)"),
+    "controller.zeta_vov": ("px", "occlusion safety distance (SPEC.md: 10 px)"),
+    "controller.influence_fov": ("px", "FOV margin below which the damper engages"),
+    "controller.influence_vov": ("px", "occlusion margin below which the damper engages"),
+    "controller.xi": ("px/step", "damper gain"),
+    "controller.slack_weight": ("", "weight of the soft image constraints' slack"),
+    "controller.solver": ("", "CasADi conic plugin: `qpoases`, `osqp`, `proxqp`, `daqp`"),
+    "experiment": ("", "the runner's own settings (see the runner's `DEFAULTS`)"),
+}
+
+
+def _flat(schema: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for k, v in schema.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and key not in ("robot.locked_joints", "experiment"):
+            out += _flat(v, key + ".")
+        elif key == "obstacles":
+            out.append((key, []))
+            out += [(f"obstacles.{kk}", vv) for kk, vv in v[0].items()
+                    if f"obstacles.{kk}" in KEY_DOCS]
+        else:
+            out.append((key, v))
+    return out
+
+
+def schema_keys() -> list[str]:
+    """Every documented-or-not key of the schema, flattened (obstacle keys once)."""
+    from uvsopt.scenario import SCHEMA
+
+    return [k for k, _ in _flat(SCHEMA)]
+
+
+def scenarios_markdown() -> str:
+    """docs/scenarios.md: every key with type, default, unit and meaning."""
+    from uvsopt.scenario import SCHEMA, _defaults
+
+    defaults = _defaults()
+
+    def default_of(key: str) -> Any:
+        node: Any = defaults
+        for part in key.split("."):
+            if isinstance(node, list):
+                return None
+            node = node.get(part) if isinstance(node, dict) else None
+        return node
+
+    def type_of(v: Any) -> str:
+        return {bool: "boolean", int: "integer", float: "float", str: "string", list: "array",
+                dict: "table"}.get(type(v), "")
+
+    lines = [
+        "# Scenario files",
+        "",
+        "A scenario is a TOML file: `uvsopt run my.toml` runs it, `uvsopt run NAME` runs a",
+        "shipped one (`uvsopt list`). Every key has a type and a default; unknown keys and",
+        "values of the wrong type are refused with an error naming the key. `--set key=value`",
+        "overrides any key with a TOML value: `--set camera.fx=480`,",
+        "`--set camera.mount_rpy=[0.05,-0.04,0.1]`, `--set experiment.trials=10`.",
+        "",
+        "Because the method is uncalibrated, changing any camera key (intrinsics, mount) needs no",
+        "other change anywhere: the controller never sees these numbers.",
+        "",
+        "A minimal file:",
+        "",
+        "```toml",
+        'description = "Broyden UVS on the WAM"',
+        'kind = "servo"',
+        "[robot]",
+        'model = "wam4"',
+        "start = [0.0, 0.6, 0.0, 1.9]",
+        "[target]",
+        'shape = "square"',
+        "size = 0.12",
+        "center = [0.0, 0.0, 0.5]   # 0.5 m in front of the start camera",
+        "```",
+        "",
+        "| key | type | default | unit | meaning |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for key, raw in _flat(SCHEMA):
+        unit, text = KEY_DOCS.get(key, ("", "(undocumented)"))
+        d = default_of(key) if not key.startswith("obstacles") else (
+            [] if key == "obstacles" else raw)
+        shown = "" if d is None else f"`{d!r}`".replace("'", '"').replace("|", "\\|")
+        lines.append(f"| `{key}` | {type_of(raw)} | {shown} | {unit} | {text} |")
+    lines += [
+        "",
+        "Kinds and their `[experiment]` settings: `jacobian` (E1-E6) takes the keys of",
+        "`uvsopt.runners.jacobian.DEFAULTS` (`mode`, `trials`, `samples`, `radius`, `k`, `ks`,",
+        "`fraction`, `fractions`, `types`, `estimators`, `replacements`, `delta`, `lost_value`,",
+        "...); the other kinds document theirs in their runner module.",
+        "",
+    ]
+    return "\n".join(lines)
