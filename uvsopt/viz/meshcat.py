@@ -33,22 +33,28 @@ import os
 import socket
 import threading
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import meshcat
-import meshcat.animation as mcanim
-import meshcat.geometry as mg
 import numpy as np
 import pinocchio
 import tornado.web
 import umsgpack
 import zmq
-from meshcat.servers import zmqserver
 from numpy.typing import NDArray
-from pinocchio.visualize import MeshcatVisualizer
+
+with warnings.catch_warnings():
+    # meshcat's server imports pyzmq's deprecated tornado shim; nothing a user can act on.
+    warnings.filterwarnings("ignore", message="zmq.eventloop.ioloop is deprecated",
+                            category=DeprecationWarning)
+    import meshcat
+    import meshcat.animation as mcanim
+    import meshcat.geometry as mg
+    from meshcat.servers import zmqserver
+    from pinocchio.visualize import MeshcatVisualizer
 
 from uvsopt._validation import as_array, check_positive
 from uvsopt.errors import InputError, InputTypeError, UvsoptError
@@ -473,6 +479,7 @@ class Viewer:
         self._vis: Any = None
         self._geometry: pinocchio.GeometryModel | None = None
         self._robot_model_data: tuple[Any, Any] = (None, None)
+        self._view: dict[str, list[float]] = {}
 
     # ------------------------------------------------------------------ server
 
@@ -780,6 +787,7 @@ class Viewer:
         self._draw_marks()
         self._aim_view(q_ref, reference_pose)
         self._meta = {
+            "view": self._view,
             "robot": world.robot.name,
             "geometry": source,
             "image_depth_m": depth,
@@ -913,13 +921,21 @@ class Viewer:
         back = -np.array([axis[0], axis[1], 0.0])
         back = back / np.linalg.norm(back) if np.linalg.norm(back) > 1e-6 else np.array([1.0, 0, 0])
         side = np.cross([0.0, 0.0, 1.0], back)
-        direction = 0.6 * back + side + np.array([0.0, 0.0, 1.1])
-        offset = direction / np.linalg.norm(direction) * 1.9 * radius
-        centre = 0.5 * (centre + reference_pose[:3, 3])
-        self._vis["/Cameras/default"].set_transform(_translation(centre))
-        # meshcat's default camera sits in a y-up frame: world (x, y, z) is (x, z, -y) there.
+        direction = 0.25 * back + side + np.array([0.0, 0.0, 0.8])
+        offset = direction / np.linalg.norm(direction) * 1.8 * radius
+        # Lean towards the camera and what it looks at: that is where a servo is debugged.
+        focus = 0.5 * (reference_pose[:3, 3] + self.world.scene.target.mean(axis=0))
+        centre = 0.3 * centre + 0.7 * focus
+        eye = centre + offset
+        # three.js coordinates of meshcat's scene, which is y-up: world (x, y, z) is (x, z, -y).
+        self._view = {
+            "target": [float(centre[0]), float(centre[2]), float(-centre[1])],
+            "position": [float(eye[0]), float(eye[2]), float(-eye[1])],
+        }
+        # meshcat's orbit controls always look at the origin (the robot base) in the live
+        # viewer; the static page turns them to the target (see _PAGE).
         self._vis["/Cameras/default/rotated/<object>"].set_property(
-            "position", [float(offset[0]), float(offset[2]), float(-offset[1])]
+            "position", self._view["position"]
         )
 
     def _state(
@@ -1061,10 +1077,14 @@ var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
     for (var i = 0; i < text.length; i++) bytes[i] = text.charCodeAt(i);
     viewer.handle_command_bytearray(bytes);
   }}
-  window.uvsopt = {{
-    ready: true,
-    meta: JSON.parse(document.getElementById("uvsopt-meta").textContent)
-  }};
+  var meta = JSON.parse(document.getElementById("uvsopt-meta").textContent);
+  if (meta.view) {{
+    viewer.controls.target.fromArray(meta.view.target);
+    viewer.camera.position.fromArray(meta.view.position);
+    viewer.controls.update();
+    viewer.set_dirty();
+  }}
+  window.uvsopt = {{ready: true, meta: meta}};
 }})();
 </script>
 </body>
