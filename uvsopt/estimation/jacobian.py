@@ -1,0 +1,641 @@
+"""Visual-motor Jacobian estimators: robust IRLS (Algorithm 3), LLS, Broyden, orthogonal motions.
+
+The robust estimator solves (4.7), ``J = argmin_J sum_k rho(||ds_k - J dq_k|| / sigma)``, by
+iteratively reweighted least squares (IRLS), whole-vector or point-wise (4.22)-(4.23). The
+choices SPEC.md section 3 leaves open were settled by experiment (docs/estimation_choices.md):
+
+1. initial binary weights (4.20), ``init="median"``: a neighbour starts as an inlier when
+   ``|x_k - median x| <= 2.5 sigma_MAD`` with ``x_k = ||ds_k||``;
+2. robust IRLS with the scale re-estimated from the residuals every iteration
+   (``sigma_update="mad"``), which is what keeps the estimate robust at 45 % outliers;
+3. an efficient final step: least squares over the neighbours whose residual lies within the
+   99 % quantile of the inlier residual distribution, which recovers the accuracy of LLS on
+   clean data.
+
+Scale convention: a residual of a point (or of the whole feature vector) has ``d`` coordinates
+(``d = 2`` point-wise, ``d = M`` otherwise), and ``sigma`` is the robust scale *per coordinate*,
+``sigma = median_k e_k / sqrt(chi2_d.median)`` for residual norms ``e_k`` (the MAD about zero for
+``d = 1``). The M-estimators see ``u_k = e_k / sigma``.
+
+Every routine works on a batch of problems at once; the one-problem functions are batches of
+one, so looping and batching give the same numbers.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
+
+from uvsopt._validation import as_array, check_choice, check_positive
+from uvsopt.errors import InputError
+from uvsopt.estimation.mestimators import MAD_CONSISTENCY, MEstimator, get_estimator
+
+__all__ = [
+    "JacobianFit",
+    "robust_jacobian",
+    "broyden_update",
+    "orthogonal_jacobian",
+    "jacobian_error",
+    "STATUSES",
+]
+
+#: Every status a fit can report, best first.
+STATUSES = ("ok", "max_iter", "too_few_neighbours", "rank_deficient")
+
+SIGMA_UPDATES = ("mad", "fixed")
+INITS = ("lts", "median", "raw")
+REFINES = ("ls", "none")
+
+# Initial binary weights (4.20): inside 2.5 sigma.
+_INIT_CUTOFF = 2.5
+# Concentration steps of the least-trimmed-squares start.
+_C_STEPS = 1
+# Relative floor of the scale, so an exact fit gives weights near 1, not noise.
+_SCALE_FLOOR = 1e-9
+# Efficient final step: a neighbour is an inlier when its residual norm is inside this quantile
+# of sigma * chi_d, the inlier residual distribution.
+_INLIER_QUANTILE = 0.9999
+# A weighted, column-equilibrated dQ whose squared condition number exceeds this is rank
+# deficient: the Jacobian along its weakest direction would be noise.
+_MAX_COND2 = 1e10
+# Relative Tikhonov term that keeps the normal equations solvable when weights vanish; far
+# below any statistical precision.
+_RIDGE = 1e-12
+# Below this many systems numpy's LAPACK loop is faster than the vectorised Cholesky.
+_BATCH_SOLVE_MIN = 64
+# Problems per chunk of a batch: the working arrays then stay in cache.
+_CHUNK = 128
+_STATUS_ARRAY = np.asarray(STATUSES)
+# Drop finished problems from the working arrays once at most this fraction is still live.
+_COMPRESS = 0.6
+
+
+@dataclass(frozen=True)
+class JacobianFit:
+    """Result of a Jacobian fit.
+
+    Attributes
+    ----------
+    J : ndarray, shape (M, N)
+        The Jacobian estimate; NaN rows where the fit failed (see ``status``).
+    weights : ndarray, shape (K,) or (K, m)
+        Final weight of each neighbour (point-wise: of each point of each neighbour), in
+        [0, 1]; 0 for rows left out (NaN features).
+    inliers : ndarray of bool, same shape as ``weights``
+        The labels of the efficient final step.
+    sigma : float or ndarray, shape (m,)
+        Robust scale per residual coordinate, in pixels (``(m,)`` point-wise).
+    n_iter : int
+        Weighted least-squares solves performed.
+    status : str
+        ``"ok"``; ``"max_iter"`` (not converged, ``J`` still usable); ``"too_few_neighbours"``
+        (fewer usable rows than unknowns + 1); ``"rank_deficient"`` (weighted dQ badly
+        conditioned). Point-wise, only the rows of the points that failed are NaN.
+    solve_time : float
+        Wall-clock seconds spent in the fit.
+    """
+
+    J: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    sigma: float | NDArray[np.float64]
+    n_iter: int
+    status: str
+    solve_time: float
+
+    @property
+    def ok(self) -> bool:
+        """Whether ``J`` is usable (``status`` is ``"ok"`` or ``"max_iter"``)."""
+        return self.status in ("ok", "max_iter")
+
+
+@dataclass(frozen=True)
+class _Solution:
+    """Batched result of :func:`_irls` (B problems, m groups, R rows, P unknowns, d outputs)."""
+
+    coef: NDArray[np.float64]  # (B, m, P, d); NaN for failed groups
+    weights: NDArray[np.float64]  # (B, m, R)
+    inliers: NDArray[np.bool_]  # (B, m, R)
+    sigma: NDArray[np.float64]  # (B, m)
+    n_iter: NDArray[np.int64]  # (B,)
+    status: NDArray[np.str_]  # (B,)
+
+
+_SOLUTION_FIELDS = ("coef", "weights", "inliers", "sigma", "n_iter", "status")
+
+
+@functools.lru_cache(maxsize=64)
+def _chi_quantile(d: int, p: float) -> float:
+    """Quantile ``p`` of the chi distribution with ``d`` degrees of freedom."""
+    return float(np.sqrt(chi2.ppf(p, d)))
+
+
+def _masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Median over the last axis of the entries where ``valid``; NaN where none is."""
+    R = x.shape[-1]
+    n = valid.sum(axis=-1)
+    srt = np.sort(np.where(valid, x, np.inf), axis=-1)
+    if R and (n == R).all():
+        return 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
+    flat = srt.reshape(-1, R)
+    nf = n.reshape(-1)
+    rows = np.arange(flat.shape[0])
+    lo, hi = np.maximum((nf - 1) // 2, 0), np.minimum(nf // 2, max(R - 1, 0))
+    if R == 0:
+        return np.full(n.shape, np.nan)
+    med = 0.5 * (flat[rows, lo] + flat[rows, hi])
+    return np.where(nf > 0, med, np.nan).reshape(n.shape)
+
+
+def _solve_spd(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve the symmetric positive definite systems ``A x = b``; A (..., P, P), b (..., P, d).
+
+    Many tiny systems are solved by a Cholesky factorisation vectorised across the batch:
+    numpy's LAPACK loop costs about 0.4 us per 5 x 5 system, this a fraction of it.
+    """
+    P = A.shape[-1]
+    lead = A.shape[:-2]
+    n = A.size // (P * P) if P else 0
+    if n < _BATCH_SOLVE_MIN:
+        return np.linalg.solve(A, b)
+    d = b.shape[-1]
+    a = np.moveaxis(A.reshape(n, P, P), 0, -1)  # (P, P, n): the batch axis is contiguous
+    y = np.moveaxis(b.reshape(n, P, d), 0, -1).copy()  # (P, d, n)
+    L = np.zeros_like(a)
+    inv_diag = np.empty((P, n))
+    for j in range(P):
+        s = a[j, j] - np.einsum("kn,kn->n", L[j, :j], L[j, :j])
+        inv_diag[j] = 1.0 / np.sqrt(np.maximum(s, 1e-300))
+        L[j, j] = 1.0 / inv_diag[j]
+        if j + 1 < P:
+            L[j + 1 :, j] = (
+                a[j + 1 :, j] - np.einsum("ikn,kn->in", L[j + 1 :, :j], L[j, :j])
+            ) * inv_diag[j]
+    for i in range(P):  # forward substitution, L z = b
+        if i:
+            y[i] -= np.einsum("kn,kdn->dn", L[i, :i], y[:i])
+        y[i] *= inv_diag[i]
+    for i in range(P - 1, -1, -1):  # back substitution, L^T x = z
+        if i + 1 < P:
+            y[i] -= np.einsum("kn,kdn->dn", L[i + 1 :, i], y[i + 1 :])
+        y[i] *= inv_diag[i]
+    return np.moveaxis(y, -1, 0).reshape(*lead, P, d)
+
+
+class _Work:
+    """The arrays of the problems still iterating (a subset of the batch, by ``idx``)."""
+
+    def __init__(self, **arrays: NDArray[Any]) -> None:
+        self.__dict__.update(arrays)
+
+    def keep(self, mask: NDArray[np.bool_]) -> None:
+        for name, arr in self.__dict__.items():
+            self.__dict__[name] = arr[mask]
+
+
+def _irls(
+    X: NDArray[np.float64],
+    Y: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    est: MEstimator,
+    *,
+    max_iter: int,
+    tol: float,
+    sigma_update: str,
+    init: str,
+    refine: str,
+    offset_col: int | None = None,
+    x0: NDArray[np.float64] | None = None,
+) -> _Solution:
+    """Robust weighted least squares ``Y[b, j] ~ X[b] @ coef[b, j]`` for a batch of problems.
+
+    Parameters
+    ----------
+    X : ndarray, shape (B, R, P)
+        Regressors (``dq`` rows, with a column of ones at ``offset_col`` for an offset).
+    Y : ndarray, shape (B, m, R, d)
+        Responses grouped by point; entries of invalid rows must be 0 (they get weight 0).
+    valid : ndarray of bool, shape (B, m, R)
+        Rows usable for each group.
+    offset_col : int or None
+        Column of ``X`` that is the constant 1 (the affine model), if any.
+    x0 : ndarray, shape (B, m, R), optional
+        Scalars of the initial binary weights (4.20) for ``init="raw"`` / ``"median"``;
+        ``||Y||`` per row when omitted (``||ds_k||`` per point).
+    """
+    B, R, P = X.shape
+    m, d = Y.shape[1], Y.shape[3]
+    n_valid = valid.sum(axis=-1)  # (B, m)
+    all_valid = bool(n_valid.min(initial=R) == R) and R > 0
+    fvalid = valid.astype(np.float64)
+    robust = est.robust
+
+    def median(x: NDArray, v: NDArray | None) -> NDArray[np.float64]:
+        """Median over the last axis; ``v`` the valid mask (None: all valid)."""
+        if v is None:
+            srt = np.sort(x, axis=-1)
+            n = x.shape[-1]
+            if n % 2:
+                return srt[..., n // 2]
+            return 0.5 * (srt[..., n // 2 - 1] + srt[..., n // 2])
+        return _masked_median(x, v)
+
+    vmask = None if all_valid else valid
+
+    # Equilibrated columns: the condition test then measures geometry, not units.
+    colscale = np.sqrt(np.einsum("brp,brp->bp", X, X) * (1.0 / max(R, 1)))
+    np.maximum(colscale, 1e-300, out=colscale)
+    Xs = X / colscale[:, None, :]
+    XX = (Xs[:, :, :, None] * Xs[:, :, None, :]).reshape(B, R, P * P)
+    Xt = Xs.transpose(0, 2, 1)[:, None]  # (B, 1, P, R)
+    ridge = _RIDGE * max(R, 1) * np.eye(P)
+    chi_med = _chi_quantile(d, 0.5)
+    cut = _chi_quantile(d, _INLIER_QUANTILE)
+    if x0 is None:
+        x0 = np.sqrt(np.einsum("bjrd,bjrd->bjr", Y, Y))
+    # Scale floor: an exact fit has residuals at rounding level, whose ratios mean nothing.
+    floor = _SCALE_FLOOR * np.fmax(median(x0, vmask), 1.0)  # (B, m)
+
+    def normal(w: NDArray, XX: NDArray, Xt: NDArray, Y: NDArray) -> tuple[NDArray, NDArray]:
+        A = np.matmul(w, XX).reshape(w.shape[:-1] + (P, P))
+        A += ridge
+        return A, Xt @ (w[..., None] * Y)
+
+    def solve(w: NDArray, XX: NDArray, Xt: NDArray, Y: NDArray) -> NDArray[np.float64]:
+        return _solve_spd(*normal(w, XX, Xt, Y))
+
+    def norms(coef: NDArray, Xs: NDArray, Y: NDArray) -> NDArray[np.float64]:
+        r = Y - Xs[:, None] @ coef
+        if d == 2:
+            return np.hypot(r[..., 0], r[..., 1])
+        return np.sqrt(np.einsum("bjrd,bjrd->bjr", r, r))
+
+    def scale(e: NDArray, v: NDArray | None, floor: NDArray) -> NDArray[np.float64]:
+        return np.maximum(median(e, v) * (1.0 / chi_med), floor)
+
+    n_iter = np.zeros(B, dtype=np.int64)
+    converged = np.ones(B, dtype=bool)
+    w = fvalid
+    if robust:
+        # --- start
+        if init == "lts":
+            # Least trimmed squares: LLS, then a concentration step, the least-squares fit of
+            # the h smallest residuals (h just over half the rows). Random outliers are
+            # uncorrelated with dq, so the LLS slope is a fair first guess; with an offset
+            # column its residuals are first centred by their median (50 % breakdown).
+            coef = solve(fvalid, XX, Xt, Y)
+            r = Y - Xs[:, None] @ coef
+            if offset_col is not None:
+                if all_valid:
+                    loc = median(r.transpose(0, 1, 3, 2), None)
+                else:
+                    vr = np.broadcast_to(valid[:, :, None, :], (B, m, d, R))
+                    loc = _masked_median(r.transpose(0, 1, 3, 2), vr)
+                r -= loc[:, :, None, :]
+            x = np.sqrt(np.einsum("bjrd,bjrd->bjr", r, r))
+            h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
+            for _ in range(_C_STEPS):
+                if all_valid:
+                    kth = np.partition(x, h.flat[0] - 1, axis=-1)[..., h.flat[0] - 1]
+                    trim = x <= kth[..., None]
+                else:
+                    srt = np.sort(np.where(valid, x, np.inf), axis=-1)
+                    kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
+                    trim = valid & (x <= kth)
+                coef = solve(trim.astype(np.float64), XX, Xt, Y)
+                x = norms(coef, Xs, Y)
+            n_iter += 1 + _C_STEPS
+            sig = scale(x, vmask, floor)
+            sigma_fixed = sig
+        else:
+            # Initial binary weights (4.20), in the reading asked for, on x0 (||ds_k||).
+            med = median(x0, vmask)
+            dev = np.abs(x0 - med[..., None])
+            sigma_fixed = np.maximum(MAD_CONSISTENCY * np.fmax(median(dev, vmask), 0.0), floor)
+            w0 = (dev if init == "median" else x0) <= _INIT_CUTOFF * sigma_fixed[..., None]
+            w0 &= valid
+            # A start that keeps too few rows is no start: fall back to every usable row.
+            w0 = np.where((w0.sum(axis=-1) < P + 1)[..., None], valid, w0)
+            coef = solve(w0.astype(np.float64), XX, Xt, Y)
+            n_iter += 1
+            x = norms(coef, Xs, Y)
+            sig = scale(x, vmask, floor)
+        labels = x <= cut * sig[..., None]
+        if not all_valid:
+            labels &= valid
+        converged[:] = False
+
+        # --- IRLS; a problem stops when its inlier labels or its coefficients stop changing
+        out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(), sig=sig.copy())
+        work = _Work(idx=np.arange(B), Xs=Xs, XX=XX, Xt=Xt, Y=Y, fvalid=fvalid, valid=valid,
+                     coef=coef, e=x, sig=sig, sigma_fixed=sigma_fixed, floor=floor,
+                     labels=labels, live=np.ones(B, dtype=bool))
+        update = sigma_update == "mad"
+        for it in range(max_iter - 1):
+            sw = work.sig if update else work.sigma_fixed
+            w_a = est.weight(work.e / sw[..., None])
+            if not all_valid:
+                w_a *= work.fvalid
+            new = solve(w_a, work.XX, work.Xt, work.Y)
+            e = norms(new, work.Xs, work.Y)
+            sig = scale(e, None if all_valid else work.valid, work.floor)
+            labels = e <= cut * sig[..., None]
+            if not all_valid:
+                labels &= work.valid
+            diff = new - work.coef
+            step = np.einsum("bjpd,bjpd->b", diff, diff)
+            size = np.einsum("bjpd,bjpd->b", new, new)
+            done = (step <= (tol * tol) * size) | (labels == work.labels).all(axis=(1, 2))
+            work.coef, work.e, work.sig, work.labels = new, e, sig, labels
+            last = it == max_iter - 2
+            fin = work.live if last else done & work.live
+            if fin.any():
+                idx = work.idx[fin]
+                out.coef[idx], out.w[idx] = new[fin], w_a[fin]
+                out.labels[idx], out.sig[idx] = labels[fin], sig[fin]
+                n_iter[idx] += it + 1
+                converged[work.idx[done & work.live]] = True
+                work.live = work.live & ~fin
+                n_live = np.count_nonzero(work.live)
+                if n_live == 0:
+                    break
+                # Finished problems ride along until copying the rest is worth it.
+                if n_live <= _COMPRESS * work.idx.size:
+                    work.keep(work.live)
+        coef, w, inliers, sigma = out.coef, out.w, out.labels, out.sig
+        if refine == "ls":
+            enough = inliers.sum(axis=-1) >= P + 1
+            w = np.where(enough[..., None], inliers, w)
+        elif B and R:
+            wmax = w.max(axis=-1, keepdims=True)
+            w = w / np.where(wmax > 0, wmax, 1.0)
+    else:
+        inliers = valid.copy()
+
+    # --- final solve (LLS, or the efficient step: least squares over the labelled inliers),
+    # with the eigenvalues for the condition test
+    A, rhs = normal(w, XX, Xt, Y)
+    final = not robust or refine == "ls"
+    if B * m >= _BATCH_SOLVE_MIN:
+        lam = np.linalg.eigvalsh(A)
+        if final:
+            coef = _solve_spd(A, rhs)
+    else:
+        lam, V = np.linalg.eigh(A)
+        if final:
+            coef = V @ ((V.transpose(0, 1, 3, 2) @ rhs) / lam[..., None])
+    n_iter += final
+    if not robust:
+        sigma = scale(norms(coef, Xs, Y), vmask, floor)
+
+    # --- status per group, then the worst group per problem
+    code = np.where(converged, 0, 1)[:, None].repeat(m, axis=1)
+    code[~(lam[..., 0] > lam[..., -1] * (1.0 / _MAX_COND2))] = 3
+    code[(n_valid < P + 1) | ((w > 0).sum(axis=-1) < P + 1)] = 2
+    failed = code >= 2
+    coef = coef / colscale[:, None, :, None]
+    if failed.any():
+        coef[failed] = np.nan
+    status = _STATUS_ARRAY[code.max(axis=1)] if m else np.full(B, STATUSES[0])
+    return _Solution(coef, np.asarray(w, dtype=np.float64), inliers, sigma, n_iter, status)
+
+
+def _irls_chunked(
+    X: NDArray[np.float64], Y: NDArray[np.float64], valid: NDArray[np.bool_], est: MEstimator,
+    *, x0: NDArray[np.float64] | None = None, **kwargs: Any,
+) -> _Solution:
+    """:func:`_irls` in chunks of problems small enough to stay in cache."""
+    B = X.shape[0]
+    if B <= _CHUNK:
+        return _irls(X, Y, valid, est, x0=x0, **kwargs)
+    parts = [
+        _irls(X[i : i + _CHUNK], Y[i : i + _CHUNK], valid[i : i + _CHUNK], est,
+              x0=None if x0 is None else x0[i : i + _CHUNK], **kwargs)
+        for i in range(0, B, _CHUNK)
+    ]
+    return _Solution(*(np.concatenate([getattr(p, f) for p in parts]) for f in _SOLUTION_FIELDS))
+
+
+def _settings(
+    estimator: str | MEstimator,
+    max_iter: int = 20,
+    tol: float = 1e-6,
+    sigma_update: str = "mad",
+    init: str = "lts",
+    refine: str = "ls",
+) -> tuple[MEstimator, dict[str, Any]]:
+    """Check the fit settings; return the estimator and the keyword arguments of :func:`_irls`."""
+    est = get_estimator(estimator)
+    check_positive(max_iter, "max_iter", integer=True)
+    check_positive(tol, "tol", allow_zero=True)
+    check_choice(sigma_update, "sigma_update", SIGMA_UPDATES)
+    check_choice(init, "init", INITS)
+    check_choice(refine, "refine", REFINES)
+    return est, dict(
+        max_iter=int(max_iter), tol=float(tol), sigma_update=sigma_update, init=init,
+        refine=refine,
+    )
+
+
+def group_features(
+    Y: NDArray[np.float64], pointwise: bool, name: str
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Split features (..., R, M) into groups (..., m, R, d) and their valid-row mask (..., m, R).
+
+    Point-wise, a group is one image point (d = 2); otherwise the whole vector (m = 1, d = M),
+    and a row with any NaN is left out. Invalid entries are set to 0 (their weight is 0).
+    """
+    M = Y.shape[-1]
+    if pointwise:
+        if M % 2:
+            raise InputError(
+                f"{name} must have an even number of columns (u, v per point) when "
+                f"pointwise=True, got {M}"
+            )
+        G = Y.reshape(Y.shape[:-1] + (M // 2, 2))
+    else:
+        G = Y[..., None, :]
+    G = np.swapaxes(G, -2, -3).copy()  # (..., m, R, d), never a view of the input
+    nan = np.isnan(G)
+    if not nan.any():
+        return G, np.ones(G.shape[:-1], dtype=bool)
+    valid = ~nan.any(axis=-1)
+    G[~valid] = 0.0
+    return G, valid
+
+
+def robust_jacobian(
+    dq: ArrayLike,
+    ds: ArrayLike,
+    estimator: str | MEstimator = "gm",
+    pointwise: bool = False,
+    max_iter: int = 20,
+    tol: float = 1e-6,
+    *,
+    sigma_update: str = "mad",
+    init: str = "lts",
+    refine: str = "ls",
+) -> JacobianFit:
+    """Robust visual-motor Jacobian from neighbour differences (Algorithm 3, JACOBIANESTIRLS).
+
+    Parameters
+    ----------
+    dq : array_like, shape (K, N)
+        Joint differences ``q_c - q_k`` of the K neighbours, radians.
+    ds : array_like, shape (K, M)
+        Feature differences ``s_c - s_k``, pixels; NaN marks an untracked point (left out of
+        that point's fit point-wise, the whole row otherwise).
+    estimator : str or MEstimator
+        ``"gm"`` (default), ``"bw"``, ``"huber"``, ``"cauchy"``, ``"l1"``, or ``"ls"`` for the
+        local least-squares (LLS) baseline.
+    pointwise : bool
+        Fit a 2 x N Jacobian per image point (4.22)-(4.23), labelling each point separately.
+    max_iter : int
+        Maximum IRLS iterations.
+    tol : float
+        Stop when ``||J_t - J_{t-1}||_F <= tol * ||J_t||_F`` (on equilibrated columns).
+    sigma_update : {"mad", "fixed"}
+        Re-estimate the scale from the residuals every iteration, or keep the initial MAD
+        scale of ``||ds_k||`` (the source's literal algorithm).
+    init : {"median", "raw"}
+        Reading of the initial binary weights (4.20): deviation from the median of ``||ds_k||``,
+        or the raw norm, compared with 2.5 sigma.
+    refine : {"ls", "none"}
+        Finish with least squares over the labelled inliers (efficient), or stop after IRLS.
+
+    Returns
+    -------
+    JacobianFit
+        ``J`` (M, N), the weights and inlier labels, the scale, the status and the time.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> J = rng.normal(size=(8, 4)); dq = rng.normal(size=(50, 4))
+    >>> fit = robust_jacobian(dq, dq @ J.T)
+    >>> fit.status, bool(np.allclose(fit.J, J))
+    ('ok', True)
+    """
+    t0 = time.perf_counter()
+    dq = as_array(dq, "dq", shape=(None, None))
+    ds = as_array(ds, "ds", shape=(dq.shape[0], None), allow_nan=True)
+    est, settings = _settings(estimator, max_iter, tol, sigma_update, init, refine)
+    K, N = dq.shape
+    Y, valid = group_features(ds[None], pointwise, "ds")
+    sol = _irls(dq[None], Y, valid, est, **settings)
+    J = coef_to_jacobian(sol.coef, N)[0]
+    weights, inliers = sol.weights[0].T, sol.inliers[0].T
+    sigma: float | NDArray[np.float64] = sol.sigma[0]
+    if not pointwise:
+        weights, inliers, sigma = weights[:, 0], inliers[:, 0], float(sol.sigma[0, 0])
+    return JacobianFit(
+        J=J, weights=weights, inliers=inliers, sigma=sigma, n_iter=int(sol.n_iter[0]),
+        status=str(sol.status[0]), solve_time=time.perf_counter() - t0,
+    )
+
+
+def coef_to_jacobian(coef: NDArray[np.float64], n_joints: int) -> NDArray[np.float64]:
+    """Stack per-group coefficients (B, m, P, d) into Jacobians (B, m * d, n_joints)."""
+    B, m, _, d = coef.shape
+    return np.ascontiguousarray(
+        coef[:, :, :n_joints, :].transpose(0, 1, 3, 2).reshape(B, m * d, n_joints)
+    )
+
+
+def broyden_update(
+    J: ArrayLike, dq: ArrayLike, ds: ArrayLike, alpha: float = 1.0
+) -> NDArray[np.float64]:
+    """Broyden's rank-one secant update (2.17), ``J + alpha (ds - J dq) dq^T / (dq^T dq)``.
+
+    Parameters
+    ----------
+    J : array_like, shape (M, N)
+        Current estimate.
+    dq : array_like, shape (N,)
+        Joint change of the last step, radians.
+    ds : array_like, shape (M,)
+        Feature change observed over that step, pixels.
+    alpha : float
+        Step, ``0 < alpha <= 1``.
+
+    Returns
+    -------
+    ndarray, shape (M, N)
+        The updated estimate; ``J`` unchanged (a copy) when ``dq`` is zero.
+
+    Examples
+    --------
+    >>> broyden_update(np.zeros((2, 2)), [1.0, 0.0], [3.0, 4.0])
+    array([[3., 0.],
+           [4., 0.]])
+    """
+    J = as_array(J, "J", shape=(None, None), copy=True)
+    M, N = J.shape
+    dq = as_array(dq, "dq", shape=(N,))
+    ds = as_array(ds, "ds", shape=(M,))
+    check_positive(alpha, "alpha")
+    if alpha > 1:
+        raise InputError(f"alpha must be in (0, 1], got {alpha!r}")
+    nn = float(dq @ dq)
+    if nn == 0.0:
+        return J
+    return J + alpha * np.outer(ds - J @ dq, dq) / nn
+
+
+def orthogonal_jacobian(ds: ArrayLike, delta: float | ArrayLike) -> NDArray[np.float64]:
+    """Reference Jacobian from one exploratory motion per joint (2.14)-(2.15).
+
+    Parameters
+    ----------
+    ds : array_like, shape (N, M)
+        Row ``j``: the feature change, pixels, for a motion of joint ``j`` alone by ``delta[j]``.
+    delta : float or array_like, shape (N,)
+        The motions, radians, non-zero.
+
+    Returns
+    -------
+    ndarray, shape (M, N)
+        ``J_R = [ds^(1) / delta_1, ..., ds^(N) / delta_N]``.
+
+    Examples
+    --------
+    >>> orthogonal_jacobian([[1.0, 2.0], [3.0, 4.0]], 0.5)
+    array([[2., 6.],
+           [4., 8.]])
+    """
+    ds = as_array(ds, "ds", shape=(None, None), allow_nan=True)
+    N = ds.shape[0]
+    delta = as_array(delta, "delta")
+    if delta.ndim == 0:
+        delta = np.full(N, float(delta))
+    if delta.shape != (N,):
+        raise InputError(f"delta must be a scalar or have shape ({N},), got shape {delta.shape}")
+    if np.any(delta == 0):
+        raise InputError(f"delta must be non-zero for every joint, got {delta.tolist()}")
+    return np.ascontiguousarray((ds / delta[:, None]).T)
+
+
+def jacobian_error(J_ref: ArrayLike, J: ArrayLike) -> float:
+    """Jacobian error (2.16), ``nu = ||J_ref - J||_F``.
+
+    Parameters
+    ----------
+    J_ref : array_like, shape (M, N)
+        Reference (orthogonal motions, or the simulator's true Jacobian).
+    J : array_like, shape (M, N)
+        Estimate; NaN entries give NaN.
+
+    Examples
+    --------
+    >>> jacobian_error(np.eye(2), np.zeros((2, 2)))
+    1.4142135623730951
+    """
+    J_ref = as_array(J_ref, "J_ref", shape=(None, None), allow_nan=True)
+    J = as_array(J, "J", shape=J_ref.shape, allow_nan=True)
+    return float(np.sqrt(np.sum((J_ref - J) ** 2)))

@@ -1,0 +1,310 @@
+"""Local robust estimate at a query: Jacobian, outlier labels of the query, and replacement (4.5).
+
+The K+1 fit
+-----------
+The query ``(q, s)`` and its K neighbours ``(q_k, s_k)`` are fitted together by the *affine*
+model ``s_k ~ b + J (q_k - q)`` (robust, point-wise by default). This is the difference
+formulation of SPEC.md section 3 with the reference taken at the (weighted) centroid of the
+K+1 samples, re-centred by every weighted solve, so the query is one row like any other:
+
+- with the query itself as reference (``ds_k = s - s_k``) the query's row is ``0 = J 0`` and
+  a corrupted query would bias every row instead of being labelled;
+- with the nearest neighbour as reference, a corrupted nearest neighbour would do the same.
+
+The offset ``b`` is the fit's prediction at ``q``; the query's residual ``s - b`` and its final
+weight say whether each of its points is an inlier. An outlier (or NaN) point of the query is
+replaced by a robust location of the inlier neighbours: ``"transfer"`` (default, more accurate;
+docs/estimation_choices.md) ``median_k (s_k + J (q - q_k))``, or ``"median"``, the source's
+coordinate-wise median of their features (4.21).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uvsopt._validation import as_array, check_choice
+from uvsopt.errors import InputError
+from uvsopt.estimation.jacobian import (
+    _CHUNK,
+    JacobianFit,
+    _irls,
+    _masked_median,
+    _settings,
+    coef_to_jacobian,
+    group_features,
+)
+
+__all__ = ["LocalEstimate", "BatchEstimate", "local_estimate", "local_estimate_batch"]
+
+REPLACEMENTS = ("transfer", "median")
+
+
+@dataclass(frozen=True)
+class LocalEstimate:
+    """Robust local estimate at one query.
+
+    Attributes
+    ----------
+    J : ndarray, shape (M, N)
+        Jacobian at ``q``.
+    s : ndarray, shape (M,)
+        The query's features with its outlier points replaced (all predicted when no ``s`` was
+        given).
+    outlier_points : ndarray of bool, shape (m,)
+        Points of the query labelled outliers; a NaN point counts as one.
+    fit : JacobianFit
+        The K+1 fit; its weights have the neighbours' rows in the given order, then the query's
+        row last (K rows only when no ``s`` was given).
+    status : str
+        The fit's status (see :class:`JacobianFit`).
+    """
+
+    J: NDArray[np.float64]
+    s: NDArray[np.float64]
+    outlier_points: NDArray[np.bool_]
+    fit: JacobianFit
+    status: str
+
+    @property
+    def ok(self) -> bool:
+        """Whether ``J`` and ``s`` are usable (``status`` is ``"ok"`` or ``"max_iter"``)."""
+        return self.status in ("ok", "max_iter")
+
+
+@dataclass(frozen=True)
+class BatchEstimate:
+    """Robust local estimates at B queries (see :class:`LocalEstimate`).
+
+    Attributes
+    ----------
+    J : ndarray, shape (B, M, N)
+    s : ndarray, shape (B, M)
+    outlier_points : ndarray of bool, shape (B, m)
+    status : ndarray of str, shape (B,)
+    solve_time : float
+        Wall-clock seconds for the whole batch.
+    """
+
+    J: NDArray[np.float64]
+    s: NDArray[np.float64]
+    outlier_points: NDArray[np.bool_]
+    status: NDArray[np.str_]
+    solve_time: float
+
+    @property
+    def ok(self) -> NDArray[np.bool_]:
+        """Per query, whether its estimate is usable."""
+        return np.isin(self.status, ("ok", "max_iter"))
+
+
+@dataclass(frozen=True)
+class _Local:
+    J: NDArray[np.float64]  # (B, M, N)
+    s: NDArray[np.float64]  # (B, M)
+    outlier_points: NDArray[np.bool_]  # (B, m)
+    weights: NDArray[np.float64]  # (B, m, R)
+    inliers: NDArray[np.bool_]  # (B, m, R)
+    sigma: NDArray[np.float64]  # (B, m)
+    n_iter: NDArray[np.int64]
+    status: NDArray[np.str_]
+
+
+def _local(
+    Q: NDArray[np.float64],
+    S: NDArray[np.float64] | None,
+    Q_nb: NDArray[np.float64],
+    S_nb: NDArray[np.float64],
+    *,
+    estimator: Any,
+    replacement: str,
+    pointwise: bool,
+    fit_kwargs: dict[str, Any],
+) -> _Local:
+    """The batched K+1 fit and replacement; shapes as in :func:`local_estimate_batch`."""
+    check_choice(replacement, "replacement", REPLACEMENTS)
+    unknown = set(fit_kwargs) - {"max_iter", "tol", "sigma_update", "init", "refine"}
+    if unknown:
+        raise InputError(
+            f"unknown keyword argument(s) {sorted(unknown)}; the fit takes max_iter, tol, "
+            "sigma_update, init and refine"
+        )
+    est, settings = _settings(estimator, **fit_kwargs)
+    B, K, N = Q_nb.shape
+    M = S_nb.shape[-1]
+    dq = Q_nb - Q[:, None, :]  # (B, K, N): q_k - q
+    R = K if S is None else K + 1
+    X = np.empty((B, R, N + 1))
+    X[:, :K, :N] = dq
+    X[:, :, N] = 1.0
+    if S is None:
+        rows = S_nb
+    else:
+        X[:, K, :N] = 0.0
+        rows = np.concatenate([S_nb, S[:, None, :]], axis=1)
+    Y, valid = group_features(rows, pointwise, "s_nb")  # (B, m, R, d)
+    m, d = Y.shape[1], Y.shape[3]
+    # Centre on the coordinate-wise median: it only shifts the offset, but keeps the numbers
+    # small and gives the scalars of the initial weights (4.20).
+    Yt = Y.transpose(0, 1, 3, 2)  # (B, m, d, R)
+    if valid.all():
+        centre = np.median(Yt, axis=-1) if R % 2 == 0 else np.sort(Yt, axis=-1)[..., R // 2]
+    else:
+        centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
+        centre[np.isnan(centre)] = 0.0
+    Y -= centre[:, :, None, :]
+    sol = _irls(X, Y, valid, est, offset_col=N, **settings)
+    J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
+    failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
+
+    if S is None:
+        need = ~failed
+        query_out = np.zeros((B, m), dtype=bool)
+        s_out = np.full((B, M), np.nan)
+    else:
+        query_nan = ~valid[:, :, K]
+        # A failed fit labels nothing: its point keeps its reading (NaN if it had none).
+        query_out = np.where(failed, query_nan, ~sol.inliers[:, :, K])
+        need = query_out & ~failed
+        s_out = S.copy()
+    if need.any():
+        if replacement == "transfer":
+            cand = S_nb - np.einsum("bmn,bkn->bkm", J, dq)  # s_k + J (q - q_k)
+        else:
+            cand = S_nb
+        cand = cand.reshape(B, K, m, d).transpose(0, 2, 3, 1)  # (B, m, d, K)
+        use = np.broadcast_to(sol.inliers[:, :, None, :K], cand.shape)
+        repl = _masked_median(cand, use).reshape(B, M)  # NaN where no inlier neighbour
+        coords = np.repeat(need, d, axis=1)
+        s_out[coords] = repl[coords]
+    if pointwise or M % 2:
+        outlier_points = query_out
+    else:
+        outlier_points = np.repeat(query_out, M // 2, axis=1)
+    return _Local(J, s_out, outlier_points, sol.weights, sol.inliers, sol.sigma, sol.n_iter,
+                  sol.status)
+
+
+def local_estimate(
+    q: ArrayLike,
+    s: ArrayLike | None,
+    q_nb: ArrayLike,
+    s_nb: ArrayLike,
+    *,
+    estimator: Any = "gm",
+    replacement: str = "transfer",
+    pointwise: bool = True,
+    **fit_kwargs: Any,
+) -> LocalEstimate:
+    """Robust Jacobian at ``q``, outlier labels of the query's points, and their replacement.
+
+    Parameters
+    ----------
+    q : array_like, shape (N,)
+        Query joints, radians.
+    s : array_like, shape (M,), or None
+        Query features, pixels (NaN = not tracked). ``None``: only the Jacobian from the
+        neighbours, and ``s`` returned as the prediction at ``q``.
+    q_nb : array_like, shape (K, N)
+        The K nearest stored joint vectors.
+    s_nb : array_like, shape (K, M)
+        Their features (NaN allowed).
+    estimator : str or MEstimator
+        See :func:`~uvsopt.estimation.jacobian.robust_jacobian`.
+    replacement : {"transfer", "median"}
+        Robust location that replaces an outlier point of the query.
+    pointwise : bool
+        Point-wise fit (labels each point; M must be even). Otherwise one label per sample.
+    **fit_kwargs
+        ``max_iter``, ``tol``, ``sigma_update``, ``init``, ``refine`` of the fit.
+
+    Returns
+    -------
+    LocalEstimate
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> J = rng.normal(size=(4, 2)) * 100
+    >>> q_nb = rng.normal(size=(30, 2)) * 0.05
+    >>> s_nb = 300 + q_nb @ J.T
+    >>> est = local_estimate(np.zeros(2), np.array([300.0, 300, 400, 300]), q_nb, s_nb)
+    >>> est.outlier_points.tolist(), est.s.round(6).tolist()
+    ([False, True], [300.0, 300.0, 300.0, 300.0])
+    """
+    t0 = time.perf_counter()
+    q = as_array(q, "q", shape=(None,))
+    N = q.shape[0]
+    q_nb = as_array(q_nb, "q_nb", shape=(None, N))
+    s_nb = as_array(s_nb, "s_nb", shape=(q_nb.shape[0], None), allow_nan=True)
+    S = None if s is None else as_array(s, "s", shape=(s_nb.shape[1],), allow_nan=True)[None]
+    loc = _local(q[None], S, q_nb[None], s_nb[None], estimator=estimator,
+                 replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs)
+    weights, inliers = loc.weights[0].T, loc.inliers[0].T
+    sigma: float | NDArray[np.float64] = loc.sigma[0]
+    if not pointwise:
+        weights, inliers, sigma = weights[:, 0], inliers[:, 0], float(loc.sigma[0, 0])
+    status = str(loc.status[0])
+    fit = JacobianFit(J=loc.J[0], weights=weights, inliers=inliers, sigma=sigma,
+                      n_iter=int(loc.n_iter[0]), status=status,
+                      solve_time=time.perf_counter() - t0)
+    return LocalEstimate(J=loc.J[0], s=loc.s[0], outlier_points=loc.outlier_points[0], fit=fit,
+                         status=status)
+
+
+def local_estimate_batch(
+    Q: ArrayLike,
+    S: ArrayLike | None,
+    Q_nb: ArrayLike,
+    S_nb: ArrayLike,
+    *,
+    estimator: Any = "gm",
+    replacement: str = "transfer",
+    pointwise: bool = True,
+    **fit_kwargs: Any,
+) -> BatchEstimate:
+    """:func:`local_estimate` at B queries at once, vectorised; the same numbers as a loop.
+
+    Parameters
+    ----------
+    Q : array_like, shape (B, N)
+        Query joints.
+    S : array_like, shape (B, M), or None
+        Query features (NaN allowed), or None for predictions only.
+    Q_nb : array_like, shape (B, K, N)
+        Each query's K neighbours' joints.
+    S_nb : array_like, shape (B, K, M)
+        Their features.
+    estimator, replacement, pointwise, **fit_kwargs
+        As in :func:`local_estimate`.
+
+    Returns
+    -------
+    BatchEstimate
+    """
+    t0 = time.perf_counter()
+    Q = as_array(Q, "Q", shape=(None, None))
+    B, N = Q.shape
+    Q_nb = as_array(Q_nb, "Q_nb", shape=(B, None, N))
+    S_nb = as_array(S_nb, "S_nb", shape=(B, Q_nb.shape[1], None), allow_nan=True)
+    S_arr = None if S is None else as_array(S, "S", shape=(B, S_nb.shape[2]), allow_nan=True)
+    kw = dict(estimator=estimator, replacement=replacement, pointwise=pointwise,
+              fit_kwargs=fit_kwargs)
+    if B <= _CHUNK:
+        loc = _local(Q, S_arr, Q_nb, S_nb, **kw)
+    else:
+        # Chunks small enough that the working arrays stay in cache.
+        parts = [
+            _local(Q[i : i + _CHUNK], None if S_arr is None else S_arr[i : i + _CHUNK],
+                   Q_nb[i : i + _CHUNK], S_nb[i : i + _CHUNK], **kw)
+            for i in range(0, B, _CHUNK)
+        ]
+        loc = _Local(*(np.concatenate([getattr(p, f.name) for p in parts])
+                       for f in dataclasses.fields(_Local)))
+    return BatchEstimate(J=loc.J, s=loc.s, outlier_points=loc.outlier_points, status=loc.status,
+                         solve_time=time.perf_counter() - t0)
