@@ -113,7 +113,7 @@ def world_q0() -> tuple[World, np.ndarray]:
 
 
 def _log(world: World, q0: np.ndarray, steps: int) -> list[Any]:
-    system = SimulatedSystem(world, q0, rng=0)
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng(0))
     for t in range(steps - 1):
         system.command(0.004 * np.array([1.0, -0.5, 0.3, 0.8]) * np.cos(0.2 * t))
     return system.log
@@ -150,6 +150,7 @@ def test_record_scene_writes_a_self_contained_page(
     assert set(re.findall(r"https?://[^\s\"'<>]+", html)) <= {"http://www.w3.org/1999/xhtml"}
     paths = {c["path"] for c in _commands(html) if c["type"] == "set_object"}
     robot = [p for p in paths if p.startswith(f"{ROOT}/robot/visuals/")]
+    assert world.robot.visual_model is not None
     assert len(robot) == len(world.robot.visual_model.geometryObjects)
     for part in ("camera/frustum", "camera/image/backdrop", "camera/image/fov_band",
                  "camera/image/border", "goal_camera/frustum", "trail",
@@ -368,6 +369,7 @@ def test_replay_serves_a_finished_run(tmp_path: Path) -> None:
     run_scenario("broyden_wam4", out=tmp_path, overrides=["controller.max_steps=5"])
     viewer = replay(tmp_path, block=False)
     try:
+        assert viewer.url is not None
         with urllib.request.urlopen(viewer.url, timeout=10) as reply:
             assert reply.status == 200
         steps = len(np.load(tmp_path / "trajectory.npz")["q"])
@@ -387,8 +389,10 @@ def test_replay_needs_a_run_folder(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("call", "error", "match"),
     [
-        (lambda v, w, q: Viewer("world"), InputTypeError, r"world must be a uvsopt"),
-        (lambda v, w, q: Viewer(w, zmq_url=6000), InputTypeError, r"zmq_url must be a str"),
+        (lambda v, w, q: Viewer("world"),  # type: ignore[arg-type]
+         InputTypeError, r"world must be a uvsopt"),
+        (lambda v, w, q: Viewer(w, zmq_url=6000),  # type: ignore[arg-type]
+         InputTypeError, r"zmq_url must be a str"),
         (lambda v, w, q: Viewer(w, fov_margin_px=-1.0), InputError, r"fov_margin_px must be >= 0"),
         (lambda v, w, q: v.show(q[:2]), InputError, r"q must have shape \(4,\), got shape \(2,\)"),
         (lambda v, w, q: v.show(q, s=np.zeros(6)), InputError, r"s must have shape \(8,\)"),

@@ -45,6 +45,7 @@ import tornado.web
 import umsgpack
 import zmq
 from numpy.typing import NDArray
+from tornado.httpserver import HTTPServer
 
 with warnings.catch_warnings():
     # meshcat's server imports pyzmq's deprecated tornado shim; nothing a user can act on.
@@ -133,7 +134,7 @@ class _SceneWindow:
     def __init__(self) -> None:
         self.nodes: dict[tuple[str, ...], _Node] = {}
         self.animation: bytes | None = None
-        self._socket: zmq.Socket[Any] | None = None
+        self._socket: zmq.Socket[bytes] | None = None
         self._zmq_url: str | None = None
 
     @property
@@ -183,26 +184,26 @@ class _SceneWindow:
     def connect(self, zmq_url: str, timeout_s: float = 10.0) -> str:
         """Connect to a meshcat server, send it the stored scene; return its web URL."""
         self._zmq_url = zmq_url
-        self._open_socket(timeout_s)
+        self._open_socket(zmq_url, timeout_s)
         web_url = self._request([b"url"]).decode()
         # As in meshcat's own client: asking for the URL before a browser connects leaves the
         # server's receive callback stuck until the client reconnects.
-        self._open_socket(timeout_s)
+        self._open_socket(zmq_url, timeout_s)
         for kind, path, packed in self.commands():
             self._request([kind, path, packed])
         return web_url
 
-    def _open_socket(self, timeout_s: float) -> None:
+    def _open_socket(self, zmq_url: str, timeout_s: float) -> None:
         self.disconnect()
-        sock = zmq.Context.instance().socket(zmq.REQ)
+        sock: zmq.Socket[bytes] = zmq.Context.instance().socket(zmq.REQ)
         sock.setsockopt(zmq.LINGER, 0)
         sock.setsockopt(zmq.RCVTIMEO, int(timeout_s * 1000))
         sock.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
         try:
-            sock.connect(self._zmq_url)
+            sock.connect(zmq_url)
         except zmq.ZMQError as e:
             sock.close()
-            raise InputError(f"zmq_url: cannot connect to {self._zmq_url!r} ({e})") from e
+            raise InputError(f"zmq_url: cannot connect to {zmq_url!r} ({e})") from e
         self._socket = sock
 
     def _request(self, frames: list[bytes]) -> bytes:
@@ -229,7 +230,7 @@ class _SceneWindow:
 class _LocalApplication(tornado.web.Application):
     """A tornado application that can only listen on 127.0.0.1 (tornado's default is all)."""
 
-    def listen(self, port: int, address: str = _HOST, **kwargs: Any) -> Any:
+    def listen(self, port: int, address: str | None = None, **kwargs: Any) -> HTTPServer:
         self.http_server = super().listen(port, address=_HOST, **kwargs)
         return self.http_server
 
