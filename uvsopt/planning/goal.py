@@ -1,0 +1,280 @@
+"""Goal-state estimation by virtual visual servoing on the target database (SPEC.md 5.5).
+
+Only the goal image ``s_goal`` is given (teach by showing); the goal joints are found by
+servoing *virtually* from ``q_start``: the UVS law ``dq = -lambda J^+ (s - s_goal)`` with the
+robust Jacobian, and the features at the next joints predicted from memory. VOV (and FOV) are
+ignored here: this only answers "where are the joints when the camera sees s_goal".
+
+"When the next state is not in D_T, snap to the nearest stored joint vector and take its
+features" (the source) is read as: inside the explored region the features are predicted by
+the planner's first-order transfer from the nearest samples (so the estimate is not limited to
+the stored joint vectors, which is where the source's few-degree error comes from); a step
+that leaves the region (farther than the exploration radius from every stored q) snaps to the
+nearest stored joint vector and takes its robust features.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, check_choice, check_positive
+from uvsopt.control.law import image_error_rms, uvs_step
+from uvsopt.errors import InputError, InputTypeError
+from uvsopt.estimation.mestimators import ESTIMATORS
+from uvsopt.memory import VisualMotorDatabase
+from uvsopt.planning.uvsbirrt import FeaturePredictor
+
+__all__ = ["GOAL_STATUSES", "GoalEstimate", "GoalSettings", "estimate_goal_state"]
+
+Array = NDArray[np.float64]
+
+#: Every status a goal estimate can report.
+GOAL_STATUSES = ("converged", "stalled", "max_iter", "no_estimate")
+
+# Snapping looks this many nearest samples deep for one whose robust fit succeeded.
+_SNAP_CANDIDATES = 8
+# An iteration "improves" when the RMS image error falls by more than this (pixels).
+_IMPROVEMENT_PX = 1e-6
+
+
+@dataclass(frozen=True)
+class GoalSettings:
+    """Settings of the virtual visual servoing that estimates the goal joints.
+
+    Attributes
+    ----------
+    gain : float
+        lambda of the UVS law.
+    max_step : float
+        Largest joint change per iteration (radians, infinity norm).
+    max_iter : int
+        Iterations before giving up.
+    tol : float
+        RMS image error (pixels) at which the estimate counts as converged.
+    patience : int
+        Iterations without improvement after which the servo is stalled.
+    k, estimator, n_transfer, exploration_radius
+        Of the :class:`~uvsopt.planning.FeaturePredictor` built when none is passed to
+        :func:`estimate_goal_state` (:func:`~uvsopt.planning.plan` shares its own).
+    """
+
+    gain: float = 0.5
+    max_step: float = 0.05
+    max_iter: int = 300
+    tol: float = 2.0
+    patience: int = 20
+    k: int = 100
+    estimator: str = "gm"
+    n_transfer: int = 4
+    exploration_radius: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "max_step", "tol"):
+            check_positive(getattr(self, name), name)
+        for name in ("max_iter", "patience", "k", "n_transfer"):
+            check_positive(getattr(self, name), name, integer=True)
+        check_choice(self.estimator, "estimator", sorted(ESTIMATORS))
+        if self.exploration_radius is not None:
+            check_positive(self.exploration_radius, "exploration_radius")
+
+
+@dataclass(frozen=True)
+class GoalEstimate:
+    """The estimated goal state.
+
+    Attributes
+    ----------
+    q_goal : ndarray, shape (N,)
+        Estimated goal joints (the best state visited).
+    s : ndarray, shape (M,)
+        Target features predicted at ``q_goal``.
+    J : ndarray, shape (M, N)
+        Target Jacobian at ``q_goal``.
+    image_error : float
+        RMS distance (pixels) between ``s`` and ``s_goal`` over the tracked points.
+    iterations : int
+    n_snaps : int
+        Steps that left the explored region and snapped to a stored joint vector.
+    status : str
+        ``"converged"`` (``image_error <= tol``), ``"stalled"`` (no improvement for
+        ``patience`` iterations), ``"max_iter"`` or ``"no_estimate"`` (the memory could not
+        predict anything near ``q_start``).
+    solve_time : float
+        Seconds.
+    """
+
+    q_goal: Array
+    s: Array
+    J: Array
+    image_error: float
+    iterations: int
+    n_snaps: int
+    status: str
+    solve_time: float
+
+    @property
+    def ok(self) -> bool:
+        """Whether the estimate converged."""
+        return self.status == "converged"
+
+
+def estimate_goal_state(
+    target_db: VisualMotorDatabase,
+    q_start: Any,
+    s_goal: Any,
+    *,
+    q_lower: Any = None,
+    q_upper: Any = None,
+    settings: GoalSettings | None = None,
+    predictor: FeaturePredictor | None = None,
+) -> GoalEstimate:
+    """Estimate the joints at which the camera sees ``s_goal``, from the target database only.
+
+    Parameters
+    ----------
+    target_db : VisualMotorDatabase
+        D_T: joint readings (P, N) and target features (P, M).
+    q_start : array_like, shape (N,)
+        Where the virtual servo starts (the current joints).
+    s_goal : array_like, shape (M,)
+        Goal image in pixels; NaN marks an untracked point (left out of the law).
+    q_lower, q_upper : array_like, shape (N,), optional
+        Joint limits the virtual servo stays within (given together).
+    settings : GoalSettings, optional
+    predictor : FeaturePredictor, optional
+        Reuse a predictor built on ``target_db`` (its cached estimates make this faster).
+
+    Returns
+    -------
+    GoalEstimate
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> Q = rng.uniform(-1, 1, (500, 2))
+    >>> A = np.array([[120.0, 10.0], [-20.0, 100.0]])
+    >>> db = VisualMotorDatabase(2, 2)
+    >>> db.extend(Q, 300 + Q @ A.T)
+    500
+    >>> est = estimate_goal_state(db, [0.0, 0.0], 300 + A @ [0.3, -0.4],
+    ...                           settings=GoalSettings(k=20, tol=1e-3))
+    >>> est.status, est.q_goal.round(4).tolist()
+    ('converged', [0.3, -0.4])
+    """
+    settings = settings if settings is not None else GoalSettings()
+    if not isinstance(settings, GoalSettings):
+        raise InputTypeError(f"settings must be a GoalSettings, got {type(settings).__name__}")
+    if not isinstance(target_db, VisualMotorDatabase):
+        raise InputTypeError(
+            f"target_db must be a VisualMotorDatabase, got {type(target_db).__name__}"
+        )
+    if predictor is None:
+        predictor = FeaturePredictor(
+            target_db, k=settings.k, estimator=settings.estimator,
+            n_transfer=settings.n_transfer, exploration_radius=settings.exploration_radius,
+        )
+    elif not isinstance(predictor, FeaturePredictor):
+        raise InputTypeError(
+            f"predictor must be a FeaturePredictor, got {type(predictor).__name__}"
+        )
+    elif (predictor.n_joints, predictor.n_features) != (target_db.n_joints, target_db.n_features):
+        raise InputError(
+            f"predictor must be built on target_db: it has {predictor.n_joints} joints and "
+            f"{predictor.n_features} target features, target_db {target_db.n_joints} and "
+            f"{target_db.n_features}"
+        )
+    N, M = predictor.n_joints, predictor.n_features
+    q_start = as_array(q_start, "q_start", shape=(N,))
+    s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
+    if np.isnan(s_goal).all():
+        raise InputError("s_goal must have at least one tracked point, got all NaN")
+    if (q_lower is None) != (q_upper is None):
+        raise InputError("q_lower and q_upper must be given together")
+    if q_lower is not None:
+        q_lower = as_array(q_lower, "q_lower", shape=(N,))
+        q_upper = as_array(q_upper, "q_upper", shape=(N,))
+        if not (q_lower < q_upper).all():
+            raise InputError(
+                f"q_lower must be < q_upper for every joint, got {q_lower.tolist()} and "
+                f"{q_upper.tolist()}"
+            )
+    return _estimate_goal(predictor, q_start, s_goal, q_lower, q_upper, settings)
+
+
+def _state_at(
+    predictor: FeaturePredictor, q: Array
+) -> tuple[Array, Array, Array, bool] | None:
+    """(q, s, J, snapped) at q: predicted inside the explored region, snapped outside."""
+    M = predictor.n_features
+    out, _, status = predictor._predict(q)
+    if out is not None:
+        return q, out[0][:M], out[1][:M], False
+    k = min(_SNAP_CANDIDATES, predictor.n_samples)
+    _, idx = predictor._kdtree.query(q, k=k)
+    idx = np.atleast_1d(idx)
+    s, J, ok = predictor.sample_estimates(idx)
+    if not ok.any():
+        return None
+    j = int(np.argmax(ok))
+    return predictor.q[idx[j]].copy(), s[j, :M], J[j, :M], True
+
+
+def _estimate_goal(
+    predictor: FeaturePredictor,
+    q_start: Array,
+    s_goal: Array,
+    q_lower: Array | None,
+    q_upper: Array | None,
+    settings: GoalSettings,
+) -> GoalEstimate:
+    """Virtual visual servoing on checked inputs (shared with :func:`uvsopt.planning.plan`)."""
+    t0 = time.perf_counter()
+    N, M = predictor.n_joints, predictor.n_features
+    cur = _state_at(predictor, q_start)
+    if cur is None:
+        nan = np.full(M, np.nan)
+        return GoalEstimate(q_start.copy(), nan, np.full((M, N), np.nan), float("nan"), 0, 0,
+                            "no_estimate", time.perf_counter() - t0)
+    n_snaps = int(cur[3])
+    best, best_err = cur, image_error_rms(cur[1], s_goal)
+    status, since, it = "max_iter", 0, 0
+    while it < settings.max_iter:
+        if best_err <= settings.tol:
+            status = "converged"
+            break
+        it += 1
+        q, s, J, _ = cur
+        q_next = q + uvs_step(J, s, s_goal, settings.gain, max_step=settings.max_step)
+        if q_lower is not None:
+            q_next = np.clip(q_next, q_lower, q_upper)
+        nxt = _state_at(predictor, q_next)
+        if nxt is None:
+            status = "stalled"
+            break
+        n_snaps += int(nxt[3])
+        cur = nxt
+        err = image_error_rms(cur[1], s_goal)
+        if err < best_err - _IMPROVEMENT_PX:
+            best, best_err, since = cur, err, 0
+        else:
+            since += 1
+            if since >= settings.patience:
+                status = "stalled"
+                break
+    if best_err <= settings.tol:
+        status = "converged"
+    return GoalEstimate(
+        q_goal=np.array(best[0], dtype=np.float64),
+        s=np.array(best[1], dtype=np.float64),
+        J=np.array(best[2], dtype=np.float64),
+        image_error=float(best_err),
+        iterations=it,
+        n_snaps=n_snaps,
+        status=status,
+        solve_time=time.perf_counter() - t0,
+    )
