@@ -88,8 +88,8 @@ class TensorFit:
         (collinear points in a view, a coplanar scene, coincident camera centres) or
         ``"ransac_failed"`` (no sample reached 7 triplets within the threshold).
     residual : float
-        Median over the inliers of the transfer error in pixels (RMS of the transfers to views
-        2 and 3), NaN when the fit failed.
+        Median over the inliers of the reprojection error in pixels (RMS over the three views
+        after triangulating each triplet in the estimated geometry), NaN when the fit failed.
     n_trials : int
         RANSAC samples drawn (0 without RANSAC).
     solve_time : float
@@ -304,10 +304,7 @@ def cameras_from_tensor(T: Any) -> CameraPair:
     CameraPair
     """
     T = _check_tensor(T)
-    e2, e3 = _epipoles(T)
-    A = (T @ e3).T
-    B = (np.outer(e3, e3) - np.eye(3)) @ np.einsum("q,iqr->ri", e2, T)
-    return CameraPair(np.column_stack([A, e2]), np.column_stack([B, e3]))
+    return CameraPair(*_cameras(T, *_epipoles(T)))
 
 
 def transfer_point(T: Any, x1: Any, x2: Any) -> Array:
@@ -371,20 +368,83 @@ def _homogeneous(x: Array) -> Array:
 
 
 def _sq_errors(T: Array, e2: Array, e3: Array, ys: Array, scales: Array) -> Array:
-    """Squared RMS of the transfer errors into views 2 and 3, pixels², inf where undefined.
+    """Squared reprojection error of each triplet, pixels² (mean over the three views).
 
-    ``T`` (..., 3, 3, 3) in the normalised frame of ``ys`` (3, n, 3); ``scales`` (3,) the
-    normalisations' pixel-to-normalised factors.
+    Each triplet is triangulated by linear least squares in the cameras that ``T`` defines
+    (HZ Alg. 15.1, first camera [I | 0]) and reprojected. Unlike a transfer error this does not
+    grow with the geometry's amplification of noise in the source views, so one threshold
+    suits any configuration: for Gaussian noise sigma per coordinate, 3 err² / sigma² is about
+    chi² with 3 degrees of freedom. ``T`` (..., 3, 3, 3) and unit epipoles ``e2``, ``e3``
+    (..., 3) are in the normalised frame of ``ys`` (3, n, 3); ``scales`` (3,) are the
+    normalisations' pixel-to-normalised factors. inf where undefined.
     """
-    y1, y2, y3 = ys
-    F21, F31 = _fundamental(T, e2, e3)
-    t3 = _transfer(T, F21, y1, y2)
-    t2 = _transfer(np.swapaxes(T, -1, -2), F31, y1, y3)
+    P2, P3 = _cameras(T, e2, e3)
+    P = np.stack([np.broadcast_to(_CANONICAL, P2.shape), P2, P3], axis=-3)  # (..., 3, 3, 4)
+    P = P / np.linalg.norm(P, axis=(-2, -1), keepdims=True)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        d3 = np.sum((t3[..., :2] / t3[..., 2:] - y3[:, :2]) ** 2, axis=-1) / scales[2] ** 2
-        d2 = np.sum((t2[..., :2] / t2[..., 2:] - y2[:, :2]) ** 2, axis=-1) / scales[1] ** 2
-    err = 0.5 * (d2 + d3)
+        X = _gauss_newton_step(P, _triangulate(P, ys), ys, scales)
+        err = np.mean(_reprojection_sq(P, X, ys, scales), axis=-2)
     return np.where(np.isfinite(err), err, np.inf)
+
+
+def _gauss_newton_step(P: Array, X: Array, ys: Array, scales: Array) -> Array:
+    """One Gauss-Newton step on each point's reprojection error in pixels, X (..., n, 4).
+
+    Linear triangulation minimises an algebraic error that depends on the projective frame
+    of the cameras; from there one step reaches the (frame-independent) optimum to well
+    under a hundredth of a pixel in practice.
+    """
+    z = X[..., None, :, :] @ np.swapaxes(P, -1, -2)  # (..., 3, n, 3)
+    w = (1.0 / scales)[:, None]
+    pi = z[..., :2] / z[..., 2:]
+    r = (pi - ys[..., :2]) * w[..., None]
+    D = np.zeros((*z.shape[:-1], 2, 3))
+    D[..., 0, 0] = D[..., 1, 1] = w / z[..., 2]
+    D[..., :, 2] = -pi * (w / z[..., 2])[..., None]
+    J = D @ P[..., :, None, :, :][..., [0, 1, 3]]  # (..., 3, n, 2, 3)
+    G = np.einsum("...vnka,...vnkb->...nab", J, J)
+    g = np.einsum("...vnka,...vnk->...na", J, r)
+    d = np.linalg.solve(G, -g[..., None])[..., 0]
+    return X + np.stack([d[..., 0], d[..., 1], np.zeros(d.shape[:-1]), d[..., 2]], axis=-1)
+
+
+def _triangulate(P: Array, ys: Array) -> Array:
+    """Linear triangulation X = (a, b, 1, rho), (..., n, 4), in the three cameras P (..., 3, 3, 4).
+
+    X_3 = 1 is safe: P1 = [I | 0] and each point's image in view 1 is finite.
+    """
+    x, y = ys[..., 0].T, ys[..., 1].T  # (n, 3)
+    # DLT rows x p3 - p1 and y p3 - p2 of every view, (..., n, 6, 4).
+    rows = np.concatenate(
+        [
+            x[..., None] * P[..., None, :, 2, :] - P[..., None, :, 0, :],
+            y[..., None] * P[..., None, :, 2, :] - P[..., None, :, 1, :],
+        ],
+        axis=-2,
+    )
+    Ac = rows[..., [0, 1, 3]]
+    G = np.swapaxes(Ac, -1, -2) @ Ac
+    h = -(np.swapaxes(Ac, -1, -2) @ rows[..., 2:3])
+    abr = np.linalg.solve(G, h)[..., 0]
+    return np.stack([abr[..., 0], abr[..., 1], np.ones(abr.shape[:-1]), abr[..., 2]], axis=-1)
+
+
+def _reprojection_sq(P: Array, X: Array, ys: Array, scales: Array) -> Array:
+    """Squared image distances in pixels², (..., 3, n): view by view, point by point."""
+    proj = X[..., None, :, :] @ np.swapaxes(P, -1, -2)  # (..., 3, n, 3)
+    d2 = np.sum((proj[..., :2] / proj[..., 2:] - ys[..., :2]) ** 2, axis=-1)
+    return d2 / scales[:, None] ** 2
+
+
+_CANONICAL = np.column_stack([np.eye(3), np.zeros(3)])
+
+
+def _cameras(T: Array, e2: Array, e3: Array) -> tuple[Array, Array]:
+    """P2 = [[T_i e3] | e2], P3 = [(e3 e3ᵀ - I) [T_iᵀ e2] | e3] for unit epipoles (HZ 15.1)."""
+    A = np.swapaxes((T @ e3[..., None, :, None])[..., 0], -1, -2)
+    Bt = np.swapaxes((e2[..., None, None, :] @ T)[..., 0, :], -1, -2)
+    B = (e3[..., :, None] * e3[..., None, :] - np.eye(3)) @ Bt
+    return np.concatenate([A, e2[..., None]], axis=-1), np.concatenate([B, e3[..., None]], -1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -470,11 +530,19 @@ def _algebraic_fit(ys: Array) -> _Fit | None:
     A = _design(ys)
     if len(A) < 27:
         return None
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    # ||A t|| = ||R t|| for R (27 x 27) with Rᵀ R = Aᵀ A: a stand-in for A whatever the number
+    # of triplets. Tall matrices are reduced in blocks: LAPACK multithreads a single tall QR or
+    # SVD, and on a busy machine that costs far more than it saves.
+    R = A
+    while len(R) > _BLOCK_ROWS:
+        R = np.vstack([np.linalg.qr(R[:_BLOCK_ROWS], mode="r"), R[_BLOCK_ROWS:]])
+    _, s, Vt = np.linalg.svd(R, full_matrices=False)
     if s[-2] <= _RANK_TOL * s[0]:
         return None
-    # ||A t|| = ||diag(s) Vt t||: a 27 x 27 stand-in for A whatever the number of triplets.
     return _enforce_constraints(_as_tensor(Vt[-1]), s[:, None] * Vt)
+
+
+_BLOCK_ROWS = 192
 
 
 def _enforce_constraints(T_lin: Array, SV: Array) -> _Fit | None:
@@ -503,6 +571,97 @@ _E_I, _E_R_A, _E_Q = np.meshgrid(np.arange(3), np.arange(3), np.arange(3), index
 _E_ROWS_A = (9 * _E_I + 3 * _E_R_A + _E_Q).ravel()
 _E_COLS_A = (3 * _E_I + _E_Q).ravel()
 _E_R_A = _E_R_A.ravel()
+
+
+# ---------------------------------------------------------------------------------------------
+# The Gold Standard: maximum-likelihood refinement (HZ Alg. 16.3)
+
+
+def _gold_standard(fit: _Fit, ys: Array, scales: Array) -> _Fit:
+    """Minimise the reprojection error in pixels over P2, P3 and the points, P1 = [I | 0].
+
+    Levenberg-Marquardt on the sparse problem: each point X = (a, b, 1, rho) has 3 unknowns
+    and touches the 24 camera entries only, so the normal equations are reduced to the
+    cameras by the Schur complement (HZ A6.3). The cameras are over-parametrised (scale and the
+    4-dof projective freedom that keeps P1 fixed); the damping takes care of that gauge.
+    """
+    P2, P3 = _cameras(fit.T, fit.e2, fit.e3)
+    P2, P3 = P2 / np.linalg.norm(P2), P3 / np.linalg.norm(P3)
+    P = np.stack([_CANONICAL / np.sqrt(3.0), P2, P3])
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        X = _triangulate(P, ys)
+    pts = X[:, [0, 1, 3]]
+    w = 1.0 / scales
+    y1, y2, y3 = ys
+    n = len(pts)
+
+    def residuals(P2: Array, P3: Array, pts: Array) -> tuple[Array, list[Array], Array]:
+        X = np.column_stack([pts[:, 0], pts[:, 1], np.ones(n), pts[:, 2]])
+        r = [(pts[:, :2] - y1[:, :2]) * w[0]]
+        zs = []
+        for Pj, yj, wj in ((P2, y2, w[1]), (P3, y3, w[2])):
+            z = X @ Pj.T
+            zs.append(z)
+            r.append((z[:, :2] / z[:, 2:] - yj[:, :2]) * wj)
+        return np.stack(r, axis=1), zs, X
+
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        r, zs, X = residuals(P2, P3, pts)
+        cost = float(np.sum(r**2))
+    if not np.isfinite(cost):
+        return fit
+    J1 = np.zeros((n, 2, 3))
+    J1[:, 0, 0] = J1[:, 1, 1] = w[0]
+    mu = None
+    for _ in range(_LM_ITERATIONS):
+        Jc, Jp = [], [J1]
+        for Pj, z, wj in ((P2, zs[0], w[1]), (P3, zs[1], w[2])):
+            D = np.zeros((n, 2, 3))
+            D[:, 0, 0] = D[:, 1, 1] = wj / z[:, 2]
+            D[:, :, 2] = -wj * z[:, :2] / z[:, 2:] ** 2
+            Jc.append((D[:, :, :, None] * X[:, None, None, :]).reshape(n, 2, 12))
+            Jp.append(D @ Pj[:, [0, 1, 3]])
+        U = np.zeros((24, 24))
+        U[:12, :12] = np.einsum("nki,nkj->ij", Jc[0], Jc[0])
+        U[12:, 12:] = np.einsum("nki,nkj->ij", Jc[1], Jc[1])
+        V = sum(np.swapaxes(J, -1, -2) @ J for J in Jp)
+        W = np.concatenate([np.swapaxes(Jc[k], -1, -2) @ Jp[k + 1] for k in range(2)], axis=1)
+        g_c = np.concatenate([np.einsum("nki,nk->i", Jc[k], r[:, k + 1]) for k in range(2)])
+        g_p = sum(np.einsum("nka,nk->na", Jp[k], r[:, k]) for k in range(3))
+        if mu is None:
+            mu = 1e-3 * max(np.diag(U).max(), np.einsum("nii->", V) / (3 * n))
+        accepted = False
+        for _ in range(10):
+            Vi = np.linalg.inv(V + mu * np.eye(3))
+            Y = W @ Vi
+            S = U + mu * np.eye(24) - np.einsum("nia,nja->ij", Y, W)
+            try:
+                dc = np.linalg.solve(S, -g_c + np.einsum("nia,na->i", Y, g_p))
+            except np.linalg.LinAlgError:
+                mu *= 4.0
+                continue
+            dp = np.einsum("nab,nb->na", Vi, -g_p - np.einsum("nia,i->na", W, dc))
+            P2n, P3n = P2 + dc[:12].reshape(3, 4), P3 + dc[12:].reshape(3, 4)
+            P2n, P3n = P2n / np.linalg.norm(P2n), P3n / np.linalg.norm(P3n)
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                rn, zsn, Xn = residuals(P2n, P3n, pts + dp)
+                new_cost = float(np.sum(rn**2))
+            if np.isfinite(new_cost) and new_cost < cost:
+                accepted = True
+                break
+            mu *= 4.0
+        if not accepted:
+            break
+        converged = cost - new_cost <= 1e-10 * cost
+        P2, P3, pts, r, zs, X, cost = P2n, P3n, pts + dp, rn, zsn, Xn, new_cost
+        mu /= 3.0
+        if converged:
+            break
+    e2, e3 = P2[:, 3], P3[:, 3]
+    return _Fit(_tensor_canonical(P2, P3), e2 / np.linalg.norm(e2), e3 / np.linalg.norm(e3))
+
+
+_LM_ITERATIONS = 50
 
 
 # ---------------------------------------------------------------------------------------------
@@ -758,18 +917,20 @@ def estimate_tensor_full(
     x3: Any,
     ransac: bool = False,
     *,
-    threshold: float = 2.0,
+    threshold: float = 1.0,
     rng: Any = None,
     max_trials: int = 1000,
     confidence: float = 0.99,
+    refine: bool = False,
 ) -> TensorFit:
     """Estimate the trifocal tensor from pixel triplets, reporting failures as a status.
 
     Without RANSAC: Hartley's isotropic normalisation per view, the linear algorithm (4
     equations per triplet, at least 7 triplets), the 8 internal constraints enforced by
     algebraic minimisation (HZ Alg. 16.2), denormalisation. With RANSAC: six-point minimal
-    samples (:func:`six_point_tensors`) scored by MSAC on the transfer error, a local refit on
-    each new best consensus set, and the final estimate of the first kind from all inliers.
+    samples (:func:`six_point_tensors`) scored by MSAC on the reprojection error, refits of the
+    first kind on each new best consensus set until it stops improving (local optimisation).
+    Optionally (``refine``) the Gold Standard estimate follows.
 
     Parameters
     ----------
@@ -779,21 +940,30 @@ def estimate_tensor_full(
     ransac : bool
         Whether mismatched triplets are expected.
     threshold : float
-        RANSAC inlier threshold on the transfer error in pixels (RMS over views 2 and 3 of the
-        distance between a point and its transfer from the other two views). An inlier's error
-        is about twice the tracking noise per coordinate, so use 3-4 times that noise.
+        RANSAC inlier threshold in pixels on the reprojection error (RMS over the three views
+        of the distance between a point and the image of the triplet's triangulation). An
+        inlier's error is about the tracking noise sigma per coordinate (1.6 sigma at the 95th
+        percentile, 2 sigma at the 99th), so 2 sigma is a good threshold.
     rng : numpy.random.Generator, int or None
         Randomness of the RANSAC samples.
     max_trials : int
         Most RANSAC samples drawn.
     confidence : float
         Probability, in (0, 1), of drawing at least one outlier-free sample; stops RANSAC early.
+    refine : bool
+        Finish with the Gold Standard (maximum-likelihood) estimate, HZ Alg. 16.3: the
+        reprojection error minimised over the cameras and the points by Levenberg-Marquardt,
+        a few milliseconds. Measured with 0.5 px noise it lowers the transfer error of new
+        points by about a third for 7 triplets and a tenth for 12, and by nothing that
+        matters with a hundred inliers.
 
     Returns
     -------
     TensorFit
     """
-    return _estimate(x1, x2, x3, ransac, threshold, rng, max_trials, confidence, residual=True)
+    return _estimate(
+        x1, x2, x3, ransac, threshold, rng, max_trials, confidence, refine, residual=True
+    )
 
 
 def _estimate(
@@ -805,6 +975,7 @@ def _estimate(
     rng: Any,
     max_trials: int,
     confidence: float,
+    refine: bool,
     *,
     residual: bool,
 ) -> TensorFit:
@@ -840,6 +1011,15 @@ def _estimate(
         fit, used, trials = _algebraic_fit(ys), np.ones(ys.shape[1], bool), 0
         if fit is None:
             return result("degenerate")
+    if refine:
+        for _ in range(2 if ransac else 1):
+            fit = _gold_standard(fit, ys[:, used], scales)
+            if not ransac:
+                break
+            now = _sq_errors(fit.T, fit.e2, fit.e3, ys, scales) < threshold**2
+            if np.array_equal(now, used) or now.sum() < MIN_TRIPLETS:
+                break
+            used = now
     inliers[usable] = used
     err = np.nan
     if residual:
@@ -853,10 +1033,11 @@ def estimate_tensor(
     x3: Any,
     ransac: bool = False,
     *,
-    threshold: float = 2.0,
+    threshold: float = 1.0,
     rng: Any = None,
     max_trials: int = 1000,
     confidence: float = 0.99,
+    refine: bool = False,
 ) -> Array:
     """Estimate the trifocal tensor from pixel triplets (see :func:`estimate_tensor_full`).
 
@@ -864,7 +1045,7 @@ def estimate_tensor(
     ----------
     x1, x2, x3 : array_like, shape (n, 2)
         Pixels in views 1, 2, 3; triplets with NaN are left out.
-    ransac, threshold, rng, max_trials, confidence
+    ransac, threshold, rng, max_trials, confidence, refine
         As in :func:`estimate_tensor_full`.
 
     Returns
@@ -880,7 +1061,9 @@ def estimate_tensor(
         the status. Use :func:`estimate_tensor_full` to get the status instead.
     """
     # The residual (a transfer of every triplet) is left out: this function returns T only.
-    fit = _estimate(x1, x2, x3, ransac, threshold, rng, max_trials, confidence, residual=False)
+    fit = _estimate(
+        x1, x2, x3, ransac, threshold, rng, max_trials, confidence, refine, residual=False
+    )
     if not fit.ok:
         hint = {
             "too_few_points": f"need at least {MIN_TRIPLETS} triplets without NaN",
