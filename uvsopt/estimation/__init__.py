@@ -1,1 +1,54 @@
-"""uvsopt.estimation."""
+"""Robust visual-motor Jacobian estimation and outlier replacement (SPEC.md sections 3 and 4).
+
+Sees joint readings and image features only: no camera, depth or kinematics.
+"""
+
+from uvsopt.estimation.jacobian import (
+    STATUSES,
+    JacobianFit,
+    broyden_update,
+    jacobian_error,
+    orthogonal_jacobian,
+    robust_jacobian,
+)
+from uvsopt.estimation.mestimators import (
+    ESTIMATORS,
+    L1,
+    Cauchy,
+    GemanMcClure,
+    Huber,
+    LeastSquares,
+    MEstimator,
+    TukeyBiweight,
+    get_estimator,
+    mad_scale,
+)
+from uvsopt.estimation.outliers import (
+    BatchEstimate,
+    LocalEstimate,
+    local_estimate,
+    local_estimate_batch,
+)
+
+__all__ = [
+    "ESTIMATORS",
+    "STATUSES",
+    "BatchEstimate",
+    "Cauchy",
+    "GemanMcClure",
+    "Huber",
+    "JacobianFit",
+    "L1",
+    "LeastSquares",
+    "LocalEstimate",
+    "MEstimator",
+    "TukeyBiweight",
+    "broyden_update",
+    "get_estimator",
+    "jacobian_error",
+    "local_estimate",
+    "local_estimate_batch",
+    "mad_scale",
+    "orthogonal_jacobian",
+    "robust_jacobian",
+]

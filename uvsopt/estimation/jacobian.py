@@ -277,7 +277,7 @@ def _irls(
         return np.sqrt(np.einsum("bjrd,bjrd->bjr", r, r))
 
     def scale(e: NDArray, v: NDArray | None, floor: NDArray) -> NDArray[np.float64]:
-        return np.maximum(median(e, v) * (1.0 / chi_med), floor)
+        return np.fmax(median(e, v) * (1.0 / chi_med), floor)  # fmax: NaN (no rows) -> floor
 
     n_iter = np.zeros(B, dtype=np.int64)
     converged = np.ones(B, dtype=bool)
