@@ -1,0 +1,277 @@
+"""Trifocal tensor features for servoing: the tensor of (start, current, goal) as a vector.
+
+The start and goal images are fixed, so the features are a function of the current view
+only, provided every frame is treated alike:
+
+- the image points are normalised by similarities fixed once from the start and goal images
+  (:func:`fixed_normalization`), not re-fitted per frame, so tau varies smoothly;
+- the scale is fixed by unit Frobenius norm;
+- the sign is fixed by cheirality, not by a reference element. Write the estimate as
+  T = lambda T_true, with T_true the tensor of the cameras scaled to give the points positive
+  depths w1, w2, w3, and let e3 = s b4 / |b4| be the unit epipole of the start camera in the
+  goal view (b4 the true one, s = ±1 its orientation). For true triplets
+
+      g = sum_k x2_kᵀ (sum_i x1_k^i T_i) [x3_k]x² e3
+        = -lambda s sum_k (w2_k / w1_k) |x2_k|² |x3_k × b4|² / |b4|,
+
+  a sum of terms of one sign. The epipole depends on the start and goal views only, so
+  orienting it the same way in every frame (along ``e3_ref``) and making g negative fixes the
+  sign of lambda consistently, with every triplet pulling the same way. Any fixed element or
+  fixed reference vector, in contrast, crosses zero on long motions (170° about the optical
+  axis, T5, turns the tensor to nearly minus its start value).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, check_positive
+from uvsopt.errors import InputError, InputTypeError
+from uvsopt.trifocal.tensor import (
+    MIN_TRIPLETS,
+    SAMPLE_SIZE,
+    _algebraic_fit,
+    _as_vector,
+    _Fit,
+    _gold_standard,
+    _homogeneous,
+    _positive,
+    _six_point,
+)
+
+__all__ = ["TensorNormalization", "fixed_normalization", "nonzero_mask", "tensor_features"]
+
+logger = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TensorNormalization:
+    """Image normalisations fixed for a whole servo task (see :func:`fixed_normalization`).
+
+    Attributes
+    ----------
+    T1, T2, T3 : ndarray, shape (3, 3)
+        Similarities applied to homogeneous pixels of the start, current and goal views.
+    e3_ref : ndarray, shape (3,), or None
+        A fixed direction near the epipole of the start camera in the (normalised) goal view;
+        each frame's epipole is oriented to point along it before the sign of the features is
+        fixed. None: each frame orients its epipole by its largest-magnitude entry, which is
+        just as consistent unless two entries of the epipole have nearly equal magnitude.
+    """
+
+    T1: Array
+    T2: Array
+    T3: Array
+    e3_ref: Array | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("T1", "T2", "T3"):
+            T = as_array(getattr(self, name), name, shape=(3, 3), copy=True)
+            if abs(np.linalg.det(T)) <= 1e-12 * np.linalg.norm(T) ** 3:
+                raise InputError(f"{name} must be invertible, got {T.tolist()}")
+            object.__setattr__(self, name, T)
+        if self.e3_ref is not None:
+            e = as_array(self.e3_ref, "e3_ref", shape=(3,), copy=True)
+            if not np.linalg.norm(e) > 0:
+                raise InputError("e3_ref must be a non-zero 3-vector or None")
+            object.__setattr__(self, "e3_ref", e / np.linalg.norm(e))
+
+
+def fixed_normalization(x_start: Any, x_goal: Any) -> TensorNormalization:
+    """The normalisation for a servo task, from its start and goal images.
+
+    Hartley's isotropic similarity (centroid to the origin, mean distance sqrt(2)) of the start
+    points for view 1, of the goal points for view 3, and of both together for the current
+    view, which travels from the one to the other. With 8 or more points seen in both images
+    the epipole ``e3_ref`` comes from the start-goal fundamental matrix (normalised 8-point
+    algorithm); otherwise it is None.
+
+    Parameters
+    ----------
+    x_start, x_goal : array_like, shape (n, 2)
+        Pixels of the same n points in the start and goal images; NaN rows are ignored.
+
+    Returns
+    -------
+    TensorNormalization
+    """
+    xs = as_array(x_start, "x_start", shape=(None, 2), allow_nan=True)
+    xg = as_array(x_goal, "x_goal", shape=(len(xs), 2), allow_nan=True)
+    both = np.isfinite(xs).all(axis=1) & np.isfinite(xg).all(axis=1)
+    if both.sum() < SAMPLE_SIZE:
+        raise InputError(
+            f"x_start and x_goal must share at least {SAMPLE_SIZE} points without NaN, "
+            f"got {int(both.sum())}"
+        )
+    xs, xg = xs[both], xg[both]
+    T1 = _isotropic(xs, "x_start")
+    T3 = _isotropic(xg, "x_goal")
+    T2 = _isotropic(np.vstack([xs, xg]), "x_start and x_goal")
+    e3 = None
+    if len(xs) >= 8:
+        e3 = _goal_epipole(_homogeneous(xs) @ T1.T, _homogeneous(xg) @ T3.T)
+    return TensorNormalization(T1, T2, T3, e3)
+
+
+def _isotropic(x: Array, name: str) -> Array:
+    c = x.mean(axis=0)
+    d = np.linalg.norm(x - c, axis=1).mean()
+    if not d > 0:
+        raise InputError(f"{name} must not be all the same point, got {x[0].tolist()}")
+    s = np.sqrt(2.0) / d
+    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+
+
+def _goal_epipole(y1: Array, y3: Array) -> Array | None:
+    # y3ᵀ F y1 = 0 for each pair; the epipole in the goal view is F's left null vector.
+    A = (y3[:, :, None] * y1[:, None, :]).reshape(len(y1), 9)
+    _, s, Vt = np.linalg.svd(A)
+    if s[7] <= 1e-9 * s[0]:  # a null space of more than one dimension: no unique F
+        return None
+    F = Vt[-1].reshape(3, 3)
+    return _positive(np.linalg.svd(F)[0][:, 2])
+
+
+def tensor_features(
+    x_start: Any,
+    x_current: Any,
+    x_goal: Any,
+    norm: TensorNormalization,
+    *,
+    mask: Any = None,
+    reference: Any = None,
+    refine: bool = False,
+) -> Array:
+    """The tensor features tau of one frame: unit norm, sign by cheirality, then ``mask``.
+
+    The tensor of (start, current, goal) is estimated from the points normalised by ``norm``
+    (normalised linear algorithm with the constraints enforced, 7 or more points; the six-point
+    solver for exactly 6), and returned in that normalised frame in the order tau_1..tau_27 of
+    SPEC.md §6.
+
+    Parameters
+    ----------
+    x_start, x_current, x_goal : array_like, shape (n, 2)
+        Pixels of the same n points in the three views. A point with NaN in any view (not
+        tracked) is left out.
+    norm : TensorNormalization
+        From :func:`fixed_normalization`, the same for every frame of a task.
+    mask : array_like of bool, shape (27,), optional
+        Elements to keep (see :func:`nonzero_mask`).
+    reference : array_like, shape (n_features,), optional
+        Features of a nearby frame (e.g. the previous one). Six points can admit three
+        tensors; the one closest to ``reference`` is returned.
+    refine : bool
+        With 7 or more points, finish with the Gold Standard estimate (see
+        :func:`uvsopt.trifocal.estimate_tensor_full`): a few milliseconds, less noise.
+
+    Returns
+    -------
+    tau : ndarray, shape (n_features,)
+        ``n_features = mask.sum()`` or 27. All NaN when the frame determines no tensor: fewer
+        than 6 usable points, a degenerate configuration (notably the current camera at the
+        start camera's centre, where the triplets leave a 3-dimensional family of tensors), or
+        several six-point solutions and no ``reference``.
+    """
+    if not isinstance(norm, TensorNormalization):
+        raise InputTypeError(
+            f"norm must be a TensorNormalization (from fixed_normalization), "
+            f"got {type(norm).__name__}"
+        )
+    x1 = as_array(x_start, "x_start", shape=(None, 2), allow_nan=True)
+    n = len(x1)
+    x2 = as_array(x_current, "x_current", shape=(n, 2), allow_nan=True)
+    x3 = as_array(x_goal, "x_goal", shape=(n, 2), allow_nan=True)
+    keep = _check_mask(mask)
+    n_features = int(keep.sum())
+    if reference is not None:
+        reference = as_array(reference, "reference", shape=(n_features,))
+    usable = np.isfinite(x1).all(1) & np.isfinite(x2).all(1) & np.isfinite(x3).all(1)
+    ys = np.stack(
+        [
+            _homogeneous(x[usable]) @ T.T
+            for x, T in ((x1, norm.T1), (x2, norm.T2), (x3, norm.T3))
+        ]
+    )
+    fits = _candidates(ys)
+    if refine and ys.shape[1] >= MIN_TRIPLETS and fits:
+        scales = np.sqrt(np.abs([np.linalg.det(T[:2, :2]) for T in (norm.T1, norm.T2, norm.T3)]))
+        fits = [_gold_standard(fits[0], ys, scales)]
+    taus = [_oriented(fit, ys, norm.e3_ref)[keep] for fit in fits]
+    if not taus:
+        logger.debug("tensor_features: no tensor from %d usable points", int(usable.sum()))
+        return np.full(n_features, np.nan)
+    if len(taus) == 1:
+        return taus[0]
+    if reference is None:
+        logger.debug("tensor_features: %d six-point solutions and no reference", len(taus))
+        return np.full(n_features, np.nan)
+    return min(taus, key=lambda tau: float(np.sum((tau - reference) ** 2)))
+
+
+def _check_mask(mask: Any) -> NDArray[np.bool_]:
+    if mask is None:
+        return np.ones(27, bool)
+    arr = np.asarray(mask)
+    if arr.dtype != bool:
+        raise InputTypeError(f"mask must be an array of bool, got dtype {arr.dtype}")
+    if arr.shape != (27,):
+        raise InputError(f"mask must have shape (27,), got shape {arr.shape}")
+    if not arr.any():
+        raise InputError("mask must keep at least one element, got all False")
+    return arr
+
+
+def _candidates(ys: Array) -> list[_Fit]:
+    m = ys.shape[1]
+    if m >= MIN_TRIPLETS:
+        fit = _algebraic_fit(ys)
+        return [] if fit is None else [fit]
+    if m == SAMPLE_SIZE:
+        sol = _six_point(ys[:, None])
+        return [_Fit(T, e2, e3) for T, e2, e3 in zip(sol.T, sol.e2, sol.e3, strict=True)]
+    return []
+
+
+def _oriented(fit: _Fit, ys: Array, e3_ref: Array | None) -> Array:
+    """tau with unit norm and the sign that makes the cheirality sum g negative."""
+    e3 = _positive(fit.e3) if e3_ref is None else fit.e3 * np.sign(fit.e3 @ e3_ref)
+    y1, y2, y3 = ys
+    M = (y1 @ fit.T.reshape(3, 9)).reshape(-1, 3, 3)  # sum_i x1^i T_i per triplet
+    v = y3 * (y3 @ e3)[:, None] - np.sum(y3 * y3, axis=1)[:, None] * e3  # [x3]x² e3
+    g = float(np.einsum("nq,nqr,nr->", y2, M, v))
+    tau = _as_vector(fit.T) / np.linalg.norm(fit.T)
+    return -tau if g > 0 else tau
+
+
+def nonzero_mask(tau_samples: Any, tol: float = 1e-6) -> NDArray[np.bool_]:
+    """Elements of tau that are not identically zero over a memory of frames.
+
+    An element is kept when its root-mean-square over the samples exceeds ``tol``. With noisy
+    tracking the identically-zero elements show the noise level, so set ``tol`` a few times
+    above it (the features have unit norm).
+
+    Parameters
+    ----------
+    tau_samples : array_like, shape (P, 27)
+        Unmasked features of P frames (e.g. the tensor-joint memory); rows with NaN are ignored.
+    tol : float
+        Threshold on the root-mean-square of each element.
+
+    Returns
+    -------
+    mask : ndarray of bool, shape (27,)
+    """
+    tau = as_array(tau_samples, "tau_samples", shape=(None, 27), allow_nan=True)
+    check_positive(tol, "tol")
+    tau = tau[np.isfinite(tau).all(axis=1)]
+    if len(tau) == 0:
+        raise InputError("tau_samples must have at least one row without NaN, got none")
+    return np.sqrt(np.mean(tau**2, axis=0)) > tol
