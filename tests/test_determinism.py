@@ -1,0 +1,140 @@
+"""Same seed, same numbers: every shipped scenario's metrics.json is bit-identical across runs.
+
+Each scenario runs twice in quick mode through the command line, in two fresh interpreters with
+different hash seeds (so an iteration over a set or a dict built from one cannot hide), and the
+two metrics files must agree exactly once timing keys are removed.
+
+Quick mode is a table of ``--set`` overrides per scenario *kind*, so a new scenario of a known
+kind is covered without touching this file, and a new kind fails loudly until it gets an entry.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from uvsopt.runners import RUNNERS
+from uvsopt.scenario import list_scenarios, load_scenario
+from uvsopt.sweep import map_trials
+
+#: ``--set`` overrides that make one run of each scenario kind take a few seconds: few trials,
+#: small databases, few steps. A new runner kind needs an entry here.
+QUICK: dict[str, list[str]] = {
+    "servo": [
+        "database.samples=200",
+        "controller.max_steps=25",
+        "task.goal_frames=2",
+    ],
+    "jacobian": [
+        "experiment.trials=3",
+        "experiment.samples=300",
+        "experiment.k=20",
+        "experiment.ks=[10,20]",
+        "experiment.fractions=[0.3]",
+    ],
+}
+
+#: Keys that hold wall-clock measurements, which no seed can fix.
+TIMING_KEY = re.compile(r"(^|_)time_(ms|s)$|_per_s$")
+
+_REPO = Path(__file__).resolve().parent.parent
+
+
+def strip_timing(x):
+    """``x`` without the timing keys, at any depth."""
+    if isinstance(x, dict):
+        return {k: strip_timing(v) for k, v in x.items() if not TIMING_KEY.search(k)}
+    if isinstance(x, list):
+        return [strip_timing(v) for v in x]
+    return x
+
+
+def _run(args: tuple[str, int, int, Path]) -> dict:
+    """``uvsopt run`` in a fresh interpreter; the stripped metrics.json it wrote."""
+    name, seed, hash_seed, out = args
+    env = dict(os.environ, PYTHONHASHSEED=str(hash_seed), MPLBACKEND="Agg")
+    cmd = [sys.executable, "-m", "uvsopt.cli", "run", name, "--seed", str(seed),
+           "--out", str(out)]
+    for item in QUICK[load_scenario(name)["kind"]]:
+        cmd += ["--set", item]
+    proc = subprocess.run(cmd, cwd=_REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}"
+    return strip_timing(json.loads((out / "metrics.json").read_text()))
+
+
+def _numbers(x) -> int:
+    if isinstance(x, dict):
+        return sum(_numbers(v) for v in x.values())
+    if isinstance(x, list):
+        return sum(_numbers(v) for v in x)
+    return int(isinstance(x, (int, float)) and not isinstance(x, bool))
+
+
+def _first_difference(a, b, path="") -> str:
+    if type(a) is not type(b):
+        return f"{path or 'metrics'}: {a!r} != {b!r}"
+    if isinstance(a, dict):
+        for k in a.keys() | b.keys():
+            if k not in a or k not in b:
+                return f"{path}.{k}: present in only one run"
+            d = _first_difference(a[k], b[k], f"{path}.{k}")
+            if d:
+                return d
+        return ""
+    if isinstance(a, list):
+        if len(a) != len(b):
+            return f"{path}: lengths {len(a)} != {len(b)}"
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            d = _first_difference(x, y, f"{path}[{i}]")
+            if d:
+                return d
+        return ""
+    return "" if a == b else f"{path}: {a!r} != {b!r}"
+
+
+def test_strip_timing_removes_exactly_the_timing_keys():
+    m = {"wall_time_s": 1.0, "median_step_time_ms": 2.0, "solve_time_s": 3.0,
+         "timing": {"gm|10": {"time_ms": {"median": 1.0}, "iterations": {"median": 7.0}}},
+         "batch_queries_per_s": 5.0, "steps": 30, "final_time_error": 1.0,
+         "runs": [{"time_ms": 1.0, "status": "ok"}]}
+    assert strip_timing(m) == {"timing": {"gm|10": {"iterations": {"median": 7.0}}},
+                               "steps": 30, "final_time_error": 1.0,
+                               "runs": [{"status": "ok"}]}
+
+
+def test_every_runner_kind_has_a_quick_mode():
+    missing = sorted(set(RUNNERS) - set(QUICK))
+    assert not missing, (
+        f"scenario kind(s) {missing} have no quick-mode overrides: add an entry to QUICK in "
+        f"{__file__} (few trials, small databases, few steps) so the determinism test covers them"
+    )
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_same_seed_gives_identical_metrics(name, tmp_path):
+    kind = load_scenario(name)["kind"]
+    if kind not in QUICK:
+        pytest.fail(f"scenario {name!r} is of kind {kind!r}, which has no quick-mode entry in "
+                    f"QUICK ({__file__}); add one")
+    jobs = [(name, 3, 0, tmp_path / "a"), (name, 3, 4242, tmp_path / "b")]
+    with ThreadPoolExecutor(2) as ex:  # two interpreters at once: one per core
+        a, b = map_trials(_run, jobs, executor=ex)
+    assert _numbers(a) >= 5, f"{name}: metrics.json holds almost nothing to compare: {a}"
+    assert a == b, f"{name}: same seed, different metrics: {_first_difference(a, b)}"
+
+
+def test_another_seed_gives_other_metrics(tmp_path):
+    # The comparison above is not vacuous: the metrics do depend on the seed.
+    name = "jacobian_vs_k"
+    jobs = [(name, 3, 0, tmp_path / "a"), (name, 4, 0, tmp_path / "b")]
+    with ThreadPoolExecutor(2) as ex:
+        a, b = map_trials(_run, jobs, executor=ex)
+    a.pop("seed"), b.pop("seed")
+    assert a != b
