@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uvsopt.errors import InputError, InputTypeError
+from uvsopt.runners.judge import save_trajectory
 from uvsopt.scenario import build_world, load_scenario
 from uvsopt.sim.camera import PinholeCamera
 from uvsopt.sim.robot import Robot
@@ -332,6 +333,15 @@ def test_ur5_is_drawn_with_its_light_collision_meshes() -> None:
     html = Viewer(world).static_html()
     assert _meta(html)["geometry"] == "collision"
     assert len(html) < 3_000_000, f"the UR5 page is {len(html) / 1e6:.1f} MB"
+    # Its STL files have zero facet normals: they must reach the page as bare triangles, whose
+    # normals the browser computes, not as the files (which it would light black).
+    geometries = [g for c in _commands(html) if c["type"] == "set_object"
+                  and c["path"].startswith(f"{ROOT}/robot/visuals/")
+                  for g in c["object"]["geometries"]]
+    assert len(geometries) == 8
+    meshes = [g for g in geometries if g["type"] != "BoxGeometry"]
+    assert len(meshes) == 7
+    assert all(g["type"] == "BufferGeometry" and "index" in g["data"] for g in meshes)
 
 
 # --------------------------------------------------------------------------- the live server
@@ -364,16 +374,22 @@ def test_open_serves_on_loopback_only_and_close_stops_it(
 
 
 def test_replay_serves_a_finished_run(tmp_path: Path) -> None:
-    from uvsopt.scenario import run_scenario
-
-    run_scenario("broyden_wam4", out=tmp_path, overrides=["controller.max_steps=5"])
+    # A run folder as `uvsopt run` leaves it: the validated scenario and the trajectory.
+    cfg = load_scenario("broyden_wam4")
+    world, q0 = build_world(cfg)
+    log = _log(world, q0, 6)
+    (tmp_path / "scenario.json").write_text(json.dumps(cfg))
+    save_trajectory(tmp_path / "trajectory.npz", world, log, s_goal=world.true_features(q0),
+                    q_goal=q0)
     viewer = replay(tmp_path, block=False)
     try:
         assert viewer.url is not None
         with urllib.request.urlopen(viewer.url, timeout=10) as reply:
             assert reply.status == 200
-        steps = len(np.load(tmp_path / "trajectory.npz")["q"])
-        assert _meta(viewer.static_html())["n_frames"] == steps
+        html = viewer.static_html()
+        assert _meta(html)["n_frames"] == 6
+        _, positions = _track(_clips(_commands(html))[f"{ROOT}/camera"], "position")
+        np.testing.assert_allclose(positions, [r.camera_pose[:3, 3] for r in log], atol=1e-6)
     finally:
         viewer.close()
 

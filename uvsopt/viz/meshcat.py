@@ -252,7 +252,12 @@ class _LocalBridge(zmqserver.ZMQWebSocketBridge):
             (r"/static/(.*)", zmqserver.StaticFileHandlerNoCache,
              {"path": zmqserver.VIEWER_ROOT, "default_filename": zmqserver.VIEWER_HTML}),
             (r"/", _QuietWebSocketHandler, {"bridge": self}),
-        ])
+        ], log_function=_log_request)
+
+
+def _log_request(handler: tornado.web.RequestHandler) -> None:
+    # tornado's access log warns on every 404 (a browser asks for /favicon.ico): debug here.
+    logger.debug("%d %s", handler.get_status(), handler._request_summary())
 
 
 def _free_ports(n: int) -> list[int]:
@@ -264,6 +269,17 @@ def _free_ports(n: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
+
+
+def _port_released(port: int) -> bool:
+    """Whether nothing listens on 127.0.0.1:port (with SO_REUSEADDR only a listener blocks)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((_HOST, port))
+        except OSError:
+            return False
+        return True
 
 
 class _LocalServer:
@@ -279,6 +295,7 @@ class _LocalServer:
         self._bridge: _LocalBridge | None = None
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
+        self._ports: tuple[int, ...] = ()
 
     def start(self, timeout_s: float = 10.0, attempts: int = 3) -> None:
         for _ in range(attempts):
@@ -295,6 +312,7 @@ class _LocalServer:
                 raise UvsoptError(f"the meshcat server did not start within {timeout_s} s")
             if self._error is None:
                 self._thread = thread
+                self._ports = (zmq_port, web_port)
                 return
             thread.join(timeout_s)
             logger.debug("meshcat server failed to bind (%s); retrying", self._error)
@@ -332,6 +350,11 @@ class _LocalServer:
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             logger.warning("the meshcat server thread did not stop within %s s", timeout_s)
+        # libzmq closes its listener in its own I/O thread, a few ms after the socket is closed:
+        # wait for that, so that a closed viewer really listens nowhere.
+        deadline = time.monotonic() + timeout_s
+        while not all(map(_port_released, self._ports)) and time.monotonic() < deadline:
+            time.sleep(0.002)
         self._bridge = None
         self._thread = None
 
@@ -389,6 +412,27 @@ def _mesh_bytes(geometry: pinocchio.GeometryModel) -> int:
         os.path.getsize(g.meshPath) for g in geometry.geometryObjects
         if g.meshPath and os.path.isfile(g.meshPath)
     )
+
+
+def _rgb(rgba: Any) -> int:
+    r, g, b = (int(round(255 * float(c))) for c in list(rgba)[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def _stl_triangles(geometry_object: Any) -> mg.TriangularMeshGeometry | None:
+    """The triangles of an STL mesh as loaded by Pinocchio, or None for anything else.
+
+    STL files often carry zero facet normals (the UR5's collision meshes do), which the
+    browser would light black; as bare triangles it computes the normals itself. The
+    vertices are already scaled by the mesh scale.
+    """
+    mesh = geometry_object.geometry
+    if not (geometry_object.meshPath.lower().endswith(".stl") and hasattr(mesh, "tri_indices")):
+        return None
+    faces = [[tri[i] for i in range(3)] for tri in map(mesh.tri_indices, range(mesh.num_tris))]
+    if not faces:
+        return None
+    return mg.TriangularMeshGeometry(np.asarray(mesh.vertices()), np.asarray(faces))
 
 
 def _display_geometry(robot: Any) -> tuple[pinocchio.GeometryModel, str]:
@@ -481,6 +525,7 @@ class Viewer:
         self._geometry: pinocchio.GeometryModel | None = None
         self._robot_model_data: tuple[Any, Any] = (None, None)
         self._view: dict[str, list[float]] = {}
+        self._scale: list[Array] = []
 
     # ------------------------------------------------------------------ server
 
@@ -772,6 +817,16 @@ class Viewer:
             robot_viz.getViewerNodeName(g, pinocchio.GeometryType.VISUAL)
             for g in geometry.geometryObjects
         )
+        baked = []
+        for g, path in zip(geometry.geometryObjects, robot_paths, strict=True):
+            mesh = _stl_triangles(g)
+            if mesh is not None:
+                self._vis[f"{_ROOT}/{path}"].set_object(
+                    mesh, mg.MeshLambertMaterial(color=_rgb(g.meshColor))
+                )
+            baked.append(mesh is not None)
+        self._scale = [np.ones(3) if b else np.asarray(g.meshScale, dtype=np.float64)
+                       for g, b in zip(geometry.geometryObjects, baked, strict=True)]
 
         target = world.scene.target
         R, C = reference_pose[:3, :3], reference_pose[:3, 3]
@@ -951,10 +1006,9 @@ class Viewer:
         data, gdata = self._robot_model_data
         pinocchio.forwardKinematics(model, data, q)
         pinocchio.updateGeometryPlacements(model, data, self._geometry, gdata)
-        for i, (g, path) in enumerate(zip(self._geometry.geometryObjects, layout.robot_paths,
-                                          strict=True)):
+        for i, (scale, path) in enumerate(zip(self._scale, layout.robot_paths, strict=True)):
             T = np.array(gdata.oMg[i].homogeneous)
-            T[:3, :3] = T[:3, :3] @ np.diag(np.asarray(g.meshScale, dtype=np.float64))
+            T[:3, :3] = T[:3, :3] @ np.diag(scale)
             state[path] = (T, True)
         state["camera"] = (np.asarray(T_cam, dtype=np.float64), True)
 
