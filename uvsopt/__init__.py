@@ -2,7 +2,15 @@
 
 The public API. The controller and the planner see joint readings ``q`` and image features
 ``s`` only; the simulator under :mod:`uvsopt.sim` generates readings and judges results.
+
+Names backed by heavy back ends (CasADi for the QP servo, OMPL for the planner) load on first
+use, so ``import uvsopt`` stays quick.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from uvsopt.errors import (
     DatabaseFileError,
@@ -12,15 +20,92 @@ from uvsopt.errors import (
     SolverError,
     UvsoptError,
 )
+from uvsopt.estimation import (
+    ESTIMATORS,
+    BatchEstimate,
+    JacobianFit,
+    LocalEstimate,
+    broyden_update,
+    jacobian_error,
+    local_estimate,
+    local_estimate_batch,
+    mad_scale,
+    orthogonal_jacobian,
+    robust_jacobian,
+)
+from uvsopt.memory import VisualMotorDatabase
 
 __version__ = "0.1.0"
 
+#: name -> module, imported on first access
+_LAZY = {
+    "tensor_from_cameras": "uvsopt.trifocal.tensor",
+    "estimate_tensor": "uvsopt.trifocal.tensor",
+    "estimate_tensor_full": "uvsopt.trifocal.tensor",
+    "transfer_point": "uvsopt.trifocal.tensor",
+    "TensorFit": "uvsopt.trifocal.tensor",
+    "Margins": "uvsopt.constraints",
+    "Violations": "uvsopt.constraints",
+    "fov_margins": "uvsopt.constraints",
+    "occlusion_margins": "uvsopt.constraints",
+    "polygon_signed_distance": "uvsopt.constraints",
+    "joint_margins": "uvsopt.constraints",
+    "violations": "uvsopt.constraints",
+    "QPServo": "uvsopt.control.qp",
+    "QPSettings": "uvsopt.control.qp",
+    "QPStepResult": "uvsopt.control.qp",
+    "uvs_step": "uvsopt.control.law",
+    "run_servo": "uvsopt.control.loop",
+    "LoopSettings": "uvsopt.control.loop",
+    "LoopResult": "uvsopt.control.loop",
+    "BroydenSource": "uvsopt.control.loop",
+    "MemorySource": "uvsopt.control.loop",
+    "pinv_law": "uvsopt.control.loop",
+    "qp_law": "uvsopt.control.loop",
+    "orthogonal_motions": "uvsopt.control.loop",
+    "UVSBiRRT": "uvsopt.planning.uvsbirrt",
+    "UVSRRT": "uvsopt.planning.uvsbirrt",
+    "UVSPlannerSettings": "uvsopt.planning.uvsbirrt",
+    "Plan": "uvsopt.planning.uvsbirrt",
+    "plan": "uvsopt.planning.uvsbirrt",
+    "estimate_goal_state": "uvsopt.planning.goal",
+    "GoalEstimate": "uvsopt.planning.goal",
+    "load_scenario": "uvsopt.scenario",
+    "run_scenario": "uvsopt.scenario",
+    "list_scenarios": "uvsopt.scenario",
+}
+
 __all__ = [
+    "ESTIMATORS",
+    "BatchEstimate",
     "DatabaseFileError",
     "InputError",
     "InputTypeError",
+    "JacobianFit",
+    "LocalEstimate",
     "ScenarioError",
     "SolverError",
     "UvsoptError",
+    "VisualMotorDatabase",
     "__version__",
+    "broyden_update",
+    "jacobian_error",
+    "local_estimate",
+    "local_estimate_batch",
+    "mad_scale",
+    "orthogonal_jacobian",
+    "robust_jacobian",
+    *sorted(_LAZY),
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'uvsopt' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
