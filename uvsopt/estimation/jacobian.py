@@ -67,7 +67,7 @@ _MAX_COND2 = 1e10
 # Relative Tikhonov term that keeps the normal equations solvable when weights vanish; far
 # below any statistical precision.
 _RIDGE = 1e-12
-# Below this many systems numpy's LAPACK loop is faster than the vectorised Cholesky.
+# From this many systems on, eigvalsh + solve beat one eigh.
 _BATCH_SOLVE_MIN = 64
 # Problems per chunk of a batch: the working arrays then stay in cache.
 _CHUNK = 128
@@ -153,39 +153,12 @@ def _masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[
     return np.where(nf > 0, med, np.nan).reshape(n.shape)
 
 
-def _solve_spd(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Solve the symmetric positive definite systems ``A x = b``; A (..., P, P), b (..., P, d).
-
-    Many tiny systems are solved by a Cholesky factorisation vectorised across the batch:
-    numpy's LAPACK loop costs about 0.4 us per 5 x 5 system, this a fraction of it.
-    """
-    P = A.shape[-1]
-    lead = A.shape[:-2]
-    n = A.size // (P * P) if P else 0
-    if n < _BATCH_SOLVE_MIN:
-        return np.linalg.solve(A, b)
-    d = b.shape[-1]
-    a = np.moveaxis(A.reshape(n, P, P), 0, -1)  # (P, P, n): the batch axis is contiguous
-    y = np.moveaxis(b.reshape(n, P, d), 0, -1).copy()  # (P, d, n)
-    L = np.zeros_like(a)
-    inv_diag = np.empty((P, n))
-    for j in range(P):
-        s = a[j, j] - np.einsum("kn,kn->n", L[j, :j], L[j, :j])
-        inv_diag[j] = 1.0 / np.sqrt(np.maximum(s, 1e-300))
-        L[j, j] = 1.0 / inv_diag[j]
-        if j + 1 < P:
-            L[j + 1 :, j] = (
-                a[j + 1 :, j] - np.einsum("ikn,kn->in", L[j + 1 :, :j], L[j, :j])
-            ) * inv_diag[j]
-    for i in range(P):  # forward substitution, L z = b
-        if i:
-            y[i] -= np.einsum("kn,kdn->dn", L[i, :i], y[:i])
-        y[i] *= inv_diag[i]
-    for i in range(P - 1, -1, -1):  # back substitution, L^T x = z
-        if i + 1 < P:
-            y[i] -= np.einsum("kn,kdn->dn", L[i + 1 :, i], y[i + 1 :])
-        y[i] *= inv_diag[i]
-    return np.moveaxis(y, -1, 0).reshape(*lead, P, d)
+def _row_norms(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Euclidean norms over the last axis (np.hypot and einsum are several times slower)."""
+    if r.shape[-1] == 2:
+        a, b = r[..., 0], r[..., 1]
+        return np.sqrt(a * a + b * b)
+    return np.sqrt((r * r).sum(axis=-1))
 
 
 class _Work:
@@ -232,7 +205,8 @@ def _irls(
     B, R, P = X.shape
     m, d = Y.shape[1], Y.shape[3]
     n_valid = valid.sum(axis=-1)  # (B, m)
-    all_valid = bool(n_valid.min(initial=R) == R) and R > 0
+    all_valid = R > 0 and bool(n_valid.min(initial=R) == R)
+    vmask = None if all_valid else valid
     fvalid = valid.astype(np.float64)
     robust = est.robust
 
@@ -246,21 +220,17 @@ def _irls(
             return 0.5 * (srt[..., n // 2 - 1] + srt[..., n // 2])
         return _masked_median(x, v)
 
-    vmask = None if all_valid else valid
-
     # Equilibrated columns: the condition test then measures geometry, not units.
-    colscale = np.sqrt(np.einsum("brp,brp->bp", X, X) * (1.0 / max(R, 1)))
+    colscale = np.sqrt((X * X).sum(axis=1) * (1.0 / max(R, 1)))
     np.maximum(colscale, 1e-300, out=colscale)
     Xs = X / colscale[:, None, :]
     XX = (Xs[:, :, :, None] * Xs[:, :, None, :]).reshape(B, R, P * P)
     Xt = Xs.transpose(0, 2, 1)[:, None]  # (B, 1, P, R)
-    ridge = _RIDGE * max(R, 1) * np.eye(P)
+    ridge = _ridge(P, R)
     chi_med = _chi_quantile(d, 0.5)
     cut = _chi_quantile(d, _INLIER_QUANTILE)
-    if x0 is None:
-        x0 = np.sqrt(np.einsum("bjrd,bjrd->bjr", Y, Y))
     # Scale floor: an exact fit has residuals at rounding level, whose ratios mean nothing.
-    floor = _SCALE_FLOOR * np.fmax(median(x0, vmask), 1.0)  # (B, m)
+    floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1), initial=0.0), 1.0)  # (B, m)
 
     def normal(w: NDArray, XX: NDArray, Xt: NDArray, Y: NDArray) -> tuple[NDArray, NDArray]:
         A = np.matmul(w, XX).reshape(w.shape[:-1] + (P, P))
@@ -268,13 +238,10 @@ def _irls(
         return A, Xt @ (w[..., None] * Y)
 
     def solve(w: NDArray, XX: NDArray, Xt: NDArray, Y: NDArray) -> NDArray[np.float64]:
-        return _solve_spd(*normal(w, XX, Xt, Y))
+        return np.linalg.solve(*normal(w, XX, Xt, Y))
 
     def norms(coef: NDArray, Xs: NDArray, Y: NDArray) -> NDArray[np.float64]:
-        r = Y - Xs[:, None] @ coef
-        if d == 2:
-            return np.hypot(r[..., 0], r[..., 1])
-        return np.sqrt(np.einsum("bjrd,bjrd->bjr", r, r))
+        return _row_norms(Y - Xs[:, None] @ coef)
 
     def scale(e: NDArray, v: NDArray | None, floor: NDArray) -> NDArray[np.float64]:
         return np.fmax(median(e, v) * (1.0 / chi_med), floor)  # fmax: NaN (no rows) -> floor
@@ -298,12 +265,12 @@ def _irls(
                     vr = np.broadcast_to(valid[:, :, None, :], (B, m, d, R))
                     loc = _masked_median(r.transpose(0, 1, 3, 2), vr)
                 r -= loc[:, :, None, :]
-            x = np.sqrt(np.einsum("bjrd,bjrd->bjr", r, r))
+            x = _row_norms(r)
             h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
             for _ in range(_C_STEPS):
                 if all_valid:
-                    kth = np.partition(x, h.flat[0] - 1, axis=-1)[..., h.flat[0] - 1]
-                    trim = x <= kth[..., None]
+                    k = int(h.flat[0]) - 1
+                    trim = x <= np.partition(x, k, axis=-1)[..., k : k + 1]
                 else:
                     srt = np.sort(np.where(valid, x, np.inf), axis=-1)
                     kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
@@ -315,6 +282,8 @@ def _irls(
             sigma_fixed = sig
         else:
             # Initial binary weights (4.20), in the reading asked for, on x0 (||ds_k||).
+            if x0 is None:
+                x0 = _row_norms(Y)
             med = median(x0, vmask)
             dev = np.abs(x0 - med[..., None])
             sigma_fixed = np.maximum(MAD_CONSISTENCY * np.fmax(median(dev, vmask), 0.0), floor)
@@ -332,60 +301,84 @@ def _irls(
         converged[:] = False
 
         # --- IRLS; a problem stops when its inlier labels or its coefficients stop changing
-        out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(), sig=sig.copy())
-        work = _Work(idx=np.arange(B), Xs=Xs, XX=XX, Xt=Xt, Y=Y, fvalid=fvalid, valid=valid,
-                     coef=coef, e=x, sig=sig, sigma_fixed=sigma_fixed, floor=floor,
-                     labels=labels, live=np.ones(B, dtype=bool))
         update = sigma_update == "mad"
-        for it in range(max_iter - 1):
-            sw = work.sig if update else work.sigma_fixed
-            w_a = est.weight(work.e / sw[..., None])
-            if not all_valid:
-                w_a *= work.fvalid
-            new = solve(w_a, work.XX, work.Xt, work.Y)
-            e = norms(new, work.Xs, work.Y)
-            sig = scale(e, None if all_valid else work.valid, work.floor)
-            labels = e <= cut * sig[..., None]
-            if not all_valid:
-                labels &= work.valid
-            diff = new - work.coef
-            step = np.einsum("bjpd,bjpd->b", diff, diff)
-            size = np.einsum("bjpd,bjpd->b", new, new)
-            done = (step <= (tol * tol) * size) | (labels == work.labels).all(axis=(1, 2))
-            work.coef, work.e, work.sig, work.labels = new, e, sig, labels
-            last = it == max_iter - 2
-            fin = work.live if last else done & work.live
-            if fin.any():
-                idx = work.idx[fin]
-                out.coef[idx], out.w[idx] = new[fin], w_a[fin]
-                out.labels[idx], out.sig[idx] = labels[fin], sig[fin]
-                n_iter[idx] += it + 1
-                converged[work.idx[done & work.live]] = True
-                work.live = work.live & ~fin
-                n_live = np.count_nonzero(work.live)
-                if n_live == 0:
+        tol2 = tol * tol
+        if B == 1:
+            # One problem (the common single query): no bookkeeping of finished problems.
+            for it in range(max_iter - 1):
+                w_a = est.weight(x / (sig if update else sigma_fixed)[..., None])
+                if not all_valid:
+                    w_a *= fvalid
+                new = solve(w_a, XX, Xt, Y)
+                x = norms(new, Xs, Y)
+                sig = scale(x, vmask, floor)
+                new_labels = x <= cut * sig[..., None]
+                if not all_valid:
+                    new_labels &= valid
+                w = w_a
+                same = bool((new_labels == labels).all())
+                if not same:
+                    diff = (new - coef).ravel()
+                    flat = new.ravel()
+                    same = bool(diff @ diff <= tol2 * (flat @ flat))
+                coef, labels = new, new_labels
+                if same or it == max_iter - 2:
+                    n_iter += it + 1
+                    converged[0] = same
                     break
-                # Finished problems ride along until copying the rest is worth it.
-                if n_live <= _COMPRESS * work.idx.size:
-                    work.keep(work.live)
-        coef, w, inliers, sigma = out.coef, out.w, out.labels, out.sig
+            inliers, sigma = labels, sig
+        else:
+            out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(),
+                        sig=sig.copy())
+            work = _Work(idx=np.arange(B), Xs=Xs, XX=XX, Xt=Xt, Y=Y, fvalid=fvalid,
+                         valid=valid, coef=coef, e=x, sig=sig, sigma_fixed=sigma_fixed,
+                         floor=floor, labels=labels)
+            for it in range(max_iter - 1):
+                sw = work.sig if update else work.sigma_fixed
+                w_a = est.weight(work.e / sw[..., None])
+                if not all_valid:
+                    w_a *= work.fvalid
+                new = solve(w_a, work.XX, work.Xt, work.Y)
+                e = norms(new, work.Xs, work.Y)
+                sig = scale(e, None if all_valid else work.valid, work.floor)
+                labels = e <= cut * sig[..., None]
+                if not all_valid:
+                    labels &= work.valid
+                diff = new - work.coef
+                step = np.einsum("bjpd,bjpd->b", diff, diff)
+                size = np.einsum("bjpd,bjpd->b", new, new)
+                done = (step <= tol2 * size) | (labels == work.labels).all(axis=(1, 2))
+                work.coef, work.e, work.sig, work.labels = new, e, sig, labels
+                last = it == max_iter - 2
+                if last or done.any():
+                    fin = np.ones_like(done) if last else done
+                    idx = work.idx[fin]
+                    out.coef[idx], out.w[idx] = new[fin], w_a[fin]
+                    out.labels[idx], out.sig[idx] = labels[fin], sig[fin]
+                    n_iter[idx] += it + 1
+                    converged[work.idx[done]] = True
+                    if last or done.all():
+                        break
+                    work.keep(~done)
+            coef, w, inliers, sigma = out.coef, out.w, out.labels, out.sig
         if refine == "ls":
             enough = inliers.sum(axis=-1) >= P + 1
-            w = np.where(enough[..., None], inliers, w)
-        elif B and R:
+            w = inliers if enough.all() else np.where(enough[..., None], inliers, w)
+        elif R:
             wmax = w.max(axis=-1, keepdims=True)
             w = w / np.where(wmax > 0, wmax, 1.0)
     else:
-        inliers = valid.copy()
+        inliers = valid
 
     # --- final solve (LLS, or the efficient step: least squares over the labelled inliers),
     # with the eigenvalues for the condition test
+    w = np.asarray(w, dtype=np.float64)
     A, rhs = normal(w, XX, Xt, Y)
     final = not robust or refine == "ls"
     if B * m >= _BATCH_SOLVE_MIN:
         lam = np.linalg.eigvalsh(A)
         if final:
-            coef = _solve_spd(A, rhs)
+            coef = np.linalg.solve(A, rhs)
     else:
         lam, V = np.linalg.eigh(A)
         if final:
@@ -395,31 +388,23 @@ def _irls(
         sigma = scale(norms(coef, Xs, Y), vmask, floor)
 
     # --- status per group, then the worst group per problem
-    code = np.where(converged, 0, 1)[:, None].repeat(m, axis=1)
-    code[~(lam[..., 0] > lam[..., -1] * (1.0 / _MAX_COND2))] = 3
-    code[(n_valid < P + 1) | ((w > 0).sum(axis=-1) < P + 1)] = 2
-    failed = code >= 2
+    code = np.where(lam[..., 0] > lam[..., -1] * (1.0 / _MAX_COND2), 0, 3)
+    if not converged.all():
+        code = np.maximum(code, (~converged)[:, None].astype(np.int64))
+    too_few = (n_valid <= P) | (np.count_nonzero(w, axis=-1) <= P)
     coef = coef / colscale[:, None, :, None]
-    if failed.any():
-        coef[failed] = np.nan
+    if too_few.any() or code.any():
+        code[too_few] = 2
+        coef[code >= 2] = np.nan
     status = _STATUS_ARRAY[code.max(axis=1)] if m else np.full(B, STATUSES[0])
-    return _Solution(coef, np.asarray(w, dtype=np.float64), inliers, sigma, n_iter, status)
+    return _Solution(coef, w, inliers, sigma, n_iter, status)
 
 
-def _irls_chunked(
-    X: NDArray[np.float64], Y: NDArray[np.float64], valid: NDArray[np.bool_], est: MEstimator,
-    *, x0: NDArray[np.float64] | None = None, **kwargs: Any,
-) -> _Solution:
-    """:func:`_irls` in chunks of problems small enough to stay in cache."""
-    B = X.shape[0]
-    if B <= _CHUNK:
-        return _irls(X, Y, valid, est, x0=x0, **kwargs)
-    parts = [
-        _irls(X[i : i + _CHUNK], Y[i : i + _CHUNK], valid[i : i + _CHUNK], est,
-              x0=None if x0 is None else x0[i : i + _CHUNK], **kwargs)
-        for i in range(0, B, _CHUNK)
-    ]
-    return _Solution(*(np.concatenate([getattr(p, f) for p in parts]) for f in _SOLUTION_FIELDS))
+@functools.lru_cache(maxsize=64)
+def _ridge(P: int, R: int) -> NDArray[np.float64]:
+    eye = _RIDGE * max(R, 1) * np.eye(P)
+    eye.flags.writeable = False
+    return eye
 
 
 def _settings(

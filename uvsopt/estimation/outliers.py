@@ -174,7 +174,7 @@ def _local(
         s_out = S.copy()
     if need.any():
         if replacement == "transfer":
-            cand = S_nb - np.einsum("bmn,bkn->bkm", J, dq)  # s_k + J (q - q_k)
+            cand = S_nb - dq @ J.transpose(0, 2, 1)  # s_k + J (q - q_k)
         else:
             cand = S_nb
         cand = cand.reshape(B, K, m, d).transpose(0, 2, 3, 1)  # (B, m, d, K)
