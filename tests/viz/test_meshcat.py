@@ -213,6 +213,11 @@ def test_a_point_lost_midway_is_hidden_in_those_frames(world_q0: tuple[World, np
     clips = _clips(_commands(viewer.static_html()))
     _, shown = _track(clips[f"{ROOT}/camera/image/measured/p1"], "visible")
     np.testing.assert_array_equal(shown, [1, 1, 0, 0, 1])
+    # While hidden it waits where it reappears, never sweeping through a made-up place.
+    _, at = _track(clips[f"{ROOT}/camera/image/measured/p1"], "position")
+    np.testing.assert_array_equal(at[2], at[4])
+    np.testing.assert_array_equal(at[3], at[4])
+    assert not np.allclose(at[1], at[4])
     assert f"{ROOT}/camera/image/measured/p0" not in clips or not any(
         t["name"] == ".visible" for t in clips[f"{ROOT}/camera/image/measured/p0"]["tracks"]
     )

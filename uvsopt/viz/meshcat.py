@@ -457,12 +457,11 @@ def _display_geometry(robot: Any) -> tuple[pinocchio.GeometryModel, str]:
 
 @dataclass(frozen=True)
 class _Layout:
-    """The scene's fixed dimensions, chosen once from a reference camera pose."""
+    """The scene's fixed dimensions and robot nodes, chosen once from a reference pose."""
 
-    depth: float               # metres from the camera centre to the drawn image plane
-    point_radius: float        # metres, the 3-D target points
-    geometry: str              # "visual" or "collision"
-    robot_paths: tuple[str, ...]
+    depth: float                  # metres from the camera centre to the drawn image plane
+    point_radius: float           # metres, the 3-D target points
+    robot_paths: tuple[str, ...]  # node of each geometry object, relative to the root
 
 
 @dataclass
@@ -611,11 +610,12 @@ class Viewer:
         state = self._state(q, T_cam, self.world.true_features(q), s, s_goal, replaced, obstacle_s)
         for path, (T, visible) in state.items():
             node = self._vis[f"{_ROOT}/{path}"]
+            # Move before showing, so that a mark never flashes where it last was.
+            if visible:
+                node.set_transform(T)
             if self._visible.get(path) != visible:
                 node.set_property("visible", visible)
                 self._visible[path] = visible
-            if visible:
-                node.set_transform(T)
 
     def record(
         self,
@@ -654,7 +654,7 @@ class Viewer:
         if isinstance(log, (str, bytes)) or not isinstance(log, Sequence) or len(log) == 0:
             raise InputTypeError(
                 f"log must be a non-empty sequence of step records (SimulatedSystem.log), got "
-                f"{type(log).__name__}{'' if not isinstance(log, Sequence) else ' of length 0'}"
+                f"{type(log).__name__}: {log!r:.60}"
             )
         missing = [a for a in ("q", "s", "s_true", "camera_pose") if not hasattr(log[0], a)]
         if missing:
@@ -766,11 +766,15 @@ class Viewer:
         for path, track in tracks.items():
             node = self._vis[f"{_ROOT}/{path}"]
             visible = track.visible
-            # A hidden mark holds the pose it is shown at next (or last), so that interpolation
-            # never sweeps it through the junk pose of an untracked point.
-            shown = [k for k, v in enumerate(visible) if v] or [0]
-            poses = [track.poses[min((j for j in shown if j >= k), default=shown[-1])]
-                     for k in range(len(visible))]
+            # A hidden mark holds the pose it is shown at next (after its last showing: the
+            # last), so that interpolation never sweeps it through the junk pose of a lost point.
+            poses = list(track.poses)
+            shown = [k for k, v in enumerate(visible) if v]
+            if shown:
+                nxt = shown[-1]
+                for k in reversed(range(len(poses))):
+                    nxt = k if visible[k] else nxt
+                    poses[k] = track.poses[nxt]
             node.set_transform(poses[0])
             node.set_property("visible", bool(visible[0]))
             self._visible[path] = bool(visible[0])
@@ -836,7 +840,7 @@ class Viewer:
         extent = float(np.max(np.ptp(target, axis=0))) if len(target) > 1 else 0.1
         self._layout = _Layout(
             depth=depth, point_radius=float(np.clip(0.06 * extent, 0.003, 0.02)),
-            geometry=source, robot_paths=robot_paths,
+            robot_paths=robot_paths,
         )
         self._draw_world()
         self._draw_camera("camera", _COLOUR["frustum"], image=True)
@@ -962,10 +966,10 @@ class Viewer:
                 self._visible[f"camera/image/obstacle/o{k}/e{j}"] = False
 
     def _aim_view(self, q_ref: Array, reference_pose: Array) -> None:
-        """Point meshcat's orbit camera at the scene from behind and above the camera.
+        """Point meshcat's orbit camera at the camera and its target, from beside and above.
 
-        From there the drawn image reads as the camera sees it (not mirrored), with the arm
-        and the target in view.
+        The arm, the frustum with its image plane and the target are in view, the image plane
+        at an angle that still reads.
         """
         robot = self.world.robot
         frames = np.array([robot.frame_pose(q_ref, f)[:3, 3] for f in robot.frame_names()])
