@@ -364,7 +364,12 @@ def test_ransac_transfers_inliers_within_a_pixel(seed):
     fit = estimate_tensor_full(*noisy, ransac=True, rng=seed)
     assert fit.status == "ok" and fit.n_trials > 0
     transferred = transfer_point(fit.T, noisy[0][good], noisy[1][good])
-    assert np.median(np.linalg.norm(transferred - clean[2][good], axis=1)) < 1.0
+    error = np.median(np.linalg.norm(transferred - clean[2][good], axis=1))
+    assert error < 1.0
+    # The transfer amplifies the noise of views 1 and 2 by a factor the geometry sets; the true
+    # tensor on the same noisy points is the floor, and the estimate stays close to it.
+    floor = transfer_point(tensor_from_cameras(*cams), noisy[0][good], noisy[1][good])
+    assert error < np.median(np.linalg.norm(floor - clean[2][good], axis=1)) + 0.15
     assert fit.inliers[~good].mean() < 0.05  # mismatches rejected
     assert fit.inliers[good].mean() > 0.85  # most good triplets kept
     # Without RANSAC the mismatches ruin the estimate: the test above can fail.

@@ -53,8 +53,9 @@ MIN_TRIPLETS = 7
 SAMPLE_SIZE = 6
 
 # A singular value this far (relative) below the largest counts as zero: exact degeneracies
-# (collinear points, coplanar scene, coincident camera centres) land at ~1e-16, while
-# noise-free generic data in normalised coordinates stays above ~1e-4.
+# (collinear points, coplanar scene, coincident camera centres) land at ~1e-16, while the
+# second-smallest singular value of generic noise-free designs in normalised coordinates is
+# typically 1e-4 to 1e-2 of the largest (1e-6 at worst over 2,000 random configurations).
 _RANK_TOL = 1e-9
 
 
@@ -263,9 +264,8 @@ def _epipoles(T: Array) -> tuple[Array, Array]:
     U, _, Vt = np.linalg.svd(T)
     left = U[..., :, 2]  # row i: u_i with u_iᵀ T_i = 0
     right = Vt[..., 2, :]  # row i: v_i with T_i v_i = 0
-    e2 = np.linalg.svd(left)[2][..., 2, :]
-    e3 = np.linalg.svd(right)[2][..., 2, :]
-    return e2, e3
+    null = np.linalg.svd(np.stack([left, right]))[2][..., 2, :]
+    return null[0], null[1]
 
 
 def _positive(v: Array) -> Array:
@@ -370,8 +370,9 @@ def _homogeneous(x: Array) -> Array:
 def _sq_errors(T: Array, e2: Array, e3: Array, ys: Array, scales: Array) -> Array:
     """Squared reprojection error of each triplet, pixels² (mean over the three views).
 
-    Each triplet is triangulated by linear least squares in the cameras that ``T`` defines
-    (HZ Alg. 15.1, first camera [I | 0]) and reprojected. Unlike a transfer error this does not
+    Each triplet is triangulated in the cameras that ``T`` defines (HZ Alg. 15.1, first camera
+    [I | 0]; linear least squares, then one Gauss-Newton step on the reprojection error) and
+    reprojected. Unlike a transfer error this does not
     grow with the geometry's amplification of noise in the source views, so one threshold
     suits any configuration: for Gaussian noise sigma per coordinate, 3 err² / sigma² is about
     chi² with 3 degrees of freedom. ``T`` (..., 3, 3, 3) and unit epipoles ``e2``, ``e3``
@@ -402,9 +403,11 @@ def _gauss_newton_step(P: Array, X: Array, ys: Array, scales: Array) -> Array:
     D[..., 0, 0] = D[..., 1, 1] = w / z[..., 2]
     D[..., :, 2] = -pi * (w / z[..., 2])[..., None]
     J = D @ P[..., :, None, :, :][..., [0, 1, 3]]  # (..., 3, n, 2, 3)
-    G = np.einsum("...vnka,...vnkb->...nab", J, J)
-    g = np.einsum("...vnka,...vnk->...na", J, r)
-    d = np.linalg.solve(G, -g[..., None])[..., 0]
+    n = J.shape[-3]
+    J = np.moveaxis(J, -4, -3).reshape(*J.shape[:-4], n, 6, 3)  # views and rows together
+    r = np.moveaxis(r, -3, -2).reshape(*r.shape[:-3], n, 6, 1)
+    Jt = np.swapaxes(J, -1, -2)
+    d = _solve3(Jt @ J, -(Jt @ r)[..., 0])
     return X + np.stack([d[..., 0], d[..., 1], np.zeros(d.shape[:-1]), d[..., 2]], axis=-1)
 
 
@@ -424,9 +427,21 @@ def _triangulate(P: Array, ys: Array) -> Array:
     )
     Ac = rows[..., [0, 1, 3]]
     G = np.swapaxes(Ac, -1, -2) @ Ac
-    h = -(np.swapaxes(Ac, -1, -2) @ rows[..., 2:3])
-    abr = np.linalg.solve(G, h)[..., 0]
+    h = -(np.swapaxes(Ac, -1, -2) @ rows[..., 2:3])[..., 0]
+    abr = _solve3(G, h)
     return np.stack([abr[..., 0], abr[..., 1], np.ones(abr.shape[:-1]), abr[..., 2]], axis=-1)
+
+
+def _solve3(G: Array, h: Array) -> Array:
+    """Solve stacks of 3 x 3 systems G x = h by the adjugate.
+
+    A singular system gives NaN or inf instead of an exception: np.linalg.solve fails the
+    whole stack for one bad point.
+    """
+    c0, c1, c2 = G[..., :, 0], G[..., :, 1], G[..., :, 2]
+    adj = np.stack([_cross(c1, c2), _cross(c2, c0), _cross(c0, c1)], axis=-2)
+    det = np.sum(c0 * adj[..., 0, :], axis=-1)
+    return (adj @ h[..., None])[..., 0] / det[..., None]
 
 
 def _reprojection_sq(P: Array, X: Array, ys: Array, scales: Array) -> Array:
@@ -566,11 +581,13 @@ def _enforce_constraints(T_lin: Array, SV: Array) -> _Fit | None:
     return _Fit(_as_tensor(Q @ y), e2, e3)
 
 
-# E[9 i + 3 r + q, 3 i + q] = e3[r]: the a_i e3ᵀ part of t in tau order.
-_E_I, _E_R_A, _E_Q = np.meshgrid(np.arange(3), np.arange(3), np.arange(3), indexing="ij")
-_E_ROWS_A = (9 * _E_I + 3 * _E_R_A + _E_Q).ravel()
-_E_COLS_A = (3 * _E_I + _E_Q).ravel()
-_E_R_A = _E_R_A.ravel()
+def _a_part() -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Where e3 goes in E: E[9 i + 3 r + q, 3 i + q] = e3[r], the a_i e3ᵀ part in tau order."""
+    i, r, q = (g.ravel() for g in np.meshgrid(*(np.arange(3),) * 3, indexing="ij"))
+    return 9 * i + 3 * r + q, 3 * i + q, r
+
+
+_E_ROWS_A, _E_COLS_A, _E_R_A = _a_part()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -632,10 +649,10 @@ def _gold_standard(fit: _Fit, ys: Array, scales: Array) -> _Fit:
             mu = 1e-3 * max(np.diag(U).max(), np.einsum("nii->", V) / (3 * n))
         accepted = False
         for _ in range(10):
-            Vi = np.linalg.inv(V + mu * np.eye(3))
-            Y = W @ Vi
-            S = U + mu * np.eye(24) - np.einsum("nia,nja->ij", Y, W)
             try:
+                Vi = np.linalg.inv(V + mu * np.eye(3))
+                Y = W @ Vi
+                S = U + mu * np.eye(24) - np.einsum("nia,nja->ij", Y, W)
                 dc = np.linalg.solve(S, -g_c + np.einsum("nia,na->i", Y, g_p))
             except np.linalg.LinAlgError:
                 mu *= 4.0
