@@ -55,9 +55,9 @@ class GoalSettings:
     max_iter : int
         Iterations before giving up.
     tol : float
-        RMS image error (pixels) at which the estimate counts as converged.
+        RMS image error (pixels) under which the estimate counts as converged.
     patience : int
-        Iterations without improvement after which the servo is stalled.
+        The servo stops after this many iterations without improvement.
     k, estimator, n_transfer, exploration_radius
         Of the :class:`~uvsopt.planning.FeaturePredictor` built when none is passed to
         :func:`estimate_goal_state` (:func:`~uvsopt.planning.plan` shares its own).
@@ -101,8 +101,8 @@ class GoalEstimate:
     n_snaps : int
         Steps that left the explored region and snapped to a stored joint vector.
     status : str
-        ``"converged"`` (``image_error <= tol``), ``"stalled"`` (no improvement for
-        ``patience`` iterations), ``"max_iter"`` or ``"no_estimate"`` (the memory could not
+        ``"converged"`` (``image_error <= tol``), else ``"stalled"`` (no improvement for
+        ``patience`` iterations), ``"max_iter"``, or ``"no_estimate"`` (the memory could not
         predict anything near ``q_start``).
     solve_time : float
         Seconds.
@@ -242,11 +242,10 @@ def _estimate_goal(
                             "no_estimate", time.perf_counter() - t0)
     n_snaps = int(cur[3])
     best, best_err = cur, image_error_rms(cur[1], s_goal)
+    # Servo on while the error falls, also below tol: the extra iterations are cheap and every
+    # pixel the estimate gains is one the final servo need not close.
     status, since, it = "max_iter", 0, 0
     while it < settings.max_iter:
-        if best_err <= settings.tol:
-            status = "converged"
-            break
         it += 1
         q, s, J, _ = cur
         q_next = q + uvs_step(J, s, s_goal, settings.gain, max_step=settings.max_step)

@@ -28,10 +28,11 @@ are bounded in pixels and it stops within epsilon in the image); the joint part 
 states whose images look alike but whose joints do not, where the walk's linearisation would
 not hold. ``metric="joint"`` or ``"image"`` give the two parts alone.
 
-Step density. Every walk step moves each predicted feature point at most ``max_image_step``
-pixels and each joint at most ``max_step`` radians, and both ends of a step are checked, so
-between consecutive waypoints a margin can dip by at most half a step below the checked ends
-(the margins are 1-Lipschitz in each point).
+Step density. Every walk step moves each predicted point (target and obstacles) at most
+``max_image_step`` pixels and each joint at most ``max_step`` radians, and both ends of a step
+are checked. The margins are 1-Lipschitz in each point and a target point moves at most
+``2 max_image_step`` relative to an obstacle edge, so between consecutive waypoints a margin
+dips at most ``max_image_step`` below the checked ends (half that for FOV).
 """
 
 from __future__ import annotations
@@ -113,7 +114,8 @@ class UVSPlannerSettings:
     max_step : float
         Largest joint change of one step (radians, infinity norm): the law's Delta t.
     max_image_step : float
-        Largest predicted motion of any feature point in one step (pixels).
+        Largest predicted motion of any target or obstacle point in one step (pixels); a
+        margin dips at most this much between two checked steps.
     extend_steps : int
         Steps of one extension before it returns ADVANCED (the horizon of Algorithm 4).
     epsilon : float
@@ -820,7 +822,8 @@ def _walk(
             if since >= _STALL_STEPS:
                 break
         dq = uvs_step(J, s, s_target, settings.gain, max_step=settings.max_step)
-        motion = (J @ dq).reshape(-1, 2)
+        # Obstacles near the camera move faster in the image than the target: bound them too.
+        motion = (st.J @ dq).reshape(-1, 2)
         peak = float(np.sqrt(np.einsum("ij,ij->i", motion, motion)).max())
         if peak > settings.max_image_step:
             dq *= settings.max_image_step / peak
