@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     times_r, times_d = [], []
     for seed, (_, _, noisy, _) in enumerate(big):
         t0 = CLOCK()
-        fits.append(estimate_tensor(*noisy, ransac=True, rng=seed))
+        fits.append(estimate_tensor(noisy[0], noisy[1], noisy[2], ransac=True, rng=seed))
         times_r.append(CLOCK() - t0)
         t0 = CLOCK()
         dlts.append(dlt_unnormalized(*noisy))

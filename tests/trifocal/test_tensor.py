@@ -56,10 +56,11 @@ def project(P, X) -> np.ndarray:
 
 def three_cameras(rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A non-canonical first camera and two others, all looking at the scene box."""
-    return tuple(
+    P1, P2, P3 = (
         camera(rotation(rng.uniform(-0.15, 0.15, 3)), rng.uniform(-0.3, 0.3, 3))
         for _ in range(3)
     )
+    return P1, P2, P3
 
 
 def normalized(T) -> np.ndarray:

@@ -826,7 +826,7 @@ def _canonical_batch(P1: Array) -> tuple[Array, NDArray[np.bool_]]:
     return np.concatenate([pinv, c[:, :, None]], axis=-1), ok
 
 
-def _skew(v: Array) -> Array:
+def _skew(v: NDArray[Any]) -> Array:
     S = np.zeros((*v.shape[:-1], 3, 3))
     S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
     S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
@@ -1008,7 +1008,9 @@ def _estimate(
     usable = np.isfinite(xs[0]).all(1) & np.isfinite(xs[1]).all(1) & np.isfinite(xs[2]).all(1)
     inliers = np.zeros(n, bool)
 
-    def result(status: str, T: Array | None = None, err: float = np.nan, trials: int = 0):
+    def result(
+        status: str, T: Array | None = None, err: float = np.nan, trials: int = 0
+    ) -> TensorFit:
         if T is None:
             T = np.full((3, 3, 3), np.nan)
         logger.debug("estimate_tensor: %s (%d triplets, %d trials)", status, n, trials)
@@ -1020,7 +1022,7 @@ def _estimate(
     if norm is None:
         return result("degenerate")
     ys, Ns, scales = norm
-    if ransac:
+    if gen is not None:  # RANSAC
         fit, used, trials = _ransac(ys, scales, threshold, max_trials, confidence, gen)
         if fit is None:
             return result("ransac_failed", trials=trials)
