@@ -242,13 +242,18 @@ def _estimate_goal(
                             "no_estimate", time.perf_counter() - t0)
     n_snaps = int(cur[3])
     best, best_err = cur, image_error_rms(cur[1], s_goal)
+    # uvs_step leaves out coordinates whose error is NaN but refuses a NaN goal: mark the
+    # untracked goal coordinates on the current features instead.
+    lost = np.isnan(s_goal)
+    goal_law = np.where(lost, 0.0, s_goal)
     # Servo on while the error falls, also below tol: the extra iterations are cheap and every
     # pixel the estimate gains is one the final servo need not close.
     status, since, it = "max_iter", 0, 0
     while it < settings.max_iter:
         it += 1
         q, s, J, _ = cur
-        q_next = q + uvs_step(J, s, s_goal, settings.gain, max_step=settings.max_step)
+        s_law = np.where(lost, np.nan, s)
+        q_next = q + uvs_step(J, s_law, goal_law, settings.gain, max_step=settings.max_step)
         if q_lower is not None:
             q_next = np.clip(q_next, q_lower, q_upper)
         nxt = _state_at(predictor, q_next)
