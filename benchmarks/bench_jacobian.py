@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uvsopt.estimation.jacobian import robust_jacobian
+from uvsopt.estimation.jacobian import jacobian_error, robust_jacobian
 from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
 
 # --- the synthetic visual-motor map ---------------------------------------------------------
@@ -185,17 +185,22 @@ def _sklearn(name: str):
     from sklearn.linear_model import HuberRegressor, RANSACRegressor, TheilSenRegressor
 
     def one(X, y):
+        # Standardised data, as scikit-learn expects, and no ridge term (alpha=0).
+        scale = X.std(axis=0)
+        Xs = X / scale
+        y_scale = max(float(np.std(y)), 1e-12)
+        y = (y - np.median(y)) / y_scale
         if name == "HuberRegressor":
-            model = HuberRegressor(max_iter=200)
+            model = HuberRegressor(alpha=0.0, max_iter=500)
         elif name == "RANSACRegressor":
             model = RANSACRegressor(random_state=0)
         else:
             model = TheilSenRegressor(random_state=0, max_subpopulation=2000)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            model.fit(X, y)
+            model.fit(Xs, y)
         est = model.estimator_ if name == "RANSACRegressor" else model
-        return est.coef_
+        return est.coef_ * y_scale / scale
 
     return _per_coordinate(one)
 
@@ -312,7 +317,7 @@ def run_benchmark(quick: bool) -> list[dict]:
     results = []
     table = {}
     for name, fn in PEERS.items():
-        n = slow_trials if "TheilSen" in name or "RANSAC" in name else trials
+        n = slow_trials if name.startswith("sklearn") else trials
         table[name] = evaluate(name, fn, nb, cases, n)
     ours = table["uvsopt GM point-wise (K+1)"]
 
@@ -398,6 +403,31 @@ def choice_table(nb: Neighbourhoods, cases: dict, configs: list[tuple[str, dict]
     print()
 
 
+def diff_table(nb: Neighbourhoods, cases: dict) -> None:
+    T = nb.q.shape[0]
+    cols = [k for k in cases if k != "clean"]
+
+    def errs(S_nb, **kw):
+        return np.array([
+            jacobian_error(nb.J[t], robust_jacobian(nb.q[t] - nb.q_nb[t], nb.s[t] - S_nb[t],
+                                                    **kw).J)
+            for t in range(T)
+        ])
+
+    print("| configuration | clean: nu / nu_LLS(K+1) | " + " | ".join(cols) + " |")
+    print("|---" * (len(cols) + 2) + "|")
+    base = np.nanmedian(_batch_errors(nb, nb.s_nb, estimator="ls"))
+    for pointwise in (True, False):
+        for label, kw in [("LLS", dict(estimator="ls")), ("default", {}),
+                          ("source literal", dict(init="raw", sigma_update="fixed",
+                                                  refine="none"))]:
+            e = {k: errs(S, pointwise=pointwise, **kw) for k, S in cases.items()}
+            c = np.nanmedian(e["clean"])
+            cells = [f"{c / base:.3f}"] + [f"{np.nanmedian(e[k]) / c:.2f}" for k in cols]
+            print(f"| {label}, pointwise={pointwise} | " + " | ".join(cells) + " |")
+    print()
+
+
 def detection_table(nb: Neighbourhoods, fracs: tuple[float, ...], seed: int) -> None:
     """Outlier labelling and replacement at the query (E5): every query has point 1 (swap:
     point 2) corrupted, and the same fraction of its neighbours."""
@@ -463,6 +493,8 @@ def run_choices(quick: bool) -> None:
         print("Estimators, default settings otherwise:\n")
         choice_table(nb, cases, [(name, dict(estimator=name))
                                  for name in ("ls", "l1", "huber", "cauchy", "bw", "gm")])
+        print("robust_jacobian on differences to the query (the source's formulation):\n")
+        diff_table(nb, cases)
         print("Detection and replacement (query and neighbours corrupted):\n")
         detection_table(nb, (0.1, 0.2, 0.3, 0.4), seed=13)
 
