@@ -4,18 +4,20 @@ The robust estimator solves (4.7), ``J = argmin_J sum_k rho(||ds_k - J dq_k|| / 
 iteratively reweighted least squares (IRLS), whole-vector or point-wise (4.22)-(4.23). The
 choices SPEC.md section 3 leaves open were settled by experiment (docs/estimation_choices.md):
 
-1. initial binary weights (4.20), ``init="median"``: a neighbour starts as an inlier when
-   ``|x_k - median x| <= 2.5 sigma_MAD`` with ``x_k = ||ds_k||``;
-2. robust IRLS with the scale re-estimated from the residuals every iteration
-   (``sigma_update="mad"``), which is what keeps the estimate robust at 45 % outliers;
-3. an efficient final step: least squares over the neighbours whose residual lies within the
-   99 % quantile of the inlier residual distribution, which recovers the accuracy of LLS on
-   clean data.
+1. a high-breakdown start, ``init="lts"``: least squares, then one least-trimmed-squares
+   concentration step on the half of the rows with the smallest residuals. Both readings of the
+   initial binary weights (4.20) break down at 45 % outliers and stay available as
+   ``init="raw"`` (``x_k <= 2.5 sigma_MAD``, the better one) and ``init="median"``;
+2. IRLS with the scale re-estimated from the residuals every iteration (``sigma_update="mad"``;
+   ``"fixed"`` keeps the start's scale as the source does);
+3. an efficient final step, ``refine="ls"``: least squares over the neighbours whose residual
+   norm lies inside the 0.9999 quantile of ``sigma * chi_d``, which brings the accuracy on clean
+   data back to within a few per cent of LLS.
 
-Scale convention: a residual of a point (or of the whole feature vector) has ``d`` coordinates
-(``d = 2`` point-wise, ``d = M`` otherwise), and ``sigma`` is the robust scale *per coordinate*,
-``sigma = median_k e_k / sqrt(chi2_d.median)`` for residual norms ``e_k`` (the MAD about zero for
-``d = 1``). The M-estimators see ``u_k = e_k / sigma``.
+Scale convention: the residual of a point (or of the whole feature vector) has ``d``
+coordinates (``d = 2`` point-wise, ``d = M`` otherwise); ``sigma`` is the robust scale *per
+coordinate*, ``median_k e_k / sqrt(chi2_d.median)`` for the residual norms ``e_k`` (the MAD
+about zero for ``d = 1``), and the M-estimators see ``u_k = e_k / sigma``.
 
 Every routine works on a batch of problems at once; the one-problem functions are batches of
 one, so looping and batching give the same numbers.
@@ -72,8 +74,6 @@ _BATCH_SOLVE_MIN = 64
 # Problems per chunk of a batch: the working arrays then stay in cache.
 _CHUNK = 128
 _STATUS_ARRAY = np.asarray(STATUSES)
-# Drop finished problems from the working arrays once at most this fraction is still live.
-_COMPRESS = 0.6
 
 
 @dataclass(frozen=True)
@@ -125,9 +125,6 @@ class _Solution:
     sigma: NDArray[np.float64]  # (B, m)
     n_iter: NDArray[np.int64]  # (B,)
     status: NDArray[np.str_]  # (B,)
-
-
-_SOLUTION_FIELDS = ("coef", "weights", "inliers", "sigma", "n_iter", "status")
 
 
 @functools.lru_cache(maxsize=64)
