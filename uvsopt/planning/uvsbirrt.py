@@ -42,7 +42,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import ompl.base as ob
@@ -58,6 +58,9 @@ from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import local_estimate_batch
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning import ompl_adapter as oa
+
+if TYPE_CHECKING:  # goal.py builds on this module
+    from uvsopt.planning.goal import GoalEstimate, GoalSettings
 
 __all__ = [
     "FeaturePredictor",
@@ -85,8 +88,11 @@ ALGORITHMS = ("uvsbirrt", "uvsrrt")
 # Walk outcomes (Algorithm 4).
 TRAPPED, ADVANCED, REACHED = "trapped", "advanced", "reached"
 
-# Fraction of the K-neighbourhood radius beyond which prediction counts as extrapolation.
-_RADIUS_FRACTION = 0.5
+# Fraction of the K-neighbourhood radius beyond which prediction counts as extrapolation. The
+# local fits are made over that radius; it is also 1.6-1.9 times the largest hole among
+# uniform samples ((K / log P)^(1/N) for K = 20-100, P = 600-3000, N = 2-4), where half of it
+# refused predictions inside holes of the explored region.
+_RADIUS_FRACTION = 1.0
 # Samples used to measure the K-neighbourhood radius (evenly spaced, so no randomness).
 _RADIUS_PROBES = 256
 # Nearest samples fitted together when a prediction needs a sample not yet fitted.
@@ -134,7 +140,8 @@ class UVSPlannerSettings:
         Nearest samples blended by the first-order transfer that predicts features.
     exploration_radius : float or None
         Prediction farther than this (radians, Euclidean) from every stored q is refused and
-        the state counts as occupied. None: half the median radius of the K-neighbourhoods.
+        the state counts as occupied. None: the median radius of the K-neighbourhoods (the
+        scale of the local fits).
     metric : str
         Nearest-node metric: ``"visual_motor"`` (default), ``"joint"`` or ``"image"``.
     shortcut : bool
@@ -164,7 +171,7 @@ class UVSPlannerSettings:
     shortcut: bool = True
     shortcut_attempts: int = 20
     goal_bias: float = 0.1
-    goal: Any = field(default=None)
+    goal: GoalSettings = field(default=None)  # type: ignore[assignment]  # set below
 
     def __post_init__(self) -> None:
         from uvsopt.planning.goal import GoalSettings
@@ -276,6 +283,10 @@ class FeaturePredictor:
     A snapshot of the databases when it is built: samples added later are not seen (build a
     new predictor after the memory grew).
 
+    The batched robust fit's last bits depend on which samples share a batch, so a predictor
+    whose cache was filled by other queries first predicts the same to rounding (about 1e-12
+    px), not to the bit; a fresh predictor given the same queries repeats them exactly.
+
     Parameters
     ----------
     target_db : VisualMotorDatabase
@@ -289,7 +300,7 @@ class FeaturePredictor:
     n_transfer : int
         Nearest samples blended by the first-order transfer.
     exploration_radius : float or None
-        Refusal distance (radians); None: half the median K-neighbourhood radius.
+        Refusal distance (radians); None: the median K-neighbourhood radius.
 
     Examples
     --------
@@ -1059,7 +1070,7 @@ class Plan:
     raw_waypoints: int
     trees: tuple[tuple[Array, IntArray], ...]
     planner: str
-    goal: Any = None
+    goal: GoalEstimate | None = None
     total_time: float = 0.0
 
     @property
@@ -1311,27 +1322,36 @@ def plan(
         result = _make_plan(space, out, q_goal_arr, cls._default_name)
         return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
 
+    result = _solve_in_simple_setup(space, cls, settings, q_start, q_goal_arr, time_limit, rng)
+    return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
+
+
+def _solve_in_simple_setup(
+    space: VisualMotorSpace,
+    cls: type[UVSBiRRT],
+    settings: UVSPlannerSettings,
+    q_start: Array,
+    q_goal: Array,
+    time_limit: float,
+    rng: np.random.Generator,
+) -> Plan:
+    """Run the planner under ``og.SimpleSetup``; every OMPL object dies with this frame."""
     oa.quiet()
-    state_space = oa.joint_state_space(space.q_lower, space.q_upper)
-    ss = og.SimpleSetup(state_space)
+    N = space.n_joints
+    ss = og.SimpleSetup(oa.joint_state_space(space.q_lower, space.q_upper))
     try:
         ss.setStateValidityChecker(oa.validity_checker(space.is_valid, N))
         si = ss.getSpaceInformation()
         planner = cls(si, space, settings, rng=rng)
         ss.setPlanner(planner)
-        ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal_arr))
+        ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal))
         ss.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
         result = planner.result
-        if result is None:
-            raise SolverError("OMPL returned without running the planner")
         ss.clear()
+    except SolverError:
+        raise
     except RuntimeError as e:
-        if isinstance(e, SolverError):
-            raise
         raise SolverError(f"OMPL failed while planning: {e}") from e
-    finally:
-        # Drop the references in an order that lets every OMPL object be freed.
-        planner = None
-        si = None
-        del ss, state_space
-    return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
+    if result is None:
+        raise SolverError("OMPL returned without running the planner")
+    return result
