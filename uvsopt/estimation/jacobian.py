@@ -63,14 +63,13 @@ _SCALE_FLOOR = 1e-9
 # Efficient final step: a neighbour is an inlier when its residual norm is inside this quantile
 # of sigma * chi_d, the inlier residual distribution.
 _INLIER_QUANTILE = 0.9999
-# A weighted, column-equilibrated dQ whose squared condition number exceeds this is rank
-# deficient: the Jacobian along its weakest direction would be noise.
-_MAX_COND2 = 1e10
+# A weighted, column-equilibrated normal matrix whose condition number (bounded by
+# tr(A) tr(A^-1)) exceeds this is rank deficient: the Jacobian along its weakest direction would
+# be noise.
+_MAX_COND = 1e10
 # Relative Tikhonov term that keeps the normal equations solvable when weights vanish; far
 # below any statistical precision.
 _RIDGE = 1e-12
-# From this many systems on, eigvalsh + solve beat one eigh.
-_BATCH_SOLVE_MIN = 64
 # Problems per chunk of a batch: the working arrays then stay in cache.
 _CHUNK = 128
 _STATUS_ARRAY = np.asarray(STATUSES)
@@ -253,7 +252,12 @@ def _irls(
             # the h smallest residuals (h just over half the rows). Random outliers are
             # uncorrelated with dq, so the LLS slope is a fair first guess; with an offset
             # column its residuals are first centred by their median (50 % breakdown).
-            coef = solve(fvalid, XX, Xt, Y)
+            if all_valid:  # every group has the same least-squares matrix
+                A = Xt[:, 0] @ Xs
+                A += ridge
+                coef = np.linalg.solve(A[:, None], Xt @ Y)
+            else:
+                coef = solve(fvalid, XX, Xt, Y)
             r = Y - Xs[:, None] @ coef
             if offset_col is not None:
                 if all_valid:
@@ -368,33 +372,30 @@ def _irls(
         inliers = valid
 
     # --- final solve (LLS, or the efficient step: least squares over the labelled inliers),
-    # with the eigenvalues for the condition test
+    # by the inverse, which also bounds the condition number: cond <= tr(A) tr(A^-1) <= P^2 cond
     w = np.asarray(w, dtype=np.float64)
     A, rhs = normal(w, XX, Xt, Y)
     final = not robust or refine == "ls"
-    if B * m >= _BATCH_SOLVE_MIN:
-        lam = np.linalg.eigvalsh(A)
-        if final:
-            coef = np.linalg.solve(A, rhs)
-    else:
-        lam, V = np.linalg.eigh(A)
-        if final:
-            coef = V @ ((V.transpose(0, 1, 3, 2) @ rhs) / lam[..., None])
+    A_inv = np.linalg.inv(A)
+    cond = np.trace(A, axis1=-2, axis2=-1) * np.trace(A_inv, axis1=-2, axis2=-1)
+    if final:
+        coef = A_inv @ rhs
     n_iter += final
     if not robust:
         sigma = scale(norms(coef, Xs, Y), vmask, floor)
 
     # --- status per group, then the worst group per problem
-    code = np.where(lam[..., 0] > lam[..., -1] * (1.0 / _MAX_COND2), 0, 3)
-    if not converged.all():
-        code = np.maximum(code, (~converged)[:, None].astype(np.int64))
-    too_few = (n_valid <= P) | (np.count_nonzero(w, axis=-1) <= P)
+    bad_cond = ~(cond < _MAX_COND)
+    too_few = (n_valid <= P) | ((w > 0).sum(axis=-1) <= P)
+    failed = bad_cond | too_few
     coef = coef / colscale[:, None, :, None]
-    if too_few.any() or code.any():
-        code[too_few] = 2
-        coef[code >= 2] = np.nan
-    status = _STATUS_ARRAY[code.max(axis=1)] if m else np.full(B, STATUSES[0])
-    return _Solution(coef, w, inliers, sigma, n_iter, status)
+    if failed.any():
+        coef[failed] = np.nan
+        code = np.where(too_few, 2, np.where(bad_cond, 3, 0))
+        code = np.maximum(code, (~converged)[:, None]).max(axis=1, initial=0)
+    else:
+        code = (~converged).astype(np.intp)
+    return _Solution(coef, w, inliers, sigma, n_iter, _STATUS_ARRAY[code])
 
 
 @functools.lru_cache(maxsize=64)

@@ -187,8 +187,11 @@ class GemanMcClure(MEstimator):
         return u * self.weight(u)
 
     def weight(self, u: ArrayLike) -> NDArray[np.float64]:
-        t = 1.0 + (_as_u(u) / self.c) ** 2
-        return 1.0 / (t * t)
+        u = _as_u(u)
+        t = np.square(u if self.c == 1.0 else u * (1.0 / self.c))
+        t += 1.0
+        t *= t
+        return 1.0 / t
 
 
 @dataclass(frozen=True)
