@@ -28,11 +28,12 @@ are bounded in pixels and it stops within epsilon in the image); the joint part 
 states whose images look alike but whose joints do not, where the walk's linearisation would
 not hold. ``metric="joint"`` or ``"image"`` give the two parts alone.
 
-Step density. Every walk step moves each predicted point (target and obstacles) at most
-``max_image_step`` pixels and each joint at most ``max_step`` radians, and both ends of a step
-are checked. The margins are 1-Lipschitz in each point and a target point moves at most
-``2 max_image_step`` relative to an obstacle edge, so between consecutive waypoints a margin
-dips at most ``max_image_step`` below the checked ends (half that for FOV).
+Step density. Every walk step moves each predicted target point at most ``max_image_step``
+pixels, and relative to each obstacle vertex at most ``2 max_image_step``, and each joint at
+most ``max_step`` radians; both ends of a step are checked. A point's distance to a polygon
+changes by at most the largest vertex motion relative to it, so between consecutive waypoints
+an occlusion margin dips at most ``max_image_step`` below the checked ends; the FOV margins
+are linear in the features and, to first order, do not dip at all.
 """
 
 from __future__ import annotations
@@ -120,8 +121,9 @@ class UVSPlannerSettings:
     max_step : float
         Largest joint change of one step (radians, infinity norm): the law's Delta t.
     max_image_step : float
-        Largest predicted motion of any target or obstacle point in one step (pixels); a
-        margin dips at most this much between two checked steps.
+        Largest predicted motion of a target point in one step (pixels), and half the largest
+        motion relative to an obstacle vertex: an occlusion margin dips at most this much
+        between two checked steps.
     extend_steps : int
         Steps of one extension before it returns ADVANCED (the horizon of Algorithm 4).
     epsilon : float
@@ -833,11 +835,7 @@ def _walk(
             if since >= _STALL_STEPS:
                 break
         dq = uvs_step(J, s, s_target, settings.gain, max_step=settings.max_step)
-        # Obstacles near the camera move faster in the image than the target: bound them too.
-        motion = (st.J @ dq).reshape(-1, 2)
-        peak = float(np.sqrt(np.einsum("ij,ij->i", motion, motion)).max())
-        if peak > settings.max_image_step:
-            dq *= settings.max_image_step / peak
+        dq *= _image_step_scale(st.J @ dq, M, settings.max_image_step)
         if not np.abs(dq).max() > 1e-12:
             break
         nxt = space._state(st.q + dq)
@@ -846,6 +844,26 @@ def _walk(
         states.append(nxt)
         st = nxt
     return ADVANCED, states
+
+
+def _image_step_scale(motion: Array, m: int, max_image_step: float) -> float:
+    """Scale (<= 1) of a step whose predicted feature motion is ``motion`` (M + sum M_k,).
+
+    Target points move at most ``max_image_step`` and relative to every obstacle vertex at
+    most ``2 max_image_step``: an occlusion margin depends on the relative motion only, and
+    bounding that instead of the obstacle's own motion keeps steps long when the obstacle's
+    image moves with the target's.
+    """
+    pts = motion.reshape(-1, 2)
+    target = pts[: m // 2]
+    peak = float(np.sqrt(np.einsum("ij,ij->i", target, target)).max())
+    scale = max_image_step / peak if peak > max_image_step else 1.0
+    if pts.shape[0] > m // 2:
+        rel = (target[:, None, :] - pts[None, m // 2 :, :]).reshape(-1, 2)
+        peak_rel = float(np.sqrt(np.einsum("ij,ij->i", rel, rel)).max())
+        if peak_rel * scale > 2.0 * max_image_step:
+            scale = 2.0 * max_image_step / peak_rel
+    return scale
 
 
 def _length(space: VisualMotorSpace, states: Sequence[_State], key_scale: float) -> float:
