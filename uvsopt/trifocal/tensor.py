@@ -849,6 +849,10 @@ def _ransac(
     thr2 = threshold**2
     best = None
     best_cost, best_inl = np.inf, np.zeros(m, bool)
+    # Local optimisation runs on every sample model that beats the best *sample* model so far
+    # (LO-RANSAC): a raw sample model rarely beats a polished one even when its polished
+    # version would, and comparing the two can stall the search on a half-right model.
+    best_sample_cost = np.inf
     needed, trials = max_trials, 0
     while trials < min(needed, max_trials):
         batch = min(_BATCH, min(needed, max_trials) - trials)
@@ -867,41 +871,49 @@ def _ransac(
         err = _sq_errors(sol.T[lead], sol.e2[lead], sol.e3[lead], ys, scales)
         costs = np.minimum(err, thr2).sum(axis=-1)
         k = int(np.argmin(costs))
-        if costs[k] >= best_cost:
+        if costs[k] >= best_sample_cost:
             continue
+        best_sample_cost = float(costs[k])
         j = lead[k]
-        # Local optimisation: refits on the consensus set cost a few linear solves and save
-        # many trials, since the sample's own noise no longer sets the model.
-        best, best_cost, best_inl = _polish(
-            _Fit(sol.T[j], sol.e2[j], sol.e3[j]), float(costs[k]), err[k] < thr2, ys, scales, thr2
-        )
-        needed = _trials_needed(best_inl.mean(), confidence, max_trials)
+        fit, cost, inl = _polish(_Fit(sol.T[j], sol.e2[j], sol.e3[j]), err[k], ys, scales, thr2)
+        if cost < best_cost:
+            best, best_cost, best_inl = fit, cost, inl
+            needed = _trials_needed(best_inl.mean(), confidence, max_trials)
     if best is None or best_inl.sum() < MIN_TRIPLETS:
         return None, np.zeros(m, bool), trials
     return best, best_inl, trials
 
 
 def _polish(
-    fit: _Fit, cost: float, inl: NDArray[np.bool_], ys: Array, scales: Array, thr2: float
+    fit: _Fit, err: Array, ys: Array, scales: Array, thr2: float
 ) -> tuple[_Fit, float, NDArray[np.bool_]]:
-    """Refit on the consensus set and re-classify, while that lowers the MSAC cost."""
-    for _ in range(_POLISH_ROUNDS):
-        if inl.sum() < MIN_TRIPLETS:
+    """Refit on the consensus set and re-classify; return the lowest MSAC cost met.
+
+    The refits start from the triplets within 3 times the threshold and narrow it down to 1
+    (as in LO+-RANSAC): a model from a noisy minimal sample is off by more than the noise,
+    most of all when two views are close together, and the wider sets pull it back.
+    """
+    cost = float(np.minimum(err, thr2).sum())
+    best = (fit, cost, err < thr2)
+    for factor in _POLISH_FACTORS:
+        members = err < factor**2 * thr2
+        if members.sum() < MIN_TRIPLETS:
             break
-        refit = _algebraic_fit(ys[:, inl])
+        refit = _algebraic_fit(ys[:, members])
         if refit is None:
             break
         err = _sq_errors(refit.T, refit.e2, refit.e3, ys, scales)
         new_cost = float(np.minimum(err, thr2).sum())
-        if new_cost >= cost:
+        if new_cost < best[1]:
+            best = (refit, new_cost, err < thr2)
+        elif factor == 1.0:
             break
-        fit, cost, inl = refit, new_cost, err < thr2
-    return fit, cost, inl
+    return best
 
 
 _PRESCORE = 30
 _LEADERS = 3
-_POLISH_ROUNDS = 5
+_POLISH_FACTORS = (3.0, 2.0, 1.5, 1.0, 1.0, 1.0)
 # Samples solved together: numpy's batched small-matrix routines amortise the Python overhead.
 _BATCH = 16
 
