@@ -414,3 +414,52 @@ def test_planner_checks_its_arguments(world, spaces):
         UVSBiRRT(si, spaces["clean"])
     with pytest.raises(InputTypeError, match="space must be a VisualMotorSpace"):
         UVSBiRRT(si, object())
+
+
+# ------------------------------------------------------------------------------- step bound
+
+
+@pytest.mark.parametrize(
+    ("motion", "expected"),
+    [
+        # Target point 0 moves 10 px: halved to 5 px.
+        ([6.0, 8.0, 0.0, 0.0], 0.5),
+        # Small motion: untouched.
+        ([1.0, 0.0, 0.0, 1.0], 1.0),
+        # Target still, obstacle vertex moves 40 px: relative motion capped at 2 x 5 px.
+        ([0.0, 0.0, 0.0, 0.0, 40.0, 0.0, 0.0, 0.0], 10.0 / 40.0),
+        # Target and obstacle move together by 8 px: only the target's bound applies.
+        ([8.0, 0.0, 8.0, 0.0, 8.0, 0.0, 8.0, 0.0], 5.0 / 8.0),
+    ],
+)
+def test_step_scale_bounds_target_and_relative_motion(motion, expected):
+    from uvsopt.planning.uvsbirrt import _image_step_scale
+
+    motion = np.array(motion)
+    scale = _image_step_scale(motion, 4, 5.0)
+    assert scale == pytest.approx(expected)
+    pts = (scale * motion).reshape(-1, 2)
+    assert np.linalg.norm(pts[:2], axis=1).max() <= 5.0 + 1e-12
+    if len(pts) > 2:
+        rel = pts[:2, None] - pts[None, 2:]
+        assert np.linalg.norm(rel, axis=-1).max() <= 10.0 + 1e-12
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"q_lower": [1.0, -1.0], "q_upper": [-1.0, 1.0]}, "q_lower must be < q_upper"),
+        ({"q_lower": [-1.0], "q_upper": [1.0]}, r"q_lower must have shape \(2,\)"),
+        ({"image_size": (640, 0)}, "image_size"),
+        ({"joint_margin": 1.5}, "joint_margin"),
+        ({"zeta_fov": -1.0}, "zeta_fov"),
+    ],
+)
+def test_bad_space_inputs_name_the_argument(kwargs, match):
+    dt, do, _ = linear_databases()
+    args = {"q_lower": [-1.0, -1.0], "q_upper": [1.0, 1.0], "image_size": (640, 480)}
+    args.update(kwargs)
+    pred = FeaturePredictor(dt, [do], k=20)
+    with pytest.raises(InputError, match=match):
+        VisualMotorSpace(pred, args.pop("q_lower"), args.pop("q_upper"), args.pop("image_size"),
+                         **args)
