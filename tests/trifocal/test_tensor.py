@@ -379,6 +379,26 @@ def test_ransac_transfers_inliers_within_a_pixel(seed):
     assert np.median(np.linalg.norm(wrong - clean[2][good], axis=1)) > 5.0
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ransac_copes_with_a_short_first_baseline(seed):
+    # The current camera 2 cm from the start camera, as early in a servo: minimal samples are
+    # then very noise-sensitive, and RANSAC must still find the whole consensus set.
+    rng = np.random.default_rng(100 + seed)
+    R = rotation([0.05, -0.1, 0.02])
+    cams = (camera(R, [0.1, 0.2, -0.2]), camera(R, [0.115, 0.21, -0.2]),
+            camera(rotation([-0.1, 0.1, 0.1]), [-0.2, 0.1, -0.25]))
+    _, clean = triplets(rng, 200, cams)
+    noisy = [x + rng.normal(0, 0.5, x.shape) for x in clean]
+    bad = rng.permutation(200)[:60]
+    for k in bad:
+        noisy[rng.integers(3)][k] = rng.uniform([0, 0], [640, 480])
+    good = np.ones(200, bool)
+    good[bad] = False
+    fit = estimate_tensor_full(*noisy, ransac=True, rng=seed)
+    assert fit.ok and fit.n_trials < 300
+    assert fit.inliers[good].mean() > 0.8 and not fit.inliers[~good].any()
+
+
 def test_ransac_is_reproducible_with_a_seed():
     _, _, noisy, _ = noisy_with_mismatches(3)
     a = estimate_tensor_full(*noisy, ransac=True, rng=11)

@@ -889,31 +889,35 @@ def _polish(
 ) -> tuple[_Fit, float, NDArray[np.bool_]]:
     """Refit on the consensus set and re-classify; return the lowest MSAC cost met.
 
-    The refits start from the triplets within 3 times the threshold and narrow it down to 1
+    Each pass refits on the triplets within 3 times the threshold and narrows that down to 1
     (as in LO+-RANSAC): a model from a noisy minimal sample is off by more than the noise,
-    most of all when two views are close together, and the wider sets pull it back.
+    most of all when two views are close together, and the wider sets pull it back. Passes
+    repeat from the best model while they improve it.
     """
-    cost = float(np.minimum(err, thr2).sum())
-    best = (fit, cost, err < thr2)
-    for factor in _POLISH_FACTORS:
-        members = err < factor**2 * thr2
-        if members.sum() < MIN_TRIPLETS:
+    best = (fit, float(np.minimum(err, thr2).sum()), err < thr2)
+    for _ in range(_POLISH_PASSES):
+        improved = False
+        for factor in _POLISH_FACTORS:
+            members = err < factor**2 * thr2
+            if members.sum() < MIN_TRIPLETS:
+                break
+            refit = _algebraic_fit(ys[:, members])
+            if refit is None:
+                break
+            err = _sq_errors(refit.T, refit.e2, refit.e3, ys, scales)
+            cost = float(np.minimum(err, thr2).sum())
+            if cost < best[1]:
+                best, improved = (refit, cost, err < thr2), True
+        if not improved:
             break
-        refit = _algebraic_fit(ys[:, members])
-        if refit is None:
-            break
-        err = _sq_errors(refit.T, refit.e2, refit.e3, ys, scales)
-        new_cost = float(np.minimum(err, thr2).sum())
-        if new_cost < best[1]:
-            best = (refit, new_cost, err < thr2)
-        elif factor == 1.0:
-            break
+        err = _sq_errors(best[0].T, best[0].e2, best[0].e3, ys, scales)
     return best
 
 
 _PRESCORE = 30
 _LEADERS = 3
-_POLISH_FACTORS = (3.0, 2.0, 1.5, 1.0, 1.0, 1.0)
+_POLISH_FACTORS = (3.0, 2.0, 1.5, 1.0)
+_POLISH_PASSES = 3
 # Samples solved together: numpy's batched small-matrix routines amortise the Python overhead.
 _BATCH = 16
 
