@@ -321,46 +321,56 @@ def run_benchmark(quick: bool) -> list[dict]:
         table[name] = evaluate(name, fn, nb, cases, n)
     ours = table["uvsopt GM point-wise (K+1)"]
 
-    # single-query time on the 30 % neighbourhoods, and a kNN search in the 5,000 samples
-    S30 = cases["offset 30 %"]
+    # end to end: a 5,000-sample VisualMotorDatabase with 30 % of its samples corrupted
+    # (offset, point 1), every third query corrupted too
+    from uvsopt.memory import VisualMotorDatabase
+
+    rng = np.random.default_rng(5)
+    Qdb, Sdb = make_database(5000, 0.1, 0.5, rng)
+    Sdb, _ = corrupt(Sdb[None], 0.3, "offset", rng)
+    db = VisualMotorDatabase(n_joints=4, n_features=8)
+    db.extend(Qdb, Sdb[0])
+    B = 2000 if quick else 10000
+    Qq = Q_NOMINAL + rng.uniform(-0.1, 0.1, size=(B, 4))
+    Sq = features(Qq) + rng.normal(0.0, 0.5, size=(B, 8))
+    Sq[::3, 0] += 100.0
     times = []
     for _rep in range(3):
-        for t in range(trials):
+        for t in range(min(B, 300)):
             t0 = time.perf_counter()
-            local_estimate(nb.q[t], nb.s[t], nb.q_nb[t], S30[t])
+            db.estimate(Qq[t], Sq[t])
             times.append(time.perf_counter() - t0)
     single = float(np.median(times))
-    rng = np.random.default_rng(5)
-    Qdb, _ = make_database(5000, 0.1, 0.5, rng)
-    tree = cKDTree(Qdb)
-    knn = []
-    for t in range(trials):
-        t0 = time.perf_counter()
-        tree.query(nb.q[t], k=100)
-        knn.append(time.perf_counter() - t0)
-    knn_t = float(np.median(knn))
     src = table["source Algorithm 3"]["time"]
-    results.append(_result("single query: local_estimate (K=100, M=8, N=4, 30 % outliers)",
-                           single * 1e3, "ms", "source Algorithm 3 (SVD per iteration)",
+    results.append(_result(
+        "single query: db.estimate (kNN in 5,000 samples + K+1 point-wise IRLS-GM + "
+        "replacement, K=100, M=8, N=4, 30 % outliers), median", single * 1e3, "ms",
+        "source's reported 10 ms", 10.0))
+    results.append(_result("single query: local_estimate alone, median", ours["time"] * 1e3,
+                           "ms", "source Algorithm 3 (SVD per iteration), same run",
                            src * 1e3))
-    results.append(_result("single query incl. kNN in 5,000 samples", (single + knn_t) * 1e3,
-                           "ms", "source's reported 10 ms", 10.0))
 
-    # batch throughput
-    B = 2000 if quick else 10000
-    nbB = nb if nb.q.shape[0] >= B else make_neighbourhoods(B, seed=3)
-    SB, _ = corrupt(nbB.s_nb[:B], 0.3, "offset", np.random.default_rng(4))
-    best = np.inf
-    for _rep in range(3):
-        t0 = time.perf_counter()
-        local_estimate_batch(nbB.q[:B], nbB.s[:B], nbB.q_nb[:B], SB)
-        best = min(best, time.perf_counter() - t0)
+    def best_rate(fn, n):
+        best = np.inf
+        for _rep in range(3):
+            t0 = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t0)
+        return n / best
+
     t0 = time.perf_counter()
     for t in range(200):
-        local_estimate(nbB.q[t], nbB.s[t], nbB.q_nb[t], SB[t])
+        db.estimate(Qq[t], Sq[t])
     loop_rate = 200 / (time.perf_counter() - t0)
-    results.append(_result("batch: local_estimate_batch", B / best, "queries/s",
-                           "loop of local_estimate", loop_rate, smaller_is_better=False))
+    results.append(_result("batch: db.estimate_batch (kNN + estimate)",
+                           best_rate(lambda: db.estimate_batch(Qq, Sq), B), "queries/s",
+                           "loop of db.estimate", loop_rate, smaller_is_better=False))
+    idx, _ = db.neighbours_batch(Qq, 100)
+    Q_nb, S_nb = db.q[idx], db.s[idx]
+    results.append(_result("batch: local_estimate_batch (neighbours given)",
+                           best_rate(lambda: local_estimate_batch(Qq, Sq, Q_nb, S_nb), B),
+                           "queries/s", "loop of db.estimate", loop_rate,
+                           smaller_is_better=False))
 
     for name, row in table.items():
         if name.startswith("uvsopt GM"):

@@ -390,3 +390,15 @@ def test_bad_input_names_the_argument(kwargs, error, match):
 def test_bad_input_of_the_other_estimators(call, match):
     with pytest.raises(InputError, match=match):
         call()
+
+
+def test_inputs_are_not_modified():
+    rng = np.random.default_rng(15)
+    dq = rng.normal(size=(20, 2))
+    ds = dq @ rng.normal(size=(4, 2)).T
+    ds[3, 0:2] = np.nan
+    dq0, ds0 = dq.copy(), ds.copy()
+    for pointwise in (False, True):
+        robust_jacobian(dq, ds, pointwise=pointwise)
+    np.testing.assert_array_equal(dq, dq0)
+    np.testing.assert_array_equal(ds, ds0)

@@ -205,3 +205,15 @@ def test_bad_input_names_the_argument(call, match):
     q, s, q_nb, s_nb, _ = neighbourhood(rng)
     with pytest.raises(InputError, match=match):
         call(q, s, q_nb, s_nb)
+
+
+def test_inputs_are_not_modified():
+    rng = np.random.default_rng(8)
+    q, s, q_nb, s_nb, _ = neighbourhood(rng)
+    s[0:2] = np.nan
+    s_nb[:10, 2:4] = np.nan
+    copies = [a.copy() for a in (q, s, q_nb, s_nb)]
+    local_estimate(q, s, q_nb, s_nb)
+    local_estimate_batch(q[None], s[None], q_nb[None], s_nb[None], pointwise=False)
+    for a, b in zip((q, s, q_nb, s_nb), copies, strict=True):
+        np.testing.assert_array_equal(a, b)

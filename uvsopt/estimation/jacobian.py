@@ -480,17 +480,23 @@ def robust_jacobian(
     pointwise : bool
         Fit a 2 x N Jacobian per image point (4.22)-(4.23), labelling each point separately.
     max_iter : int
-        Maximum IRLS iterations.
+        Maximum weighted least-squares solves from the start on (the start's own solve, then
+        the IRLS iterations), as the source counts them.
     tol : float
-        Stop when ``||J_t - J_{t-1}||_F <= tol * ||J_t||_F`` (on equilibrated columns).
+        IRLS stops when the inlier labels stop changing, or when
+        ``||C_t - C_{t-1}||_F <= tol ||C_t||_F`` for the coefficients ``C`` (``J`` on
+        equilibrated columns); ``status`` is ``"max_iter"`` if neither happened.
     sigma_update : {"mad", "fixed"}
-        Re-estimate the scale from the residuals every iteration, or keep the initial MAD
-        scale of ``||ds_k||`` (the source's literal algorithm).
-    init : {"median", "raw"}
-        Reading of the initial binary weights (4.20): deviation from the median of ``||ds_k||``,
-        or the raw norm, compared with 2.5 sigma.
+        Re-estimate the scale from the residuals every iteration (default), or keep the scale
+        of the start (for ``init="raw"``/``"median"``, the MAD of ``||ds_k||``: the source).
+    init : {"lts", "raw", "median"}
+        The start. ``"lts"`` (default): least squares, then one least-trimmed-squares step on
+        the half of the rows with the smallest residuals (high breakdown). ``"raw"`` /
+        ``"median"``: the initial binary weights (4.20), ``x_k <= 2.5 sigma_MAD`` or
+        ``|x_k - median x| <= 2.5 sigma_MAD``, with ``x_k = ||ds_k||``.
     refine : {"ls", "none"}
-        Finish with least squares over the labelled inliers (efficient), or stop after IRLS.
+        Finish with least squares over the labelled inliers (default, efficient), or return
+        the IRLS estimate.
 
     Returns
     -------

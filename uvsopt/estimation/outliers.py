@@ -172,16 +172,19 @@ def _local(
         query_out = np.where(failed, query_nan, ~sol.inliers[:, :, K])
         need = query_out & ~failed
         s_out = S.copy()
-    if need.any():
+    rows = np.flatnonzero(need.any(axis=1))  # only the queries with something to replace
+    if rows.size:
         if replacement == "transfer":
-            cand = S_nb - dq @ J.transpose(0, 2, 1)  # s_k + J (q - q_k)
+            cand = S_nb[rows] - dq[rows] @ J[rows].transpose(0, 2, 1)  # s_k + J (q - q_k)
         else:
-            cand = S_nb
-        cand = cand.reshape(B, K, m, d).transpose(0, 2, 3, 1)  # (B, m, d, K)
-        use = np.broadcast_to(sol.inliers[:, :, None, :K], cand.shape)
-        repl = _masked_median(cand, use).reshape(B, M)  # NaN where no inlier neighbour
-        coords = np.repeat(need, d, axis=1)
-        s_out[coords] = repl[coords]
+            cand = S_nb[rows]
+        cand = cand.reshape(rows.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
+        use = np.broadcast_to(sol.inliers[rows, :, None, :K], cand.shape)
+        repl = _masked_median(cand, use).reshape(rows.size, M)  # NaN: no inlier neighbour
+        coords = np.repeat(need[rows], d, axis=1)
+        s_sub = s_out[rows]
+        s_sub[coords] = repl[coords]
+        s_out[rows] = s_sub
     if pointwise or M % 2:
         outlier_points = query_out
     else:
