@@ -463,3 +463,17 @@ def test_bad_space_inputs_name_the_argument(kwargs, match):
     with pytest.raises(InputError, match=match):
         VisualMotorSpace(pred, args.pop("q_lower"), args.pop("q_upper"), args.pop("image_size"),
                          **args)
+
+
+def test_a_goal_that_is_not_a_goal_state_is_reported_by_status(world, spaces, caplog):
+    oa.quiet()
+    ss, si, planner, state_space = _simple_setup(world, spaces["clean"])
+    ss.setStartState(oa.new_state(si, world.q_start))
+    goals = ob.GoalStates(si)
+    goals.addState(oa.new_state(si, world.q_goal))
+    ss.setGoal(goals)
+    status = ss.solve(ob.timedPlannerTerminationCondition(1.0))
+    assert status.getStatus() == ob.PlannerStatus.UNRECOGNIZED_GOAL_TYPE
+    assert planner.result is None
+    assert "needs a GoalState" in caplog.text
+    del ss, si, planner, state_space, goals

@@ -927,10 +927,8 @@ def _search(
 
     t_start = _Tree(start, key, M)
     trees: list[tuple[_Tree, str]] = [(t_start, "start")]
-    t_goal = None
     if bidirectional:
-        t_goal = _Tree(goal, key, M)
-        trees.append((t_goal, "goal"))
+        trees.append((_Tree(goal, key, M), "goal"))
     draw = space._free_sampler(rng)
 
     def extend(tree: _Tree, s_target: Array, q_target: Array) -> tuple[str, int]:
@@ -942,7 +940,7 @@ def _search(
             last = tree.add(st, last)
         return outcome, last if states or outcome == REACHED else -1
 
-    ta, tb = t_start, t_goal
+    ta, tb = trees[0][0], trees[-1][0]
     for it in range(1, settings.max_iterations + 1):
         if should_stop():
             return done("timeout", trees, it - 1)
@@ -954,7 +952,6 @@ def _search(
                 logger.info("every stored sample is occupied: nothing to plan through")
                 return done("failure", trees, it)
         if bidirectional:
-            assert ta is not None and tb is not None
             _, new_a = extend(ta, space.predictor._s[p, :M], space.predictor._q[p])
             if new_a >= 0:
                 outcome, new_b = extend(tb, ta.f[new_a, :M], ta.q[new_a])
@@ -1202,6 +1199,7 @@ class UVSBiRRT(ob.Planner):
 
     def solve(self, ptc: ob.PlannerTerminationCondition) -> ob.PlannerStatus:
         """Plan from the problem's start state to its goal state (called by SimpleSetup)."""
+        self.result, self._trees = None, []
         N = self.space.n_joints
         pdef = self.getProblemDefinition()
         goal = pdef.getGoal()
