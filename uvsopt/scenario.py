@@ -67,6 +67,13 @@ SCHEMA: dict[str, Any] = {
         "goal_px": [30.0, 60.0],
         "goal_fov_margin_px": 40.0,
         "goal_frames": 10,
+        # Goals drawn uniformly in q0 +- goal_box (rad, per joint) instead of along a random
+        # direction; all zeros: off. goal_rotation_deg / goal_border_px: ranges [lo, hi] of the
+        # goal image's rotation about the target centroid and of its smallest FOV margin
+        # (hi = 0: no condition).
+        "goal_box": [0.0],
+        "goal_rotation_deg": [0.0, 0.0],
+        "goal_border_px": [0.0, 0.0],
     },
     "tracker": {
         "noise_px": 0.5,
@@ -86,6 +93,8 @@ SCHEMA: dict[str, Any] = {
         "outlier_fraction": 0.0,
         "outlier_types": ["lost"],
         "repeat_tol": 1e-6,
+        # Per-joint half-widths of the explored box (rad); all zeros: ``radius`` for every joint.
+        "joint_radius": [0.0],
     },
     "controller": {
         "jacobian": "broyden",
@@ -406,6 +415,18 @@ def build_world(cfg: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
     return world, q0
 
 
+def image_rotation_deg(s_from: np.ndarray, s_to: np.ndarray) -> float:
+    """Rotation (degrees, (-180, 180]) of an image point set about its centroid, s (M,) -> s (M,).
+
+    The circular mean of each point's angle change about the centroid: the in-plane (roll)
+    part of the motion between two images of the same target.
+    """
+    a = s_from.reshape(-1, 2) - np.mean(s_from.reshape(-1, 2), axis=0)
+    b = s_to.reshape(-1, 2) - np.mean(s_to.reshape(-1, 2), axis=0)
+    ang = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+    return float(np.degrees(np.angle(np.mean(np.exp(1j * ang)))))
+
+
 def random_goal(
     world: Any,
     q0: np.ndarray,
@@ -413,38 +434,77 @@ def random_goal(
     px_range: Sequence[float] = (30.0, 60.0),
     fov_margin_px: float = 40.0,
     max_tries: int = 200,
+    *,
+    box: Sequence[float] | None = None,
+    rotation_deg: Sequence[float] | None = None,
+    border_px: Sequence[float] | None = None,
 ) -> np.ndarray:
     """A goal configuration whose image moves each point ``px_range`` pixels from the start's.
 
     Sim side only: the goal *configuration* records the goal image and judges the run; the
     controller is given only that image.
+
+    By default a random joint direction is scaled until the mean point displacement is drawn
+    from ``px_range``. With ``box`` (rad, one half-width per joint, or one for all) the goal is
+    drawn uniformly in ``q0 +- box`` instead (up to ``50 * max_tries`` draws, cheap rejection).
+    Either way the goal is kept only when every point moves within ``px_range``, every point is
+    at least ``fov_margin_px`` inside the image and unoccluded, the joints are 0.05 rad inside
+    their limits, and -- when given -- the image rotates about the target's centroid by an angle
+    whose magnitude is in ``rotation_deg`` and the smallest FOV margin is in ``border_px``.
     """
     lo, hi = float(px_range[0]), float(px_range[1])
-    s0 = world.true_features(q0).reshape(-1, 2)
-    for _ in range(max_tries):
-        d = rng.normal(size=q0.shape)
-        d /= np.linalg.norm(d)
-        want = rng.uniform(lo, hi)
-        a, b = 0.0, 1.0
-        for _ in range(40):
-            mid = 0.5 * (a + b)
-            disp = np.linalg.norm(world.true_features(q0 + mid * d).reshape(-1, 2) - s0, axis=1)
-            if np.nanmean(disp) < want:
-                a = mid
-            else:
-                b = mid
-        q = q0 + 0.5 * (a + b) * d
-        disp = np.linalg.norm(world.true_features(q).reshape(-1, 2) - s0, axis=1)
+    s0_flat = world.true_features(q0)
+    s0 = s0_flat.reshape(-1, 2)
+    half = None if box is None or not np.any(np.asarray(box, float) > 0) else np.broadcast_to(
+        np.asarray(box, float), q0.shape)
+
+    def accept(q: np.ndarray) -> bool:
+        if not world.robot.within_limits(q, 0.05):
+            return False
         gt = world.ground_truth(q)
-        if (
-            world.robot.within_limits(q, 0.05)
-            and np.all(np.isfinite(disp))
-            and np.all((disp >= lo - 1) & (disp <= hi + 1))
-            and np.all(gt.fov_margin_px >= fov_margin_px)
-            and not gt.occluded.any()
+        if not np.all(np.isfinite(gt.s_true)) or gt.occluded.any():
+            return False
+        disp = np.linalg.norm(gt.s_true.reshape(-1, 2) - s0, axis=1)
+        margin = float(np.min(gt.fov_margin_px))
+        if not (np.all((disp >= lo - 1) & (disp <= hi + 1)) and margin >= fov_margin_px):
+            return False
+        if border_px is not None and border_px[1] > 0 and not (
+            border_px[0] <= margin <= border_px[1]
         ):
-            return q
+            return False
+        if rotation_deg is not None and rotation_deg[1] > 0:
+            roll = abs(image_rotation_deg(s0_flat, gt.s_true))
+            if not rotation_deg[0] <= roll <= rotation_deg[1]:
+                return False
+        return True
+
+    if half is not None:
+        for _ in range(50 * max_tries):
+            q = q0 + rng.uniform(-half, half)
+            if accept(q):
+                return q
+    else:
+        for _ in range(max_tries):
+            d = rng.normal(size=q0.shape)
+            d /= np.linalg.norm(d)
+            want = rng.uniform(lo, hi)
+            a, b = 0.0, 1.0
+            for _ in range(40):
+                mid = 0.5 * (a + b)
+                disp = np.linalg.norm(
+                    world.true_features(q0 + mid * d).reshape(-1, 2) - s0, axis=1
+                )
+                if np.nanmean(disp) < want:
+                    a = mid
+                else:
+                    b = mid
+            q = q0 + 0.5 * (a + b) * d
+            if accept(q):
+                return q
     raise ScenarioError(
         f"could not draw a goal moving every point {lo}-{hi} px with all points "
-        f"{fov_margin_px} px inside the image in {max_tries} tries; check task.goal_px"
+        f"{fov_margin_px} px inside the image"
+        + (f", rotated by {list(rotation_deg)} deg" if rotation_deg and rotation_deg[1] else "")
+        + (f", nearest the border {list(border_px)} px" if border_px and border_px[1] else "")
+        + "; check the task table"
     )

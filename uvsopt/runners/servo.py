@@ -65,7 +65,13 @@ def build_memory(cfg: dict[str, Any], world: World, q0: np.ndarray,
     center = np.asarray(d["center"], float) if d["center"] else q0
     if center.shape != q0.shape:
         raise ScenarioError(f"database.center must have {len(q0)} values, got {len(center)}")
-    exp = explore(world, center, d["radius"], d["samples"], rate_hz=d["rate_hz"],
+    radius: Any = d["radius"]
+    if any(r > 0 for r in d["joint_radius"]):
+        if len(d["joint_radius"]) != len(q0):
+            raise ScenarioError(f"database.joint_radius must have {len(q0)} values, got "
+                                f"{len(d['joint_radius'])}")
+        radius = np.asarray(d["joint_radius"], float)
+    exp = explore(world, center, radius, d["samples"], rate_hz=d["rate_hz"],
                   speed=d["speed"], rng=rng, progress=progress)
     info = {"database_samples": len(exp.q)}
     S = exp.s
@@ -153,8 +159,9 @@ def run_variant(
 
 
 def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
-        progress: bool = False) -> dict[str, Any]:
-    """Run one servo scenario (every variant); write figures and trajectory.npz."""
+        progress: bool = False, figures: bool = True) -> dict[str, Any]:
+    """Run one servo scenario (every variant); write trajectory.npz and, with ``figures``,
+    servo.png and scene.html (sweeps turn them off)."""
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
     task, ctl = cfg["task"], cfg["controller"]
@@ -163,7 +170,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         if q_goal.shape != q0.shape:
             raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
     else:
-        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"])
+        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
+                             box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
+                             border_px=task["goal_border_px"])
     # Teach by showing: the goal image is the mean of a few tracker readings at the goal
     # configuration, which the controller is never told.
     s_goal = np.nanmean(
@@ -185,6 +194,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         metrics["baselines"] = {r.name: r.metrics for r in runs[1:]}
     save_trajectory(out_dir / "trajectory.npz", world, main.log, s_goal=s_goal, q_goal=q_goal,
                     error_px=main.result.error_px)
+    if not figures:
+        return metrics
     s_goal_true = world.true_features(q_goal)
     plots.servo_figure(
         out_dir / "servo", np.array([r.s_true for r in main.log]), s_goal_true,
