@@ -167,6 +167,13 @@ class _Work:
         for name, arr in self.__dict__.items():
             self.__dict__[name] = arr[mask]
 
+    # Declared so that type checkers accept the dynamic attributes.
+    def __getattr__(self, name: str) -> Any:  # only reached for a missing name
+        raise AttributeError(name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        self.__dict__[name] = value
+
 
 def _irls(
     X: NDArray[np.float64],
@@ -244,7 +251,7 @@ def _irls(
 
     n_iter = np.zeros(B, dtype=np.int64)
     converged = np.ones(B, dtype=bool)
-    w = fvalid
+    w: NDArray[Any] = fvalid
     if robust:
         # --- start
         if init == "lts":
@@ -448,7 +455,7 @@ def group_features(
     nan = np.isnan(G)
     if not nan.any():
         return G, np.ones(G.shape[:-1], dtype=bool)
-    valid = ~nan.any(axis=-1)
+    valid: NDArray[np.bool_] = np.logical_not(nan.any(axis=-1))
     G[~valid] = 0.0
     return G, valid
 

@@ -153,7 +153,8 @@ def _local(
     # small and gives the scalars of the initial weights (4.20).
     Yt = Y.transpose(0, 1, 3, 2)  # (B, m, d, R)
     if valid.all():
-        centre = np.median(Yt, axis=-1) if R % 2 == 0 else np.sort(Yt, axis=-1)[..., R // 2]
+        srt = np.sort(Yt, axis=-1)
+        centre = 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
     else:
         centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
         centre[np.isnan(centre)] = 0.0
@@ -172,19 +173,19 @@ def _local(
         query_out = np.where(failed, query_nan, ~sol.inliers[:, :, K])
         need = query_out & ~failed
         s_out = S.copy()
-    rows = np.flatnonzero(need.any(axis=1))  # only the queries with something to replace
-    if rows.size:
+    redo = np.flatnonzero(need.any(axis=1))  # only the queries with something to replace
+    if redo.size:
         if replacement == "transfer":
-            cand = S_nb[rows] - dq[rows] @ J[rows].transpose(0, 2, 1)  # s_k + J (q - q_k)
+            cand = S_nb[redo] - dq[redo] @ J[redo].transpose(0, 2, 1)  # s_k + J (q - q_k)
         else:
-            cand = S_nb[rows]
-        cand = cand.reshape(rows.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
-        use = np.broadcast_to(sol.inliers[rows, :, None, :K], cand.shape)
-        repl = _masked_median(cand, use).reshape(rows.size, M)  # NaN: no inlier neighbour
-        coords = np.repeat(need[rows], d, axis=1)
-        s_sub = s_out[rows]
+            cand = S_nb[redo]
+        cand = cand.reshape(redo.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
+        use = np.broadcast_to(sol.inliers[redo, :, None, :K], cand.shape)
+        repl = _masked_median(cand, use).reshape(redo.size, M)  # NaN: no inlier neighbour
+        coords = np.repeat(need[redo], d, axis=1)
+        s_sub = s_out[redo]
         s_sub[coords] = repl[coords]
-        s_out[rows] = s_sub
+        s_out[redo] = s_sub
     if pointwise or M % 2:
         outlier_points = query_out
     else:
