@@ -75,12 +75,16 @@ def make_databases(
     """Target and obstacle databases from random exploration; returns (D_T, D_O, outlier mask).
 
     ``outliers``: fraction of samples with one target point lost (NaN) or offset by 100 px
-    (half each), the source's type 1 and type 2.
+    (half each), the source's type 1 and type 2. Obstacle vertices outside the image are not
+    tracked (NaN), as with a real tracker.
     """
     rng = np.random.default_rng(seed)
     Q = rng.uniform(LOWER, UPPER, (n, 3))
     S = target_features(Q) + rng.normal(0, noise, (n, 8))
     O = obstacle_features(Q, band) + rng.normal(0, noise, (n, 6))
+    uv = O.reshape(n, 3, 2)
+    outside = (uv < 0).any(axis=2) | (uv[..., 0] > IMAGE[0]) | (uv[..., 1] > IMAGE[1])
+    uv[outside] = np.nan
     bad = rng.random(n) < outliers
     lost = rng.random(n) < 0.5
     point = rng.integers(0, 4, n)

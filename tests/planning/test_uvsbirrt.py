@@ -152,6 +152,17 @@ def test_space_check_agrees_with_violations_on_the_predicted_features(world, spa
         assert space.is_valid(q) == c.valid
 
 
+def test_an_obstacle_out_of_view_is_no_obstacle(world, spaces):
+    q = np.array([0.9, 0.0, 0.0])  # the obstacle's image is entirely right of the image
+    assert (world.obstacle_features(q)[0::2] > world.image[0]).all()
+    assert not world.true_violations(q).any
+    c = spaces["clean"].check(q)
+    assert np.isnan(c.prediction.s_obstacles[0]).all()
+    assert np.isfinite(c.prediction.s).all()
+    assert c.valid and c.reason == "free"
+    assert c.violations.n_untracked_obstacles == 1
+
+
 def test_occupied_labels_match_the_truth_on_most_samples(world, spaces):
     dt, _ = world.clean
     occupied = spaces["clean"].occupied()

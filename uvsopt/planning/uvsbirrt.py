@@ -217,7 +217,8 @@ class Prediction:
     J : ndarray, shape (M, N)
         Target Jacobian.
     s_obstacles : tuple of ndarray, each shape (M_k,)
-        Each obstacle's features.
+        Each obstacle's features; NaN for a point the memory never tracked near q (out of
+        view).
     J_obstacles : tuple of ndarray, each shape (M_k, N)
     nearest_distance : float
         Distance (radians) from q to the nearest stored joint vector.
@@ -458,10 +459,14 @@ class FeaturePredictor:
             self._q[idx], self._raw[idx], self._q[nb], self._raw[nb],
             estimator=self._estimator, pointwise=True,
         )
-        finite = np.isfinite(est.s).all(axis=1) & np.isfinite(est.J).all(axis=(1, 2))
+        # The fit's status is its worst point's, and a failed point's rows are NaN. A sample is
+        # usable when every *target* point was fitted; an obstacle point that (almost) no
+        # neighbour tracked -- out of view -- stays NaN and counts as untracked.
+        m = self._m
+        ok = np.isfinite(est.s[:, :m]).all(axis=1) & np.isfinite(est.J[:, :m]).all(axis=(1, 2))
         self._s[idx] = est.s
         self._J[idx] = est.J
-        self._ok[idx] = est.ok & finite
+        self._ok[idx] = ok
         self._done[idx] = True
         logger.debug("estimated %d samples (%d failed)", B, int((~self._ok[idx]).sum()))
 
@@ -506,10 +511,19 @@ class FeaturePredictor:
         if not w.sum() > 0.0:
             # Every usable sample ties at R: no distance information, equal weights.
             w = oku.astype(np.float64)
-        w /= w.sum()
         Ju = self._J[use]
-        f = w @ self._s[use] + np.einsum("j,jmn,jn->m", w, Ju, q - self._q[use])
-        J = np.einsum("j,jmn->mn", w, Ju)
+        Fu = self._s[use] + np.einsum("jmn,jn->jm", Ju, q - self._q[use])  # (n, M_all)
+        if np.isfinite(Fu[w > 0]).all():
+            w /= w.sum()
+            return (w @ Fu, np.einsum("j,jmn->mn", w, Ju)), d1, "ok"
+        # Some obstacle point is untracked at some of the samples: blend each feature over the
+        # samples that know it, NaN where none does (the target's are known at every ok sample).
+        Wf = np.where(np.isfinite(Fu), w[:, None], 0.0)
+        tot = Wf.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.where(tot > 0, (Wf * np.nan_to_num(Fu)).sum(axis=0) / tot, np.nan)
+            J = np.einsum("jm,jmn->mn", Wf, np.nan_to_num(Ju)) / tot[:, None]
+        J[~(tot > 0)] = np.nan
         return (f, J), d1, "ok"
 
 
@@ -533,8 +547,10 @@ class StateCheck:
     valid : bool
     reason : str
         ``"free"``, ``"outside"`` (beyond the exploration radius), ``"no_estimate"``,
-        ``"untracked"`` (a predicted feature is undefined), ``"jlim"``, ``"fov"``, ``"vov"``
-        (the first violated, in this order).
+        ``"untracked"`` (a predicted target feature is undefined), ``"jlim"``, ``"fov"``,
+        ``"vov"`` (the first violated, in this order). An obstacle with an undefined predicted
+        vertex (out of view wherever the memory looked) is not checked, as in
+        :func:`uvsopt.constraints.violations`.
     prediction : Prediction
     violations : Violations or None
         None when nothing could be predicted.
@@ -638,7 +654,9 @@ class VisualMotorSpace:
 
     @staticmethod
     def _reason(v: Violations, untracked_ok: bool = False) -> str:
-        if (v.n_untracked and not untracked_ok) or v.n_untracked_obstacles:
+        # An obstacle the memory cannot predict at q was out of view around q in every
+        # reading: violations() leaves it unchecked, and so does the planner.
+        if v.n_untracked and not untracked_ok:
             return "untracked"
         if v.jlim:
             return "jlim"
@@ -692,20 +710,21 @@ class VisualMotorSpace:
     # -------------------------------------------------------------- free / occupied samples
 
     def _label_samples(self, idx: IntArray) -> None:
-        """Label samples occupied when their reading has a lost point, their reading or its
-        robust version violates a constraint, or their robust fit failed."""
+        """Label samples occupied when their reading lost a target point, their reading or its
+        robust version violates a constraint, or the robust fit of their target failed."""
         todo = idx[self._label[idx] < 0]
         if todo.size == 0:
             return
         todo = np.unique(todo)
         pred = self.predictor
+        m = pred.n_features
         s_rob, _, ok = pred.sample_estimates(todo)
         raw = pred.readings[todo]
         q = pred.q[todo]
         for j, p in enumerate(todo):
             occupied = (
                 not ok[j]
-                or bool(np.isnan(raw[j]).any())
+                or bool(np.isnan(raw[j, :m]).any())
                 or self._violations(q[j], raw[j]).any
                 or self._violations(q[j], s_rob[j]).any
             )
@@ -858,8 +877,10 @@ def _image_step_scale(motion: Array, m: int, max_image_step: float) -> float:
     target = pts[: m // 2]
     peak = float(np.sqrt(np.einsum("ij,ij->i", target, target)).max())
     scale = max_image_step / peak if peak > max_image_step else 1.0
-    if pts.shape[0] > m // 2:
-        rel = (target[:, None, :] - pts[None, m // 2 :, :]).reshape(-1, 2)
+    obstacle = pts[m // 2 :]
+    obstacle = obstacle[np.isfinite(obstacle).all(axis=1)]
+    if obstacle.shape[0]:
+        rel = (target[:, None, :] - obstacle[None, :, :]).reshape(-1, 2)
         peak_rel = float(np.sqrt(np.einsum("ij,ij->i", rel, rel)).max())
         if peak_rel * scale > 2.0 * max_image_step:
             scale = 2.0 * max_image_step / peak_rel
@@ -1045,7 +1066,7 @@ class Plan:
     J : ndarray, shape (W, M, N)
         Target Jacobian at each waypoint.
     s_obstacles : tuple of ndarray, each shape (W, M_k)
-        Predicted features of each obstacle.
+        Predicted features of each obstacle (NaN where out of view, see :class:`Prediction`).
     J_obstacles : tuple of ndarray, each shape (W, M_k, N)
     q_goal : ndarray, shape (N,), or None
         The goal joint vector planned to (estimated or given).
