@@ -157,7 +157,11 @@ def test_an_obstacle_out_of_view_is_no_obstacle(world, spaces):
     assert (world.obstacle_features(q)[0::2] > world.image[0]).all()
     assert not world.true_violations(q).any
     c = spaces["clean"].check(q)
-    assert np.isnan(c.prediction.s_obstacles[0]).all()
+    # Vertices seen by some neighbours are extrapolated (off the image, where they are); the
+    # others are untracked, and an obstacle with an untracked vertex is not checked.
+    o = c.prediction.s_obstacles[0]
+    assert np.isnan(o).any()
+    assert (o[0::2][np.isfinite(o[0::2])] > world.image[0]).all()
     assert np.isfinite(c.prediction.s).all()
     assert c.valid and c.reason == "free"
     assert c.violations.n_untracked_obstacles == 1
