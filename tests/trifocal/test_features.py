@@ -125,13 +125,16 @@ def test_features_are_the_normalised_tensor_of_the_positive_cameras(seed, n):
     cams, X = task(rng, n)
     x = [project(P, X) for P in cams]
     norm = with_true_epipole(fixed_normalization(x[0], x[2]), cams)
-    tau = tensor_features(x[0], x[1], x[2], norm)
-    np.testing.assert_allclose(tau, true_features(norm, cams), atol=1e-8)
-    # Permuting the points changes nothing.
-    perm = rng.permutation(n)
-    np.testing.assert_allclose(
-        tensor_features(x[0][perm], x[1][perm], x[2][perm], norm), tau, atol=1e-9
-    )
+    truth = true_features(norm, cams)
+    methods = ["estimate"] + (["resection"] if n >= 8 else [])
+    for method in methods:
+        tau = tensor_features(x[0], x[1], x[2], norm, method=method)
+        np.testing.assert_allclose(tau, truth, atol=1e-8)
+        # Permuting the points (and the normalisation's structure with them) changes nothing.
+        perm = rng.permutation(n)
+        xp = [xi[perm] for xi in x]
+        norm_p = with_true_epipole(fixed_normalization(xp[0], xp[2]), cams)
+        np.testing.assert_allclose(tensor_features(*xp, norm_p, method=method), tau, atol=1e-9)
 
 
 def test_orienting_the_epipole_the_other_way_flips_every_frame():
@@ -145,7 +148,8 @@ def test_orienting_the_epipole_the_other_way_flips_every_frame():
     )
 
 
-def test_sign_stays_fixed_through_a_half_turn_about_the_optical_axis():
+@pytest.mark.parametrize("method", ["estimate", "resection"])
+def test_sign_stays_fixed_through_a_half_turn_about_the_optical_axis(method):
     rng = np.random.default_rng(3)
     X = scene(rng, 10)
     start, goal = camera(np.eye(3), np.zeros(3)), camera(rz(np.deg2rad(170)), [0, 0, 0.5])
@@ -153,7 +157,8 @@ def test_sign_stays_fixed_through_a_half_turn_about_the_optical_axis():
     signs, taus = [], []
     for t in np.linspace(0.05, 1.0, 40):
         current = camera(rz(t * np.deg2rad(170)), [0, 0, 0.5 * t])
-        tau = tensor_features(project(start, X), project(current, X), project(goal, X), norm)
+        x1, x2, x3 = (project(P, X) for P in (start, current, goal))
+        tau = tensor_features(x1, x2, x3, norm, method=method)
         truth = true_features(norm, (start, current, goal))
         signs.append(np.sign(tau @ truth))
         np.testing.assert_allclose(np.abs(tau @ truth), 1.0, atol=1e-9)
@@ -164,17 +169,57 @@ def test_sign_stays_fixed_through_a_half_turn_about_the_optical_axis():
     assert taus[0] @ taus[-1] < -0.3
 
 
-def test_features_are_undefined_at_the_start_view():
+def test_estimated_features_are_undefined_at_the_start_view_resected_ones_are_not():
     rng = np.random.default_rng(4)
     cams, X = task(rng, 10)
     x = [project(P, X) for P in cams]
     norm = fixed_normalization(x[0], x[2])
-    assert np.isnan(tensor_features(x[0], x[0], x[2], norm)).all()
-    # ... but defined at the goal, where tau is the servo's target.
-    tau_goal = tensor_features(x[0], x[2], x[2], norm)
-    np.testing.assert_allclose(
-        np.abs(tau_goal @ true_features(norm, (cams[0], cams[2], cams[2]))), 1.0, atol=1e-8
-    )
+    assert np.isnan(tensor_features(x[0], x[0], x[2], norm, method="estimate")).all()
+    at_start = tensor_features(x[0], x[0], x[2], norm, method="resection")
+    truth = true_features(norm, (cams[0], cams[0], cams[2]))
+    np.testing.assert_allclose(np.abs(at_start @ truth), 1.0, atol=1e-9)
+    # Both are defined at the goal, where tau is the servo's target.
+    for method in ("estimate", "resection"):
+        tau_goal = tensor_features(x[0], x[2], x[2], norm, method=method)
+        truth = true_features(norm, (cams[0], cams[2], cams[2]))
+        np.testing.assert_allclose(np.abs(tau_goal @ truth), 1.0, atol=1e-8)
+
+
+def test_resection_jitters_less_than_re_estimation():
+    rng = np.random.default_rng(11)
+    cams, X = task(rng, 8)
+    x = [project(P, X) for P in cams]
+    # The start and goal images carry their (frozen) noise; the current one is re-drawn.
+    x[0], x[2] = (xi + rng.normal(0, 0.5, xi.shape) for xi in (x[0], x[2]))
+    norm = fixed_normalization(x[0], x[2])
+    jitter = {}
+    for method in ("estimate", "resection"):
+        clean = tensor_features(*x, norm, method=method)
+        noisy = [
+            tensor_features(x[0], x[1] + rng.normal(0, 0.5, x[1].shape), x[2], norm,
+                            method=method)
+            for _ in range(40)
+        ]
+        jitter[method] = np.median(np.linalg.norm(np.array(noisy) - clean, axis=1))
+    assert jitter["resection"] < 0.5 * jitter["estimate"]
+
+
+def test_structure_needs_eight_points_and_matching_input():
+    rng = np.random.default_rng(12)
+    cams, X = task(rng, 9)
+    x = [project(P, X) for P in cams]
+    seven = fixed_normalization(x[0][:7], x[2][:7])
+    assert seven.P3 is None and seven.X is None
+    with pytest.raises(InputError, match="needs the start-goal structure"):
+        tensor_features(*(xi[:7] for xi in x), seven, method="resection")
+    norm = fixed_normalization(x[0], x[2])
+    assert norm.P3.shape == (3, 4) and norm.X.shape == (9, 4)
+    with pytest.raises(InputError, match="the 9 points of norm's structure, got 8"):
+        tensor_features(*(xi[:8] for xi in x), norm)
+    with pytest.raises(InputError, match="method must be one of"):
+        tensor_features(*x, norm, method="dlt")
+    with pytest.raises(InputError, match="P3 and X must be given together"):
+        TensorNormalization(EYE, EYE, EYE, P3=np.zeros((3, 4)))
 
 
 def test_mask_and_nan_points():
@@ -193,13 +238,15 @@ def test_mask_and_nan_points():
     assert np.isnan(tensor_features(*x, norm, mask=mask)).all()
 
 
-def test_refine_keeps_exact_features_exact():
+@pytest.mark.parametrize("method", ["estimate", "resection"])
+def test_refine_keeps_exact_features_exact(method):
     rng = np.random.default_rng(6)
     cams, X = task(rng, 9)
     x = [project(P, X) for P in cams]
     norm = with_true_epipole(fixed_normalization(x[0], x[2]), cams)
     np.testing.assert_allclose(
-        tensor_features(*x, norm, refine=True), true_features(norm, cams), atol=1e-8
+        tensor_features(*x, norm, refine=True, method=method), true_features(norm, cams),
+        atol=1e-8,
     )
 
 

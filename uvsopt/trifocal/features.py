@@ -18,7 +18,9 @@ only, provided every frame is treated alike:
   orienting it the same way in every frame (along ``e3_ref``) and making g negative fixes the
   sign of lambda consistently, with every triplet pulling the same way. Any fixed element or
   fixed reference vector, in contrast, crosses zero on long motions (170° about the optical
-  axis, T5, turns the tensor to nearly minus its start value).
+  axis, T5, turns the tensor to nearly minus its start value);
+- with 8 or more points the start-goal projective structure is fixed too, and each frame only
+  resects the current camera (see :func:`tensor_features`).
 """
 
 from __future__ import annotations
@@ -30,18 +32,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt._validation import as_array, check_positive
+from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.trifocal.tensor import (
+    _CANONICAL,
     MIN_TRIPLETS,
     SAMPLE_SIZE,
     _algebraic_fit,
     _as_vector,
     _Fit,
+    _gauss_newton_step,
     _gold_standard,
     _homogeneous,
     _positive,
     _six_point,
+    _skew,
+    _tensor_canonical,
+    _triangulate,
 )
 
 __all__ = ["TensorNormalization", "fixed_normalization", "nonzero_mask", "tensor_features"]
@@ -64,12 +71,21 @@ class TensorNormalization:
         each frame's epipole is oriented to point along it before the sign of the features is
         fixed. None: each frame orients its epipole by its largest-magnitude entry, which is
         just as consistent unless two entries of the epipole have nearly equal magnitude.
+    P3 : ndarray, shape (3, 4), or None
+        The start-goal projective structure, part 1: the goal camera in normalised
+        coordinates, in the frame where the start camera is [I | 0].
+    X : ndarray, shape (n, 4), or None
+        Part 2: the n points in that frame (NaN rows for points missing from either image).
+        With the structure, each frame needs only its current camera, resected from the
+        current points (see :func:`tensor_features`).
     """
 
     T1: Array
     T2: Array
     T3: Array
     e3_ref: Array | None = None
+    P3: Array | None = None
+    X: Array | None = None
 
     def __post_init__(self) -> None:
         for name in ("T1", "T2", "T3"):
@@ -82,6 +98,12 @@ class TensorNormalization:
             if not np.linalg.norm(e) > 0:
                 raise InputError("e3_ref must be a non-zero 3-vector or None")
             object.__setattr__(self, "e3_ref", e / np.linalg.norm(e))
+        if (self.P3 is None) != (self.X is None):
+            raise InputError("P3 and X must be given together (the structure) or both be None")
+        if self.P3 is not None:
+            object.__setattr__(self, "P3", as_array(self.P3, "P3", shape=(3, 4), copy=True))
+            X = as_array(self.X, "X", shape=(None, 4), allow_nan=True, copy=True)
+            object.__setattr__(self, "X", X)
 
 
 def fixed_normalization(x_start: Any, x_goal: Any) -> TensorNormalization:
@@ -90,8 +112,10 @@ def fixed_normalization(x_start: Any, x_goal: Any) -> TensorNormalization:
     Hartley's isotropic similarity (centroid to the origin, mean distance sqrt(2)) of the start
     points for view 1, of the goal points for view 3, and of both together for the current
     view, which travels from the one to the other. With 8 or more points seen in both images
-    the epipole ``e3_ref`` comes from the start-goal fundamental matrix (normalised 8-point
-    algorithm); otherwise it is None.
+    the start-goal fundamental matrix (normalised 8-point algorithm) gives the epipole
+    ``e3_ref`` and the projective structure (``P3``, ``X``: P3 = [[e3]x F | e3], the points
+    triangulated and polished by Gauss-Newton); otherwise these are None. Noise in the start
+    and goal images is thereby frozen into the structure, the same in every frame.
 
     Parameters
     ----------
@@ -110,14 +134,29 @@ def fixed_normalization(x_start: Any, x_goal: Any) -> TensorNormalization:
             f"x_start and x_goal must share at least {SAMPLE_SIZE} points without NaN, "
             f"got {int(both.sum())}"
         )
+    n = len(xs)
     xs, xg = xs[both], xg[both]
     T1 = _isotropic(xs, "x_start")
     T3 = _isotropic(xg, "x_goal")
     T2 = _isotropic(np.vstack([xs, xg]), "x_start and x_goal")
-    e3 = None
-    if len(xs) >= 8:
-        e3 = _goal_epipole(_homogeneous(xs) @ T1.T, _homogeneous(xg) @ T3.T)
-    return TensorNormalization(T1, T2, T3, e3)
+    if len(xs) < 8:
+        return TensorNormalization(T1, T2, T3)
+    y1, y3 = _homogeneous(xs) @ T1.T, _homogeneous(xg) @ T3.T
+    F = _fundamental_8point(y1, y3)
+    if F is None:
+        return TensorNormalization(T1, T2, T3)
+    U, _, _ = np.linalg.svd(F)
+    e3 = _positive(U[:, 2])
+    P3 = np.column_stack([_skew(e3) @ F, e3])
+    P = np.stack([_CANONICAL, P3 / np.linalg.norm(P3)])
+    ys = np.stack([y1, y3])
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        X_both = _triangulate(P, ys)
+        for _ in range(2):
+            X_both = _gauss_newton_step(P, X_both, ys, np.ones(2))
+    X = np.full((n, 4), np.nan)
+    X[both] = X_both
+    return TensorNormalization(T1, T2, T3, e3, P3, X)
 
 
 def _isotropic(x: Array, name: str) -> Array:
@@ -129,14 +168,14 @@ def _isotropic(x: Array, name: str) -> Array:
     return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
 
 
-def _goal_epipole(y1: Array, y3: Array) -> Array | None:
-    # y3ᵀ F y1 = 0 for each pair; the epipole in the goal view is F's left null vector.
+def _fundamental_8point(y1: Array, y3: Array) -> Array | None:
+    """F with y3ᵀ F y1 = 0 (normalised 8-point algorithm, rank 2 enforced); None if not unique."""
     A = (y3[:, :, None] * y1[:, None, :]).reshape(len(y1), 9)
     _, s, Vt = np.linalg.svd(A)
-    if s[7] <= 1e-9 * s[0]:  # a null space of more than one dimension: no unique F
+    if s[7] <= 1e-9 * s[0]:  # a null space of more than one dimension: a coplanar scene
         return None
-    F = Vt[-1].reshape(3, 3)
-    return _positive(np.linalg.svd(F)[0][:, 2])
+    U, sF, VtF = np.linalg.svd(Vt[-1].reshape(3, 3))
+    return (U[:, :2] * sF[:2]) @ VtF[:2]
 
 
 def tensor_features(
@@ -148,13 +187,24 @@ def tensor_features(
     mask: Any = None,
     reference: Any = None,
     refine: bool = False,
+    method: str = "auto",
 ) -> Array:
     """The tensor features tau of one frame: unit norm, sign by cheirality, then ``mask``.
 
-    The tensor of (start, current, goal) is estimated from the points normalised by ``norm``
-    (normalised linear algorithm with the constraints enforced, 7 or more points; the six-point
-    solver for exactly 6), and returned in that normalised frame in the order tau_1..tau_27 of
-    SPEC.md §6.
+    tau is the tensor of (start, current, goal) for the points normalised by ``norm``, in
+    that normalised frame, in the order tau_1..tau_27 of SPEC.md §6. Two ways to get it:
+
+    - ``"resection"`` (needs the structure ``norm.P3, norm.X``, i.e. 8 or more points): the
+      start and goal views are fixed, so is their projective reconstruction; each frame
+      resects only the current camera P2 from the current points (linear, 6 or more points)
+      and forms T from ([I | 0], P2, P3). Defined at the start view too, and with 0.5 px noise
+      on 8 points about five times less jitter than re-estimating the whole tensor.
+    - ``"estimate"``: the whole tensor from the frame's triplets (normalised linear algorithm
+      with the constraints enforced, 7 or more points; the six-point solver for exactly 6).
+      Undefined where the current camera is at the start camera's centre (the triplets then
+      leave a 3-dimensional family of tensors) and ill-conditioned near it.
+
+    ``"auto"`` resects when ``norm`` has the structure. On exact data both give the same tau.
 
     Parameters
     ----------
@@ -167,18 +217,19 @@ def tensor_features(
         Elements to keep (see :func:`nonzero_mask`).
     reference : array_like, shape (n_features,), optional
         Features of a nearby frame (e.g. the previous one). Six points can admit three
-        tensors; the one closest to ``reference`` is returned.
+        tensors (``"estimate"``); the one closest to ``reference`` is returned.
     refine : bool
-        With 7 or more points, finish with the Gold Standard estimate (see
-        :func:`uvsopt.trifocal.estimate_tensor_full`): a few milliseconds, less noise.
+        Minimise the reprojection error: of the current camera (``"resection"``, cheap), or
+        the Gold Standard estimate of the whole tensor (``"estimate"`` with 7 or more points,
+        see :func:`uvsopt.trifocal.estimate_tensor_full`; a few milliseconds).
+    method : {"auto", "resection", "estimate"}
 
     Returns
     -------
     tau : ndarray, shape (n_features,)
-        ``n_features = mask.sum()`` or 27. All NaN when the frame determines no tensor: fewer
-        than 6 usable points, a degenerate configuration (notably the current camera at the
-        start camera's centre, where the triplets leave a 3-dimensional family of tensors), or
-        several six-point solutions and no ``reference``.
+        ``n_features = mask.sum()`` or 27. All NaN when the frame determines no tensor: too
+        few usable points (6), a degenerate configuration, or several six-point solutions and
+        no ``reference``.
     """
     if not isinstance(norm, TensorNormalization):
         raise InputTypeError(
@@ -193,17 +244,35 @@ def tensor_features(
     n_features = int(keep.sum())
     if reference is not None:
         reference = as_array(reference, "reference", shape=(n_features,))
+    check_choice(method, "method", ("auto", "resection", "estimate"))
+    resect = method == "resection" or (method == "auto" and norm.X is not None)
+    if resect and norm.X is None:
+        raise InputError(
+            "method='resection' needs the start-goal structure in norm (fixed_normalization "
+            "builds it from 8 or more points seen in both images)"
+        )
+    if resect and len(norm.X) != n:
+        raise InputError(
+            f"x_start must have the {len(norm.X)} points of norm's structure, got {n}"
+        )
     usable = np.isfinite(x1).all(1) & np.isfinite(x2).all(1) & np.isfinite(x3).all(1)
+    if resect:
+        usable &= np.isfinite(norm.X).all(axis=1)
     ys = np.stack(
         [
             _homogeneous(x[usable]) @ T.T
             for x, T in ((x1, norm.T1), (x2, norm.T2), (x3, norm.T3))
         ]
     )
-    fits = _candidates(ys)
-    if refine and ys.shape[1] >= MIN_TRIPLETS and fits:
-        scales = np.sqrt(np.abs([np.linalg.det(T[:2, :2]) for T in (norm.T1, norm.T2, norm.T3)]))
-        fits = [_gold_standard(fits[0], ys, scales)]
+    if resect:
+        fit = _resected(norm.P3, norm.X[usable], ys[1], refine)
+        fits = [] if fit is None else [fit]
+    else:
+        fits = _candidates(ys)
+        if refine and ys.shape[1] >= MIN_TRIPLETS and fits:
+            similarities = (norm.T1, norm.T2, norm.T3)
+            scales = np.sqrt(np.abs([np.linalg.det(T[:2, :2]) for T in similarities]))
+            fits = [_gold_standard(fits[0], ys, scales)]
     taus = [_oriented(fit, ys, norm.e3_ref)[keep] for fit in fits]
     if not taus:
         logger.debug("tensor_features: no tensor from %d usable points", int(usable.sum()))
@@ -214,6 +283,47 @@ def tensor_features(
         logger.debug("tensor_features: %d six-point solutions and no reference", len(taus))
         return np.full(n_features, np.nan)
     return min(taus, key=lambda tau: float(np.sum((tau - reference) ** 2)))
+
+
+def _resected(P3: Array, X: Array, y2: Array, refine: bool) -> _Fit | None:
+    """The tensor of ([I | 0], P2, P3) with P2 resected from X ↔ y2 (DLT, 6 or more points)."""
+    m = len(X)
+    if m < SAMPLE_SIZE:
+        return None
+    # Columns of X scaled to unit RMS: the projective frame can leave rho far from 1.
+    scale = np.sqrt(np.mean(X**2, axis=0))
+    Xs = X / scale
+    A = np.zeros((2 * m, 12))
+    A[0::2, 0:4] = Xs
+    A[0::2, 8:12] = -y2[:, :1] * Xs
+    A[1::2, 4:8] = Xs
+    A[1::2, 8:12] = -y2[:, 1:2] * Xs
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    if len(s) < 12 or s[-2] <= 1e-9 * s[0]:
+        return None
+    P2 = Vt[-1].reshape(3, 4) / scale
+    if refine:
+        P2 = _refine_camera(P2, X, y2)
+    e2, e3 = P2[:, 3], P3[:, 3]
+    return _Fit(_tensor_canonical(P2, P3), e2 / np.linalg.norm(e2), e3 / np.linalg.norm(e3))
+
+
+def _refine_camera(P: Array, X: Array, y: Array, iterations: int = 5) -> Array:
+    """Gauss-Newton (lightly damped) on the reprojection error of X in camera P."""
+    P = P / np.linalg.norm(P)
+    for _ in range(iterations):
+        z = X @ P.T
+        pi = z[:, :2] / z[:, 2:]
+        r = (pi - y[:, :2]).ravel()
+        D = np.zeros((len(X), 2, 3))
+        D[:, 0, 0] = D[:, 1, 1] = 1.0 / z[:, 2]
+        D[:, :, 2] = -pi / z[:, 2:]
+        J = (D[:, :, :, None] * X[:, None, None, :]).reshape(-1, 12)
+        G = J.T @ J
+        step = np.linalg.solve(G + 1e-9 * np.trace(G) * np.eye(12), -J.T @ r)
+        P = P + step.reshape(3, 4)
+        P = P / np.linalg.norm(P)
+    return P
 
 
 def _check_mask(mask: Any) -> NDArray[np.bool_]:

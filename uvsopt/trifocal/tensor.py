@@ -391,6 +391,8 @@ def _sq_errors(T: Array, e2: Array, e3: Array, ys: Array, scales: Array) -> Arra
 def _gauss_newton_step(P: Array, X: Array, ys: Array, scales: Array) -> Array:
     """One Gauss-Newton step on each point's reprojection error in pixels, X (..., n, 4).
 
+    Cameras P (..., V, 3, 4) with P1 = [I | 0] (up to scale) first, points ys (V, n, 3).
+
     Linear triangulation minimises an algebraic error that depends on the projective frame
     of the cameras; from there one step reaches the (frame-independent) optimum to well
     under a hundredth of a pixel in practice.
@@ -403,16 +405,16 @@ def _gauss_newton_step(P: Array, X: Array, ys: Array, scales: Array) -> Array:
     D[..., 0, 0] = D[..., 1, 1] = w / z[..., 2]
     D[..., :, 2] = -pi * (w / z[..., 2])[..., None]
     J = D @ P[..., :, None, :, :][..., [0, 1, 3]]  # (..., 3, n, 2, 3)
-    n = J.shape[-3]
-    J = np.moveaxis(J, -4, -3).reshape(*J.shape[:-4], n, 6, 3)  # views and rows together
-    r = np.moveaxis(r, -3, -2).reshape(*r.shape[:-3], n, 6, 1)
+    views, n = J.shape[-4], J.shape[-3]
+    J = np.moveaxis(J, -4, -3).reshape(*J.shape[:-4], n, 2 * views, 3)  # views and rows
+    r = np.moveaxis(r, -3, -2).reshape(*r.shape[:-3], n, 2 * views, 1)
     Jt = np.swapaxes(J, -1, -2)
     d = _solve3(Jt @ J, -(Jt @ r)[..., 0])
     return X + np.stack([d[..., 0], d[..., 1], np.zeros(d.shape[:-1]), d[..., 2]], axis=-1)
 
 
 def _triangulate(P: Array, ys: Array) -> Array:
-    """Linear triangulation X = (a, b, 1, rho), (..., n, 4), in the three cameras P (..., 3, 3, 4).
+    """Linear triangulation X = (a, b, 1, rho), (..., n, 4), in cameras P (..., V, 3, 4).
 
     X_3 = 1 is safe: P1 = [I | 0] and each point's image in view 1 is finite.
     """
