@@ -245,27 +245,27 @@ def tensor_features(
     if reference is not None:
         reference = as_array(reference, "reference", shape=(n_features,))
     check_choice(method, "method", ("auto", "resection", "estimate"))
-    resect = method == "resection" or (method == "auto" and norm.X is not None)
-    if resect and norm.X is None:
+    P3, X = norm.P3, norm.X
+    if method == "resection" and (P3 is None or X is None):
         raise InputError(
             "method='resection' needs the start-goal structure in norm (fixed_normalization "
             "builds it from 8 or more points seen in both images)"
         )
-    if resect and len(norm.X) != n:
-        raise InputError(
-            f"x_start must have the {len(norm.X)} points of norm's structure, got {n}"
-        )
+    if method == "estimate":
+        P3 = X = None
+    if X is not None and len(X) != n:
+        raise InputError(f"x_start must have the {len(X)} points of norm's structure, got {n}")
     usable = np.isfinite(x1).all(1) & np.isfinite(x2).all(1) & np.isfinite(x3).all(1)
-    if resect:
-        usable &= np.isfinite(norm.X).all(axis=1)
+    if X is not None:
+        usable &= np.isfinite(X).all(axis=1)
     ys = np.stack(
         [
             _homogeneous(x[usable]) @ T.T
             for x, T in ((x1, norm.T1), (x2, norm.T2), (x3, norm.T3))
         ]
     )
-    if resect:
-        fit = _resected(norm.P3, norm.X[usable], ys[1], refine)
+    if P3 is not None and X is not None:
+        fit = _resected(P3, X[usable], ys[1], refine)
         fits = [] if fit is None else [fit]
     else:
         fits = _candidates(ys)
