@@ -10,6 +10,7 @@ machine wall-clock time mostly measures the neighbours (``--clock wall`` for wal
 - ``six_point_tensors`` on 6 triplets (bar: 0.5 ms);
 - ``estimate_tensor(ransac=True)`` on 200 triplets with 0.5 px noise and 30 % mismatches
   (bar: 50 ms), the baseline the DLT on the same 200;
+- ``tensor_features`` of one frame of 8 points, by resection and by re-estimation;
 
 and the accuracy behind them: the median transfer error (pixels, noisy views 1 and 2 into
 view 3, against the noise-free points) of the 200-triplet RANSAC estimate, next to the true
@@ -33,7 +34,9 @@ import numpy as np
 
 from uvsopt.trifocal import (
     estimate_tensor,
+    fixed_normalization,
     six_point_tensors,
+    tensor_features,
     tensor_from_cameras,
     transfer_point,
 )
@@ -144,11 +147,26 @@ def main(argv: list[str] | None = None) -> int:
     def dlt7() -> None:
         dlt_unnormalized(*pick()[1])
 
-    t7, tg, t6, td = median_time([ours7, gold7, six6, dlt7], repeat)
+    frames = [configuration(rng, 8)[1] for _ in range(20)]
+    norms = [fixed_normalization(x[0], x[2]) for x in frames]
+    jt = iter(range(10**9))
+
+    def features(method: str) -> Callable[[], Any]:
+        def run() -> None:
+            k = next(jt) % len(frames)
+            tensor_features(*frames[k], norms[k], method=method)
+
+        return run
+
+    t7, tg, t6, td, tr, te = median_time(
+        [ours7, gold7, six6, dlt7, features("resection"), features("estimate")], repeat
+    )
     base = "unnormalised DLT, 7 triplets"
     results.append(result("estimate_tensor, 7 triplets (linear + constraints)", t7, "s", base, td))
     results.append(result("estimate_tensor, 7 triplets, refine=True", tg, "s", base, td))
     results.append(result("six_point_tensors, 6 triplets", t6, "s", base, td))
+    results.append(result("tensor_features, 8 points, resection", tr, "s", base, td))
+    results.append(result("tensor_features, 8 points, re-estimation", te, "s", base, td))
 
     errors = [
         np.abs(unit_tensor(estimate_tensor(*x)) - unit_tensor(tensor_from_cameras(*c))).max()
