@@ -173,8 +173,11 @@ def test_occupied_labels_match_the_truth_on_most_samples(world, spaces):
     truth = np.array([world.true_violations(q).any for q in dt.q])
     assert occupied.shape == (len(dt),)
     assert occupied.any() and not occupied.all()
-    # Disagreements only where a noisy reading sits on a margin's boundary.
-    assert np.mean(occupied != truth) < 0.02
+    # Free where the truth is occupied: only where a noisy reading sits on a margin's boundary.
+    assert np.mean(~occupied & truth) < 0.005
+    # Occupied where the truth is free: also where the obstacle is partly out of view and the
+    # memory cannot vouch for the occlusion (conservative by design).
+    assert np.mean(occupied & ~truth) < 0.05
 
 
 # ------------------------------------------------------------------------------- input checks

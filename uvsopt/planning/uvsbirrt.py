@@ -550,7 +550,8 @@ class StateCheck:
         ``"untracked"`` (a predicted target feature is undefined), ``"jlim"``, ``"fov"``,
         ``"vov"`` (the first violated, in this order). An obstacle with an undefined predicted
         vertex (out of view wherever the memory looked) is not checked, as in
-        :func:`uvsopt.constraints.violations`.
+        :func:`uvsopt.constraints.violations`, when its known vertices all lie outside the
+        image (grown by ``zeta_vov``); otherwise the state is ``"untracked"``.
     prediction : Prediction
     violations : Violations or None
         None when nothing could be predicted.
@@ -652,11 +653,30 @@ class VisualMotorSpace:
             q=q, lower=self.q_lower, upper=self.q_upper, joint_margin=self.joint_margin,
         )
 
-    @staticmethod
-    def _reason(v: Violations, untracked_ok: bool = False) -> str:
-        # An obstacle the memory cannot predict at q was out of view around q in every
-        # reading: violations() leaves it unchecked, and so does the planner.
+    def _partly_seen(self, obstacles: Sequence[Array]) -> bool:
+        """Whether an obstacle has an unknown vertex while a known one is near the image.
+
+        An obstacle the memory cannot fully predict at q was out of view around q in the
+        readings; violations() leaves it unchecked. That is safe only when what is known of it
+        lies outside the image (grown by zeta_vov): otherwise part of it may be in view and
+        its occlusion cannot be checked.
+        """
+        w, h, z = self.image_size[0], self.image_size[1], self.zeta_vov
+        for s_o in obstacles:
+            uv = s_o.reshape(-1, 2)
+            known = np.isfinite(uv).all(axis=1)
+            if known.all():
+                continue
+            u, v = uv[known, 0], uv[known, 1]
+            if ((u > -z) & (u < w + z) & (v > -z) & (v < h + z)).any():
+                return True
+        return False
+
+    def _reason(self, v: Violations, obstacles: Sequence[Array],
+                untracked_ok: bool = False) -> str:
         if v.n_untracked and not untracked_ok:
+            return "untracked"
+        if v.n_untracked_obstacles and self._partly_seen(obstacles):
             return "untracked"
         if v.jlim:
             return "jlim"
@@ -672,7 +692,7 @@ class VisualMotorSpace:
         if out is None:
             return None
         f, J = out
-        if self._reason(self._violations(q, f)) != "free":
+        if self._reason(self._violations(q, f), self.predictor.split(f)[1]) != "free":
             return None
         return _State(q, f, J)
 
@@ -683,7 +703,7 @@ class VisualMotorSpace:
             return StateCheck(False, pred.status, pred, None)
         f = np.concatenate([pred.s, *pred.s_obstacles])
         v = self._violations(pred.q, f)
-        reason = self._reason(v)
+        reason = self._reason(v, pred.s_obstacles)
         return StateCheck(reason == "free", reason, pred, v)
 
     def is_valid(self, q: Any) -> bool:
@@ -704,7 +724,7 @@ class VisualMotorSpace:
             s, pred.s_obstacles, self.image_size, self.zeta_fov, self.zeta_vov,
             q=pred.q, lower=self.q_lower, upper=self.q_upper, joint_margin=self.joint_margin,
         )
-        reason = self._reason(v, untracked_ok=True)
+        reason = self._reason(v, pred.s_obstacles, untracked_ok=True)
         return StateCheck(reason == "free", reason, pred, v)
 
     # -------------------------------------------------------------- free / occupied samples
@@ -726,7 +746,8 @@ class VisualMotorSpace:
                 not ok[j]
                 or bool(np.isnan(raw[j, :m]).any())
                 or self._violations(q[j], raw[j]).any
-                or self._violations(q[j], s_rob[j]).any
+                or self._reason(self._violations(q[j], s_rob[j]), pred.split(s_rob[j])[1])
+                != "free"
             )
             self._label[p] = 1 if occupied else 0
 
