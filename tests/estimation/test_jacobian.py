@@ -402,3 +402,37 @@ def test_inputs_are_not_modified():
         robust_jacobian(dq, ds, pointwise=pointwise)
     np.testing.assert_array_equal(dq, dq0)
     np.testing.assert_array_equal(ds, ds0)
+
+
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_a_neighbourhood_that_never_moved_is_rank_deficient(name):
+    ds = np.random.default_rng(16).normal(size=(30, 8))
+    fit = robust_jacobian(np.zeros((30, 4)), ds, name)
+    assert fit.status == "rank_deficient" and np.isnan(fit.J).all()
+
+
+@pytest.mark.parametrize("pointwise", [False, True])
+def test_no_neighbours_at_all(pointwise):
+    fit = robust_jacobian(np.zeros((0, 3)), np.zeros((0, 4)), pointwise=pointwise)
+    assert fit.status == "too_few_neighbours"
+    assert fit.J.shape == (4, 3) and np.isnan(fit.J).all()
+    assert fit.weights.shape == ((0, 2) if pointwise else (0,))
+
+
+def test_l1_weights_stay_in_the_unit_interval_and_singular_cases_are_statuses():
+    dq = np.array([[0.0, 0.0]] * 6 + [[1.0, 1.0]])  # rank 1, exactly fitting ds
+    assert robust_jacobian(dq, np.zeros((7, 1)), "l1").status == "rank_deficient"
+    one_row = [[0.0], [np.nan], [np.nan], [np.nan]]
+    fit = robust_jacobian(np.random.default_rng(0).normal(size=(4, 3)), one_row, "l1")
+    assert fit.status == "too_few_neighbours"
+    rng = np.random.default_rng(17)
+    dq = rng.normal(size=(30, 3))
+    ds = dq @ rng.normal(size=(2, 3)).T + rng.normal(0, 1e-9, (30, 2))
+    for refine in ("ls", "none"):
+        w = robust_jacobian(dq, ds, "l1", refine=refine).weights
+        assert (w >= 0).all() and (w <= 1).all()
+
+
+def test_an_overflowing_jacobian_is_not_reported_ok():
+    fit = robust_jacobian([[5.1e-308], [5.1e-308], [1.02e-307]], [[3542.0], [3542.0], [7084.0]])
+    assert not fit.ok or np.isfinite(fit.J).all()

@@ -217,3 +217,9 @@ def test_inputs_are_not_modified():
     local_estimate_batch(q[None], s[None], q_nb[None], s_nb[None], pointwise=False)
     for a, b in zip((q, s, q_nb, s_nb), copies, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_no_neighbours_is_a_status():
+    for s in (None, np.ones(4)):
+        est = local_estimate(np.zeros(2), s, np.zeros((0, 2)), np.zeros((0, 4)))
+        assert est.status == "too_few_neighbours" and np.isnan(est.J).all()

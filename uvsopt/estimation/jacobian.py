@@ -157,6 +157,13 @@ def _row_norms(r: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.sqrt((r * r).sum(axis=-1))
 
 
+def _unit_max(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Weights divided by their maximum over the rows (the solution does not change; the ridge
+    stays relative and the reported weights in [0, 1])."""
+    wmax = w.max(axis=-1, keepdims=True)
+    return w / np.where(wmax > 0, wmax, 1.0)
+
+
 class _Work:
     """The arrays of the problems still iterating (a subset of the batch, by ``idx``)."""
 
@@ -207,8 +214,12 @@ def _irls(
     """
     B, R, P = X.shape
     m, d = Y.shape[1], Y.shape[3]
+    if R == 0:  # no neighbours at all
+        return _Solution(np.full((B, m, P, d), np.nan), np.zeros((B, m, 0)),
+                         np.zeros((B, m, 0), dtype=bool), np.full((B, m), np.nan),
+                         np.zeros(B, dtype=np.int64), np.full(B, "too_few_neighbours"))
     n_valid = valid.sum(axis=-1)  # (B, m)
-    all_valid = R > 0 and bool(n_valid.min(initial=R) == R)
+    all_valid = bool(n_valid.min(initial=R) == R)
     vmask = None if all_valid else valid
     fvalid = valid.astype(np.float64)
     robust = est.robust
@@ -225,6 +236,8 @@ def _irls(
 
     # Equilibrated columns: the condition test then measures geometry, not units.
     colscale = np.sqrt((X * X).sum(axis=1) * (1.0 / max(R, 1)))
+    # A joint that never moved (a zero column) leaves its Jacobian column undetermined.
+    motionless = (colscale < 1e-300).any(axis=-1)  # (B,)
     np.maximum(colscale, 1e-300, out=colscale)
     Xs = X / colscale[:, None, :]
     XX = (Xs[:, :, :, None] * Xs[:, :, None, :]).reshape(B, R, P * P)
@@ -317,6 +330,8 @@ def _irls(
                 w_a = est.weight(x / (sig if update else sigma_fixed)[..., None])
                 if not all_valid:
                     w_a *= fvalid
+                if not est.bounded:
+                    w_a = _unit_max(w_a)
                 new = solve(w_a, XX, Xt, Y)
                 x = norms(new, Xs, Y)
                 sig = scale(x, vmask, floor)
@@ -346,6 +361,8 @@ def _irls(
                 w_a = est.weight(work.e / sw[..., None])
                 if not all_valid:
                     w_a *= work.fvalid
+                if not est.bounded:
+                    w_a = _unit_max(w_a)
                 new = solve(w_a, work.XX, work.Xt, work.Y)
                 e = norms(new, work.Xs, work.Y)
                 sig = scale(e, None if all_valid else work.valid, work.floor)
@@ -372,9 +389,8 @@ def _irls(
         if refine == "ls":
             enough = inliers.sum(axis=-1) >= P + 1
             w = inliers if enough.all() else np.where(enough[..., None], inliers, w)
-        elif R:
-            wmax = w.max(axis=-1, keepdims=True)
-            w = w / np.where(wmax > 0, wmax, 1.0)
+        else:
+            w = _unit_max(w)
     else:
         inliers = valid
 
@@ -392,12 +408,20 @@ def _irls(
         sigma = scale(norms(coef, Xs, Y), vmask, floor)
 
     # --- status per group, then the worst group per problem
-    bad_cond = ~(cond < _MAX_COND)
+    bad_cond = ~(cond < _MAX_COND) | motionless[:, None]
     too_few = (n_valid <= P) | ((w > 0).sum(axis=-1) <= P)
     failed = bad_cond | too_few
-    coef = coef / colscale[:, None, :, None]
     if failed.any():
         coef[failed] = np.nan
+    with np.errstate(over="ignore"):
+        coef = coef / colscale[:, None, :, None]
+    # A Jacobian beyond the float range (dq near the smallest normal numbers) is undetermined.
+    overflow = np.isinf(coef).any(axis=(-2, -1))
+    if overflow.any():
+        bad_cond |= overflow
+        failed |= overflow
+        coef[failed] = np.nan
+    if failed.any():
         code = np.where(too_few, 2, np.where(bad_cond, 3, 0))
         code = np.maximum(code, (~converged)[:, None]).max(axis=1, initial=0)
     else:

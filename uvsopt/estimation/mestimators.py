@@ -75,6 +75,8 @@ class MEstimator:
     #: Whether large residuals get (close to) zero weight; the Jacobian estimator runs its
     #: robust machinery (initial weights, iterations) only for estimators that down-weight.
     robust = True
+    #: Whether ``weight`` stays within [0, 1] (L1's ``1 / |u|`` does not).
+    bounded = True
 
     def rho(self, u: ArrayLike) -> NDArray[np.float64]:
         """Loss of the scaled residuals ``u`` (any shape)."""
@@ -114,6 +116,7 @@ class L1(MEstimator):
 
     name: str = "l1"
     c: float = 1.0
+    bounded = False
 
     def rho(self, u: ArrayLike) -> NDArray[np.float64]:
         return np.abs(_as_u(u) / self.c)

@@ -152,7 +152,9 @@ def _local(
     # Centre on the coordinate-wise median: it only shifts the offset, but keeps the numbers
     # small and gives the scalars of the initial weights (4.20).
     Yt = Y.transpose(0, 1, 3, 2)  # (B, m, d, R)
-    if valid.all():
+    if R == 0:
+        centre = np.zeros((B, m, d))
+    elif valid.all():
         srt = np.sort(Yt, axis=-1)
         centre = 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
     else:
