@@ -167,6 +167,22 @@ def test_an_obstacle_out_of_view_is_no_obstacle(world, spaces):
     assert c.violations.n_untracked_obstacles == 1
 
 
+@pytest.mark.parametrize(("known_u", "reason"), [(320.0, "untracked"), (-500.0, "free")])
+def test_an_obstacle_with_a_vertex_never_seen_is_checked_only_when_out_of_view(known_u, reason):
+    dt, _, _ = linear_databases()
+    Q = np.asarray(dt.q)
+    # A line obstacle whose second vertex was never tracked; its first sits near known_u.
+    o = np.column_stack([known_u + 10 * Q[:, 0], 100 + 10 * Q[:, 1], np.full((len(Q), 2),
+                                                                             np.nan)])
+    do = VisualMotorDatabase(2, 4)
+    do.extend(Q, o)
+    space = VisualMotorSpace(FeaturePredictor(dt, [do], k=20), [-1.5, -1.5], [1.5, 1.5],
+                             (640, 480))
+    c = space.check([0.1, 0.1])
+    assert np.isnan(c.prediction.s_obstacles[0][2:]).all()
+    assert c.reason == reason and c.valid == (reason == "free")
+
+
 def test_occupied_labels_match_the_truth_on_most_samples(world, spaces):
     dt, _ = world.clean
     occupied = spaces["clean"].occupied()
