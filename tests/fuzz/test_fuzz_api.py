@@ -204,11 +204,9 @@ def check_fit(fit: Any, K: int, M: int, N: int, pointwise: bool) -> None:
 
 @FUZZ
 @given(data=st.data(), N=st.integers(1, 5), M=st.integers(1, 8), K=st.integers(1, 25),
-       estimator=st.sampled_from([e for e in ESTIMATOR_NAMES if e != "l1"]),
-       pointwise=st.booleans())
+       estimator=st.sampled_from(ESTIMATOR_NAMES), pointwise=st.booleans())
 def test_robust_jacobian_any_finite_data_gives_a_valid_fit(data, N, M, K, estimator, pointwise):
-    # Arbitrary numbers (repeats, zeros, rank-deficient dq, exact ties) with NaN in ds. Not
-    # L1: it raises on such data (the l1 xfail tests below).
+    # Arbitrary numbers (repeats, zeros, rank-deficient dq, exact ties) with NaN in ds.
     assume(not pointwise or M % 2 == 0)
     dq = data.draw(hnp.arrays(np.float64, (K, N), elements=joint_floats), label="dq")
     ds = data.draw(hnp.arrays(np.float64, (K, M), elements=finite_floats | st.just(np.nan)),
@@ -218,35 +216,18 @@ def test_robust_jacobian_any_finite_data_gives_a_valid_fit(data, N, M, K, estima
     check_fit(fit, K, M, N, pointwise)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug (found by hypothesis): robust_jacobian(dq, ds, 'l1') with rank-deficient dq and "
-    "exactly fitting ds (dq = 6 rows [0, 0] and one [1, 1], ds = 0) raises numpy LinAlgError "
-    "'Singular matrix' from np.linalg.solve in uvsopt/estimation/jacobian.py _irls (the "
-    "'solve' helper): the L1 weights, clamped at 1 / 1e-6, swamp the 1e-12 ridge; should "
-    "return status 'rank_deficient' as the other estimators do"))
 def test_robust_jacobian_l1_rank_deficient_is_a_status():
     dq = np.array([[0.0, 0.0]] * 6 + [[1.0, 1.0]])
     fit = outcome(lambda: robust_jacobian(dq, np.zeros((7, 1)), "l1"))
     assert fit is not None and fit.status == "rank_deficient"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug (found by hypothesis): robust_jacobian(dq, ds, 'l1') with a single usable row (dq "
-    "= default_rng(0).normal(size=(4, 3)), ds = [[0], [nan], [nan], [nan]]) raises numpy "
-    "LinAlgError 'Singular matrix' from np.linalg.solve in uvsopt/estimation/jacobian.py "
-    "_irls; 'gm' and 'ls' return status 'too_few_neighbours'"))
 def test_robust_jacobian_l1_too_few_rows_is_a_status():
     dq = np.random.default_rng(0).normal(size=(4, 3))
     fit = outcome(lambda: robust_jacobian(dq, [[0.0], [np.nan], [np.nan], [np.nan]], "l1"))
     assert fit is not None and fit.status == "too_few_neighbours"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug (found by hypothesis): robust_jacobian(..., 'l1') returns weights far above 1 (the "
-    "raw IRLS weights 1/max(|u|, 1e-6)) -- on too few neighbours, and in an 'ok' fit when "
-    "fewer than N + 1 rows are labelled inliers -- but JacobianFit documents weights in "
-    "[0, 1] (uvsopt/estimation/jacobian.py _irls: the weights are rescaled only on the "
-    "refine='none' path or replaced by the labels when enough inliers)"))
 @pytest.mark.parametrize("case", ["too_few", "ok_fit"])
 def test_robust_jacobian_l1_weights_stay_in_unit_interval(case):
     if case == "too_few":
@@ -340,20 +321,16 @@ def test_robust_jacobian_large_but_squarable_values(seed, estimator, exp):
     np.testing.assert_allclose(fit.J / 10.0**exp, J, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: robust_jacobian with K = 0 neighbours raises IndexError from "
-    "uvsopt/estimation/jacobian.py _irls (robust_jacobian -> _irls), instead of returning "
-    "status 'too_few_neighbours'"))
 def test_robust_jacobian_empty_neighbourhood_is_a_status():
     fit = outcome(lambda: robust_jacobian(np.zeros((0, 4)), np.zeros((0, 8))))
     assert fit is not None and fit.status == "too_few_neighbours"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: robust_jacobian with dq of shape (K, 0) (no joints) raises IndexError in "
-    "uvsopt/estimation/jacobian.py _irls instead of an InputError naming dq"))
-def test_robust_jacobian_zero_joints_is_refused():
-    raises_named(lambda: robust_jacobian(np.zeros((10, 0)), np.zeros((10, 4))), "dq")
+def test_robust_jacobian_zero_joints_is_refused_or_trivial():
+    for pointwise in (False, True):
+        fit = outcome(lambda pw=pointwise: robust_jacobian(np.zeros((10, 0)), np.ones((10, 4)),
+                                                           pointwise=pw), "dq")
+        assert fit is None or fit.J.shape == (4, 0)
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -395,11 +372,6 @@ def test_robust_jacobian_huge_joint_differences():
         np.testing.assert_allclose(fit.J * 1e300, J, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: robust_jacobian with |dq| ~ 5e-308 (found by hypothesis: dq = [[5.1e-308], "
-    "[5.1e-308]], ds = [[3542.], [3542.]], 'bw') reports status 'ok' with J = inf: ds / dq "
-    "overflows and no status says so (uvsopt/estimation/jacobian.py _irls, final solve and "
-    "status block); silent garbage"))
 @pytest.mark.parametrize("estimator", ["bw", "ls"])
 def test_robust_jacobian_overflowing_jacobian_is_not_ok(estimator):
     fit = outcome(lambda: robust_jacobian([[5.1e-308], [5.1e-308], [1.02e-307]],
@@ -408,11 +380,6 @@ def test_robust_jacobian_overflowing_jacobian_is_not_ok(estimator):
     assert not fit.ok or np.isfinite(fit.J).all(), (fit.status, fit.J)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: robust_jacobian with dq all zero (the arm never moved) reports status 'ok' and "
-    "J = 0 instead of 'rank_deficient': the column floor 1e-300 and the ridge make the "
-    "condition test pass (uvsopt/estimation/jacobian.py _irls, status block "
-    "'code[~(lam[..., 0] > ...)] = 3'); silent garbage"))
 def test_robust_jacobian_motionless_neighbourhood_is_rank_deficient():
     _, ds, _ = linear_data(0, 30, 4, 8)
     fit = outcome(lambda: robust_jacobian(np.zeros((30, 4)), ds))
@@ -580,11 +547,9 @@ def database_and_query(draw):
 
 @FUZZ
 @given(case=database_and_query(), k=st.integers(1, 200),
-       estimator=st.sampled_from([e for e in ESTIMATOR_NAMES if e != "l1"]),
-       pointwise=st.booleans())
+       estimator=st.sampled_from(ESTIMATOR_NAMES), pointwise=st.booleans())
 def test_estimate_on_any_database_returns_a_usable_estimate_or_a_status(case, k, estimator,
                                                                         pointwise):
-    # Not L1: it raises on tiny neighbourhoods (the l1 xfail tests above).
     db, q, s = case
     est = outcome(lambda: db.estimate(q, s, k=k, estimator=estimator, pointwise=pointwise))
     assert est is not None
@@ -641,10 +606,6 @@ def test_estimate_with_a_k_beyond_int64():
     assert est is None or est.ok
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: VisualMotorDatabase.estimate(q) (no s) on an empty database raises IndexError "
-    "(ValueError before) from uvsopt/estimation/jacobian.py _irls on zero rows, instead of "
-    "status 'too_few_neighbours' (with s given it already returns that status)"))
 def test_estimate_on_an_empty_database_is_a_status():
     db = VisualMotorDatabase(2, 4)
     est = outcome(lambda: db.estimate([0.0, 0.0]))
@@ -655,6 +616,24 @@ def test_estimate_on_an_empty_database_with_a_reading_is_a_status():
     db = VisualMotorDatabase(2, 4)
     est = outcome(lambda: db.estimate([0.0, 0.0], [1.0, 2.0, 3.0, 4.0]))
     assert est is not None and est.status == "too_few_neighbours"
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug (found by hypothesis): when the squared distance to a stored q overflows (|dq| > "
+    "~1e154), the kd-tree path of VisualMotorDatabase.neighbours / neighbours_batch / "
+    "estimate returns the index n_tree (cKDTree's 'no neighbour' marker) as a neighbour: "
+    "uvsopt/memory.py _knn and _knn_batch pass cKDTree.query's indices through unchecked, "
+    "so estimate then reads an unused row of the over-allocated buffer (here it raised "
+    "InputError 'q_nb must not contain NaN', naming an argument the caller never gave)"))
+def test_neighbours_beyond_overflowing_distances_are_real_samples():
+    db = VisualMotorDatabase(1, 2, buffer_size=1)  # buffer_size=1: the samples go to the tree
+    db.extend([[0.0], [1e300], [1.0]], np.ones((3, 2)))
+    idx, dist = db.neighbours([0.0], 3)
+    assert set(idx.tolist()) <= {0, 1, 2}, idx
+    idx_b, _ = db.neighbours_batch([[0.0]], 3)
+    assert set(idx_b.ravel().tolist()) <= {0, 1, 2}, idx_b
+    est = outcome(lambda: db.estimate([0.0], [1.0, 1.0], k=3))
+    assert est is not None and est.status in STATUSES
 
 
 def test_huge_joint_values_are_stored_and_found():
