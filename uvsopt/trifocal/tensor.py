@@ -916,10 +916,10 @@ def _polish(
     return best
 
 
-_PRESCORE = 30
-_LEADERS = 3
+_PRESCORE = 20
+_LEADERS = 4
 _POLISH_FACTORS = (3.0, 2.0, 1.5, 1.0)
-_POLISH_PASSES = 3
+_POLISH_PASSES = 2
 # Samples solved together: numpy's batched small-matrix routines amortise the Python overhead.
 _BATCH = 16
 
