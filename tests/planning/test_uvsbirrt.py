@@ -117,6 +117,28 @@ def test_prediction_replaces_a_corrupted_reading():
         np.testing.assert_allclose(pred.predict(dt.q[i]).s, a + A @ dt.q[i], atol=1e-6)
 
 
+def test_predictions_beside_failed_fits_are_finite():
+    # Point 1 is never tracked where q0 > 0.5: fits deep in there fail, those near the border
+    # do not, and predictions along the border blend both kinds of neighbour.
+    dt, _, (a, A, _, _) = linear_databases(n=800)
+    Q, S = np.asarray(dt.q), np.array(dt.s)
+    S[Q[:, 0] > 0.5, 2:4] = np.nan
+    db = VisualMotorDatabase(2, 4)
+    db.extend(Q, S)
+    pred = FeaturePredictor(db, k=20)
+    _, _, ok = pred.sample_estimates(np.arange(len(db)))
+    assert not ok.all() and ok.any()
+    rng = np.random.default_rng(8)
+    n_ok = 0
+    for q in np.column_stack([rng.uniform(0.4, 0.9, 200), rng.uniform(-0.9, 0.9, 200)]):
+        p = pred.predict(q)
+        if p.ok:
+            n_ok += 1
+            assert np.isfinite(p.s).all() and np.isfinite(p.J).all()
+            np.testing.assert_allclose(p.s, a + A @ q, atol=1e-6)
+    assert n_ok > 50
+
+
 def test_prediction_outside_the_explored_region_is_refused():
     dt, do, _ = linear_databases()
     pred = FeaturePredictor(dt, [do], k=20, exploration_radius=0.2)

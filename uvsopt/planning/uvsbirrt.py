@@ -511,9 +511,12 @@ class FeaturePredictor:
         if not w.sum() > 0.0:
             # Every usable sample ties at R: no distance information, equal weights.
             w = oku.astype(np.float64)
+        # Only weighted samples take part: a failed sample's NaNs survive a zero weight.
+        keep = w > 0
+        use, w = use[keep], w[keep]
         Ju = self._J[use]
         Fu = self._s[use] + np.einsum("jmn,jn->jm", Ju, q - self._q[use])  # (n, M_all)
-        if np.isfinite(Fu[w > 0]).all():
+        if np.isfinite(Fu).all():
             w /= w.sum()
             return (w @ Fu, np.einsum("j,jmn->mn", w, Ju)), d1, "ok"
         # Some obstacle point is untracked at some of the samples: blend each feature over the
