@@ -1,8 +1,9 @@
 """Same seed, same numbers: every shipped scenario's metrics.json is bit-identical across runs.
 
-Each scenario runs twice in quick mode through the command line, in two fresh interpreters with
-different hash seeds (so an iteration over a set or a dict built from one cannot hide), and the
-two metrics files must agree exactly once timing keys are removed.
+Each scenario runs twice in quick mode, at the same time: once in this interpreter (after
+whatever the other tests left behind) and once through the command line in a fresh interpreter
+with another hash seed (so an iteration over a set or a dict built from one cannot hide), and
+the two metrics files must agree exactly once timing keys are removed.
 
 Quick mode is a table of ``--set`` overrides per scenario *kind*, so a new scenario of a known
 kind is covered without touching this file, and a new kind fails loudly until it gets an entry.
@@ -21,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from uvsopt.runners import RUNNERS
-from uvsopt.scenario import list_scenarios, load_scenario
+from uvsopt.scenario import list_scenarios, load_scenario, run_scenario
 from uvsopt.sweep import map_trials
 
 #: ``--set`` overrides that make one run of each scenario kind take a few seconds: few trials,
@@ -56,16 +57,25 @@ def strip_timing(x):
     return x
 
 
-def _run(args: tuple[str, int, int, Path]) -> dict:
-    """``uvsopt run`` in a fresh interpreter; the stripped metrics.json it wrote."""
+def _run(args: tuple[str, int, int | None, Path]) -> dict:
+    """One quick run; the stripped metrics.json it wrote.
+
+    ``hash_seed`` None: in this interpreter; otherwise ``uvsopt run`` in a fresh interpreter
+    with that PYTHONHASHSEED.
+    """
     name, seed, hash_seed, out = args
-    env = dict(os.environ, PYTHONHASHSEED=str(hash_seed), MPLBACKEND="Agg")
-    cmd = [sys.executable, "-m", "uvsopt.cli", "run", name, "--seed", str(seed),
-           "--out", str(out)]
-    for item in QUICK[load_scenario(name)["kind"]]:
-        cmd += ["--set", item]
-    proc = subprocess.run(cmd, cwd=_REPO, env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}"
+    quick = QUICK[load_scenario(name)["kind"]]
+    if hash_seed is None:
+        run_scenario(name, seed=seed, out=out, overrides=quick)
+    else:
+        env = dict(os.environ, PYTHONHASHSEED=str(hash_seed), MPLBACKEND="Agg")
+        cmd = [sys.executable, "-m", "uvsopt.cli", "run", name, "--seed", str(seed),
+               "--out", str(out)]
+        for item in quick:
+            cmd += ["--set", item]
+        proc = subprocess.run(cmd, cwd=_REPO, env=env, capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}"
     return strip_timing(json.loads((out / "metrics.json").read_text()))
 
 
@@ -123,7 +133,7 @@ def test_same_seed_gives_identical_metrics(name, tmp_path):
     if kind not in QUICK:
         pytest.fail(f"scenario {name!r} is of kind {kind!r}, which has no quick-mode entry in "
                     f"QUICK ({__file__}); add one")
-    jobs = [(name, 3, 0, tmp_path / "a"), (name, 3, 4242, tmp_path / "b")]
+    jobs = [(name, 3, None, tmp_path / "a"), (name, 3, 4242, tmp_path / "b")]
     with ThreadPoolExecutor(2) as ex:  # two interpreters at once: one per core
         a, b = map_trials(_run, jobs, executor=ex)
     assert _numbers(a) >= 5, f"{name}: metrics.json holds almost nothing to compare: {a}"
@@ -133,7 +143,7 @@ def test_same_seed_gives_identical_metrics(name, tmp_path):
 def test_another_seed_gives_other_metrics(tmp_path):
     # The comparison above is not vacuous: the metrics do depend on the seed.
     name = "jacobian_vs_k"
-    jobs = [(name, 3, 0, tmp_path / "a"), (name, 4, 0, tmp_path / "b")]
+    jobs = [(name, 3, None, tmp_path / "a"), (name, 4, 0, tmp_path / "b")]
     with ThreadPoolExecutor(2) as ex:
         a, b = map_trials(_run, jobs, executor=ex)
     a.pop("seed"), b.pop("seed")
