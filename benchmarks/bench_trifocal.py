@@ -189,10 +189,13 @@ def main(argv: list[str] | None = None) -> int:
     fits: list[np.ndarray] = []
     dlts: list[np.ndarray] = []
     times_r, times_d = [], []
+    # Not interleaved: the DLT's SVD of an 800 x 27 matrix wakes OpenBLAS's thread pool, whose
+    # spinning threads then eat into (and bill to) whatever runs next.
     for seed, (_, _, noisy, _) in enumerate(big):
         t0 = CLOCK()
         fits.append(estimate_tensor(noisy[0], noisy[1], noisy[2], ransac=True, rng=seed))
         times_r.append(CLOCK() - t0)
+    for _, _, noisy, _ in big:
         t0 = CLOCK()
         dlts.append(dlt_unnormalized(*noisy))
         times_d.append(CLOCK() - t0)
