@@ -335,7 +335,8 @@ def test_robust_jacobian_zero_joints_is_refused_or_trivial():
 
 @pytest.mark.xfail(strict=True, reason=(
     "bug: robust_jacobian(dq, ds, pointwise=True) with ds of shape (K, 0) raises IndexError "
-    "in uvsopt/estimation/jacobian.py _irls instead of an InputError naming ds (or an empty "
+    "at uvsopt/estimation/jacobian.py:293 (_irls) instead of an InputError naming ds (or an "
+    "empty "
     "(0, N) J)"))
 def test_robust_jacobian_no_features_pointwise():
     dq, _, _ = linear_data(0, 10, 3, 2)
@@ -363,7 +364,7 @@ def test_robust_jacobian_huge_feature_differences(estimator, pointwise):
 @pytest.mark.xfail(strict=True, reason=(
     "bug: robust_jacobian with |dq| ~ 1e300 reports status 'ok' with a wrong J (error of the "
     "order of J itself): the column scale sqrt(sum dq^2) overflows to inf in "
-    "uvsopt/estimation/jacobian.py _irls ('colscale = np.sqrt(...)'); silent garbage"))
+    "uvsopt/estimation/jacobian.py:238 ('colscale = np.sqrt(...)' in _irls); silent garbage"))
 def test_robust_jacobian_huge_joint_differences():
     dq, ds, J = linear_data(0, 30, 4, 8)
     fit = outcome(lambda: robust_jacobian(dq * 1e300, ds))
@@ -387,7 +388,7 @@ def test_robust_jacobian_motionless_neighbourhood_is_rank_deficient():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "bug: uvsopt/_validation.py as_array converts complex arrays with "
+    "bug: uvsopt/_validation.py:50 (as_array) converts complex arrays with "
     "np.asarray(x, dtype=float64), which only warns (ComplexWarning) and drops the "
     "imaginary part: robust_jacobian(dq + 1j, ds) returns status 'ok'; should raise "
     "InputTypeError naming dq"))
@@ -594,7 +595,7 @@ def test_estimate_refuses_bad_arguments_naming_them(args, kwargs, name):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "bug: uvsopt/_validation.py check_positive calls np.isfinite(value) on a Python int "
+    "bug: uvsopt/_validation.py:96 (check_positive) calls np.isfinite(value) on a Python int "
     "beyond int64 (k=10**30) and raises numpy's TypeError 'ufunc isfinite not supported' "
     "instead of accepting it (k is capped at len(db)) or an InputError naming k; the same "
     "for camera.width=10**20 in a scenario"))
@@ -622,7 +623,8 @@ def test_estimate_on_an_empty_database_with_a_reading_is_a_status():
     "bug (found by hypothesis): when the squared distance to a stored q overflows (|dq| > "
     "~1e154), the kd-tree path of VisualMotorDatabase.neighbours / neighbours_batch / "
     "estimate returns the index n_tree (cKDTree's 'no neighbour' marker) as a neighbour: "
-    "uvsopt/memory.py _knn and _knn_batch pass cKDTree.query's indices through unchecked, "
+    "uvsopt/memory.py:467 (_knn) and :518 (_knn_batch) pass cKDTree.query's indices through "
+    "unchecked, "
     "so estimate then reads an unused row of the over-allocated buffer (here it raised "
     "InputError 'q_nb must not contain NaN', naming an argument the caller never gave)"))
 def test_neighbours_beyond_overflowing_distances_are_real_samples():
@@ -906,8 +908,8 @@ def test_open_tables_check_their_values():
 @pytest.mark.xfail(strict=True, reason=(
     "bug: load_scenario(name, overrides) with overrides that are not a sequence of strings "
     "or a str-keyed mapping (None, 3, [3], {1: 2}) raises a bare TypeError from "
-    "uvsopt/scenario.py load_scenario ('items = ...' / 'parts = key.split') and parse_override "
-    "(\"'=' not in item\") instead of a ScenarioError naming the override"))
+    "uvsopt/scenario.py:278 ('items = ...'), :280 ('parts = key.split') and :222 "
+    "(parse_override, \"'=' not in item\") instead of a ScenarioError naming the override"))
 @pytest.mark.parametrize("overrides", [None, 3, [3], [None], {1: 2.0}])
 def test_overrides_of_the_wrong_container_type(overrides):
     raises_named(lambda: load_scenario(BASE, overrides), "override", errors=(ScenarioError,))
@@ -915,7 +917,7 @@ def test_overrides_of_the_wrong_container_type(overrides):
 
 @pytest.mark.xfail(strict=True, reason=(
     "bug: load_scenario(None) / load_scenario(3) raises a bare TypeError from "
-    "uvsopt/scenario.py resolve_scenario_path (Path(name_or_path)) instead of a "
+    "uvsopt/scenario.py:244 (resolve_scenario_path, Path(name_or_path)) instead of a "
     "ScenarioError naming the scenario"))
 @pytest.mark.parametrize("name", [None, 3, 2.5])
 def test_scenario_name_of_the_wrong_type(name):

@@ -395,8 +395,8 @@ def test_a_bare_pickle_or_pickled_npy_is_refused_without_unpickling(tmp_path):
     "directory says a member is encrypted, compressed by an unknown method, patched, or needs "
     "a newer zip version raises zipfile's RuntimeError ('File ... is encrypted, password "
     "required') or NotImplementedError ('That compression method is not supported', "
-    "'compressed patched data (flag bit 5)', 'zip file version 21.0'), which uvsopt/memory.py "
-    "load does not catch (it catches ValueError, EOFError, OSError, BadZipFile, zlib.error): "
+    "'compressed patched data (flag bit 5)', 'zip file version 21.0'), which uvsopt/memory.py:779 "
+    "(load) does not catch (it catches ValueError, EOFError, OSError, BadZipFile, zlib.error): "
     "a one-bit flip of a saved file gives a non-DatabaseFileError"))
 @pytest.mark.parametrize(("field", "flip"), [("flags", 0x01), ("flags", 0x20), ("flags", 0x40),
                                              ("method", 0x01), ("version", 0x40)])
@@ -410,7 +410,7 @@ def test_load_refuses_unsupported_zip_features(tmp_path, field, flip):
 
 @pytest.mark.xfail(strict=True, reason=(
     "bug: VisualMotorDatabase.load accepts a file whose q rows repeat (two identical samples): "
-    "uvsopt/memory.py _from_contents installs the rows with _set_samples, whose docstring "
+    "uvsopt/memory.py:851 (_from_contents) installs the rows with _set_samples, whose docstring "
     "assumes 'rows known to be valid and repeat-free', without checking repeat_tol; a loaded "
     "database can then hold repeats that add/extend would have refused"))
 def test_load_refuses_repeated_samples(tmp_path):
@@ -425,7 +425,7 @@ def test_load_refuses_repeated_samples(tmp_path):
 @pytest.mark.xfail(strict=True, reason=(
     "bug: VisualMotorDatabase.load of a file declaring n_joints or buffer_size = 2**62 raises "
     "numpy's ValueError 'array is too big' from VisualMotorDatabase.__init__ "
-    "(uvsopt/memory.py, 'self._buf_t = np.empty((self._n_joints, self._buffer_size))'), "
+    "(uvsopt/memory.py:148, 'self._buf_t = np.empty((self._n_joints, self._buffer_size))'), "
     "called by _from_contents, which only converts InputError/InputTypeError to "
     "DatabaseFileError"))
 @pytest.mark.parametrize("key", ["n_joints", "buffer_size"])
@@ -440,7 +440,7 @@ def test_load_refuses_absurd_sizes(tmp_path, key):
 @pytest.mark.xfail(strict=True, reason=(
     "bug: VisualMotorDatabase.load of an archive whose q.npy header declares shape "
     "(10**15, 3) with no data behind it raises MemoryError (numpy allocates the declared "
-    "size) instead of DatabaseFileError: uvsopt/memory.py load catches ValueError, EOFError, "
+    "size) instead of DatabaseFileError: uvsopt/memory.py:779 (load) catches ValueError, EOFError, "
     "OSError, BadZipFile, zlib.error only"))
 def test_load_refuses_a_lying_array_header(tmp_path):
     entries = valid_entries(sample_db(), tmp_path)
@@ -459,8 +459,8 @@ def test_load_refuses_a_lying_array_header(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "bug: VisualMotorDatabase.load(3) / save(None) raise a bare TypeError from os.fspath in "
-    "uvsopt/memory.py load/save instead of an InputTypeError naming path"))
+    "bug: VisualMotorDatabase.load(3) / save(None) raise a bare TypeError from os.fspath at "
+    "uvsopt/memory.py:765 (load) and :716 (save) instead of an InputTypeError naming path"))
 @pytest.mark.parametrize("path", [None, 3])
 def test_load_and_save_name_a_bad_path(path):
     from uvsopt.errors import InputTypeError
@@ -568,9 +568,9 @@ def test_any_text_file_loads_or_is_refused(tmp_path_factory, text):
 
 @pytest.mark.xfail(strict=True, reason=(
     "bug: load_scenario of a file that is not UTF-8 text, or of a folder named x.toml, "
-    "raises UnicodeDecodeError / IsADirectoryError from 'path.read_text()' in "
-    "uvsopt/scenario.py load_scenario, which sits outside the try that turns TOML errors into "
-    "ScenarioError; the message does not name the file"))
+    "raises UnicodeDecodeError / IsADirectoryError from 'path.read_text()' at "
+    "uvsopt/scenario.py:274 (load_scenario), which sits outside the try that turns TOML "
+    "errors into ScenarioError; the message does not name the file"))
 @pytest.mark.parametrize("kind", ["latin1", "binary", "folder"])
 def test_unreadable_scenario_files_are_scenario_errors(tmp_path, kind):
     path = tmp_path / "sc.toml"
