@@ -74,6 +74,11 @@ SCHEMA: dict[str, Any] = {
         "goal_box": [0.0],
         "goal_rotation_deg": [0.0, 0.0],
         "goal_border_px": [0.0, 0.0],
+        # Smallest occlusion margin of the goal image (px; 0: only unoccluded), and the range
+        # [lo, hi] of the smallest occlusion margin along the straight image path from the
+        # start image to the goal image (negative: that path covers a target point; [0, 0]: off).
+        "goal_occlusion_margin_px": 0.0,
+        "goal_path_occlusion_px": [0.0, 0.0],
     },
     "tracker": {
         "noise_px": 0.5,
@@ -427,6 +432,26 @@ def image_rotation_deg(s_from: np.ndarray, s_to: np.ndarray) -> float:
     return float(np.degrees(np.angle(np.mean(np.exp(1j * ang)))))
 
 
+def _straight_path_occlusion(world: Any, q0: np.ndarray, q1: np.ndarray, n: int = 21) -> float:
+    """Smallest signed distance (px) of a target point to an obstacle's image polygon along the
+    straight image-space path from the image at ``q0`` to the image at ``q1`` (sim side)."""
+    from uvsopt.constraints import polygon_signed_distance
+
+    polys = [o.polygon for o in world.scene.obstacles if len(o.polygon) >= 3]
+    if not polys:
+        return float("inf")
+    T0, T1 = world.camera_pose(q0), world.camera_pose(q1)
+    s0, s1 = world.true_features(q0), world.true_features(q1)
+    ends = [(world.camera.project_world(P, T0), world.camera.project_world(P, T1)) for P in polys]
+    best = float("inf")
+    for a in np.linspace(0.0, 1.0, n):
+        s = ((1 - a) * s0 + a * s1).reshape(-1, 2)
+        for p0, p1 in ends:
+            d = polygon_signed_distance(s, (1 - a) * p0 + a * p1).d
+            best = min(best, float(np.nanmin(d)))
+    return best
+
+
 def random_goal(
     world: Any,
     q0: np.ndarray,
@@ -438,6 +463,8 @@ def random_goal(
     box: Sequence[float] | None = None,
     rotation_deg: Sequence[float] | None = None,
     border_px: Sequence[float] | None = None,
+    occlusion_margin_px: float = 0.0,
+    path_occlusion_px: Sequence[float] | None = None,
 ) -> np.ndarray:
     """A goal configuration whose image moves each point ``px_range`` pixels from the start's.
 
@@ -450,7 +477,11 @@ def random_goal(
     Either way the goal is kept only when every point moves within ``px_range``, every point is
     at least ``fov_margin_px`` inside the image and unoccluded, the joints are 0.05 rad inside
     their limits, and -- when given -- the image rotates about the target's centroid by an angle
-    whose magnitude is in ``rotation_deg`` and the smallest FOV margin is in ``border_px``.
+    whose magnitude is in ``rotation_deg``, the smallest FOV margin is in ``border_px``, every
+    target point is at least ``occlusion_margin_px`` from every obstacle's image, and the
+    straight image-space path from the start image to the goal image (target points and
+    obstacle vertices moving linearly, as the pseudo-inverse law roughly moves them) comes
+    within ``path_occlusion_px`` of an obstacle (negative: it covers a target point).
     """
     lo, hi = float(px_range[0]), float(px_range[1])
     s0_flat = world.true_features(q0)
@@ -475,6 +506,12 @@ def random_goal(
         if rotation_deg is not None and rotation_deg[1] > 0:
             roll = abs(image_rotation_deg(s0_flat, gt.s_true))
             if not rotation_deg[0] <= roll <= rotation_deg[1]:
+                return False
+        if occlusion_margin_px > 0 and not gt.occlusion_margin_px >= occlusion_margin_px:
+            return False
+        if path_occlusion_px is not None and (path_occlusion_px[0] or path_occlusion_px[1]):
+            d = _straight_path_occlusion(world, q0, q)
+            if not path_occlusion_px[0] <= d <= path_occlusion_px[1]:
                 return False
         return True
 
@@ -506,5 +543,7 @@ def random_goal(
         f"{fov_margin_px} px inside the image"
         + (f", rotated by {list(rotation_deg)} deg" if rotation_deg and rotation_deg[1] else "")
         + (f", nearest the border {list(border_px)} px" if border_px and border_px[1] else "")
+        + (f", straight path occlusion {list(path_occlusion_px)} px"
+           if path_occlusion_px and (path_occlusion_px[0] or path_occlusion_px[1]) else "")
         + "; check the task table"
     )

@@ -172,7 +172,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     else:
         q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
                              box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
-                             border_px=task["goal_border_px"])
+                             border_px=task["goal_border_px"],
+                             occlusion_margin_px=task["goal_occlusion_margin_px"],
+                             path_occlusion_px=task["goal_path_occlusion_px"])
     # Teach by showing: the goal image is the mean of a few tracker readings at the goal
     # configuration, which the controller is never told.
     s_goal = np.nanmean(
