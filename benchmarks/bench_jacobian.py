@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -35,6 +34,7 @@ from scipy.spatial import cKDTree
 
 from uvsopt.estimation.jacobian import jacobian_error, robust_jacobian
 from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
+from uvsopt.runners.peers import PEERS as PEER_FACTORIES
 
 # --- the synthetic visual-motor map ---------------------------------------------------------
 
@@ -158,53 +158,6 @@ def corrupt(S: np.ndarray, frac: float, kind: str, rng: np.random.Generator) -> 
 
 # --- estimators under comparison -------------------------------------------------------------
 
-def _per_coordinate(fit_one: Callable[[np.ndarray, np.ndarray], np.ndarray]):
-    """Fit s_k ~ b + J (q_k - q) one feature coordinate at a time (the peers are scalar)."""
-
-    def fit(q, q_nb, s_nb):
-        X = q_nb - q
-        ok = ~np.isnan(s_nb).any(axis=1)
-        return np.stack([fit_one(X[ok], s_nb[ok, i]) for i in range(s_nb.shape[1])])
-
-    return fit
-
-
-def _statsmodels(norm_name: str):
-    import statsmodels.api as sm
-
-    norm = getattr(sm.robust.norms, norm_name)()
-
-    def one(X, y):
-        res = sm.RLM(y, sm.add_constant(X, has_constant="add"), M=norm).fit()
-        return res.params[1:]
-
-    return _per_coordinate(one)
-
-
-def _sklearn(name: str):
-    from sklearn.linear_model import HuberRegressor, RANSACRegressor, TheilSenRegressor
-
-    def one(X, y):
-        # Standardised data, as scikit-learn expects, and no ridge term (alpha=0).
-        scale = X.std(axis=0)
-        Xs = X / scale
-        y_scale = max(float(np.std(y)), 1e-12)
-        y = (y - np.median(y)) / y_scale
-        if name == "HuberRegressor":
-            model = HuberRegressor(alpha=0.0, max_iter=500)
-        elif name == "RANSACRegressor":
-            model = RANSACRegressor(random_state=0)
-        else:
-            model = TheilSenRegressor(random_state=0, max_subpopulation=2000)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            model.fit(Xs, y)
-        est = model.estimator_ if name == "RANSACRegressor" else model
-        return est.coef_ * y_scale / scale
-
-    return _per_coordinate(one)
-
-
 def source_algorithm3(dq: np.ndarray, ds: np.ndarray, max_iter: int = 20, tol: float = 1e-6):
     """A literal transcription of the source's Algorithm 3 (JACOBIANESTIRLS), for one group.
 
@@ -252,11 +205,7 @@ PEERS: dict[str, Callable] = {
     "uvsopt GM point-wise (K+1)": uvsopt_single,
     "uvsopt LLS": lambda q, s, q_nb, s_nb: local_estimate(q, s, q_nb, s_nb, estimator="ls").J,
     "source Algorithm 3": source_pointwise,
-    "statsmodels RLM TukeyBiweight": _statsmodels("TukeyBiweight"),
-    "statsmodels RLM Huber": _statsmodels("HuberT"),
-    "sklearn HuberRegressor": _sklearn("HuberRegressor"),
-    "sklearn RANSACRegressor": _sklearn("RANSACRegressor"),
-    "sklearn TheilSenRegressor": _sklearn("TheilSenRegressor"),
+    **{name: factory() for name, factory in PEER_FACTORIES.items()},
 }
 
 

@@ -51,6 +51,10 @@ DEFAULTS: dict[str, Any] = {
     "replacements": ["transfer", "median"],
     "delta": 0.02,
     "peers": False,
+    "peers_list": ["statsmodels RLM TukeyBiweight", "statsmodels RLM Huber",
+                   "sklearn RANSACRegressor"],
+    "peer_trials": 20,
+    "batch_queries": 5000,
     "query_inside": 0.8,
     "lost_value": "zero",
 }
@@ -200,7 +204,7 @@ def _accuracy_grid(trials: list[Trial], ks: Sequence[int], fractions: Sequence[f
 
 
 def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequence[str],
-            seed: int) -> dict[str, Any]:
+            seed: int, batch_queries: int) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k in ks:
         for est in estimators:
@@ -223,13 +227,55 @@ def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequenc
         db.estimate(tr.q, tr.s, k)
         times.append(time.perf_counter() - t0)
     out["db_estimate_gm"] = {"k": k, "time_ms": _summary(np.array(times) * 1e3)}
-    Q = np.array([t.q for t in trials])
-    S = np.array([t.s for t in trials])
+    reps = max(1, batch_queries // len(trials))
+    Q = np.tile(np.array([t.q for t in trials]), (reps, 1))
+    S = np.tile(np.array([t.s for t in trials]), (reps, 1))
     idx, _ = db.neighbours_batch(Q, k)
     t0 = time.perf_counter()
     local_estimate_batch(Q, S, db.q[idx], db.s[idx])
     dt = time.perf_counter() - t0
-    out["batch_queries_per_s"] = len(trials) / dt
+    out["batch_queries_per_s"] = len(Q) / dt
+    t0 = time.perf_counter()
+    db.estimate_batch(Q, S, k)
+    out["db_estimate_batch_queries_per_s"] = len(Q) / (time.perf_counter() - t0)
+    out["batch_size"] = len(Q)
+    return out
+
+
+def _peers(trials: list[Trial], k: int, fractions: Sequence[float], types: Sequence[str],
+           names: Sequence[str], seed: int, lost_value: str,
+           clean_nu: dict[str, float]) -> dict[str, Any]:
+    """The peers (statsmodels, scikit-learn) on the same corrupted neighbourhoods."""
+    from uvsopt.runners.peers import PEERS
+
+    out: dict[str, Any] = {}
+    for name in names:
+        if name not in PEERS:
+            raise ScenarioError(f"experiment.peers_list entries must be in {sorted(PEERS)}: "
+                                f"{name!r}")
+        fit = PEERS[name]()
+        clean = np.array([_errors(fit(t.q, t.q_nb[:k], t.s_nb[:k]), t) for t in trials])
+        base, base_true = np.nanmedian(clean, axis=0)
+        for kind in types:
+            for f in fractions:
+                nus, nus_true, times = [], [], []
+                for i, tr in enumerate(trials):
+                    rng = np.random.default_rng([seed, i, k, OUTLIER_TYPES.index(kind),
+                                                 int(round(1000 * f))])
+                    S, _, _, _ = _corrupt(tr, k, kind, f, rng, False, lost_value)
+                    t0 = time.perf_counter()
+                    J = fit(tr.q, tr.q_nb[:k], S)
+                    times.append(time.perf_counter() - t0)
+                    nus.append(_errors(J, tr)[0])
+                    nus_true.append(_errors(J, tr)[1])
+                out[f"{name}|{k}|{kind}|{f:g}"] = {
+                    "peer": name, "k": k, "type": kind, "fraction": f,
+                    "normalized_error_orth": _summary(np.array(nus) / base),
+                    "normalized_error_true": _summary(np.array(nus_true) / base_true),
+                    "normalized_error_vs_gm_clean": _summary(np.array(nus) / clean_nu["gm"])
+                    if "gm" in clean_nu else None,
+                    "time_ms": _summary(np.array(times) * 1e3),
+                }
     return out
 
 
@@ -287,7 +333,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                                "explored_radius_rad": exp["radius"],
                                "lost_value": exp["lost_value"]}
     if mode == "timing":
-        metrics["timing"] = _timing(trials, db, ks, exp["estimators"], seed)
+        metrics["timing"] = _timing(trials, db, ks, exp["estimators"], seed,
+                                    exp["batch_queries"])
         plots.timing_figure(out_dir / "jacobian_timing", metrics["timing"], ks,
                             exp["estimators"], title=f"{cfg['name']}: time per estimate vs K")
         metrics["success"] = True
@@ -320,8 +367,19 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                               title=f"{cfg['name']}: Jacobian error vs outlier fraction, "
                                     f"K = {exp['k']}")
     else:
-        plots.estimator_boxes(out_dir / "estimator_comparison", grid, exp["types"],
-                              [f for f in exp["fractions"] if f > 0], exp["estimators"],
-                              exp["k"], title=f"{cfg['name']}: M-estimators compared")
+        fr = [f for f in exp["fractions"] if f > 0]
+        if exp["peers"]:
+            n = min(exp["peer_trials"], len(trials))
+            clean_nu = {e: grid[f"{e}|{exp['k']}|clean|0"]["nu_orth"]["median"]
+                        for e in exp["estimators"]}
+            metrics["peers"] = _peers(trials[:n], exp["k"], fr, exp["types"],
+                                      exp["peers_list"], seed, exp["lost_value"], clean_nu)
+            metrics["peer_trials"] = n
+        for metric, suffix in (("normalized_error_orth", ""), ("normalized_error_true",
+                                                                 "_true_jacobian")):
+            plots.estimator_boxes(out_dir / f"estimator_comparison{suffix}", grid,
+                                  exp["types"], fr, exp["estimators"], exp["k"],
+                                  title=f"{cfg['name']}: M-estimators compared",
+                                  peers=metrics.get("peers"), metric=metric)
     metrics["success"] = True
     return metrics

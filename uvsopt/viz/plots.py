@@ -207,29 +207,41 @@ def error_vs_figure(
 def estimator_boxes(
     path: Path, grid: Mapping[str, dict], types: Sequence[str], fractions: Sequence[float],
     estimators: Sequence[str], k: int, *, title: str,
+    peers: Mapping[str, dict] | None = None,
+    metric: str = "normalized_error_orth",
 ) -> list[Path]:
-    """Box-like summaries (median, quartiles) of the normalized error per estimator."""
+    """Box-like summaries (median, quartiles) of the normalized error per estimator and peer.
+
+    ``metric`` is "normalized_error_orth" (against the orthogonal-motion reference, as the
+    source) or "normalized_error_true" (against the simulator's true Jacobian).
+    """
+    peer_names = sorted({v["peer"] for v in (peers or {}).values()})
+    entries = list(estimators) + peer_names
+    table = dict(grid) | dict(peers or {})
+    peer_colours = ["#7f7f7f", "#bcbd22", "#17becf", "#e377c2", "#aec7e8"]
+    colours = {**_EST_COLOURS, **{p: peer_colours[i % 5] for i, p in enumerate(peer_names)}}
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(1, len(types), figsize=(5.5 * len(types), 4), squeeze=False)
-        width = 0.8 / max(len(estimators), 1)
+        fig, axes = plt.subplots(1, len(types), figsize=(6.5 * len(types), 4.2), squeeze=False)
+        width = 0.8 / max(len(entries), 1)
         for ax, kind in zip(axes[0], types, strict=True):
-            for j, est in enumerate(estimators):
+            for j, est in enumerate(entries):
                 for i, f in enumerate(fractions):
-                    g = grid.get(f"{est}|{k}|{kind}|{f:g}")
-                    if not g or g["normalized_error_orth"]["median"] is None:
+                    g = table.get(f"{est}|{k}|{kind}|{f:g}")
+                    if not g or not g.get(metric) or g[metric]["median"] is None:
                         continue
-                    s = g["normalized_error_orth"]
-                    x = i + (j - (len(estimators) - 1) / 2) * width
+                    s = g[metric]
+                    x = i + (j - (len(entries) - 1) / 2) * width
                     ax.bar(x, s["q75"] - s["q25"], width * 0.9, bottom=s["q25"],
-                           color=_EST_COLOURS.get(est), alpha=0.35,
+                           color=colours.get(est), alpha=0.35,
                            label=_EST_LABELS.get(est, est) if i == 0 else None)
                     ax.plot([x - width * 0.45, x + width * 0.45], [s["median"]] * 2,
-                            color=_EST_COLOURS.get(est), lw=2)
+                            color=colours.get(est), lw=2)
             ax.set_xticks(range(len(fractions)), [f"{100 * f:.0f} %" for f in fractions])
             ax.set_yscale("log")
             ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
             ax.set_xlabel("outliers")
-            ax.set_ylabel("normalized error (median, quartiles)")
+            ref = "J_R" if metric.endswith("orth") else "true J"
+            ax.set_ylabel(f"normalized error vs {ref} (median, quartiles)")
             ax.set_title(f"{kind} outliers, K = {k}")
             ax.legend(fontsize=8)
         fig.suptitle(title)
