@@ -217,8 +217,31 @@ def _defaults() -> dict[str, Any]:
     return d
 
 
+def _override_items(overrides: Any) -> list[tuple[str, Any]]:
+    """(dotted key, value) pairs from "key=value" strings or a mapping of dotted keys."""
+    if isinstance(overrides, Mapping):
+        bad = [k for k in overrides if not isinstance(k, str) or not k]
+        if bad:
+            raise ScenarioError(f"override keys must be dotted strings like 'camera.fx', "
+                                f"got {bad[0]!r}")
+        return list(overrides.items())
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Sequence):
+        raise ScenarioError(
+            f"overrides must be a sequence of 'key=value' strings or a mapping, got "
+            f"{type(overrides).__name__} {overrides!r}"
+        )
+    out = []
+    for item in overrides:
+        parts, value = parse_override(item)
+        out.append((".".join(parts), value))
+    return out
+
+
 def parse_override(item: str) -> tuple[list[str], Any]:
     """Parse one ``--set key=value`` (value in TOML syntax; a bare word is a string)."""
+    if not isinstance(item, str):
+        raise ScenarioError(f"an override must be a 'key=value' string, got "
+                            f"{type(item).__name__} {item!r}")
     if "=" not in item:
         raise ScenarioError(f"--set takes key=value, got {item!r}")
     key, raw = item.split("=", 1)
@@ -241,6 +264,11 @@ def _nest(path: list[str], value: Any) -> dict[str, Any]:
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """A shipped scenario's file by name, or the given path."""
+    if not isinstance(name_or_path, (str, Path)):
+        raise ScenarioError(
+            f"scenario must be a shipped name or a path to a TOML file, got "
+            f"{type(name_or_path).__name__} {name_or_path!r}"
+        )
     p = Path(name_or_path)
     if p.suffix == ".toml" and p.exists():
         return p
@@ -271,14 +299,14 @@ def load_scenario(
     """
     path = resolve_scenario_path(name_or_path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML ({e})") from e
+    except (UnicodeDecodeError, OSError) as e:
+        raise ScenarioError(f"{path}: cannot be read as UTF-8 TOML text ({e})") from e
     cfg = _merge("", _defaults(), raw, SCHEMA)
-    items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
-    for key, value in items:
-        parts = key.split(".") if isinstance(key, str) else list(key)
-        cfg = _merge("", cfg, _nest(parts, value), SCHEMA)
+    for key, value in _override_items(overrides):
+        cfg = _merge("", cfg, _nest(key.split("."), value), SCHEMA)
     if not cfg["name"]:
         cfg["name"] = path.stem
     from uvsopt.runners import RUNNERS

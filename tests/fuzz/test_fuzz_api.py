@@ -905,20 +905,11 @@ def test_open_tables_check_their_values():
                  errors=(ScenarioError,))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: load_scenario(name, overrides) with overrides that are not a sequence of strings "
-    "or a str-keyed mapping (None, 3, [3], {1: 2}) raises a bare TypeError from "
-    "uvsopt/scenario.py:278 ('items = ...'), :280 ('parts = key.split') and :222 "
-    "(parse_override, \"'=' not in item\") instead of a ScenarioError naming the override"))
 @pytest.mark.parametrize("overrides", [None, 3, [3], [None], {1: 2.0}])
 def test_overrides_of_the_wrong_container_type(overrides):
     raises_named(lambda: load_scenario(BASE, overrides), "override", errors=(ScenarioError,))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: load_scenario(None) / load_scenario(3) raises a bare TypeError from "
-    "uvsopt/scenario.py:244 (resolve_scenario_path, Path(name_or_path)) instead of a "
-    "ScenarioError naming the scenario"))
 @pytest.mark.parametrize("name", [None, 3, 2.5])
 def test_scenario_name_of_the_wrong_type(name):
     raises_named(lambda: load_scenario(name), "scenario", errors=(ScenarioError,))

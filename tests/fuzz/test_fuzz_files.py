@@ -566,11 +566,6 @@ def test_any_text_file_loads_or_is_refused(tmp_path_factory, text):
             assert str(e)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: load_scenario of a file that is not UTF-8 text, or of a folder named x.toml, "
-    "raises UnicodeDecodeError / IsADirectoryError from 'path.read_text()' at "
-    "uvsopt/scenario.py:274 (load_scenario), which sits outside the try that turns TOML "
-    "errors into ScenarioError; the message does not name the file"))
 @pytest.mark.parametrize("kind", ["latin1", "binary", "folder"])
 def test_unreadable_scenario_files_are_scenario_errors(tmp_path, kind):
     path = tmp_path / "sc.toml"
