@@ -43,7 +43,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uvsopt.scenario import run_scenario
 
     out = run_scenario(args.scenario, seed=args.seed, out=args.out, overrides=args.set or (),
-                       view=args.view, progress=True)
+                       view=args.view, progress=True, workers=args.workers, dask=args.dask)
     if args.summary:
         print(_summary(out.metrics, out.out_dir))
     else:
@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a scenario key with a TOML value, e.g. camera.fx=480")
     r.add_argument("--view", action="store_true", help="show the run in a live meshcat viewer")
     r.add_argument("--summary", action="store_true", help="print a one-screen summary")
+    r.add_argument("--workers", type=int, default=None,
+                   help="run a sweep's trials on a local process pool of N workers")
+    r.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run a sweep's trials on Dask: 'local' or a scheduler address")
     r.set_defaults(func=_cmd_run)
     b = sub.add_parser("bench", help="benchmarks, reported as ratios against peers")
     b.add_argument("--quick", action="store_true")

@@ -355,8 +355,16 @@ def run_scenario(
     overrides: Sequence[str] | Mapping[str, Any] = (),
     view: bool = False,
     progress: bool = False,
+    workers: int | None = None,
+    dask: str | None = None,
 ) -> RunOutput:
-    """Run a scenario and write ``metrics.json``, figures and the recorded scene to ``out``."""
+    """Run a scenario and write ``metrics.json``, figures and the recorded scene to ``out``.
+
+    ``workers`` (a local process pool) and ``dask`` (``"local"`` or a scheduler address) run a
+    sweep's trials in parallel where the runner has trials (see :mod:`uvsopt.sweep`); the
+    numbers do not depend on them.
+    """
+    import inspect
     import time
 
     from uvsopt.runners import RUNNERS
@@ -366,7 +374,13 @@ def run_scenario(
     out_dir.mkdir(parents=True, exist_ok=True)
     runner: Callable[..., dict[str, Any]] = RUNNERS[cfg["kind"]]
     t0 = time.perf_counter()
-    metrics = runner(cfg, seed=seed, out_dir=out_dir, view=view, progress=progress)
+    extra: dict[str, Any] = {}
+    if "sweep" in inspect.signature(runner).parameters:
+        extra["sweep"] = {"workers": workers, "dask": dask, "progress": progress}
+    elif workers not in (None, 1) or dask is not None:
+        log.warning("scenario kind %r has no parallel trials; --workers/--dask ignored",
+                    cfg["kind"])
+    metrics = runner(cfg, seed=seed, out_dir=out_dir, view=view, progress=progress, **extra)
     wall = time.perf_counter() - t0
     ordered = {"scenario": cfg["name"], "seed": seed, **metrics, "wall_time_s": wall}
     write_metrics(out_dir / "metrics.json", ordered)

@@ -166,26 +166,49 @@ def _summary(x: Sequence[float]) -> dict[str, float | None]:
             "q75": float(np.percentile(a, 75)), "mean": float(np.mean(a)), "n": int(len(a))}
 
 
+def _trial_accuracy(args: tuple) -> dict[tuple, tuple[float, float]]:
+    """nu (orthogonal-motion and true reference) of one trial for every condition."""
+    tr, i, ks, fractions, types, estimators, seed, lost_value = args
+    out: dict[tuple, tuple[float, float]] = {}
+    for k in ks:
+        for est in estimators:
+            e = local_estimate(tr.q, tr.s, tr.q_nb[:k], tr.s_nb[:k], estimator=est)
+            out[(est, k, "clean", 0.0)] = _errors(e.J, tr)
+        for kind in types:
+            for f in fractions:
+                if f == 0:
+                    continue
+                rng = np.random.default_rng([seed, i, k, OUTLIER_TYPES.index(kind),
+                                             int(round(1000 * f))])
+                S, s, _, _ = _corrupt(tr, k, kind, f, rng, False, lost_value)
+                for est in estimators:
+                    e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est)
+                    out[(est, k, kind, f)] = _errors(e.J, tr)
+    return out
+
+
 def _accuracy_grid(trials: list[Trial], ks: Sequence[int], fractions: Sequence[float],
                    types: Sequence[str], estimators: Sequence[str], seed: int,
-                   lost_value: str = "zero") -> dict[str, Any]:
-    """nu (both references) for every (estimator, K, type, fraction), and clean baselines."""
+                   lost_value: str = "zero", sweep: dict[str, Any] | None = None
+                   ) -> dict[str, Any]:
+    """nu (both references) for every (estimator, K, type, fraction), and clean baselines.
+
+    Trials run through :func:`uvsopt.sweep.map_trials` (``sweep`` holds its ``workers`` /
+    ``dask`` options); each trial draws only from its own seeds, so the numbers do not depend
+    on where it ran.
+    """
+    from uvsopt.sweep import map_trials
+
+    per_trial = map_trials(
+        _trial_accuracy,
+        [(tr, i, list(ks), list(fractions), list(types), list(estimators), seed, lost_value)
+         for i, tr in enumerate(trials)],
+        **(sweep or {}),
+    )
     raw: dict[tuple, list[tuple[float, float]]] = {}
-    for i, tr in enumerate(trials):
-        for k in ks:
-            for est in estimators:
-                e = local_estimate(tr.q, tr.s, tr.q_nb[:k], tr.s_nb[:k], estimator=est)
-                raw.setdefault((est, k, "clean", 0.0), []).append(_errors(e.J, tr))
-            for kind in types:
-                for f in fractions:
-                    if f == 0:
-                        continue
-                    rng = np.random.default_rng([seed, i, k, OUTLIER_TYPES.index(kind),
-                                                 int(round(1000 * f))])
-                    S, s, _, _ = _corrupt(tr, k, kind, f, rng, False, lost_value)
-                    for est in estimators:
-                        e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est)
-                        raw.setdefault((est, k, kind, f), []).append(_errors(e.J, tr))
+    for res in per_trial:
+        for key, val in res.items():
+            raw.setdefault(key, []).append(val)
     out: dict[str, Any] = {}
     for (est, k, kind, f), vals in raw.items():
         v = np.array(vals)
@@ -316,8 +339,12 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
 
 
 def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
-        progress: bool = False) -> dict[str, Any]:
-    """Run one Jacobian experiment; write its figure; return metrics."""
+        progress: bool = False, sweep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run one Jacobian experiment; write its figure; return metrics.
+
+    ``sweep`` passes ``workers`` / ``dask`` to :func:`uvsopt.sweep.map_trials` for the accuracy
+    trials (the timing mode always runs serially: it measures time).
+    """
     exp = experiment_settings(cfg)
     if exp["lost_value"] not in ("zero", "nan"):
         raise ScenarioError(f"experiment.lost_value must be 'zero' or 'nan', got "
@@ -354,7 +381,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         return metrics
     fractions = [exp["fraction"]] if mode == "vs_k" else exp["fractions"]
     grid = _accuracy_grid(trials, ks, fractions, exp["types"], exp["estimators"], seed,
-                          exp["lost_value"])
+                          exp["lost_value"], sweep)
     metrics["grid"] = grid
     if mode == "vs_k":
         plots.error_vs_figure(out_dir / "jacobian_vs_k", grid, "k", ks, exp["types"],

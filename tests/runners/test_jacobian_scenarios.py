@@ -1,0 +1,69 @@
+"""Quick modes of E1-E6: the shipped scenarios with few trials still show the source's result."""
+
+import json
+
+import pytest
+
+from uvsopt.scenario import run_scenario
+
+QUICK = ["experiment.trials=8", "experiment.samples=3000"]
+
+
+def _run(name, tmp_path, *extra, **kw):
+    out = run_scenario(name, out=tmp_path / name, overrides=[*QUICK, *extra], **kw)
+    return json.loads((out.out_dir / "metrics.json").read_text()), out.out_dir
+
+
+def test_e2_robust_holds_at_30_percent_where_lls_does_not(tmp_path):
+    m, out = _run("jacobian_vs_outliers", tmp_path, "experiment.fractions=[0.0, 0.3]")
+    g = m["grid"]
+    for kind in ("lost", "offset", "swap"):
+        gm = g[f"gm|100|{kind}|0.3"]["normalized_error_true"]["median"]
+        ls = g[f"ls|100|{kind}|0.3"]["normalized_error_true"]["median"]
+        assert gm <= 1.5, (kind, gm)
+        assert ls >= 3 * gm, (kind, ls, gm)
+    # Efficiency on clean data: the robust default loses (almost) nothing against LLS.
+    rel_gm = g["gm|100|clean|0"]["relative_error_true"]["median"]
+    rel_ls = g["ls|100|clean|0"]["relative_error_true"]["median"]
+    assert rel_gm <= 1.15 * rel_ls
+    assert (out / "jacobian_vs_outliers.png").exists()
+
+
+def test_e5_detection_and_replacement_at_30_percent(tmp_path):
+    m, out = _run("outlier_replacement", tmp_path, "experiment.fractions=[0.3]",
+                  "experiment.replacements=['transfer', 'median']")
+    r = m["replacement"]
+    for kind in ("lost", "offset", "swap"):
+        gm = r[f"gm|transfer|{kind}|0.3"]
+        assert gm["detection_rate"]["mean"] >= 0.95, kind
+        assert gm["false_positive_rate"]["mean"] <= 0.02, kind
+        assert gm["replacement_error_px"]["median"] <= 2.0, kind
+        assert r[f"ls|transfer|{kind}|0.3"]["detection_rate"]["mean"] <= 0.1, kind
+        # The first-order transfer beats the source's neighbour median (4.21).
+        assert gm["replacement_error_px"]["median"] < (
+            r[f"gm|median|{kind}|0.3"]["replacement_error_px"]["median"])
+    assert (out / "outlier_replacement.png").exists()
+
+
+def test_e1_and_e4_quick(tmp_path):
+    m, out = _run("jacobian_vs_k", tmp_path, "experiment.ks=[20, 100]")
+    g = m["grid"]
+    for k in (20, 100):
+        assert g[f"gm|{k}|offset|0.3"]["normalized_error_true"]["median"] < (
+            g[f"ls|{k}|offset|0.3"]["normalized_error_true"]["median"])
+    assert (out / "jacobian_vs_k.png").exists()
+    t, out = _run("jacobian_timing", tmp_path, "experiment.ks=[20, 100]",
+                  "experiment.batch_queries=200")
+    timing = t["timing"]
+    assert timing["gm|100"]["iterations"]["median"] <= 20
+    assert timing["batch_queries_per_s"] > 0
+    assert (out / "jacobian_timing.png").exists()
+
+
+@pytest.mark.parametrize("parallel", [{"workers": 2}])
+def test_sweep_on_a_process_pool_gives_the_same_numbers(tmp_path, parallel):
+    extra = ("experiment.fractions=[0.0, 0.3]", "experiment.types=['offset']",
+             "experiment.trials=4")
+    serial, _ = _run("jacobian_vs_outliers", tmp_path / "a", *extra)
+    pooled, _ = _run("jacobian_vs_outliers", tmp_path / "b", *extra, **parallel)
+    assert serial["grid"] == pooled["grid"]
