@@ -23,6 +23,7 @@ from uvsopt._validation import as_array, check_positive
 from uvsopt.control.law import image_error_rms, uvs_step
 from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import broyden_update, orthogonal_jacobian
+from uvsopt.estimation.outliers import local_estimate
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -127,18 +128,30 @@ class MemorySource:
     and -- with ``grow`` -- the reading appended to the memories (with its outlier points
     replaced, so one mis-tracked frame does not become a stored outlier).
 
+    The obstacle memories share the target memory's joint vectors (one exploration records all
+    of them), so one neighbour search serves all, and the point-wise fits of the target and of
+    the obstacle vertices run as one batch (point-wise fits are independent, so this is the
+    same estimate as one fit per memory, in about half the time). Memories that are not aligned
+    on q are estimated one by one.
+
+    Where a fit fails for some points (too few tracked neighbours, rank deficiency), those
+    Jacobian rows keep their last good value, and an obstacle vertex that is neither tracked nor
+    replaceable keeps its last known position; the estimate's ``status`` says so.
+
     Parameters
     ----------
     target_db : VisualMotorDatabase
         The target's memory (P, N) -> (P, M).
     obstacle_dbs : sequence of VisualMotorDatabase
-        One per obstacle, aligned with ``target_db`` on q.
+        One per obstacle, (P, N) -> (P, 2 V_k).
     k : int
         Neighbours per estimate (SPEC.md: 100).
     estimator : str
         M-estimator name ("gm" default; "ls" is the LLS baseline).
     grow : bool
         Append every reading to the memories.
+    replacement : str, optional
+        Replacement of outlier points ("transfer" or "median"); None: the estimator's default.
     """
 
     def __init__(
@@ -157,46 +170,99 @@ class MemorySource:
         self.estimator = estimator
         self.grow = grow
         self.replacement = replacement
-        self._last_J: Array | None = None
-        self._last_J_obstacles: tuple[Array, ...] = ()
+        self._sizes = (target_db.n_features, *(db.n_features for db in self.obstacle_dbs))
+        self._last_J: list[Array | None] = [None] * len(self._sizes)
+        self._last_s: list[Array | None] = [None] * len(self._sizes)
+        self._aligned = self._check_aligned()
+
+    def _check_aligned(self) -> bool:
+        q = self.target_db.q
+        return all(len(db) == len(q) and np.array_equal(db.q, q) for db in self.obstacle_dbs)
+
+    def _fits(self, q: Array, readings: list[Array | None]) -> list[Any]:
+        """One LocalEstimate-like (J, s, outlier_points, status) per memory."""
+        kw = {} if self.replacement is None else {"replacement": self.replacement}
+        dbs = (self.target_db, *self.obstacle_dbs)
+        if not self.obstacle_dbs or not self._aligned:
+            return [db.estimate(q, r, self.k, self.estimator, **kw)
+                    for db, r in zip(dbs, readings, strict=True)]
+        if any(len(db) != len(self.target_db) for db in self.obstacle_dbs):
+            self._aligned = False  # someone grew one memory alone: estimate one by one
+            return self._fits(q, readings)
+        idx, _ = self.target_db.neighbours(q, self.k)
+        s_nb = np.hstack([db.s[idx] for db in dbs])
+        s_all = np.concatenate([np.full(n, np.nan) if r is None else r
+                                for r, n in zip(readings, self._sizes, strict=True)])
+        est = local_estimate(q, s_all, self.target_db.q[idx], s_nb, estimator=self.estimator,
+                             pointwise=True, **kw)
+        out, row, pt = [], 0, 0
+        for n in self._sizes:
+            out.append(_Block(est.J[row:row + n], est.s[row:row + n],
+                              est.outlier_points[pt:pt + n // 2], est.status))
+            row, pt = row + n, pt + n // 2
+        return out
 
     def estimate(
         self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
     ) -> JacobianEstimate:
-        est = self.target_db.estimate(q, s, self.k, self.estimator,
-                                      replacement=self.replacement)
-        J, status = est.J, est.status
-        if not est.ok or not np.isfinite(J).all():
-            # Keep servoing on the last good Jacobian rather than on garbage; say so.
-            status = f"{est.status}; last good Jacobian kept" if self._last_J is not None else (
-                est.status)
-            J = self._last_J if self._last_J is not None else np.zeros_like(J)
-        else:
-            self._last_J = J
-        s_used = est.s if np.isfinite(est.s).all() else np.where(np.isfinite(est.s), est.s, s)
-        so_used, J_obs = [], []
-        for i, db in enumerate(self.obstacle_dbs):
-            so = s_obstacles[i] if i < len(s_obstacles) else None
-            eo = db.estimate(q, so, self.k, self.estimator, replacement=self.replacement)
-            Jo = eo.J
-            if not eo.ok or not np.isfinite(Jo).all():
-                prev = self._last_J_obstacles
-                Jo = prev[i] if i < len(prev) else np.zeros_like(Jo)
-            so_used.append(eo.s)
-            J_obs.append(Jo)
-        self._last_J_obstacles = tuple(J_obs)
-        if self.grow and np.isfinite(s_used).all():
-            if self.target_db.add(q, s_used):
-                for db, so in zip(self.obstacle_dbs, so_used, strict=True):
-                    db.add(q, so)
+        n_obs = len(self.obstacle_dbs)
+        readings: list[Array | None] = [s] + [
+            s_obstacles[i] if i < len(s_obstacles) else None for i in range(n_obs)
+        ]
+        fits = self._fits(q, readings)
+        notes: list[str] = []
+        Js, ss = [], []
+        for b, (fit, reading) in enumerate(zip(fits, readings, strict=True)):
+            J = np.array(fit.J, dtype=float)
+            bad = ~np.isfinite(J).all(axis=1)
+            if bad.any():
+                # Keep servoing on the last good rows rather than on garbage; say so.
+                last = self._last_J[b]
+                J[bad] = 0.0 if last is None else last[bad]
+                what = "target" if b == 0 else f"obstacle {b - 1}"
+                notes.append(f"{fit.status}: {what} rows {np.flatnonzero(bad).tolist()} "
+                             + ("zero" if last is None else "from the last good Jacobian"))
+            if np.isfinite(J).all() and np.any(J):
+                self._last_J[b] = J
+            sb = np.array(fit.s, dtype=float)
+            if reading is not None:
+                # A point the fit could not label keeps its reading (NaN if untracked).
+                sb = np.where(np.isfinite(sb), sb, reading)
+            if b > 0:
+                lost = ~np.isfinite(sb)
+                last_s = self._last_s[b]
+                if lost.any() and last_s is not None:
+                    sb[lost] = last_s[lost]
+                    notes.append(f"obstacle {b - 1} vertices held at their last position")
+            if np.isfinite(sb).all():
+                self._last_s[b] = sb
+            Js.append(J)
+            ss.append(sb)
+        s_used = ss[0]
+        if self.grow and np.isfinite(s_used).all() and self.target_db.add(q, s_used):
+            for db, so in zip(self.obstacle_dbs, ss[1:], strict=True):
+                db.add(q, so)
+        J = Js[0]
         ok = bool(np.isfinite(J).all() and np.any(J))
+        status = fits[0].status if not notes else "; ".join(notes)
         return JacobianEstimate(
-            J=J, s=s_used, replaced=np.asarray(est.outlier_points, bool), ok=ok, status=status,
-            s_obstacles=tuple(so_used), J_obstacles=tuple(J_obs),
+            J=J, s=s_used, replaced=np.asarray(fits[0].outlier_points, bool), ok=ok,
+            status=status if ok else f"no usable Jacobian ({status})",
+            s_obstacles=tuple(ss[1:]), J_obstacles=tuple(Js[1:]),
         )
 
     def observe(self, q: Array, s: Array) -> None:
         """Nothing to do: the memory learns in :meth:`estimate`, once outliers are replaced."""
+
+
+@dataclass(frozen=True)
+class _Block:
+    """One memory's share of a batched fit (the fields of LocalEstimate the loop uses)."""
+
+    J: Array
+    s: Array
+    outlier_points: NDArray[np.bool_]
+    status: str
 
 
 def orthogonal_motions(arm: Arm, camera: Camera, delta: float = 0.02) -> Array:
@@ -220,6 +286,10 @@ def orthogonal_motions(arm: Arm, camera: Camera, delta: float = 0.02) -> Array:
 
 StepLaw = Callable[[Array, Array, Array, JacobianEstimate], tuple[Array, dict[str, Any]]]
 
+#: Far outside any image: where an obstacle with no known vertex is put for the QP, so that
+#: its constraints stay switched off (and the step's info says so).
+_FAR_AWAY = -1e6
+
 
 def pinv_law(gain: float = 0.3, max_step: float | None = 0.05) -> StepLaw:
     """The unconstrained pseudo-inverse law of SPEC.md section 1 as a loop step law."""
@@ -236,49 +306,126 @@ def qp_law(servo: Any) -> StepLaw:
     """The constrained QP step (:class:`uvsopt.control.qp.QPServo`) as a loop step law.
 
     Points the memory could not replace (still NaN) are held at their goal value, so they
-    neither drive the step nor enter the QP as numbers.
+    neither drive the step nor enter the QP as numbers. An obstacle with an unknown vertex is
+    left out of the step (its constraints put far away) and listed in ``obstacles_unknown``.
+
+    The step's info holds the QP's status, solve time, largest slack, the number and names of
+    the binding constraints, and the smallest measured FOV and occlusion margins (px).
     """
 
     def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
         if not est.ok:
             return np.zeros(len(q)), {"law_status": "no_jacobian"}
         s_used = np.where(np.isfinite(est.s), est.s, s_goal)
-        obstacles = [np.where(np.isfinite(so), so, 0.0) for so in est.s_obstacles]
-        res = servo.step(q, s_used, s_goal, est.J, s_obstacles=obstacles,
-                         J_obstacles=list(est.J_obstacles))
-        info = {
+        obstacles, J_obs, unknown = [], [], []
+        for k, (so, Jo) in enumerate(zip(est.s_obstacles, est.J_obstacles, strict=True)):
+            if np.isfinite(so).all() and np.isfinite(Jo).all():
+                obstacles.append(so)
+                J_obs.append(Jo)
+            else:
+                unknown.append(k)
+                far = np.full(len(so), _FAR_AWAY)
+                far[0::2] += np.arange(len(so) // 2)  # distinct vertices, a valid polygon
+                far[3::2] += np.arange(len(so) // 2 - 1) ** 2
+                obstacles.append(far)
+                J_obs.append(np.zeros_like(Jo))
+        res = servo.step(q, s_used, s_goal, est.J, s_obstacles=obstacles, J_obstacles=J_obs)
+        names = res.constraint_names
+        fov = np.array([m for m, n in zip(res.margins, names, strict=True)
+                        if n.startswith("fov")])
+        vov = np.array([m for m, n in zip(res.margins, names, strict=True)
+                        if n.startswith("vov")])
+        info: dict[str, Any] = {
             "law_status": res.status,
             "qp_solve_time": res.solve_time,
             "max_slack": float(np.max(res.slack)) if len(res.slack) else 0.0,
             "n_active": int(np.sum(res.active)),
+            "active": [n for n, a in zip(names, res.active, strict=True) if a],
+            "min_fov_margin_px": _nanmin(fov),
+            "min_occlusion_margin_px": _nanmin(vov),
         }
+        if unknown:
+            info["obstacles_unknown"] = unknown
         return res.dq, info
 
     return law
 
 
+def _nanmin(x: Array) -> float:
+    x = x[np.isfinite(x) & (np.abs(x) < 0.5 * abs(_FAR_AWAY))] if len(x) else x
+    return float(np.min(x)) if len(x) else float("nan")
+
+
 @dataclass(frozen=True)
 class LoopSettings:
-    """When the loop stops."""
+    """When the loop stops.
+
+    Attributes
+    ----------
+    max_steps : int
+        Step budget (status ``"max_steps"``).
+    tol_px : float
+        RMS image error (px) below which a step counts as settled.
+    settle_steps : int
+        Consecutive settled steps for ``"converged"``.
+    lost_patience : int
+        Consecutive steps with no tracked target point for ``"lost_features"``.
+    stall_steps : int
+        ``"stalled"`` (or ``"blocked"``) when the error has not fallen below
+        ``(1 - stall_improvement)`` times its best value for this many steps; 0: never.
+    stall_improvement : float
+        Relative improvement that counts as progress.
+    infeasible_patience : int
+        Consecutive steps in which the law could not meet its constraints (QP status
+        ``"soft"`` or ``"solver_failed"``) for ``"infeasible"``; 0: never.
+    """
 
     max_steps: int = 300
     tol_px: float = 0.5
     settle_steps: int = 1
     lost_patience: int = 20
+    stall_steps: int = 60
+    stall_improvement: float = 0.02
+    infeasible_patience: int = 20
 
     def __post_init__(self) -> None:
         check_positive(self.max_steps, "max_steps", integer=True)
         check_positive(self.tol_px, "tol_px")
         check_positive(self.settle_steps, "settle_steps", integer=True)
         check_positive(self.lost_patience, "lost_patience", integer=True)
+        check_positive(self.stall_steps, "stall_steps", integer=True, allow_zero=True)
+        check_positive(self.stall_improvement, "stall_improvement")
+        if self.stall_improvement >= 1:
+            raise InputError(
+                f"stall_improvement must be in (0, 1), got {self.stall_improvement!r}"
+            )
+        check_positive(self.infeasible_patience, "infeasible_patience", integer=True,
+                       allow_zero=True)
+
+
+#: Every status a :class:`LoopResult` can end with, and what it means.
+STATUSES: dict[str, str] = {
+    "converged": "the image error stayed below tol_px for settle_steps steps",
+    "max_steps": "the step budget ran out while the error was still falling",
+    "lost_features": "no target point was tracked (nor replaceable) for lost_patience steps",
+    "stalled": "the image error stopped falling (a local minimum, or a wrong Jacobian)",
+    "blocked": "the image error stopped falling while safety constraints were binding: the "
+               "goal cannot be reached without violating a margin (or not by a local path)",
+    "infeasible": "the constraints could not be met (QP soft or failed) for "
+                  "infeasible_patience steps: stopped",
+}
+
+_SOFT = ("soft", "solver_failed")
 
 
 @dataclass
 class LoopResult:
     """The closed loop's outcome and per-step log.
 
-    ``status`` is "converged", "max_steps" or "lost_features" (every point untracked for
-    ``lost_patience`` steps).
+    ``status`` is one of :data:`STATUSES`; ``reason`` says in words why the loop stopped.
+    ``info[t]`` holds step t's estimate status and the law's info (for the QP law: status,
+    solve time, slack, binding constraints and measured margins), and ``"clipped"`` when the
+    loop's joint-limit guard shortened the step.
     """
 
     status: str
@@ -290,10 +437,45 @@ class LoopResult:
     replaced: NDArray[np.bool_]   # (T, m)
     step_time: Array              # (T,) seconds of computation per step
     info: list[dict[str, Any]] = field(default_factory=list)
+    reason: str = ""
 
     @property
     def converged(self) -> bool:
         return self.status == "converged"
+
+    def log_arrays(self) -> dict[str, NDArray[Any]]:
+        """The per-step log as arrays (for ``np.savez``): NaN / "" where a step has no value."""
+
+        def column(key: str) -> Array:
+            return np.array([float(i.get(key, np.nan)) for i in self.info])
+
+        return {
+            "q": self.q, "s": self.s, "s_used": self.s_used, "error_px": self.error_px,
+            "replaced": self.replaced, "step_time": self.step_time,
+            "law_status": np.array([str(i.get("law_status", "")) for i in self.info]),
+            "estimate_status": np.array([str(i.get("status", "")) for i in self.info]),
+            "active": np.array([",".join(i.get("active", ())) for i in self.info]),
+            "n_active": column("n_active"), "max_slack": column("max_slack"),
+            "qp_solve_time": column("qp_solve_time"),
+            "min_fov_margin_px": column("min_fov_margin_px"),
+            "min_occlusion_margin_px": column("min_occlusion_margin_px"),
+            "clipped": np.array([bool(i.get("clipped", False)) for i in self.info]),
+        }
+
+
+def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Array, list[str]]:
+    """The command actually sent: finite, and with q + dq inside the joint limits."""
+    notes = []
+    if dq.shape != q.shape or not np.isfinite(dq).all():
+        notes.append("non-finite or mis-shaped step replaced by zero")
+        dq = np.zeros_like(q)
+    if limits is not None:
+        lo, hi = limits
+        clipped = np.clip(dq, np.minimum(lo - q, 0.0), np.maximum(hi - q, 0.0))
+        if not np.array_equal(clipped, dq):
+            notes.append("step clipped to the joint limits")
+            dq = clipped
+    return dq, notes
 
 
 def run_servo(
@@ -304,6 +486,7 @@ def run_servo(
     law: StepLaw | None = None,
     settings: LoopSettings | None = None,
     *,
+    q_limits: tuple[Any, Any] | None = None,
     callbacks: Sequence[Callable[[int, Array, Array], None]] = (),
 ) -> LoopResult:
     """Servo from the current reading to the goal image ``s_goal`` (M,), readings only.
@@ -319,17 +502,40 @@ def run_servo(
     law : StepLaw, optional
         Default: :func:`pinv_law`.
     settings : LoopSettings, optional
+    q_limits : (array (N,), array (N,)), optional
+        Joint limits of the arm (what its driver publishes, not a model). Every command is
+        clipped so that the read q plus the step stays inside them, whatever the law asked; a
+        joint already outside is only allowed to move back. Clipped steps are marked in the log.
+    callbacks : sequence of callables ``(t, q, s)``
+        Called after every step with the new reading.
+
+    Returns
+    -------
+    LoopResult
+        Never raises for a failure of the method: a lost target, a stalled or blocked servo and
+        an infeasible constraint set end the loop with their status (see :data:`STATUSES`).
     """
     settings = settings or LoopSettings()
     law = law or pinv_law()
     s_goal = as_array(s_goal, "s_goal", (None,))
+    limits = None
+    if q_limits is not None:
+        limits = (as_array(q_limits[0], "q_limits[0]", (None,)),
+                  as_array(q_limits[1], "q_limits[1]", (None,)))
     qs, ss, used, errs, reps, times, infos = [], [], [], [], [], [], []
-    status, settled, lost_for = "max_steps", 0, 0
+    status, reason = "max_steps", f"the budget of {settings.max_steps} steps ran out"
+    settled = lost_for = soft_for = 0
+    best, best_t, active_steps = np.inf, 0, []
     q = arm.read_joints()
     s = camera.read_features()
     if s.shape != s_goal.shape:
         raise InputError(
             f"s_goal must have shape {s.shape} like the features, got {s_goal.shape}"
+        )
+    if limits is not None and not (limits[0].shape == limits[1].shape == q.shape):
+        raise InputError(
+            f"q_limits must be two arrays of shape {q.shape} like the joints, got "
+            f"{limits[0].shape} and {limits[1].shape}"
         )
     source.observe(q, s)
     read_obstacles = camera.read_obstacle_features if isinstance(camera, ObstacleCamera) else (
@@ -342,26 +548,45 @@ def run_servo(
         tracked = bool(np.isfinite(est.s).any())
         lost_for = 0 if tracked else lost_for + 1
         settled = settled + 1 if (tracked and err < settings.tol_px) else 0
+        if tracked and err < best * (1.0 - settings.stall_improvement):
+            best, best_t, active_steps = err, t, []
         qs.append(q)
         ss.append(s)
         used.append(est.s)
         errs.append(err)
         reps.append(est.replaced)
+        stop = None
         if settled >= settings.settle_steps:
-            status = "converged"
+            stop = ("converged", f"error {err:.3g} px below {settings.tol_px:g} px for "
+                                 f"{settings.settle_steps} steps")
+        elif lost_for >= settings.lost_patience:
+            stop = ("lost_features", f"no target point tracked for {lost_for} steps")
+        elif settings.stall_steps and t - best_t >= settings.stall_steps:
+            binding = sum(active_steps) / max(len(active_steps), 1)
+            kind = "blocked" if binding >= 0.5 else "stalled"
+            stop = (kind, f"error {err:.3g} px has not fallen below {best:.3g} px by "
+                          f"{settings.stall_improvement:.0%} in {t - best_t} steps"
+                          + (f"; constraints binding in {binding:.0%} of them" if binding
+                             else ""))
+        elif settings.infeasible_patience and soft_for >= settings.infeasible_patience:
+            stop = ("infeasible", f"constraints not met for {soft_for} steps in a row "
+                                  f"(last: {infos[-1].get('law_status')}); stopped")
+        elif t == settings.max_steps:
+            stop = (status, reason)
+        if stop is not None:
+            status, reason = stop
             times.append(time.perf_counter() - t0)
             infos.append({"status": est.status})
             break
-        if lost_for >= settings.lost_patience:
-            status = "lost_features"
-            times.append(time.perf_counter() - t0)
-            infos.append({"status": est.status})
-            break
-        if t == settings.max_steps:
-            times.append(time.perf_counter() - t0)
-            infos.append({"status": est.status})
-            break
-        dq, info = law(q, s, s_goal, est) if tracked else (np.zeros(len(q)), {"status": "hold"})
+        if tracked:
+            dq, info = law(q, s, s_goal, est)
+        else:
+            dq, info = np.zeros(len(q)), {"law_status": "hold"}
+        dq, notes = _guard(np.asarray(dq, dtype=float), q, limits)
+        if notes:
+            info = {**info, "clipped": True, "guard": "; ".join(notes)}
+        soft_for = soft_for + 1 if info.get("law_status") in _SOFT else 0
+        active_steps.append(bool(info.get("n_active", 0)))
         times.append(time.perf_counter() - t0)
         infos.append({"status": est.status, **info})
         arm.command(dq)
@@ -371,7 +596,7 @@ def run_servo(
         source.observe(q, s)
         for cb in callbacks:
             cb(t, q, s)
-    log.info("servo ended: %s after %d steps, error %.3g px", status, len(errs) - 1, errs[-1])
+    log.info("servo ended: %s after %d steps (%s)", status, len(errs) - 1, reason)
     return LoopResult(
         status=status,
         steps=len(errs) - 1,
@@ -382,4 +607,5 @@ def run_servo(
         replaced=np.array(reps),
         step_time=np.array(times),
         info=infos,
+        reason=reason,
     )

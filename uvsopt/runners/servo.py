@@ -136,7 +136,8 @@ def run_variant(
         law = qp_law(servo)
     else:
         law = pinv_law(ctl["gain"], ctl["max_step"])
-    result = run_servo(system, system, s_goal, source, law, settings)
+    result = run_servo(system, system, s_goal, source, law, settings,
+                       q_limits=(world.robot.lower, world.robot.upper))
     log = system.log[n_skip:] if n_skip else system.log
     s_goal_true = world.true_features(q_goal)
     m = judge(world, log, s_goal_true, q_goal)
@@ -147,6 +148,7 @@ def run_variant(
     metrics = {
         "success": bool(result.converged and m["final_image_error_px"] < 1.0 and safe),
         "status": result.status,
+        "stop_reason": result.reason,
         "steps": result.steps,
         **m,
         "initial_image_error_px": float(result.error_px[0]),
@@ -154,6 +156,7 @@ def run_variant(
         "qp_infeasible_steps": int(infeasible),
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
         "median_qp_solve_time_ms": float(np.median(qp_times) * 1e3) if qp_times else None,
+        "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
     }
     return VariantRun(variant, result, log, metrics)
 
@@ -194,8 +197,10 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     metrics: dict[str, Any] = {"variant": main.name, **main.metrics, **mem_info}
     if len(runs) > 1:
         metrics["baselines"] = {r.name: r.metrics for r in runs[1:]}
+    # The controller's own per-step log (what it saw and decided) beside the ground truth.
+    loop_log = {f"loop_{k}": v for k, v in main.result.log_arrays().items()}
     save_trajectory(out_dir / "trajectory.npz", world, main.log, s_goal=s_goal, q_goal=q_goal,
-                    error_px=main.result.error_px)
+                    error_px=main.result.error_px, **loop_log)
     if not figures:
         return metrics
     s_goal_true = world.true_features(q_goal)
