@@ -304,6 +304,10 @@ def replacement_figure(path: Path, rep: Mapping[str, Any], types: Sequence[str],
             ax.set_xticks(range(len(fractions)), [f"{100 * f:.0f} %" for f in fractions])
             if logy:
                 ax.set_yscale("log")
+            elif key == "detection_rate":
+                ax.set_ylim(0.0, 1.05)
+            else:
+                ax.set_ylim(0.0, max(0.05, ax.get_ylim()[1]))
             ax.set_xlabel("outliers")
             ax.set_ylabel(label)
             ax.set_title(label)
