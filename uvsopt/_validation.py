@@ -5,6 +5,7 @@ Messages name the argument, the expected and the actual shape or value, and what
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -47,8 +48,21 @@ def as_array(
             f"{name} must be an array of numbers, got {type(x).__name__}: {x!r:.60}"
         )
     try:
-        arr = np.array(x, dtype=np.float64, copy=True) if copy else np.asarray(x, dtype=np.float64)
+        # Converting in two steps lets a complex dtype be seen before numpy drops the imaginary
+        # part with only a ComplexWarning (lists of Python complex numbers raise TypeError).
+        arr = np.asarray(x)
+        if arr.dtype.kind == "c" or (
+            arr.dtype.kind == "O"
+            and any(isinstance(v, (complex, np.complexfloating)) for v in arr.flat)
+        ):
+            raise InputTypeError(
+                f"{name} must be real, got a complex array (dtype {arr.dtype}); pass the real "
+                "part explicitly if that is what is meant"
+            )
+        arr = np.array(arr, dtype=np.float64, copy=True) if copy else np.asarray(arr, np.float64)
     except (TypeError, ValueError) as e:
+        if isinstance(e, InputTypeError):
+            raise
         raise InputTypeError(
             f"{name} must be an array of numbers, got {type(x).__name__} that numpy cannot "
             f"convert to float64 ({e})"
@@ -93,7 +107,10 @@ def check_positive(
     if isinstance(value, bool) or not isinstance(value, kinds):
         want = "an int" if integer else "a number"
         raise InputTypeError(f"{name} must be {want}, got {type(value).__name__}: {value!r}")
-    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+    # Ints are finite; np.isfinite cannot take one beyond int64 (10**30), math.isfinite one
+    # beyond the float range.
+    finite = isinstance(value, (int, np.integer)) or math.isfinite(value)
+    if not finite or value < 0 or (value == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise InputError(f"{name} must be {bound}, got {value!r}")
     return value

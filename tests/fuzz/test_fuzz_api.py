@@ -387,11 +387,6 @@ def test_robust_jacobian_motionless_neighbourhood_is_rank_deficient():
     assert fit is not None and fit.status == "rank_deficient"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: uvsopt/_validation.py:50 (as_array) converts complex arrays with "
-    "np.asarray(x, dtype=float64), which only warns (ComplexWarning) and drops the "
-    "imaginary part: robust_jacobian(dq + 1j, ds) returns status 'ok'; should raise "
-    "InputTypeError naming dq"))
 def test_robust_jacobian_refuses_complex():
     dq, ds, _ = linear_data(0, 10, 3, 6)
     raises_named(lambda: robust_jacobian(dq + 1j, ds), "dq")
@@ -594,11 +589,6 @@ def test_estimate_refuses_bad_arguments_naming_them(args, kwargs, name):
     raises_named(lambda: db.estimate(*args, **kwargs), name)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: uvsopt/_validation.py:96 (check_positive) calls np.isfinite(value) on a Python int "
-    "beyond int64 (k=10**30) and raises numpy's TypeError 'ufunc isfinite not supported' "
-    "instead of accepting it (k is capped at len(db)) or an InputError naming k; the same "
-    "for camera.width=10**20 in a scenario"))
 def test_estimate_with_a_k_beyond_int64():
     rng = np.random.default_rng(0)
     db = VisualMotorDatabase(2, 4)
