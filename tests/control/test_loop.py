@@ -9,11 +9,12 @@ from uvsopt.control.loop import (
     BroydenSource,
     Camera,
     LoopSettings,
+    MemorySource,
     orthogonal_motions,
     pinv_law,
     run_servo,
 )
-from uvsopt.errors import InputError
+from uvsopt.errors import InputError, InputTypeError
 
 
 class LinearSystem:
@@ -107,3 +108,207 @@ def test_bad_goal_shape(linear):
 def test_bad_alpha():
     with pytest.raises(InputError, match="alpha"):
         BroydenSource(np.eye(2), alpha=1.5)
+
+
+# ------------------------------------------------------------------ memory source
+
+
+def _linear_memories(seed=0, n=400, obstacle_nan_vertex=None):
+    """Target (8 features) and obstacle (6 features) memories of exactly linear maps."""
+    from uvsopt.memory import VisualMotorDatabase
+
+    rng = np.random.default_rng(seed)
+    A, b = rng.normal(0, 300, (8, 4)), rng.uniform(150, 450, 8)
+    Ao, bo = rng.normal(0, 500, (6, 4)), rng.uniform(150, 450, 6)
+    Q = rng.uniform(-0.2, 0.2, (n, 4))
+    target = VisualMotorDatabase(4, 8)
+    target.extend(Q, Q @ A.T + b)
+    So = Q @ Ao.T + bo
+    if obstacle_nan_vertex is not None:
+        So[:, 2 * obstacle_nan_vertex: 2 * obstacle_nan_vertex + 2] = np.nan
+    obstacle = VisualMotorDatabase(4, 6)
+    obstacle.extend(Q, So)
+    return target, obstacle, (A, b, Ao, bo)
+
+
+def test_memory_source_recovers_linear_maps_and_replaces_a_lost_point():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [obstacle], k=60, grow=False)
+    q = np.array([0.05, -0.03, 0.02, 0.01])
+    s = A @ q + b
+    s[2:4] = np.nan  # point 2 untracked
+    est = src.estimate(q, s, (Ao @ q + bo,))
+    np.testing.assert_allclose(est.J, A, rtol=1e-8, atol=1e-6)
+    np.testing.assert_allclose(est.J_obstacles[0], Ao, rtol=1e-8, atol=1e-6)
+    np.testing.assert_allclose(est.s, A @ q + b, atol=1e-6)  # transfer is exact here
+    assert est.replaced.tolist() == [False, True, False, False]
+    assert est.ok
+
+
+def test_batched_fit_equals_one_fit_per_memory():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories(seed=2)
+    rng = np.random.default_rng(5)
+    q = np.array([0.01, 0.02, -0.04, 0.03])
+    s = A @ q + b + rng.normal(0, 2.0, 8)
+    so = Ao @ q + bo + rng.normal(0, 2.0, 6)
+    so[0] += 100.0  # an outlier vertex
+    batched = MemorySource(target.copy(), [obstacle.copy()], k=80, grow=False)
+    separate = MemorySource(target.copy(), [obstacle.copy()], k=80, grow=False)
+    separate._aligned = False
+    e1, e2 = batched.estimate(q, s, (so,)), separate.estimate(q, s, (so,))
+    np.testing.assert_allclose(e1.J, e2.J, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(e1.J_obstacles[0], e2.J_obstacles[0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(e1.s_obstacles[0], e2.s_obstacles[0], rtol=1e-9, atol=1e-9)
+    assert abs(e1.s_obstacles[0][0] - (Ao @ q + bo)[0]) < 10  # the outlier was replaced
+
+
+def test_unaligned_memories_fall_back_to_separate_fits():
+    target, obstacle, _ = _linear_memories()
+    target.add(np.full(4, 0.3), np.zeros(8))  # the target memory grew alone
+    src = MemorySource(target, [obstacle], k=50, grow=False)
+    assert not src._aligned
+    est = src.estimate(np.zeros(4), None, ())
+    assert est.J.shape == (8, 4) and est.J_obstacles[0].shape == (6, 4)
+
+
+def test_an_unreplaceable_obstacle_vertex_keeps_its_last_position():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories(obstacle_nan_vertex=1)
+    src = MemorySource(target, [obstacle], k=50, grow=False)
+    q = np.zeros(4)
+    first = src.estimate(q, A @ q + b, (Ao @ q + bo,))
+    np.testing.assert_allclose(first.s_obstacles[0], Ao @ q + bo, atol=1e-6)
+    blind = np.full(6, np.nan)
+    second = src.estimate(q, A @ q + b, (blind,))
+    np.testing.assert_allclose(second.s_obstacles[0][2:4], (Ao @ q + bo)[2:4])  # held
+    assert "held" in second.status
+    assert np.isfinite(second.J_obstacles[0]).all()  # failed rows: last good / zero, not NaN
+
+
+def test_memory_grows_with_replaced_readings_in_step():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [obstacle], k=50, grow=True)
+    q = np.full(4, 0.011)
+    s = A @ q + b
+    s[0:2] = 0.0  # type-1 outlier (lost as zeros)
+    src.estimate(q, s, (Ao @ q + bo,))
+    assert len(target) == len(obstacle) == 401
+    np.testing.assert_allclose(target.s[-1], A @ q + b, atol=1e-6)  # stored replaced
+
+
+# ------------------------------------------------------------------ statuses and guard
+
+
+def _law(dq_fn, info=None):
+    def law(q, s, s_goal, est):
+        return dq_fn(q), dict(info or {"law_status": "ok"})
+
+    return law
+
+
+def test_a_servo_that_stops_moving_is_stalled(linear):
+    system, A = linear
+    s_goal = A @ np.full(4, 0.1) + system.b
+    res = run_servo(system, system, s_goal, BroydenSource(A), _law(lambda q: np.zeros(4)),
+                    LoopSettings(max_steps=500, stall_steps=25))
+    assert res.status == "stalled" and res.steps == 25
+    assert "has not fallen" in res.reason
+
+
+def test_stalling_against_binding_constraints_is_blocked(linear):
+    system, A = linear
+    s_goal = A @ np.full(4, 0.1) + system.b
+    res = run_servo(system, system, s_goal, BroydenSource(A),
+                    _law(lambda q: np.zeros(4), {"law_status": "ok", "n_active": 2}),
+                    LoopSettings(max_steps=500, stall_steps=25))
+    assert res.status == "blocked" and "binding" in res.reason
+
+
+def test_a_law_that_stays_soft_is_infeasible(linear):
+    system, A = linear
+    s_goal = A @ np.full(4, 0.1) + system.b
+    res = run_servo(system, system, s_goal, BroydenSource(A),
+                    _law(lambda q: np.full(4, 1e-4), {"law_status": "soft"}),
+                    LoopSettings(max_steps=500, infeasible_patience=7))
+    assert res.status == "infeasible" and res.steps == 7
+
+
+def test_every_command_is_kept_inside_the_joint_limits(linear):
+    system, A = linear
+    lo, hi = np.full(4, -0.05), np.full(4, 0.05)
+    commanded = []
+
+    class Recording(LinearSystem):
+        def command(self, dq):
+            commanded.append(self.q + dq)
+            super().command(dq)
+
+    rec = Recording(A, system.b, np.zeros(4))
+    s_goal = A @ np.array([0.5, -0.5, 0.5, 0.2]) + system.b  # far outside the limits
+    res = run_servo(rec, rec, s_goal, BroydenSource(A), pinv_law(1.0, max_step=None),
+                    LoopSettings(max_steps=40), q_limits=(lo, hi))
+    reached = np.array(commanded)
+    assert np.all(reached >= lo - 1e-12) and np.all(reached <= hi + 1e-12)
+    assert any(i.get("clipped") for i in res.info)
+    assert res.status in ("stalled", "max_steps")
+
+
+def test_a_non_finite_step_is_never_commanded(linear):
+    system, A = linear
+    s_goal = A @ np.full(4, 0.1) + system.b
+    res = run_servo(system, system, s_goal, BroydenSource(A),
+                    _law(lambda q: np.full(4, np.nan)), LoopSettings(max_steps=5))
+    np.testing.assert_allclose(system.q, 0.0)
+    assert "non-finite" in res.info[0]["guard"]
+
+
+def test_qp_law_stops_at_the_fov_margin_of_a_goal_too_close_to_the_border():
+    from uvsopt.control.loop import qp_law
+    from uvsopt.control.qp import QPServo, QPSettings
+
+    A = np.kron(np.ones((4, 1)), np.eye(2, 4)) * 400.0  # each joint pair moves all points
+    A[:, 2:] = np.random.default_rng(0).normal(0, 50, (8, 2))
+    b = np.array([300.0, 200, 340, 200, 340, 240, 300, 240])
+    sys_ = LinearSystem(A, b, np.zeros(4))
+    s_goal = b.copy()
+    s_goal[0::2] -= 295.0  # point 1 would end 5 px from the left border: inside zeta = 10
+    servo = QPServo(4, 8, -np.ones(4), np.ones(4), (640, 480), settings=QPSettings(lam=0.3))
+    res = run_servo(sys_, sys_, s_goal, BroydenSource(A), qp_law(servo),
+                    LoopSettings(max_steps=300, stall_steps=30, tol_px=0.5))
+    final = sys_.read_features()
+    assert res.status == "blocked"
+    assert final[0::2].min() >= 10.0 - 1e-6
+    assert res.error_px[-1] > 4.0  # it could not get closer than the margin allows
+    log = res.log_arrays()
+    assert np.nanmin(log["min_fov_margin_px"]) >= 10.0 - 1e-6
+    assert log["active"][-2].startswith("fov:")
+
+
+def test_qp_law_leaves_out_an_obstacle_with_unknown_vertices():
+    from uvsopt.control.loop import JacobianEstimate, qp_law
+    from uvsopt.control.qp import QPServo
+
+    servo = QPServo(2, 2, [-1, -1], [1, 1], (640, 480), obstacle_sizes=(3,))
+    est = JacobianEstimate(J=100 * np.eye(2), s=np.array([320.0, 240.0]),
+                           replaced=np.zeros(1, bool), s_obstacles=(np.full(6, np.nan),),
+                           J_obstacles=(np.full((6, 2), np.nan),))
+    dq, info = qp_law(servo)(np.zeros(2), est.s, np.array([330.0, 240.0]), est)
+    assert info["obstacles_unknown"] == [0] and np.isnan(info["min_occlusion_margin_px"])
+    np.testing.assert_allclose(dq, 0.3 * np.array([0.1, 0.0]), atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [({"stall_steps": -1}, InputError, "stall_steps"),
+     ({"stall_improvement": 1.5}, InputError, "stall_improvement"),
+     ({"infeasible_patience": 0.5}, InputTypeError, "infeasible_patience must be an int")],
+)
+def test_bad_loop_settings_name_the_setting(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        LoopSettings(**kwargs)
+
+
+def test_bad_joint_limits_shape(linear):
+    system, A = linear
+    with pytest.raises(InputError, match="q_limits"):
+        run_servo(system, system, A @ np.zeros(4) + system.b, BroydenSource(A),
+                  q_limits=(np.zeros(3), np.ones(3)))
