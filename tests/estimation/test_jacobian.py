@@ -436,3 +436,29 @@ def test_l1_weights_stay_in_the_unit_interval_and_singular_cases_are_statuses():
 def test_an_overflowing_jacobian_is_not_reported_ok():
     fit = robust_jacobian([[5.1e-308], [5.1e-308], [1.02e-307]], [[3542.0], [3542.0], [7084.0]])
     assert not fit.ok or np.isfinite(fit.J).all()
+
+
+@pytest.mark.parametrize("pointwise", [False, True])
+@pytest.mark.parametrize("exp", [-300, -200, -160, 160, 200, 300])
+def test_joint_differences_of_any_magnitude_give_the_exact_map(exp, pointwise):
+    # dq scaled by 10^exp, the same ds: J scales by 10^-exp. The squares of dq overflow or
+    # underflow at these magnitudes; the column scale must not.
+    rng = np.random.default_rng(18)
+    J = rng.normal(size=(8, 4))
+    dq = rng.normal(size=(30, 4))
+    fit = robust_jacobian(dq * 10.0**exp, dq @ J.T, pointwise=pointwise)
+    assert fit.status == "ok"
+    np.testing.assert_allclose(fit.J * 10.0**exp, J, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("pointwise", [False, True])
+def test_no_feature_columns_are_refused(pointwise):
+    with pytest.raises(InputError, match="ds must have at least one feature column"):
+        robust_jacobian(GOOD_DQ, np.zeros((10, 0)), pointwise=pointwise)
+
+
+def test_complex_differences_are_refused():
+    with pytest.raises(InputTypeError, match="dq must be real"):
+        robust_jacobian(GOOD_DQ + 1j, GOOD_DS)
+    with pytest.raises(InputTypeError, match="ds must be real"):
+        robust_jacobian(GOOD_DQ, GOOD_DS.astype(complex))

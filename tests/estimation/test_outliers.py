@@ -223,3 +223,27 @@ def test_no_neighbours_is_a_status():
     for s in (None, np.ones(4)):
         est = local_estimate(np.zeros(2), s, np.zeros((0, 2)), np.zeros((0, 4)))
         assert est.status == "too_few_neighbours" and np.isnan(est.J).all()
+
+
+@pytest.mark.parametrize("pointwise", [False, True])
+def test_neighbours_beyond_the_float_range_are_left_out(pointwise):
+    # q_k - q = -2e308 is not a float: those neighbours carry nothing and get weight 0; the
+    # others (differences ~1e300, representable) follow an exact affine map, recovered.
+    rng = np.random.default_rng(9)
+    q = np.array([1e308, 0.0])
+    q_nb = q + rng.normal(size=(30, 2)) * 1e300
+    J = rng.normal(size=(4, 2)) * 1e-298
+    s_nb = 300.0 + (q_nb - q) @ J.T
+    bad = np.arange(30) % 5 == 0
+    q_nb[bad, 0] = -1e308
+    s_nb[bad] = 1e4
+    est = local_estimate(q, np.full(4, 300.0), q_nb, s_nb, pointwise=pointwise)
+    assert est.status == "ok"
+    np.testing.assert_allclose(est.J, J, rtol=1e-6, atol=0)
+    w = est.fit.weights[:30]
+    assert (w[bad] == 0).all() and (w[~bad] > 0).all()
+
+
+def test_neighbours_without_features_are_refused():
+    with pytest.raises(InputError, match="s_nb must have at least one feature column"):
+        local_estimate(np.zeros(2), None, np.eye(2), np.zeros((2, 0)), pointwise=False)

@@ -333,11 +333,6 @@ def test_robust_jacobian_zero_joints_is_refused_or_trivial():
         assert fit is None or fit.J.shape == (4, 0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: robust_jacobian(dq, ds, pointwise=True) with ds of shape (K, 0) raises IndexError "
-    "at uvsopt/estimation/jacobian.py:293 (_irls) instead of an InputError naming ds (or an "
-    "empty "
-    "(0, N) J)"))
 def test_robust_jacobian_no_features_pointwise():
     dq, _, _ = linear_data(0, 10, 3, 2)
     fit = outcome(lambda: robust_jacobian(dq, np.zeros((10, 0)), pointwise=True), "ds")
@@ -361,10 +356,6 @@ def test_robust_jacobian_huge_feature_differences(estimator, pointwise):
         np.testing.assert_allclose(fit.J / 1e300, J, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: robust_jacobian with |dq| ~ 1e300 reports status 'ok' with a wrong J (error of the "
-    "order of J itself): the column scale sqrt(sum dq^2) overflows to inf in "
-    "uvsopt/estimation/jacobian.py:238 ('colscale = np.sqrt(...)' in _irls); silent garbage"))
 def test_robust_jacobian_huge_joint_differences():
     dq, ds, J = linear_data(0, 30, 4, 8)
     fit = outcome(lambda: robust_jacobian(dq * 1e300, ds))

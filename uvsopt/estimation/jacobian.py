@@ -157,6 +157,31 @@ def _row_norms(r: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.sqrt((r * r).sum(axis=-1))
 
 
+def _column_rms(X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Root mean square of each column of X (B, R, P) over the rows: (B, P).
+
+    Columns whose squares overflow (|dq| > 1e154) or underflow (|dq| < 1e-154) are computed
+    again on values divided by their largest magnitude, so any finite column gets its true scale.
+    """
+    R = X.shape[1]
+    with np.errstate(over="ignore", under="ignore"):
+        rms = np.sqrt((X * X).sum(axis=1) * (1.0 / max(R, 1)))
+    redo = ~((rms > 1e-150) & (rms < 1e150))
+    if redo.any():
+        b, p = np.nonzero(redo)
+        cols = X[b, :, p]  # (n, R)
+        peak = np.abs(cols).max(axis=-1, initial=0.0)
+        unit = np.where(np.isfinite(peak) & (peak > 0), peak, 1.0)
+        scaled = cols / unit[:, None]
+        with np.errstate(invalid="ignore"):
+            rms[b, p] = np.where(
+                np.isfinite(peak) & (peak > 0),
+                unit * np.sqrt((scaled * scaled).sum(axis=-1) * (1.0 / max(R, 1))),
+                peak,  # 0 for a motionless joint, inf (or NaN) for an overflowed difference
+            )
+    return rms
+
+
 def _unit_max(w: NDArray[np.float64]) -> NDArray[np.float64]:
     """Weights divided by their maximum over the rows (the solution does not change; the ridge
     stays relative and the reported weights in [0, 1])."""
@@ -235,10 +260,14 @@ def _irls(
         return _masked_median(x, v)
 
     # Equilibrated columns: the condition test then measures geometry, not units.
-    colscale = np.sqrt((X * X).sum(axis=1) * (1.0 / max(R, 1)))
-    # A joint that never moved (a zero column) leaves its Jacobian column undetermined.
-    motionless = (colscale < 1e-300).any(axis=-1)  # (B,)
-    np.maximum(colscale, 1e-300, out=colscale)
+    colscale = _column_rms(X)
+    # A joint that never moved (a zero column) leaves its Jacobian column undetermined, and so
+    # does a difference beyond the float range (q_k - q overflowed).
+    usable = (colscale > 0) & np.isfinite(colscale)
+    motionless = ~usable.all(axis=-1)  # (B,)
+    if motionless.any():
+        colscale = np.where(usable, colscale, 1.0)
+        X = np.where(np.isfinite(X), X, 0.0)
     Xs = X / colscale[:, None, :]
     XX = (Xs[:, :, :, None] * Xs[:, :, None, :]).reshape(B, R, P * P)
     Xt = Xs.transpose(0, 2, 1)[:, None]  # (B, 1, P, R)
@@ -415,8 +444,9 @@ def _irls(
         coef[failed] = np.nan
     with np.errstate(over="ignore"):
         coef = coef / colscale[:, None, :, None]
-    # A Jacobian beyond the float range (dq near the smallest normal numbers) is undetermined.
-    overflow = np.isinf(coef).any(axis=(-2, -1))
+    # A Jacobian beyond the float range (dq near the smallest normal numbers) is undetermined,
+    # and so is one that the arithmetic left non-finite: never report garbage as "ok".
+    overflow = ~np.isfinite(coef).all(axis=(-2, -1)) & ~failed
     if overflow.any():
         bad_cond |= overflow
         failed |= overflow
@@ -466,6 +496,11 @@ def group_features(
     and a row with any NaN is left out. Invalid entries are set to 0 (their weight is 0).
     """
     M = Y.shape[-1]
+    if M == 0:
+        raise InputError(
+            f"{name} must have at least one feature column (M >= 1), got 0 columns: a Jacobian "
+            "with no rows has nothing to estimate"
+        )
     if pointwise:
         if M % 2:
             raise InputError(

@@ -137,7 +137,14 @@ def _local(
     est, settings = _settings(estimator, **fit_kwargs)
     B, K, N = Q_nb.shape
     M = S_nb.shape[-1]
-    dq = Q_nb - Q[:, None, :]  # (B, K, N): q_k - q
+    with np.errstate(over="ignore"):
+        dq = Q_nb - Q[:, None, :]  # (B, K, N): q_k - q
+    # A neighbour whose difference is beyond the float range carries no usable information:
+    # it is left out like a row with no features.
+    dq_finite = np.isfinite(dq).all(axis=-1)  # (B, K)
+    all_finite = bool(dq_finite.all())
+    if not all_finite:
+        dq = np.where(dq_finite[..., None], dq, 0.0)
     R = K if S is None else K + 1
     X = np.empty((B, R, N + 1))
     X[:, :K, :N] = dq
@@ -160,7 +167,13 @@ def _local(
     else:
         centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
         centre[np.isnan(centre)] = 0.0
-    Y -= centre[:, :, None, :]
+    with np.errstate(over="ignore"):
+        Y -= centre[:, :, None, :]
+    y_finite = np.isfinite(Y).all(axis=-1)  # (B, m, R); False only where |s| is near 1e308
+    if not (all_finite and y_finite.all()):
+        valid = valid & y_finite
+        valid[:, :, :K] &= dq_finite[:, None, :]
+        Y[~valid] = 0.0
     sol = _irls(X, Y, valid, est, offset_col=N, **settings)
     J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
     failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
