@@ -313,3 +313,14 @@ def test_documented_command_line_matches_the_parser() -> None:
             f"`uvsopt {name}`: the docs show {sorted(documented[name])}, the parser has "
             f"{sorted(options)}"
         )
+
+
+# ------------------------------------------------------------------------ links
+
+
+@pytest.mark.parametrize("doc", [API, ROOT / "docs" / "index.md"], ids=lambda p: p.name)
+def test_relative_links_and_images_resolve(doc: Path) -> None:
+    targets = re.findall(r"\]\(([^)\s]+)\)", doc.read_text(encoding="utf-8"))
+    local = [t.split("#")[0] for t in targets if not re.match(r"[a-z]+:", t) and t[0] != "#"]
+    missing = [t for t in local if not (doc.parent / t).exists()]
+    assert local and not missing, f"{doc.name} links to missing files: {missing}"
