@@ -313,6 +313,9 @@ def qp_law(servo: Any) -> StepLaw:
     the binding constraints, and the smallest measured FOV and occlusion margins (px).
     """
 
+    names = np.asarray(servo.constraint_names)
+    is_fov = np.char.startswith(names, "fov")
+
     def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
         if not est.ok:
             return np.zeros(len(q)), {"law_status": "no_jacobian"}
@@ -330,19 +333,14 @@ def qp_law(servo: Any) -> StepLaw:
                 obstacles.append(far)
                 J_obs.append(np.zeros_like(Jo))
         res = servo.step(q, s_used, s_goal, est.J, s_obstacles=obstacles, J_obstacles=J_obs)
-        names = res.constraint_names
-        fov = np.array([m for m, n in zip(res.margins, names, strict=True)
-                        if n.startswith("fov")])
-        vov = np.array([m for m, n in zip(res.margins, names, strict=True)
-                        if n.startswith("vov")])
         info: dict[str, Any] = {
             "law_status": res.status,
             "qp_solve_time": res.solve_time,
             "max_slack": float(np.max(res.slack)) if len(res.slack) else 0.0,
-            "n_active": int(np.sum(res.active)),
-            "active": [n for n, a in zip(names, res.active, strict=True) if a],
-            "min_fov_margin_px": _nanmin(fov),
-            "min_occlusion_margin_px": _nanmin(vov),
+            "n_active": int(np.count_nonzero(res.active)),
+            "active": names[res.active].tolist(),
+            "min_fov_margin_px": _nanmin(res.margins[is_fov]),
+            "min_occlusion_margin_px": _nanmin(res.margins[~is_fov]),
         }
         if unknown:
             info["obstacles_unknown"] = unknown
@@ -352,8 +350,9 @@ def qp_law(servo: Any) -> StepLaw:
 
 
 def _nanmin(x: Array) -> float:
-    x = x[np.isfinite(x) & (np.abs(x) < 0.5 * abs(_FAR_AWAY))] if len(x) else x
-    return float(np.min(x)) if len(x) else float("nan")
+    """Smallest finite margin, leaving out those of obstacles put far away; NaN if none."""
+    x = x[np.isfinite(x) & (np.abs(x) < 0.5 * abs(_FAR_AWAY))]
+    return float(np.min(x)) if x.size else float("nan")
 
 
 @dataclass(frozen=True)
