@@ -16,6 +16,8 @@ from uvsopt.errors import InputError, InputTypeError
 
 Shape = Sequence[int | None]
 
+_FLOAT64 = np.dtype(np.float64)
+
 
 def as_array(
     x: Any,
@@ -43,6 +45,43 @@ def as_array(
     copy : bool
         Return a copy even when ``x`` already is a float64 array.
     """
+    if type(x) is np.ndarray and x.dtype is _FLOAT64:
+        # The common case (arrays passed on between the package's own functions) pays only for
+        # the checks below.
+        arr = x.copy() if copy else x
+    else:
+        arr = _converted(x, name, copy)
+    if shape is not None and arr.shape != shape:
+        expected = tuple(shape)
+        ok = arr.ndim == len(expected) and all(
+            e is None or e == a for e, a in zip(expected, arr.shape, strict=False)
+        )
+        if not ok:
+            shown = "(" + ", ".join("any" if e is None else str(e) for e in expected) + (
+                ",)" if len(expected) == 1 else ")"
+            )
+            raise InputError(f"{name} must have shape {shown}, got shape {arr.shape}")
+    if allow_nan and allow_inf:
+        return arr
+    # One pass settles the common case; the messages count what was found.
+    if allow_nan:
+        bad = bool(np.isinf(arr).any())
+    elif allow_inf:
+        bad = bool(np.isnan(arr).any())
+    else:
+        bad = not np.isfinite(arr).all()
+    if bad:
+        n_nan = 0 if allow_nan else int(np.isnan(arr).sum())
+        if n_nan:
+            raise InputError(f"{name} must not contain NaN (found {n_nan} NaN entries)")
+        raise InputError(
+            f"{name} must be finite (found {int(np.isinf(arr).sum())} infinite entries)"
+        )
+    return arr
+
+
+def _converted(x: Any, name: str, copy: bool) -> NDArray[np.float64]:
+    """``x`` as a new or shared float64 array; refuses what is not an array of real numbers."""
     if isinstance(x, (str, bytes, dict, set)) or x is None:
         raise InputTypeError(
             f"{name} must be an array of numbers, got {type(x).__name__}: {x!r:.60}"
@@ -59,7 +98,7 @@ def as_array(
                 f"{name} must be real, got a complex array (dtype {arr.dtype}); pass the real "
                 "part explicitly if that is what is meant"
             )
-        arr = np.array(arr, dtype=np.float64, copy=True) if copy else np.asarray(arr, np.float64)
+        return np.array(arr, dtype=np.float64, copy=True) if copy else np.asarray(arr, np.float64)
     except (TypeError, ValueError) as e:
         if isinstance(e, InputTypeError):
             raise
@@ -67,25 +106,6 @@ def as_array(
             f"{name} must be an array of numbers, got {type(x).__name__} that numpy cannot "
             f"convert to float64 ({e})"
         ) from e
-    if shape is not None:
-        expected = tuple(shape)
-        ok = arr.ndim == len(expected) and all(
-            e is None or e == a for e, a in zip(expected, arr.shape, strict=False)
-        )
-        if not ok:
-            shown = "(" + ", ".join("any" if e is None else str(e) for e in expected) + (
-                ",)" if len(expected) == 1 else ")"
-            )
-            raise InputError(f"{name} must have shape {shown}, got shape {arr.shape}")
-    if not allow_nan and np.isnan(arr).any():
-        raise InputError(
-            f"{name} must not contain NaN (found {int(np.isnan(arr).sum())} NaN entries)"
-        )
-    if not allow_inf and np.isinf(arr).any():
-        raise InputError(
-            f"{name} must be finite (found {int(np.isinf(arr).sum())} infinite entries)"
-        )
-    return arr
 
 
 def as_rng(rng: Any, name: str = "rng") -> np.random.Generator:
