@@ -16,13 +16,15 @@ noise, judged by ground truth) without figures. The table gives, per variant:
 - ``min_fov`` / ``min_occ``: the smallest true margins over all seeds (px);
 - ``soft``: QP steps that needed slack, summed over seeds; median steps and step time.
 
-``--out`` writes the per-seed metrics and the table as JSON.
+``--out`` writes the per-seed metrics and the table as JSON. Step times of a parallel sweep
+are inflated by the workers sharing the cores (``--jobs 1``, or ``bench_loop.py``, for timing).
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import json
 import sys
 import tempfile
@@ -36,12 +38,22 @@ import numpy as np
 from uvsopt.scenario import _jsonable, load_scenario
 
 
+def _one_blas_thread() -> Any:
+    """One BLAS thread per worker: the loop's matrices are tiny, and workers that each start
+    a BLAS thread per core oversubscribe the machine (step times several times too long)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a dev dependency (through scikit-learn); without it, no limit
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
 def run_seed(scenario: str, overrides: Sequence[str], seed: int) -> dict[str, Any]:
     """All variants of one seed: ``{variant: metrics}`` (first the reported method)."""
     from uvsopt.runners.servo import run
 
     cfg = load_scenario(scenario, list(overrides))
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, _one_blas_thread():
         metrics = run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
     out = {metrics["variant"]: {k: v for k, v in metrics.items() if k != "baselines"}}
     out.update(metrics.get("baselines", {}))
