@@ -91,13 +91,14 @@ def format_table(rows: dict[str, dict[str, Any]]) -> str:
     cols = ["seeds", "success", "reached", "fov_viol", "below_zeta", "occluded", "occ_below",
             "min_fov", "min_occ", "soft", "median_steps", "median_step_ms"]
     width = max(len(v) for v in rows) + 2
-    lines = ["variant".ljust(width) + "".join(f"{c:>13}" for c in cols) + "  statuses"]
+    w = {c: max(8, len(c) + 1) for c in cols}
+    lines = ["variant".ljust(width) + "".join(f"{c:>{w[c]}}" for c in cols) + "  statuses"]
     for v, r in rows.items():
         cells = []
         for c in cols:
             x = r[c]
-            cells.append(f"{'-':>13}" if x is None else f"{x:>13.1f}" if isinstance(x, float)
-                         else f"{x:>13}")
+            cells.append(f"{'-':>{w[c]}}" if x is None else f"{x:>{w[c]}.1f}"
+                         if isinstance(x, float) else f"{x:>{w[c]}}")
         stat = ", ".join(f"{k} {n}" for k, n in r["statuses"].items())
         lines.append(v.ljust(width) + "".join(cells) + "  " + stat)
     return "\n".join(lines)
