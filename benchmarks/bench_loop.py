@@ -189,7 +189,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['name']:<26} {r['value'] * 1e3:>7.3f} ms {r['baseline']:>15} "
               f"{r['baseline_value'] * 1e3:.3f} ms {r['ratio']:>6.1f}")
     print(f"loop step = estimate {est_batched * 1e3:.3f} + QP step {qp_step * 1e3:.3f} + rest "
-          f"{rest * 1e3:.3f} ms (loop bookkeeping, law wrapper, guard)")
+          f"{rest * 1e3:.3f} ms (memory growth, law wrapper, guard, bookkeeping, and the cache "
+          f"misses of running between simulator steps; replayed alone, bookkeeping and "
+          f"wrapper are ~0.05 ms)")
     if args.out:
         meta = {"machine": platform.platform(), "python": platform.python_version(),
                 "n_loop_steps": len(data["step"]), "episodes": n_episodes, "repeat": repeat,
