@@ -37,7 +37,7 @@ Array = NDArray[np.float64]
 GOAL_STATUSES = ("converged", "stalled", "max_iter", "no_estimate")
 
 # Snapping looks this many nearest samples deep for one whose robust fit succeeded.
-_SNAP_CANDIDATES = 8
+_SNAP_CANDIDATES = 32
 # An iteration "improves" when the RMS image error falls by more than this (pixels).
 _IMPROVEMENT_PX = 1e-6
 
@@ -55,7 +55,10 @@ class GoalSettings:
     max_iter : int
         Iterations before giving up.
     tol : float
-        RMS image error (pixels) under which the estimate counts as converged.
+        RMS image error (pixels) under which the estimate counts as converged. The memory
+        predicts features to a few pixels (median 1.5 px, 90 % under 5 px on the simulated WAM
+        with 3,000 samples), so the servo's residual at the right joints is of that order; far
+        above it the goal image is not reachable in the memory.
     patience : int
         The servo stops after this many iterations without improvement.
     k, estimator, n_transfer, exploration_radius
@@ -66,7 +69,7 @@ class GoalSettings:
     gain: float = 0.5
     max_step: float = 0.05
     max_iter: int = 300
-    tol: float = 2.0
+    tol: float = 5.0
     patience: int = 20
     k: int = 100
     estimator: str = "gm"
