@@ -56,6 +56,7 @@ _LAZY = {
     "QPStepResult": "uvsopt.control.qp",
     "uvs_step": "uvsopt.control.law",
     "run_servo": "uvsopt.control.loop",
+    "LOOP_STATUSES": "uvsopt.control.loop",
     "LoopSettings": "uvsopt.control.loop",
     "LoopResult": "uvsopt.control.loop",
     "BroydenSource": "uvsopt.control.loop",
@@ -99,9 +100,13 @@ __all__ = [
 ]
 
 
+#: public name -> name in its module, where the two differ
+_RENAMED = {"LOOP_STATUSES": "STATUSES"}
+
+
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
+        value = getattr(importlib.import_module(_LAZY[name]), _RENAMED.get(name, name))
         globals()[name] = value
         return value
     raise AttributeError(f"module 'uvsopt' has no attribute {name!r}")

@@ -43,6 +43,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "task.goal_box": ("rad", "draw random goals uniformly in start +- box per joint (0: off)"),
     "task.goal_rotation_deg": ("deg", "range of the goal image's rotation about the centroid"),
     "task.goal_border_px": ("px", "range of the goal image's smallest FOV margin (hi 0: off)"),
+    "task.goal_occlusion_margin_px": ("px", "a random goal keeps this image distance to obstacles"),
+    "task.goal_path_occlusion_px": ("px", "range of the straight path's worst occlusion margin "
+                                          "(hi 0: off; negative: the direct path occludes)"),
     "tracker.noise_px": ("px", "Gaussian noise on every coordinate"),
     "tracker.outlier_rate": ("", "fraction of frames with one outlier point"),
     "tracker.outlier_types": ("", "drawn from `lost`, `offset`, `swap` (SPEC.md section 4)"),
