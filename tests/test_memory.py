@@ -595,3 +595,87 @@ def test_estimate_recovers_a_linear_visual_motor_map_and_replaces_an_offset_poin
     np.testing.assert_allclose(est.s, s_true, atol=1e-6)
     batch = db.estimate_batch(Q[:3] + 0.01, k=40)
     np.testing.assert_allclose(batch.J, np.broadcast_to(A, (3, 8, 4)), atol=1e-6)
+
+
+# --- magnitudes beyond the squares' range, sizes beyond memory, files that lie ---------------
+
+
+@pytest.mark.parametrize("buffer_size", [1, 100], ids=["tree", "buffer"])
+def test_neighbours_are_exact_when_the_squared_distances_overflow(buffer_size):
+    # |1e300 - 0|^2 overflows; the tree alone would report index n ("no neighbour") there.
+    db = VisualMotorDatabase(1, 2, buffer_size=buffer_size)
+    db.extend([[0.0], [1e300], [1.0]], np.ones((3, 2)))
+    with np.errstate(over="ignore"):
+        idx, dist = db.neighbours([0.0], 3)
+        idx_b, dist_b = db.neighbours_batch([[0.0], [2.0]], 3)
+        r_idx, r_dist = db.radius([0.0], 2e300)
+    assert idx.tolist() == [0, 2, 1] and dist.tolist() == [0.0, 1.0, 1e300]
+    assert idx_b.tolist() == [[0, 2, 1], [2, 0, 1]]
+    np.testing.assert_array_equal(dist_b, [[0.0, 1.0, 1e300], [1.0, 2.0, 1e300 - 2.0]])
+    assert r_idx.tolist() == [0, 2, 1] and r_dist.tolist() == [0.0, 1.0, 1e300]
+    assert db.radius([0.0], 1e200)[0].tolist() == [0, 2]
+
+
+def test_a_k_beyond_int64_returns_every_sample():
+    db = VisualMotorDatabase(2, 2)
+    db.extend(np.eye(2), np.zeros((2, 2)))
+    assert db.neighbours([0.0, 0.0], 10**30)[0].tolist() == [0, 1]
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(n_joints=2**62), dict(n_features=2**62), dict(buffer_size=2**62),
+     dict(fields={"label": 2**62})],
+)
+def test_settings_that_cannot_be_allocated_are_input_errors(kwargs):
+    args = dict(n_joints=2, n_features=2) | kwargs
+    with pytest.raises(InputError, match="cannot be allocated"):
+        VisualMotorDatabase(**args)
+
+
+def test_repeats_are_found_in_a_crowded_slab_of_the_key_column():
+    # Half the samples share q_0 = 0 (the widest column): the sorted-column slab of a query
+    # there holds 200 rows, more than the slab check takes, and the tree decides.
+    Q = np.column_stack([np.repeat([0.0, 10.0], 200), np.tile(np.linspace(-1, 1, 200), 2)])
+    db = VisualMotorDatabase(2, 1, repeat_tol=2**-10, buffer_size=1)
+    assert db.extend(Q, np.zeros((400, 1))) == 400
+    assert not db.add(Q[7] + [0.0, 9e-4], [0.0])
+    assert not db.add(Q[207] - [2**-10, 0.0], [0.0])  # inclusive bound, exact in binary
+    assert db.add([0.0, 1.5], [0.0])
+    assert db.add([5.0, 0.5], [0.0])
+
+
+@pytest.mark.parametrize("path", [None, 3, 2.5])
+def test_save_and_load_name_a_path_of_the_wrong_type(path):
+    with pytest.raises(InputTypeError, match="path must be a str or an os.PathLike"):
+        VisualMotorDatabase.load(path)
+    with pytest.raises(InputTypeError, match="path must be a str or an os.PathLike"):
+        VisualMotorDatabase(2, 2).save(path)
+
+
+def test_a_compressed_archive_loads(tmp_path):
+    path = tmp_path / "packed.npz"
+    np.savez_compressed(path, **valid_arrays())
+    np.testing.assert_array_equal(VisualMotorDatabase.load(path).q, valid_arrays()["q"])
+
+
+def test_a_file_holding_repeats_is_refused(tmp_path):
+    arrays = valid_arrays()
+    arrays["q"] = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 5e-7]])  # within repeat_tol = 1e-6
+    path = tmp_path / "repeats.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(DatabaseFileError, match="samples 1 and 2 repeat each other"):
+        VisualMotorDatabase.load(path)
+
+
+def test_an_array_header_larger_than_its_data_is_refused_before_allocating(tmp_path):
+    path = tmp_path / "lying.npz"
+    np.savez(path, **valid_arrays())
+    with zipfile.ZipFile(path) as z:
+        members = {name: z.read(name) for name in z.namelist()}
+    members["q.npy"] = members["q.npy"].replace(b"(3, 2)", b"(3000000000000000, 2)")
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    with pytest.raises(DatabaseFileError, match=r"declares shape \(3000000000000000, 2\)"):
+        VisualMotorDatabase.load(path)

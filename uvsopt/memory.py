@@ -15,11 +15,13 @@ ones (the buffer, at most ``buffer_size`` rows) by brute force. When the buffer 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import secrets
+import struct
 import zipfile
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -47,6 +49,20 @@ _MAGIC = "uvsopt.VisualMotorDatabase"
 _RESERVED_FIELD_NAMES = frozenset({"q", "s", "Q", "S"})
 # Brute-force blocks of a batch query hold at most this many differences (bounded memory).
 _BLOCK_ELEMENTS = 1 << 22
+# Rows allocated by the constructor (settings that cannot be allocated fail there, not later).
+_INITIAL_ROWS = 64
+# A repeat check whose sorted-column slab holds more candidates than this asks the tree.
+_SLAB_MAX = 32
+# Errors of reading a damaged zip archive or .npy member (zipfile raises RuntimeError for an
+# encrypted member and NotImplementedError for an unknown feature).
+_READ_ERRORS = (
+    ValueError, EOFError, OSError, zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error,
+    RuntimeError, NotImplementedError, OverflowError, struct.error,
+)
+# deflate cannot compress by more than about 1032:1, so a larger declared size is a lie.
+_MAX_DEFLATE_RATIO = 1100
+# Squared distances outside (_SQ_TINY, _SQ_HUGE) may have under- or overflowed: recomputed.
+_SQ_TINY, _SQ_HUGE = 1e-290, 1e290
 
 
 def _empty_result(n_rows: int | None = None) -> tuple[IntArray, FloatArray]:
@@ -76,6 +92,23 @@ def _as_field_rows(value: Any, name: str, n_rows: int | None, width: int) -> Flo
         + (f" or ({n_rows},)" if width == 1 else "")
         + f" (one row per sample), got shape {arr.shape}"
     )
+
+
+def _norms(diff: FloatArray) -> FloatArray:
+    """Euclidean norms of the rows of ``diff`` (n, N), exact even where the squares overflow or
+    underflow (inf only for a difference that is itself beyond the float range)."""
+    with np.errstate(over="ignore", under="ignore"):
+        sq = np.einsum("ij,ij->i", diff, diff)
+    dist = np.sqrt(sq)
+    redo = np.flatnonzero(~((sq > _SQ_TINY) & (sq < _SQ_HUGE)))
+    if redo.size:
+        rows = diff[redo]
+        peak = np.abs(rows).max(axis=1, initial=0.0)
+        ok = np.isfinite(peak) & (peak > 0)
+        unit = np.where(ok, peak, 1.0)
+        scaled = rows / unit[:, None]
+        dist[redo] = np.where(ok, unit * np.sqrt(np.einsum("ij,ij->i", scaled, scaled)), peak)
+    return dist
 
 
 class VisualMotorDatabase:
@@ -136,16 +169,27 @@ class VisualMotorDatabase:
         self._tol_bound = float(np.nextafter(self._repeat_tol, np.inf))
         self._widths = self._check_fields(fields)
         self._n = 0
-        self._q = np.empty((0, self._n_joints))
-        self._s = np.empty((0, self._n_features))
-        self._fields = {name: np.empty((0, w)) for name, w in self._widths.items()}
         # The tree covers rows [0, _n_tree); rows [_n_tree, _n) are the brute-force buffer.
         # Rows below _n_tree are never written again, so the tree may share their memory.
         self._tree: cKDTree | None = None
         self._n_tree = 0
-        # The buffer again, transposed (N, buffer_size): differences over contiguous columns
-        # cost half of those over (n, N) rows with N ~ 4-7, and every query pays for them.
-        self._buf_t = np.empty((self._n_joints, self._buffer_size))
+        # The repeat check of the tree's rows: their values in one column, sorted (see _rebuild).
+        self._key_col = 0
+        self._key_sorted = np.empty(0)
+        self._key_order = np.empty(0, dtype=np.intp)
+        try:
+            self._q = np.empty((_INITIAL_ROWS, self._n_joints))
+            self._s = np.empty((_INITIAL_ROWS, self._n_features))
+            self._fields = {name: np.empty((_INITIAL_ROWS, w)) for name, w in self._widths.items()}
+            # The buffer again, transposed (N, buffer_size): differences over contiguous
+            # columns cost half of those over (n, N) rows with N ~ 4-7, and every query pays.
+            self._buf_t = np.empty((self._n_joints, self._buffer_size))
+        except (ValueError, MemoryError) as e:
+            raise InputError(
+                f"n_joints={self._n_joints}, n_features={self._n_features}, "
+                f"buffer_size={self._buffer_size} and fields={self._widths} need arrays that "
+                f"cannot be allocated ({e})"
+            ) from None
 
     @staticmethod
     def _check_fields(fields: Mapping[str, int] | None) -> dict[str, int]:
@@ -302,17 +346,19 @@ class VisualMotorDatabase:
         }
         if self._is_repeat(q):
             return False
-        self._reserve(1)
         i = self._n
+        if i == self._q.shape[0]:
+            self._reserve(1)
         self._q[i] = q
         self._s[i] = s
         for name, arr in self._fields.items():
             arr[i] = values.get(name, np.nan)
         self._n = i + 1
-        if self._n - self._n_tree > self._buffer_size:
+        j = i - self._n_tree
+        if j >= self._buffer_size:
             self._rebuild()
         else:
-            self._buf_t[:, i - self._n_tree] = q
+            self._buf_t[:, j] = q
         return True
 
     def extend(self, Q: Any, S: Any, **fields: Any) -> int:
@@ -378,21 +424,32 @@ class VisualMotorDatabase:
 
     def _is_repeat(self, q: FloatArray) -> bool:
         tol = self._repeat_tol
-        if self._tree is not None and self._tree.query_ball_point(
-            q, tol, p=np.inf, return_length=True
-        ):
-            return True
-        if self._n == self._n_tree:
+        c = self._key_col
+        x = float(q[c])  # Python floats and ints: numpy scalars cost several times more here
+        if self._n_tree:
+            # A repeat lies in the slab |q_c - x| <= tol of the key column, found by bisection
+            # in its sorted values; the slab is widened by a few ulps against rounding, and its
+            # rows are checked exactly. A crowded slab (clustered data) asks the tree instead.
+            pad = tol + 1e-15 * (abs(x) + tol) + 5e-324  # > 0: the slab holds x itself
+            lo, hi = self._key_sorted.searchsorted((x - pad, x + pad)).tolist()
+            if hi - lo > _SLAB_MAX:
+                if self._tree.query_ball_point(  # type: ignore[union-attr]
+                    q, tol, p=np.inf, return_length=True
+                ):
+                    return True
+            elif hi > lo and self._within_tol(self._q[self._key_order[lo:hi]], q):
+                return True
+        nb = self._n - self._n_tree
+        if nb == 0:
             return False
-        # Column by column on a shrinking candidate set: one pass over one column usually
-        # settles it, where |buffer - q| over all columns would cost N passes and a reduction.
-        buf = self._buf_t[:, : self._n - self._n_tree]
-        cand = np.flatnonzero(np.abs(buf[0] - q[0]) <= tol)
-        for j in range(1, self._n_joints):
-            if cand.size == 0:
-                return False
-            cand = cand[np.abs(buf[j, cand] - q[j]) <= tol]
-        return bool(cand.size)
+        # The key column first: one pass over the buffer usually settles it.
+        buf = self._buf_t[:, :nb]
+        cand = np.flatnonzero(np.abs(buf[c] - x) <= tol)
+        return bool(cand.size) and self._within_tol(buf[:, cand].T, q)
+
+    def _within_tol(self, rows: FloatArray, q: FloatArray) -> bool:
+        """Whether any of ``rows`` (n, N) lies within repeat_tol of ``q`` in the infinity norm."""
+        return bool((np.abs(rows - q) <= self._repeat_tol).all(axis=1).any())
 
     def _repeat_mask(self, Q: FloatArray) -> NDArray[np.bool_]:
         """Which rows of Q repeat a stored sample (tree or buffer)."""
@@ -427,12 +484,19 @@ class VisualMotorDatabase:
         # Sliding-midpoint splits without shrinking the cells build 2-3x faster than scipy's
         # defaults and query as fast on uniform, trajectory-like and locked-joint data
         # (benchmarks/bench_memory.py), and the build is what an insert pays for.
-        self._tree = (
-            cKDTree(self._q[: self._n], balanced_tree=False, compact_nodes=False)
-            if self._n
-            else None
-        )
-        self._n_tree = self._n
+        n = self._n
+        if n:
+            q = self._q[:n]
+            self._tree = cKDTree(q, balanced_tree=False, compact_nodes=False)
+            # The widest column gives the thinnest repeat-check slabs (never a locked joint).
+            with np.errstate(over="ignore", invalid="ignore"):
+                spread = q.max(axis=0) - q.min(axis=0)
+            c = int(np.argmax(np.nan_to_num(spread, nan=np.inf)))
+            order = np.argsort(q[:, c], kind="stable")
+            self._key_col, self._key_order, self._key_sorted = c, order, q[order, c]
+        else:
+            self._tree = None
+        self._n_tree = n
         logger.debug("kd-tree rebuilt over %d samples", self._n)
 
     # ------------------------------------------------------------------ queries
@@ -466,6 +530,9 @@ class VisualMotorDatabase:
         if nt:
             dt, it = self._tree.query(q, k=min(k, nt))  # type: ignore[union-attr]
             dt, it = np.atleast_1d(dt), np.atleast_1d(it)
+            if dt[-1] == np.inf:
+                # Squared distances overflowed: the tree reports "no neighbour" (index nt).
+                return self._exact_knn(q, k)
             if nt == n:
                 return it, dt
         diff = self._buf_t[:, : n - nt] - q[:, None]
@@ -486,7 +553,16 @@ class VisualMotorDatabase:
             db = np.concatenate((dt, db))
             ib = np.concatenate((it, ib))
         order = np.argsort(db, kind="stable")[:k]
+        if db[order[-1]] == np.inf:
+            return self._exact_knn(q, k)
         return ib[order], db[order]
+
+    def _exact_knn(self, q: FloatArray, k: int) -> tuple[IntArray, FloatArray]:
+        """k nearest by a full scan with overflow-safe distances (the tree's are squared)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            dist = _norms(self._q[: self._n] - q)
+        order = np.argsort(dist, kind="stable")[:k].astype(np.intp)
+        return order, dist[order]
 
     def neighbours_batch(self, Q: Any, k: int) -> tuple[IntArray, FloatArray]:
         """:meth:`neighbours` for many queries at once.
@@ -507,25 +583,29 @@ class VisualMotorDatabase:
         check_positive(k, "k", integer=True)
         return self._knn_batch(Q, int(k))
 
-    def _knn_batch(self, Q: FloatArray, k: int) -> tuple[IntArray, FloatArray]:
+    def _knn_batch(
+        self, Q: FloatArray, k: int, workers: int = 1
+    ) -> tuple[IntArray, FloatArray]:
         n, nt, b = self._n, self._n_tree, Q.shape[0]
         k = min(k, n)
         if k == 0 or b == 0:
             return _empty_result(b)
-        parts_d, parts_i = [], []
         if nt:
             kt = min(k, nt)
-            dt, it = self._tree.query(Q, k=kt)  # type: ignore[union-attr]
-            parts_d.append(dt.reshape(b, kt))
-            parts_i.append(it.reshape(b, kt))
-        if n > nt:
+            dt, it = self._tree.query(Q, k=kt, workers=workers)  # type: ignore[union-attr]
+            dt, it = dt.reshape(b, kt), it.reshape(b, kt)
+        if n == nt:
+            d, i = dt, it  # sorted by the tree
+        else:
             db, ib = self._brute_knn_batch(Q, min(k, n - nt))
-            parts_d.append(db)
-            parts_i.append(ib)
-        d = np.concatenate(parts_d, axis=1)
-        i = np.concatenate(parts_i, axis=1)
-        order = np.argsort(d, axis=1, kind="stable")[:, :k]
-        return np.take_along_axis(i, order, axis=1), np.take_along_axis(d, order, axis=1)
+            d = np.concatenate((dt, db), axis=1) if nt else db
+            i = np.concatenate((it, ib), axis=1) if nt else ib
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]
+            d, i = np.take_along_axis(d, order, axis=1), np.take_along_axis(i, order, axis=1)
+        # Squared distances that overflowed (the tree's "no neighbour", index nt): rescanned.
+        for row in np.flatnonzero(d[:, -1] == np.inf):
+            i[row], d[row] = self._exact_knn(Q[row], k)
+        return i, d
 
     def _brute_knn_batch(self, Q: FloatArray, kb: int) -> tuple[FloatArray, IntArray]:
         """The kb nearest buffer rows of every query (unsorted), in blocks of bounded memory."""
@@ -568,6 +648,13 @@ class VisualMotorDatabase:
         q = as_array(q, "q", shape=(self._n_joints,))
         r = float(check_positive(r, "r", allow_zero=True))
         n, nt = self._n, self._n_tree
+        if r * r == np.inf:
+            # The tree works with squared distances, which cannot hold r^2: a full scan.
+            with np.errstate(over="ignore", invalid="ignore"):
+                dist = _norms(self._q[:n] - q)
+            idx = np.flatnonzero(dist <= r)
+            order = np.argsort(dist[idx], kind="stable")
+            return idx[order], dist[idx[order]]
         parts = []
         if nt:
             parts.append(np.asarray(self._tree.query_ball_point(q, r), dtype=np.intp))  # type: ignore[union-attr]
@@ -578,8 +665,8 @@ class VisualMotorDatabase:
         if not parts:
             return _empty_result()
         idx = np.concatenate(parts)
-        diff = self._q[idx] - q
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        # With r^2 finite, a sample whose squared distance overflowed is farther than r.
+        dist = _norms(self._q[idx] - q)
         order = np.argsort(dist, kind="stable")
         return idx[order], dist[order]
 
@@ -710,10 +797,12 @@ class VisualMotorDatabase:
 
         Raises
         ------
+        InputTypeError
+            ``path`` is not a str or an os.PathLike.
         OSError
             The folder is missing or not writable, or the disk is full.
         """
-        path = os.fspath(path)
+        path = _as_path(path)
         folder = os.path.dirname(os.path.abspath(path))
         tmp = os.path.join(
             folder, f".{os.path.basename(path)}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
@@ -751,35 +840,29 @@ class VisualMotorDatabase:
     def load(cls, path: str | os.PathLike[str]) -> VisualMotorDatabase:
         """Read a database written by :meth:`save`.
 
-        Never unpickles anything (``allow_pickle=False``).
+        Never unpickles anything, and checks every array header against the size of its data
+        before allocating it, so a damaged or forged file costs no more memory than it holds.
 
         Raises
         ------
         DatabaseFileError
             The file is not a uvsopt database (not an ``.npz`` archive, truncated, a foreign
-            archive, an unsupported format version, inconsistent shapes or values); the message
-            names the file and what is wrong.
+            archive, an unsupported format version or zip feature, array headers that do not
+            match their data, inconsistent shapes or values, settings that cannot be allocated,
+            samples that repeat each other within ``repeat_tol``); the message names the file
+            and what is wrong.
+        InputTypeError
+            ``path`` is not a str or an os.PathLike.
         OSError
             The file cannot be opened (missing, no permission).
         """
-        path = os.fspath(path)
+        path = _as_path(path)
 
         def bad(what: str) -> DatabaseFileError:
             return DatabaseFileError(f"{path!r} is not a valid uvsopt database: {what}")
 
         with open(path, "rb") as fh:
-            try:
-                archive = np.load(fh, allow_pickle=False)
-                if not isinstance(archive, np.lib.npyio.NpzFile):
-                    raise bad("it is a single .npy array, not an .npz archive")
-                with archive:
-                    contents = {key: archive[key] for key in archive.files}
-            except DatabaseFileError:
-                raise
-            except (ValueError, EOFError, OSError, zipfile.BadZipFile, zlib.error) as e:
-                if "allow_pickle" in str(e):
-                    raise bad(f"it holds pickled data, which is never loaded ({e})") from None
-                raise bad(f"cannot read it as an .npz archive ({type(e).__name__}: {e})") from None
+            contents = _read_archive(fh, bad)
         return cls._from_contents(contents, bad)
 
     @classmethod
@@ -849,7 +932,96 @@ class VisualMotorDatabase:
         except (InputError, InputTypeError) as e:
             raise bad(f"bad field ({e})") from None
         db._set_samples(q, s, fields)
+        if len(db) > 1:
+            # The second nearest sample of each (the first is itself) within repeat_tol.
+            d, j = db._tree.query(  # type: ignore[union-attr]
+                db._q[: db._n], k=[2], p=np.inf, distance_upper_bound=db._tol_bound
+            )
+            hit = np.flatnonzero(d[:, 0] <= db.repeat_tol)
+            if hit.size:
+                raise bad(
+                    f"samples {hit[0]} and {j[hit[0], 0]} repeat each other (their q lie within "
+                    f"repeat_tol={db.repeat_tol} in the infinity norm), which add and extend "
+                    "never store"
+                )
         return db
+
+
+def _as_path(path: Any) -> str:
+    """``path`` as a str, or an InputTypeError naming it (os.fspath's TypeError names nothing)."""
+    try:
+        p = os.fspath(path)
+    except TypeError:
+        raise InputTypeError(
+            f"path must be a str or an os.PathLike, got {type(path).__name__}: {path!r:.60}"
+        ) from None
+    return os.fsdecode(p)
+
+
+def _read_archive(fh: Any, bad: Callable[[str], DatabaseFileError]) -> dict[str, np.ndarray]:
+    """Every ``.npy`` member of the zip archive ``fh``, never unpickling and never allocating
+    more than the file can hold (each header is checked against its member's size first)."""
+    head = fh.read(6)
+    fh.seek(0)
+    if head == b"\x93NUMPY":
+        raise bad("it is a single .npy array, not an .npz archive")
+    if head[:1] == b"\x80":
+        raise bad("it is a pickle, which is never loaded")
+    file_size = os.fstat(fh.fileno()).st_size
+    contents: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(fh) as archive:
+            for info in archive.infolist():
+                name = info.filename
+                if not name.endswith(".npy"):
+                    raise bad(f"member {name!r} is not an .npy array (a foreign archive?)")
+                key = name[: -len(".npy")]
+                if key in contents:
+                    raise bad(f"member {name!r} appears twice")
+                contents[key] = _read_member(archive, info, file_size, bad)
+    except DatabaseFileError:
+        raise
+    except _READ_ERRORS as e:
+        raise bad(f"cannot read it as an .npz archive ({type(e).__name__}: {e})") from None
+    return contents
+
+
+def _read_member(
+    archive: zipfile.ZipFile,
+    info: zipfile.ZipInfo,
+    file_size: int,
+    bad: Callable[[str], DatabaseFileError],
+) -> np.ndarray:
+    name = info.filename
+    if info.compress_type == zipfile.ZIP_STORED:
+        plausible = info.file_size == info.compress_size
+    elif info.compress_type == zipfile.ZIP_DEFLATED:
+        plausible = info.file_size <= _MAX_DEFLATE_RATIO * info.compress_size + 1024
+    else:
+        raise bad(f"member {name!r} uses zip compression method {info.compress_type}, which "
+                  "save never writes (stored or deflated only)")
+    if not plausible or info.compress_size > file_size:
+        raise bad(f"member {name!r} declares {info.file_size} bytes, more than its "
+                  f"{info.compress_size} stored bytes can hold")
+    with archive.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise bad(f"member {name!r} has .npy format version {version}, not 1.0 or 2.0")
+        if dtype.hasobject:
+            raise bad(f"member {name!r} holds pickled data (Python objects), which is never loaded")
+        need = math.prod(shape) * dtype.itemsize
+        have = info.file_size - f.tell()
+        if need != have:
+            raise bad(f"member {name!r} declares shape {shape} of {dtype} ({need} bytes) but "
+                      f"holds {have} bytes of data")
+        arr = np.empty(shape[::-1] if fortran else shape, dtype=dtype)
+        if need and f.readinto(memoryview(arr.reshape(-1).view(np.uint8))) != need:
+            raise bad(f"member {name!r} is truncated")
+    return arr.T if fortran else arr
 
 
 def _fsync_folder(folder: str) -> None:

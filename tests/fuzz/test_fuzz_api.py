@@ -600,14 +600,6 @@ def test_estimate_on_an_empty_database_with_a_reading_is_a_status():
     assert est is not None and est.status == "too_few_neighbours"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug (found by hypothesis): when the squared distance to a stored q overflows (|dq| > "
-    "~1e154), the kd-tree path of VisualMotorDatabase.neighbours / neighbours_batch / "
-    "estimate returns the index n_tree (cKDTree's 'no neighbour' marker) as a neighbour: "
-    "uvsopt/memory.py:467 (_knn) and :518 (_knn_batch) pass cKDTree.query's indices through "
-    "unchecked, "
-    "so estimate then reads an unused row of the over-allocated buffer (here it raised "
-    "InputError 'q_nb must not contain NaN', naming an argument the caller never gave)"))
 def test_neighbours_beyond_overflowing_distances_are_real_samples():
     db = VisualMotorDatabase(1, 2, buffer_size=1)  # buffer_size=1: the samples go to the tree
     db.extend([[0.0], [1e300], [1.0]], np.ones((3, 2)))

@@ -319,11 +319,7 @@ def tampered_entries(draw):
             with np.errstate(all="ignore"), contextlib.suppress(ValueError, TypeError):
                 entries[key] = entries[key].astype(dtype)
         else:
-            value = draw(small_arrays)
-            if value.dtype.kind in "iu":
-                # A huge n_joints or buffer_size hits a known bug (xfail below).
-                value = np.clip(value, 0, 60).astype(value.dtype)
-            entries[key] = value
+            entries[key] = draw(small_arrays)
     return entries
 
 
@@ -390,14 +386,6 @@ def test_a_bare_pickle_or_pickled_npy_is_refused_without_unpickling(tmp_path):
     assert not marker.exists()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug (found by hypothesis): VisualMotorDatabase.load of an archive whose zip central "
-    "directory says a member is encrypted, compressed by an unknown method, patched, or needs "
-    "a newer zip version raises zipfile's RuntimeError ('File ... is encrypted, password "
-    "required') or NotImplementedError ('That compression method is not supported', "
-    "'compressed patched data (flag bit 5)', 'zip file version 21.0'), which uvsopt/memory.py:779 "
-    "(load) does not catch (it catches ValueError, EOFError, OSError, BadZipFile, zlib.error): "
-    "a one-bit flip of a saved file gives a non-DatabaseFileError"))
 @pytest.mark.parametrize(("field", "flip"), [("flags", 0x01), ("flags", 0x20), ("flags", 0x40),
                                              ("method", 0x01), ("version", 0x40)])
 def test_load_refuses_unsupported_zip_features(tmp_path, field, flip):
@@ -408,11 +396,6 @@ def test_load_refuses_unsupported_zip_features(tmp_path, field, flip):
     assert load_or_error(path) is None
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: VisualMotorDatabase.load accepts a file whose q rows repeat (two identical samples): "
-    "uvsopt/memory.py:851 (_from_contents) installs the rows with _set_samples, whose docstring "
-    "assumes 'rows known to be valid and repeat-free', without checking repeat_tol; a loaded "
-    "database can then hold repeats that add/extend would have refused"))
 def test_load_refuses_repeated_samples(tmp_path):
     entries = valid_entries(sample_db(), tmp_path)
     for key in ("q", "s", "field.occupied", "field.inlier"):
@@ -422,12 +405,6 @@ def test_load_refuses_repeated_samples(tmp_path):
     assert load_or_error(path) is None
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: VisualMotorDatabase.load of a file declaring n_joints or buffer_size = 2**62 raises "
-    "numpy's ValueError 'array is too big' from VisualMotorDatabase.__init__ "
-    "(uvsopt/memory.py:148, 'self._buf_t = np.empty((self._n_joints, self._buffer_size))'), "
-    "called by _from_contents, which only converts InputError/InputTypeError to "
-    "DatabaseFileError"))
 @pytest.mark.parametrize("key", ["n_joints", "buffer_size"])
 def test_load_refuses_absurd_sizes(tmp_path, key):
     entries = valid_entries(sample_db(), tmp_path)
@@ -437,11 +414,6 @@ def test_load_refuses_absurd_sizes(tmp_path, key):
     assert load_or_error(path) is None
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: VisualMotorDatabase.load of an archive whose q.npy header declares shape "
-    "(10**15, 3) with no data behind it raises MemoryError (numpy allocates the declared "
-    "size) instead of DatabaseFileError: uvsopt/memory.py:779 (load) catches ValueError, EOFError, "
-    "OSError, BadZipFile, zlib.error only"))
 def test_load_refuses_a_lying_array_header(tmp_path):
     entries = valid_entries(sample_db(), tmp_path)
     path = tmp_path / "db.npz"
@@ -458,9 +430,6 @@ def test_load_refuses_a_lying_array_header(tmp_path):
     assert load_or_error(path) is None
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: VisualMotorDatabase.load(3) / save(None) raise a bare TypeError from os.fspath at "
-    "uvsopt/memory.py:765 (load) and :716 (save) instead of an InputTypeError naming path"))
 @pytest.mark.parametrize("path", [None, 3])
 def test_load_and_save_name_a_bad_path(path):
     from uvsopt.errors import InputTypeError
