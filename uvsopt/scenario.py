@@ -386,6 +386,17 @@ def run_scenario(
     write_metrics(out_dir / "metrics.json", ordered)
     (out_dir / "scenario.json").write_text(json.dumps(_jsonable(cfg), indent=2) + "\n")
     files = sorted(p for p in out_dir.iterdir() if p.is_file())
+    if view:
+        import sys
+
+        from uvsopt.viz.meshcat import replay
+
+        # The live viewer replays the run just recorded; it blocks (until Ctrl-C) only when
+        # someone is at a terminal to look at it.
+        interactive = sys.stdin.isatty()
+        viewer = replay(out_dir, block=interactive)
+        if not interactive:
+            viewer.close()
     return RunOutput(metrics=ordered, out_dir=out_dir, files=files)
 
 

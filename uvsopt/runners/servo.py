@@ -222,5 +222,12 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     except ImportError:  # the viewer module is optional at this point of the build
         record_scene = None
     if record_scene is not None:
-        record_scene(out_dir / "scene.html", world, main.log, s_goal=s_goal, q_goal=q_goal)
+        res = main.result
+        replaced = np.where(np.repeat(res.replaced, 2, axis=1), res.s_used, np.nan)
+        rows = len(main.log)
+        if len(replaced) < rows:  # one row per logged step
+            replaced = np.vstack([replaced, np.full((rows - len(replaced), replaced.shape[1]),
+                                                    np.nan)])
+        record_scene(out_dir / "scene.html", world, main.log, s_goal=s_goal, q_goal=q_goal,
+                     replaced=replaced[:rows])
     return metrics
