@@ -165,7 +165,7 @@ def _column_rms(X: NDArray[np.float64]) -> NDArray[np.float64]:
     """
     R = X.shape[1]
     with np.errstate(over="ignore", under="ignore"):
-        rms = np.sqrt((X * X).sum(axis=1) * (1.0 / max(R, 1)))
+        rms = np.sqrt(np.einsum("brp,brp->bp", X, X) * (1.0 / max(R, 1)))
     redo = ~((rms > 1e-150) & (rms < 1e150))
     if redo.any():
         b, p = np.nonzero(redo)
@@ -270,20 +270,25 @@ def _irls(
         X = np.where(np.isfinite(X), X, 0.0)
     Xs = X / colscale[:, None, :]
     XX = (Xs[:, :, :, None] * Xs[:, :, None, :]).reshape(B, R, P * P)
-    Xt = Xs.transpose(0, 2, 1)[:, None]  # (B, 1, P, R)
+    # The responses again with the rows innermost (B, m, d, R): weighting them then runs over
+    # contiguous rows, and the right-hand sides of all groups are one matmul per problem.
+    Yt = np.ascontiguousarray(Y.transpose(0, 1, 3, 2))
     ridge = _ridge(P, R)
     chi_med = _chi_quantile(d, 0.5)
     cut = _chi_quantile(d, _INLIER_QUANTILE)
     # Scale floor: an exact fit has residuals at rounding level, whose ratios mean nothing.
     floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1), initial=0.0), 1.0)  # (B, m)
 
-    def normal(w: NDArray, XX: NDArray, Xt: NDArray, Y: NDArray) -> tuple[NDArray, NDArray]:
+    def normal(w: NDArray, XX: NDArray, Xs: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
+        """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
+        b = w.shape[0]
         A = np.matmul(w, XX).reshape(w.shape[:-1] + (P, P))
         A += ridge
-        return A, Xt @ (w[..., None] * Y)
+        rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xs).reshape(b, m, d, P)
+        return A, rhs.transpose(0, 1, 3, 2)
 
-    def solve(w: NDArray, XX: NDArray, Xt: NDArray, Y: NDArray) -> NDArray[np.float64]:
-        return np.linalg.solve(*normal(w, XX, Xt, Y))
+    def solve(w: NDArray, XX: NDArray, Xs: NDArray, Yt: NDArray) -> NDArray[np.float64]:
+        return np.linalg.solve(*normal(w, XX, Xs, Yt))
 
     def norms(coef: NDArray, Xs: NDArray, Y: NDArray) -> NDArray[np.float64]:
         return _row_norms(Y - Xs[:, None] @ coef)
@@ -302,11 +307,12 @@ def _irls(
             # uncorrelated with dq, so the LLS slope is a fair first guess; with an offset
             # column its residuals are first centred by their median (50 % breakdown).
             if all_valid:  # every group has the same least-squares matrix
-                A = Xt[:, 0] @ Xs
+                A = Xs.transpose(0, 2, 1) @ Xs
                 A += ridge
-                coef = np.linalg.solve(A[:, None], Xt @ Y)
+                rhs = (Yt.reshape(B, m * d, R) @ Xs).reshape(B, m, d, P).transpose(0, 1, 3, 2)
+                coef = np.linalg.solve(A[:, None], rhs)
             else:
-                coef = solve(fvalid, XX, Xt, Y)
+                coef = solve(fvalid, XX, Xs, Yt)
             r = Y - Xs[:, None] @ coef
             if offset_col is not None:
                 if all_valid:
@@ -325,7 +331,7 @@ def _irls(
                     srt = np.sort(np.where(valid, x, np.inf), axis=-1)
                     kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
                     trim = valid & (x <= kth)
-                coef = solve(trim.astype(np.float64), XX, Xt, Y)
+                coef = solve(trim.astype(np.float64), XX, Xs, Yt)
                 x = norms(coef, Xs, Y)
             n_iter += 1 + _C_STEPS
             sig = scale(x, vmask, floor)
@@ -341,7 +347,7 @@ def _irls(
             w0 &= valid
             # A start that keeps too few rows is no start: fall back to every usable row.
             w0 = np.where((w0.sum(axis=-1) < P + 1)[..., None], valid, w0)
-            coef = solve(w0.astype(np.float64), XX, Xt, Y)
+            coef = solve(w0.astype(np.float64), XX, Xs, Yt)
             n_iter += 1
             x = norms(coef, Xs, Y)
             sig = scale(x, vmask, floor)
@@ -361,7 +367,7 @@ def _irls(
                     w_a *= fvalid
                 if not est.bounded:
                     w_a = _unit_max(w_a)
-                new = solve(w_a, XX, Xt, Y)
+                new = solve(w_a, XX, Xs, Yt)
                 x = norms(new, Xs, Y)
                 sig = scale(x, vmask, floor)
                 new_labels = x <= cut * sig[..., None]
@@ -382,7 +388,7 @@ def _irls(
         else:
             out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(),
                         sig=sig.copy())
-            work = _Work(idx=np.arange(B), Xs=Xs, XX=XX, Xt=Xt, Y=Y, fvalid=fvalid,
+            work = _Work(idx=np.arange(B), Xs=Xs, XX=XX, Yt=Yt, Y=Y, fvalid=fvalid,
                          valid=valid, coef=coef, e=x, sig=sig, sigma_fixed=sigma_fixed,
                          floor=floor, labels=labels)
             for it in range(max_iter - 1):
@@ -392,7 +398,7 @@ def _irls(
                     w_a *= work.fvalid
                 if not est.bounded:
                     w_a = _unit_max(w_a)
-                new = solve(w_a, work.XX, work.Xt, work.Y)
+                new = solve(w_a, work.XX, work.Xs, work.Yt)
                 e = norms(new, work.Xs, work.Y)
                 sig = scale(e, None if all_valid else work.valid, work.floor)
                 labels = e <= cut * sig[..., None]
@@ -426,7 +432,7 @@ def _irls(
     # --- final solve (LLS, or the efficient step: least squares over the labelled inliers),
     # by the inverse, which also bounds the condition number: cond <= tr(A) tr(A^-1) <= P^2 cond
     w = np.asarray(w, dtype=np.float64)
-    A, rhs = normal(w, XX, Xt, Y)
+    A, rhs = normal(w, XX, Xs, Yt)
     final = not robust or refine == "ls"
     A_inv = np.linalg.inv(A)
     cond = np.trace(A, axis1=-2, axis2=-1) * np.trace(A_inv, axis1=-2, axis2=-1)

@@ -141,9 +141,10 @@ def _local(
         dq = Q_nb - Q[:, None, :]  # (B, K, N): q_k - q
     # A neighbour whose difference is beyond the float range carries no usable information:
     # it is left out like a row with no features.
-    dq_finite = np.isfinite(dq).all(axis=-1)  # (B, K)
-    all_finite = bool(dq_finite.all())
+    # (A reduction over the short last axis is slow in numpy: only when needed.)
+    all_finite = bool(np.isfinite(dq).all())
     if not all_finite:
+        dq_finite = np.isfinite(dq).all(axis=-1)  # (B, K)
         dq = np.where(dq_finite[..., None], dq, 0.0)
     R = K if S is None else K + 1
     X = np.empty((B, R, N + 1))
@@ -169,10 +170,10 @@ def _local(
         centre[np.isnan(centre)] = 0.0
     with np.errstate(over="ignore"):
         Y -= centre[:, :, None, :]
-    y_finite = np.isfinite(Y).all(axis=-1)  # (B, m, R); False only where |s| is near 1e308
-    if not (all_finite and y_finite.all()):
-        valid = valid & y_finite
-        valid[:, :, :K] &= dq_finite[:, None, :]
+    if not (all_finite and np.isfinite(Y).all()):  # |s| near 1e308, or a q_k - q overflow
+        valid = valid & np.isfinite(Y).all(axis=-1)
+        if not all_finite:
+            valid[:, :, :K] &= dq_finite[:, None, :]
         Y[~valid] = 0.0
     sol = _irls(X, Y, valid, est, offset_col=N, **settings)
     J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
