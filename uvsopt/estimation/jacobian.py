@@ -269,7 +269,13 @@ def _irls(
         colscale = np.where(usable, colscale, 1.0)
         X = np.where(np.isfinite(X), X, 0.0)
     Xs = X / colscale[:, None, :]
-    XX = (Xs[:, :, :, None] * Xs[:, :, None, :]).reshape(B, R, P * P)
+    # Products of the column pairs (B, T, R), T = P (P + 1) / 2: the upper triangles of the
+    # rank-one matrices x_r x_r^T, so a weighted normal matrix is one matmul per problem.
+    iu, full = _triangle(P)
+    Xt = np.ascontiguousarray(Xs.transpose(0, 2, 1))  # (B, P, R)
+    XX = np.empty((B, len(iu[0]), R))
+    for t, (i, j) in enumerate(zip(*iu, strict=True)):
+        np.multiply(Xt[:, i], Xt[:, j], out=XX[:, t])
     # The responses again with the rows innermost (B, m, d, R): weighting them then runs over
     # contiguous rows, and the right-hand sides of all groups are one matmul per problem.
     Yt = np.ascontiguousarray(Y.transpose(0, 1, 3, 2))
@@ -282,7 +288,7 @@ def _irls(
     def normal(w: NDArray, XX: NDArray, Xs: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
         """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
         b = w.shape[0]
-        A = np.matmul(w, XX).reshape(w.shape[:-1] + (P, P))
+        A = np.matmul(w, XX.transpose(0, 2, 1))[..., full].reshape(w.shape[:-1] + (P, P))
         A += ridge
         rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xs).reshape(b, m, d, P)
         return A, rhs.transpose(0, 1, 3, 2)
@@ -290,8 +296,15 @@ def _irls(
     def solve(w: NDArray, XX: NDArray, Xs: NDArray, Yt: NDArray) -> NDArray[np.float64]:
         return np.linalg.solve(*normal(w, XX, Xs, Yt))
 
-    def norms(coef: NDArray, Xs: NDArray, Y: NDArray) -> NDArray[np.float64]:
-        return _row_norms(Y - Xs[:, None] @ coef)
+    def norms(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
+        """Residual norms (b, m, R) of coefficients (b, m, P, d); in place, no big temporaries
+        (each new array of this size costs page faults)."""
+        b = coef.shape[0]
+        r = (coef.transpose(0, 1, 3, 2).reshape(b, m * d, P) @ Xt).reshape(b, m, d, R)
+        np.subtract(Yt, r, out=r)
+        r *= r
+        sq = r[:, :, 0] + r[:, :, 1] if d == 2 else r.sum(axis=2)
+        return np.sqrt(sq, out=sq)
 
     def scale(e: NDArray, v: NDArray | None, floor: NDArray) -> NDArray[np.float64]:
         return np.fmax(median(e, v) * (1.0 / chi_med), floor)  # fmax: NaN (no rows) -> floor
@@ -332,7 +345,7 @@ def _irls(
                     kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
                     trim = valid & (x <= kth)
                 coef = solve(trim.astype(np.float64), XX, Xs, Yt)
-                x = norms(coef, Xs, Y)
+                x = norms(coef, Xt, Yt)
             n_iter += 1 + _C_STEPS
             sig = scale(x, vmask, floor)
             sigma_fixed = sig
@@ -349,7 +362,7 @@ def _irls(
             w0 = np.where((w0.sum(axis=-1) < P + 1)[..., None], valid, w0)
             coef = solve(w0.astype(np.float64), XX, Xs, Yt)
             n_iter += 1
-            x = norms(coef, Xs, Y)
+            x = norms(coef, Xt, Yt)
             sig = scale(x, vmask, floor)
         labels = x <= cut * sig[..., None]
         if not all_valid:
@@ -368,7 +381,7 @@ def _irls(
                 if not est.bounded:
                     w_a = _unit_max(w_a)
                 new = solve(w_a, XX, Xs, Yt)
-                x = norms(new, Xs, Y)
+                x = norms(new, Xt, Yt)
                 sig = scale(x, vmask, floor)
                 new_labels = x <= cut * sig[..., None]
                 if not all_valid:
@@ -388,7 +401,7 @@ def _irls(
         else:
             out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(),
                         sig=sig.copy())
-            work = _Work(idx=np.arange(B), Xs=Xs, XX=XX, Yt=Yt, Y=Y, fvalid=fvalid,
+            work = _Work(idx=np.arange(B), Xs=Xs, Xt=Xt, XX=XX, Yt=Yt, fvalid=fvalid,
                          valid=valid, coef=coef, e=x, sig=sig, sigma_fixed=sigma_fixed,
                          floor=floor, labels=labels)
             for it in range(max_iter - 1):
@@ -399,7 +412,7 @@ def _irls(
                 if not est.bounded:
                     w_a = _unit_max(w_a)
                 new = solve(w_a, work.XX, work.Xs, work.Yt)
-                e = norms(new, work.Xs, work.Y)
+                e = norms(new, work.Xt, work.Yt)
                 sig = scale(e, None if all_valid else work.valid, work.floor)
                 labels = e <= cut * sig[..., None]
                 if not all_valid:
@@ -440,7 +453,7 @@ def _irls(
         coef = A_inv @ rhs
     n_iter += final
     if not robust:
-        sigma = scale(norms(coef, Xs, Y), vmask, floor)
+        sigma = scale(norms(coef, Xt, Yt), vmask, floor)
 
     # --- status per group, then the worst group per problem
     bad_cond = ~(cond < _MAX_COND) | motionless[:, None]
@@ -463,6 +476,18 @@ def _irls(
     else:
         code = (~converged).astype(np.intp)
     return _Solution(coef, w, inliers, sigma, n_iter, _STATUS_ARRAY[code])
+
+
+@functools.lru_cache(maxsize=64)
+def _triangle(P: int) -> tuple[tuple[NDArray[np.intp], NDArray[np.intp]], NDArray[np.intp]]:
+    """Upper-triangle indices of a P x P matrix, and for each of its P * P entries the position
+    of its value among them."""
+    iu = np.triu_indices(P)
+    pos = np.empty((P, P), dtype=np.intp)
+    pos[iu] = pos[iu[::-1]] = np.arange(len(iu[0]))
+    for a in (*iu, pos):
+        a.flags.writeable = False
+    return iu, pos.ravel()
 
 
 @functools.lru_cache(maxsize=64)
