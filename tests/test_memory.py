@@ -532,12 +532,13 @@ def stub_outliers(monkeypatch):
         calls["single"] = (q, s, q_nb, s_nb, kwargs)
         return "single-result"
 
-    def local_estimate_batch(Q, S, Q_nb, S_nb, **kwargs):
+    def estimate_in_chunks(Q, S, neighbours, *, t0, **kwargs):
+        Q_nb, S_nb = neighbours(0, len(Q))
         calls["batch"] = (Q, S, Q_nb, S_nb, kwargs)
         return "batch-result"
 
     stub.local_estimate = local_estimate
-    stub.local_estimate_batch = local_estimate_batch
+    stub.estimate_in_chunks = estimate_in_chunks
     monkeypatch.setitem(sys.modules, "uvsopt.estimation.outliers", stub)
     return calls
 
@@ -679,3 +680,29 @@ def test_an_array_header_larger_than_its_data_is_refused_before_allocating(tmp_p
             z.writestr(name, data)
     with pytest.raises(DatabaseFileError, match=r"declares shape \(3000000000000000, 2\)"):
         VisualMotorDatabase.load(path)
+
+
+@pytest.mark.parametrize("with_s", [True, False])
+def test_estimate_batch_in_chunks_equals_the_batch_estimate_on_its_neighbours(with_s):
+    # 300 queries: three chunks of the chunked search-and-estimate, against one call of
+    # local_estimate_batch on the neighbours found by neighbours_batch.
+    from uvsopt.estimation.outliers import local_estimate_batch
+
+    rng = np.random.default_rng(12)
+    A = rng.normal(size=(4, 3)) * 50
+    Q = rng.uniform(-1, 1, (600, 3))
+    S = Q @ A.T + rng.normal(0, 0.5, (600, 4))
+    S[::4, :2] += 100.0
+    db = VisualMotorDatabase(3, 4, buffer_size=64)
+    db.extend(Q[:500], S[:500])
+    for q, s in zip(Q[500:], S[500:], strict=True):
+        db.add(q, s)
+    Qb = rng.uniform(-1, 1, (300, 3))
+    Sb = Qb @ A.T if with_s else None
+    got = db.estimate_batch(Qb, Sb, k=30, estimator="bw", pointwise=with_s, max_iter=10)
+    idx, _ = db.neighbours_batch(Qb, 30)
+    want = local_estimate_batch(Qb, Sb, db.q[idx], db.s[idx], estimator="bw",
+                                pointwise=with_s, max_iter=10)
+    for name in ("J", "s", "outlier_points", "status"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    assert got.ok.all() and got.solve_time > 0

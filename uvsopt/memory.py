@@ -743,15 +743,27 @@ class VisualMotorDatabase:
     ) -> BatchEstimate:
         """:meth:`estimate` at many queries: ``Q`` (B, N), optional ``S`` (B, M).
 
-        Calls :func:`uvsopt.estimation.outliers.local_estimate_batch` with the neighbours
-        ``Q_nb`` (B, k, N) and ``S_nb`` (B, k, M); ``**kw`` are passed on unchanged.
+        The same numbers as :func:`uvsopt.estimation.outliers.local_estimate_batch` with the
+        neighbours ``Q_nb`` (B, k, N) and ``S_nb`` (B, k, M); ``**kw`` (``replacement``,
+        ``pointwise`` and the fit's settings) are passed on unchanged. The neighbours are
+        searched and gathered chunk by chunk, so they are still in cache when estimated.
         """
-        from uvsopt.estimation.outliers import local_estimate_batch
+        import time
 
+        from uvsopt.estimation.outliers import estimate_in_chunks
+
+        t0 = time.perf_counter()
         Q = as_array(Q, "Q", shape=(None, self._n_joints))
+        if S is not None:
+            S = as_array(S, "S", shape=(Q.shape[0], self._n_features), allow_nan=True)
         check_positive(k, "k", integer=True)
-        idx, _ = self._knn_batch(Q, int(k))
-        return local_estimate_batch(Q, S, self._q[idx], self._s[idx], estimator=estimator, **kw)
+        k = int(k)
+
+        def neighbours(i: int, j: int) -> tuple[FloatArray, FloatArray]:
+            idx, _ = self._knn_batch(Q[i:j], k)
+            return self._q.take(idx, axis=0), self._s.take(idx, axis=0)
+
+        return estimate_in_chunks(Q, S, neighbours, t0=t0, estimator=estimator, **kw)
 
     # ------------------------------------------------------------------ copies
 

@@ -20,8 +20,8 @@ coordinate-wise median of their features (4.21).
 
 from __future__ import annotations
 
-import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -313,18 +313,39 @@ def local_estimate_batch(
     Q_nb = as_array(Q_nb, "Q_nb", shape=(B, None, N))
     S_nb = as_array(S_nb, "S_nb", shape=(B, Q_nb.shape[1], None), allow_nan=True)
     S_arr = None if S is None else as_array(S, "S", shape=(B, S_nb.shape[2]), allow_nan=True)
-    kw = dict(estimator=estimator, replacement=replacement, pointwise=pointwise,
-              fit_kwargs=fit_kwargs)
-    if B <= _CHUNK:
-        loc = _local(Q, S_arr, Q_nb, S_nb, **kw)
-    else:
-        # Chunks small enough that the working arrays stay in cache.
-        parts = [
-            _local(Q[i : i + _CHUNK], None if S_arr is None else S_arr[i : i + _CHUNK],
-                   Q_nb[i : i + _CHUNK], S_nb[i : i + _CHUNK], **kw)
-            for i in range(0, B, _CHUNK)
-        ]
-        loc = _Local(*(np.concatenate([getattr(p, f.name) for p in parts])
-                       for f in dataclasses.fields(_Local)))
-    return BatchEstimate(J=loc.J, s=loc.s, outlier_points=loc.outlier_points, status=loc.status,
+    return estimate_in_chunks(
+        Q, S_arr, lambda i, j: (Q_nb[i:j], S_nb[i:j]), t0=t0, estimator=estimator,
+        replacement=replacement, pointwise=pointwise, **fit_kwargs,
+    )
+
+
+def estimate_in_chunks(
+    Q: NDArray[np.float64],
+    S: NDArray[np.float64] | None,
+    neighbours: Callable[[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]],
+    *,
+    t0: float,
+    estimator: Any = "gm",
+    replacement: str = "transfer",
+    pointwise: bool = True,
+    **fit_kwargs: Any,
+) -> BatchEstimate:
+    """:func:`local_estimate_batch` on checked arrays, fetching the neighbours chunk by chunk.
+
+    ``neighbours(i, j)`` returns ``Q_nb`` (j - i, K, N) and ``S_nb`` (j - i, K, M) of the
+    queries ``i:j``; chunks small enough that the working arrays stay in cache. ``t0`` is the
+    ``time.perf_counter()`` of the call, for ``solve_time``; the other arguments are those of
+    :func:`local_estimate_batch`.
+    """
+    parts = []
+    for i in range(0, max(Q.shape[0], 1), _CHUNK):
+        j = min(i + _CHUNK, Q.shape[0])
+        Q_nb, S_nb = neighbours(i, j)
+        loc = _local(Q[i:j], None if S is None else S[i:j], Q_nb, S_nb, estimator=estimator,
+                     replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs)
+        parts.append((loc.J, loc.s, loc.outlier_points, loc.status))
+    J, s, outlier_points, status = (
+        parts[0] if len(parts) == 1 else [np.concatenate(a) for a in zip(*parts, strict=True)]
+    )
+    return BatchEstimate(J=J, s=s, outlier_points=outlier_points, status=status,
                          solve_time=time.perf_counter() - t0)
