@@ -285,16 +285,17 @@ def _irls(
     # Scale floor: an exact fit has residuals at rounding level, whose ratios mean nothing.
     floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1), initial=0.0), 1.0)  # (B, m)
 
-    def normal(w: NDArray, XX: NDArray, Xs: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
+    def normal(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
         """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
         b = w.shape[0]
         A = np.matmul(w, XX.transpose(0, 2, 1))[..., full].reshape(w.shape[:-1] + (P, P))
         A += ridge
-        rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xs).reshape(b, m, d, P)
+        rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xt.transpose(0, 2, 1))
+        rhs = rhs.reshape(b, m, d, P)
         return A, rhs.transpose(0, 1, 3, 2)
 
-    def solve(w: NDArray, XX: NDArray, Xs: NDArray, Yt: NDArray) -> NDArray[np.float64]:
-        return np.linalg.solve(*normal(w, XX, Xs, Yt))
+    def solve(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
+        return np.linalg.solve(*normal(w, XX, Xt, Yt))
 
     def norms(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
         """Residual norms (b, m, R) of coefficients (b, m, P, d); in place, no big temporaries
@@ -320,12 +321,12 @@ def _irls(
             # uncorrelated with dq, so the LLS slope is a fair first guess; with an offset
             # column its residuals are first centred by their median (50 % breakdown).
             if all_valid:  # every group has the same least-squares matrix
-                A = Xs.transpose(0, 2, 1) @ Xs
+                A = Xt @ Xs
                 A += ridge
                 rhs = (Yt.reshape(B, m * d, R) @ Xs).reshape(B, m, d, P).transpose(0, 1, 3, 2)
                 coef = np.linalg.solve(A[:, None], rhs)
             else:
-                coef = solve(fvalid, XX, Xs, Yt)
+                coef = solve(fvalid, XX, Xt, Yt)
             r = Y - Xs[:, None] @ coef
             if offset_col is not None:
                 if all_valid:
@@ -344,7 +345,7 @@ def _irls(
                     srt = np.sort(np.where(valid, x, np.inf), axis=-1)
                     kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
                     trim = valid & (x <= kth)
-                coef = solve(trim.astype(np.float64), XX, Xs, Yt)
+                coef = solve(trim.astype(np.float64), XX, Xt, Yt)
                 x = norms(coef, Xt, Yt)
             n_iter += 1 + _C_STEPS
             sig = scale(x, vmask, floor)
@@ -360,7 +361,7 @@ def _irls(
             w0 &= valid
             # A start that keeps too few rows is no start: fall back to every usable row.
             w0 = np.where((w0.sum(axis=-1) < P + 1)[..., None], valid, w0)
-            coef = solve(w0.astype(np.float64), XX, Xs, Yt)
+            coef = solve(w0.astype(np.float64), XX, Xt, Yt)
             n_iter += 1
             x = norms(coef, Xt, Yt)
             sig = scale(x, vmask, floor)
@@ -380,7 +381,7 @@ def _irls(
                     w_a *= fvalid
                 if not est.bounded:
                     w_a = _unit_max(w_a)
-                new = solve(w_a, XX, Xs, Yt)
+                new = solve(w_a, XX, Xt, Yt)
                 x = norms(new, Xt, Yt)
                 sig = scale(x, vmask, floor)
                 new_labels = x <= cut * sig[..., None]
@@ -401,9 +402,13 @@ def _irls(
         else:
             out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(),
                         sig=sig.copy())
-            work = _Work(idx=np.arange(B), Xs=Xs, Xt=Xt, XX=XX, Yt=Yt, fvalid=fvalid,
-                         valid=valid, coef=coef, e=x, sig=sig, sigma_fixed=sigma_fixed,
+            # Every array here is compacted whenever problems finish: only what is read.
+            work = _Work(idx=np.arange(B), Xt=Xt, XX=XX, Yt=Yt, coef=coef, e=x, sig=sig,
                          floor=floor, labels=labels)
+            if not update:
+                work.sigma_fixed = sigma_fixed
+            if not all_valid:
+                work.fvalid, work.valid = fvalid, valid
             for it in range(max_iter - 1):
                 sw = work.sig if update else work.sigma_fixed
                 w_a = est.weight(work.e / sw[..., None])
@@ -411,7 +416,7 @@ def _irls(
                     w_a *= work.fvalid
                 if not est.bounded:
                     w_a = _unit_max(w_a)
-                new = solve(w_a, work.XX, work.Xs, work.Yt)
+                new = solve(w_a, work.XX, work.Xt, work.Yt)
                 e = norms(new, work.Xt, work.Yt)
                 sig = scale(e, None if all_valid else work.valid, work.floor)
                 labels = e <= cut * sig[..., None]
@@ -445,7 +450,7 @@ def _irls(
     # --- final solve (LLS, or the efficient step: least squares over the labelled inliers),
     # by the inverse, which also bounds the condition number: cond <= tr(A) tr(A^-1) <= P^2 cond
     w = np.asarray(w, dtype=np.float64)
-    A, rhs = normal(w, XX, Xs, Yt)
+    A, rhs = normal(w, XX, Xt, Yt)
     final = not robust or refine == "ls"
     A_inv = np.linalg.inv(A)
     cond = np.trace(A, axis1=-2, axis2=-1) * np.trace(A_inv, axis1=-2, axis2=-1)
