@@ -1,0 +1,735 @@
+"""The fault campaign (issue 8): servo scenarios under tracker, memory and joint-reading faults.
+
+Every scenario of ``experiment.scenarios`` (servo kind) runs for several seeds under every fault
+of ``experiment.faults``, with every controller variant of the scenario, and each run is judged
+by ground truth. The faults live on the simulator's side: :class:`FaultySystem` wraps the
+simulated arm and camera, implements the same protocols (``read_joints``, ``command``,
+``read_features``, ``read_obstacle_features``) and corrupts the readings on a schedule, so the
+controller runs unchanged and never learns that a fault is being injected.
+
+A fault is a short spec string, ``kind`` or ``kind=value``:
+
+==================  ==========================================================================
+``none``            the scenario as shipped (``dropout=0`` is the same)
+``dropout=r``       every tracked point (target and obstacle vertices) lost with probability
+                    ``r`` in every frame, independently
+``burst=n``         every point lost for ``n`` frames from frame ``fault_start``
+``frozen=n``        one point's reading stuck for ``n`` frames at a wrong place (its position
+                    at the fault's start, moved ``frozen_px`` in a random direction)
+``offset=n``        one point offset by ``offset_px`` (random direction) for ``n`` frames
+``swap=n``          point 2 slid onto point 1 (SPEC.md section 4's model) for ``n`` frames
+``exchange=n``      two points' readings exchanged for ``n`` frames
+``database=f``      a fraction ``f`` of the memories' samples corrupted (lost, offset or swap,
+                    equally likely), target and obstacle memories alike
+``joint_noise=x``   Gaussian noise of ``x`` rad on every joint reading
+``shadow_goal``     a goal whose image has a target point inside an obstacle's shadow (taught
+                    as if the obstacle were transparent): no motion reaches it unoccluded, so
+                    the honest outcome is a failure status; scenarios without obstacles skip it
+==================  ==========================================================================
+
+For each (scenario, seed) the world, goal image, memory and the simulator's noise are the same
+under every fault and variant (a paired comparison), and the ``none`` fault reproduces the
+servo runner's run at the same seed exactly. The campaign's verdict (``summary`` in
+metrics.json) counts what issue 8 wants to be zero: crashes (exceptions, caught and counted
+with their message), commanded steps outside the joint limits, ground-truth occlusions or FOV
+exits in runs that report success (status ``converged``) by a constrained (QP) variant, and
+runs that report success while the true final image error exceeds ``honest_tol_px``. The
+unconstrained baselines (``+pinv``) are not asked to keep any margin; their occlusions and FOV
+exits are listed apart, as the failure the QP step exists to prevent.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, as_rng
+from uvsopt.control.loop import (
+    STATUSES,
+    BroydenSource,
+    LoopSettings,
+    MemorySource,
+    orthogonal_motions,
+    pinv_law,
+    qp_law,
+    run_servo,
+)
+from uvsopt.errors import InputError, ScenarioError
+from uvsopt.runners.judge import judge
+from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant
+from uvsopt.scenario import build_world, load_scenario, random_goal
+from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
+from uvsopt.sim.world import SimulatedSystem, World
+
+Array = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+#: Fault kinds, and whether each takes a value (and which: a rate, frames, a fraction, rad).
+FAULT_KINDS: dict[str, str] = {
+    "none": "",
+    "dropout": "rate",
+    "burst": "frames",
+    "frozen": "frames",
+    "offset": "frames",
+    "swap": "frames",
+    "exchange": "frames",
+    "database": "fraction",
+    "joint_noise": "rad",
+    "shadow_goal": "",
+}
+
+#: The experiment table's keys and defaults (the default fixes the type).
+DEFAULTS: dict[str, Any] = {
+    "scenarios": ["servo_outliers", "servo_fov", "servo_occlusion_local"],
+    "faults": [
+        "none", "dropout=0.1", "dropout=0.3", "dropout=0.5",
+        "burst=5", "burst=10", "burst=20", "frozen=20", "offset=10", "swap=10",
+        "exchange=10", "database=0.4", "joint_noise=0.001", "joint_noise=0.005",
+        "shadow_goal",
+    ],
+    # Controller variants for every scenario; empty: each scenario's own list.
+    "variants": [""],
+    "seeds": 5,
+    # First frame (loop step) of the burst faults: early, since the runs converge in 30-100.
+    "fault_start": 5,
+    "offset_px": 100.0,
+    "frozen_px": 30.0,
+    # Dropouts and bursts hit the obstacle vertices too (the same tracker follows them).
+    "obstacles_too": True,
+    # A run that reports success with a true final RMS image error above this is dishonest:
+    # the loop's tolerance (1.2 px on the features it servoes on) plus tracker noise, with room.
+    "honest_tol_px": 3.0,
+    # Overrides ("key=value") applied to every scenario, and in quick mode on top of them;
+    # quick mode also shrinks every scenario's memory to this fraction of its size.
+    "set": [""],
+    "quick": False,
+    "quick_set": ["controller.max_steps=150", "task.goal_frames=2"],
+    "quick_memory_fraction": 0.4,
+    # Tries of a shadow goal in the goal box (cheap ground-truth checks).
+    "shadow_tries": 5000,
+}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault of the campaign: a kind of :data:`FAULT_KINDS` and its value."""
+
+    kind: str
+    value: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.kind if not FAULT_KINDS[self.kind] else f"{self.kind}={self.value:g}"
+
+    @property
+    def on_readings(self) -> bool:
+        """Whether the fault corrupts the tracker's readings (else: memory, joints or goal)."""
+        return self.kind in ("dropout", "burst", "frozen", "offset", "swap", "exchange")
+
+
+def parse_fault(text: str) -> Fault:
+    """``"dropout=0.3"`` -> ``Fault("dropout", 0.3)``; ``"none"``, ``"shadow_goal"`` bare."""
+    if not isinstance(text, str):
+        raise ScenarioError(f"experiment.faults entries must be strings, got {text!r}")
+    kind, _, raw = text.partition("=")
+    kind = kind.strip()
+    if kind not in FAULT_KINDS:
+        raise ScenarioError(
+            f"experiment.faults entry {text!r}: kind must be one of {list(FAULT_KINDS)}"
+        )
+    what = FAULT_KINDS[kind]
+    if not what:
+        if raw:
+            raise ScenarioError(f"experiment.faults entry {text!r}: {kind!r} takes no value")
+        return Fault(kind)
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ScenarioError(
+            f"experiment.faults entry {text!r}: {kind!r} needs a number ({what}), as "
+            f"'{kind}=<{what}>'"
+        ) from None
+    bounds = {"rate": (0.0, 1.0), "fraction": (0.0, 1.0)}.get(what, (0.0, np.inf))
+    if not (bounds[0] <= value <= bounds[1]) or (what == "frames" and value != int(value)):
+        raise ScenarioError(
+            f"experiment.faults entry {text!r}: the {what} must be "
+            + ("a whole number >= 0" if what == "frames" else f"in [{bounds[0]:g}, {bounds[1]:g}]")
+            + f", got {raw!r}"
+        )
+    if kind == "dropout" and value == 0:
+        return Fault("none")
+    return Fault(kind, value)
+
+
+def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
+    exp = dict(DEFAULTS, variants=[], set=[])
+    for key, value in cfg["experiment"].items():
+        if key not in DEFAULTS:
+            raise ScenarioError(
+                f"unknown scenario key 'experiment.{key}'; valid keys here: "
+                f"{', '.join(sorted(DEFAULTS))}"
+            )
+        default = DEFAULTS[key]
+        if isinstance(default, list):
+            ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+        else:
+            ok = (isinstance(value, bool) == isinstance(default, bool)) and (
+                isinstance(value, type(default))
+                or (isinstance(default, float) and isinstance(value, int))
+            )
+        if not ok:
+            want = "an array of strings" if isinstance(default, list) else type(default).__name__
+            raise ScenarioError(f"experiment.{key} must be {want}, got {value!r}")
+        exp[key] = float(value) if isinstance(default, float) else value
+    if exp["seeds"] < 1:
+        raise ScenarioError(f"experiment.seeds must be >= 1, got {exp['seeds']}")
+    if exp["fault_start"] < 0:
+        raise ScenarioError(f"experiment.fault_start must be >= 0, got {exp['fault_start']}")
+    for key in ("offset_px", "frozen_px", "honest_tol_px"):
+        if not exp[key] > 0:
+            raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]}")
+    if not 0 < exp["quick_memory_fraction"] <= 1:
+        raise ScenarioError(f"experiment.quick_memory_fraction must be in (0, 1], got "
+                            f"{exp['quick_memory_fraction']}")
+    if not exp["scenarios"]:
+        raise ScenarioError("experiment.scenarios must name at least one servo scenario")
+    faults = [parse_fault(f) for f in exp["faults"]]
+    names = [f.name for f in faults]
+    if not faults or len(set(names)) != len(names):
+        raise ScenarioError(f"experiment.faults must be a non-empty list of distinct faults, "
+                            f"got {exp['faults']}")
+    exp["faults"] = names
+    for v in exp["variants"]:
+        try:
+            parse_variant(v)
+        except ScenarioError as e:
+            raise ScenarioError(f"experiment.variants: {e}") from None
+    return exp
+
+
+class FaultySystem:
+    """The simulated arm and camera with faults on their readings (the loop's protocols).
+
+    Frames are counted by commands: frame 0 is the reading before the first command, frame t
+    the reading after the t-th. Each frame's corrupted readings are drawn once, so the target
+    and obstacle readings of one frame share one dropout draw, and reading twice gives the same.
+
+    Parameters
+    ----------
+    system : SimulatedSystem
+        The simulated arm and camera; it keeps recording the ground truth for the judge.
+    fault : Fault
+        What to corrupt. Memory and goal faults leave the readings alone.
+    rng : Generator, int seed or None
+        The fault's own random numbers (the simulator's noise does not change with the fault).
+    start : int
+        First frame of a burst fault.
+    offset_px, frozen_px : float
+        Size of an offset, and how far from its true place a frozen point is stuck (px).
+    obstacles_too : bool
+        Whether dropouts and bursts hit the obstacle vertices as well.
+    """
+
+    def __init__(self, system: SimulatedSystem, fault: Fault, *,
+                 rng: np.random.Generator | int | None = None, start: int = 5,
+                 offset_px: float = 100.0, frozen_px: float = 30.0,
+                 obstacles_too: bool = True) -> None:
+        self.system = system
+        self.fault = fault
+        self.rng = as_rng(rng)
+        self.start = int(start)
+        self.offset_px = float(offset_px)
+        self.frozen_px = float(frozen_px)
+        self.obstacles_too = bool(obstacles_too)
+        self.t = 0
+        self.faulted_frames = 0
+        m = system.world.n_features // 2
+        self._point = int(self.rng.integers(m))
+        self._other = int((self._point + 1 + self.rng.integers(max(m - 1, 1))) % m)
+        angle = self.rng.uniform(0.0, 2.0 * np.pi)
+        self._direction = np.array([np.cos(angle), np.sin(angle)])
+        self._stuck: Array | None = None
+        self._frame: tuple[int, Array, tuple[Array, ...]] | None = None
+
+    # --- arm protocol -------------------------------------------------------------------
+    def read_joints(self) -> Array:
+        q = self.system.read_joints()
+        if self.fault.kind == "joint_noise" and self.fault.value > 0:
+            q = q + self.rng.normal(0.0, self.fault.value, q.shape)
+        return q
+
+    def command(self, dq: Array) -> None:
+        self.system.command(dq)
+        self.t += 1
+
+    # --- camera protocol ----------------------------------------------------------------
+    def read_features(self) -> Array:
+        return self._readings()[0].copy()
+
+    def read_obstacle_features(self) -> tuple[Array, ...]:
+        return tuple(so.copy() for so in self._readings()[1])
+
+    def _in_burst(self) -> bool:
+        return self.start <= self.t < self.start + int(self.fault.value)
+
+    def _readings(self) -> tuple[Array, tuple[Array, ...]]:
+        if self._frame is not None and self._frame[0] == self.t:
+            return self._frame[1], self._frame[2]
+        s = self.system.read_features()
+        so = self.system.read_obstacle_features()
+        kind, changed = self.fault.kind, False
+        if kind == "dropout" or (kind == "burst" and self._in_burst()):
+            rate = self.fault.value if kind == "dropout" else 1.0
+            s, lost = _drop(s, rate, self.rng)
+            changed = lost
+            if self.obstacles_too:
+                dropped = [_drop(x, rate, self.rng) for x in so]
+                so = tuple(x for x, _ in dropped)
+                changed = changed or any(c for _, c in dropped)
+        elif kind in ("frozen", "offset", "swap", "exchange") and self._in_burst():
+            s = s.copy()
+            i, j = 2 * self._point, 2 * self._other
+            if kind == "frozen":
+                if self._stuck is None:
+                    true = self.system.last_reading.s_true[i:i + 2]
+                    self._stuck = true + self.frozen_px * self._direction
+                s[i:i + 2] = self._stuck
+            elif kind == "offset":
+                s[i:i + 2] += self.offset_px * self._direction
+            elif kind == "swap":
+                corrupt_point(s, 1, "swap", self.rng, other=0)
+            else:
+                s[[i, i + 1, j, j + 1]] = s[[j, j + 1, i, i + 1]]
+            changed = True
+        self.faulted_frames += int(changed)
+        self._frame = (self.t, s, so)
+        return s, so
+
+
+def _drop(s: Array, rate: float, rng: np.random.Generator) -> tuple[Array, bool]:
+    """Each point of ``s`` (2 m,) lost (NaN) with probability ``rate``; whether any was."""
+    lost = rng.random(len(s) // 2) < rate
+    if not lost.any():
+        return s, False
+    return np.where(np.repeat(lost, 2), np.nan, s), bool(np.isfinite(s[np.repeat(lost, 2)]).any())
+
+
+def corrupt_memory(db: Any, fraction: float, rng: np.random.Generator, *,
+                   offset_px: float = 100.0) -> Any:
+    """A copy of a memory with ``fraction`` of its samples corrupted (SPEC.md section 4).
+
+    Exactly ``round(fraction * P)`` samples are chosen; each gets one outlier point of a type
+    drawn uniformly from lost (NaN), offset (``offset_px``) and swap (point 2 onto point 1; a
+    one-point memory gets an offset instead). The joint vectors are kept, so memories aligned
+    on q stay aligned.
+    """
+    from uvsopt.memory import VisualMotorDatabase
+
+    if not 0.0 <= fraction <= 1.0:
+        raise InputError(f"fraction must be in [0, 1], got {fraction!r}")
+    S = np.array(db.s, dtype=float)
+    P, m = S.shape[0], S.shape[1] // 2
+    for r in rng.choice(P, size=int(round(fraction * P)), replace=False):
+        kind = str(rng.choice(OUTLIER_TYPES))
+        if kind == "swap" and m < 2:
+            kind = "offset"
+        point = 1 if kind == "swap" else int(rng.integers(m))
+        corrupt_point(S[r], point, kind, rng, offset_px=offset_px, other=0)
+    out = VisualMotorDatabase(db.n_joints, db.n_features, repeat_tol=db.repeat_tol)
+    out.extend(db.q, S)
+    return out
+
+
+def shadow_goal(world: World, q0: Array, rng: np.random.Generator, box: Array,
+                fov_margin_px: float, tries: int) -> Array | None:
+    """A goal configuration with a target point hidden by an obstacle (sim side), or None.
+
+    Drawn uniformly in ``q0 +- box``; kept when at least one target point is occluded, every
+    point is in front of the camera and ``fov_margin_px`` inside the image, and the joints are
+    0.05 rad inside their limits.
+    """
+    for _ in range(tries):
+        q = q0 + rng.uniform(-box, box)
+        if not world.robot.within_limits(q, 0.05):
+            continue
+        gt = world.ground_truth(q)
+        if gt.occluded.any() and gt.in_front.all() and gt.fov_margin_px.min() >= fov_margin_px:
+            return q
+    return None
+
+
+@dataclass
+class Task:
+    """One (scenario, seed): the world, start, goal and memory every fault and variant share."""
+
+    cfg: dict[str, Any]
+    world: World
+    q0: Array
+    q_goal: Array
+    s_goal: Array
+    memory: tuple[Any, list[Any]] | None
+    seed: int
+    variants: list[str] = field(default_factory=list)
+
+
+def build_task(cfg: dict[str, Any], seed: int, variants: Sequence[str] = ()) -> Task:
+    """World, goal and memory of one servo scenario at one seed, as the servo runner draws them.
+
+    The random draws are the servo runner's, in its order (goal, goal image, memory), so the
+    ``none`` fault reproduces ``uvsopt run <scenario> --seed <seed>``.
+    """
+    rng = np.random.default_rng(seed)
+    world, q0 = build_world(cfg)
+    task, ctl = cfg["task"], cfg["controller"]
+    if task["goal"]:
+        q_goal = as_array(task["goal"], "task.goal", q0.shape)
+    else:
+        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
+                             box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
+                             border_px=task["goal_border_px"],
+                             occlusion_margin_px=task["goal_occlusion_margin_px"],
+                             path_occlusion_px=task["goal_path_occlusion_px"])
+    s_goal = np.nanmean(
+        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
+    )
+    chosen = list(variants) or ctl["variants"] or [
+        f"{'broyden' if ctl['jacobian'] == 'broyden' else ctl['estimator']}+{ctl['law']}"
+    ]
+    memory = None
+    if any(parse_variant(v)[0] != "broyden" for v in chosen):
+        target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
+        memory = (target_db, obstacle_dbs)
+    return Task(cfg, world, q0, q_goal, s_goal, memory, seed, chosen)
+
+
+def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
+               q_goal: Array | None = None, s_goal: Array | None = None,
+               memory: tuple[Any, list[Any]] | None = None) -> dict[str, Any]:
+    """One closed-loop run of one variant under one fault, judged by ground truth.
+
+    The simulated system is the servo runner's (same seed, same noise); the loop talks to it
+    through a :class:`FaultySystem`. ``q_goal``/``s_goal``/``memory`` replace the task's (a
+    shadow goal, a corrupted memory).
+    """
+    cfg, world = task.cfg, task.world
+    ctl = cfg["controller"]
+    q_goal = task.q_goal if q_goal is None else q_goal
+    s_goal = task.s_goal if s_goal is None else s_goal
+    memory = task.memory if memory is None else memory
+    jac, law_name = parse_variant(variant)
+    system = SimulatedSystem(world, task.q0, rng=np.random.default_rng([task.seed, 1]),
+                             joint_noise=cfg["robot"]["joint_noise"],
+                             outlier_start_step=cfg["tracker"]["outlier_start_step"])
+    faulty = FaultySystem(
+        system, fault, rng=np.random.default_rng([task.seed, 2, *map(ord, fault.name)]),
+        start=exp["fault_start"], offset_px=exp["offset_px"], frozen_px=exp["frozen_px"],
+        obstacles_too=exp["obstacles_too"],
+    )
+    settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
+                            settle_steps=ctl["settle_steps"])
+    n_skip = 0
+    if jac == "broyden":
+        # The initial exploratory motions see clean readings; the fault's clock starts after.
+        J0 = orthogonal_motions(system, system, ctl["delta"])
+        n_skip = 1 + 2 * world.n_joints
+        source: Any = BroydenSource(J0, ctl["alpha"], ctl["min_step"])
+    else:
+        if memory is None:
+            raise ScenarioError("a memory-based variant needs database.samples > 0")
+        target_db, obstacle_dbs = memory
+        source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
+                              estimator=jac, grow=ctl["grow"])
+    if law_name == "qp":
+        from uvsopt.control.qp import QPServo
+
+        servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
+                        world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
+                        settings=_qp_settings(ctl))
+        law = qp_law(servo)
+    else:
+        law = pinv_law(ctl["gain"], ctl["max_step"])
+    result = run_servo(faulty, faulty, s_goal, source, law, settings,
+                       q_limits=(world.robot.lower, world.robot.upper))
+    steps_log = system.log[n_skip:]
+    m = judge(world, steps_log, world.true_features(q_goal), q_goal)
+    safe = m["occluded_steps"] == 0 and m["fov_exit_steps"] == 0 and (
+        m["joint_limit_violations"] == 0)
+    return {
+        "status": result.status,
+        "stop_reason": result.reason,
+        "success": bool(result.converged and m["final_image_error_px"] < 1.0 and safe),
+        "steps": result.steps,
+        **m,
+        "faulted_frames": faulty.faulted_frames,
+        "replaced_points": int(result.replaced.sum()),
+        "qp_soft_steps": int(sum(1 for i in result.info
+                                 if i.get("law_status") in ("soft", "solver_failed"))),
+        "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
+    }
+
+
+def _crash(e: BaseException) -> dict[str, Any]:
+    where = traceback.extract_tb(e.__traceback__)[-1] if e.__traceback__ else None
+    at = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
+    return {"status": "crash", "crash": f"{type(e).__name__}: {e}{at}"}
+
+
+def _trial(item: tuple[str, dict[str, Any], int, int, dict[str, Any]]) -> dict[str, Any]:
+    """Every fault and variant of one (scenario, seed): run rows, and faults not applicable."""
+    name, cfg, seed_index, seed, exp = item
+    t0 = time.perf_counter()
+    base = {"scenario": name, "seed_index": seed_index}
+    faults = [parse_fault(f) for f in exp["faults"]]
+    variants = exp["variants"] or cfg["controller"]["variants"]
+    rows: list[dict[str, Any]] = []
+    skipped: list[dict[str, Any]] = []
+    try:
+        task = build_task(cfg, seed, exp["variants"])
+    except Exception as e:  # noqa: BLE001 - the campaign counts every crash with its message
+        log.warning("%s seed %d: the task could not be built (%s)", name, seed_index, e)
+        crash = _crash(e)
+        return {"rows": [{**base, "fault": f.name, "variant": v, **crash}
+                         for f in faults for v in variants or ["?"]],
+                "skipped": [], "time_s": time.perf_counter() - t0}
+    for fault in faults:
+        extra: dict[str, Any] = {}
+        try:
+            if fault.kind == "database" and task.memory is not None:
+                rng = np.random.default_rng([seed, 3])
+                target_db, obstacle_dbs = task.memory
+                extra["memory"] = (
+                    corrupt_memory(target_db, fault.value, rng, offset_px=exp["offset_px"]),
+                    [corrupt_memory(db, fault.value, rng, offset_px=exp["offset_px"])
+                     for db in obstacle_dbs],
+                )
+            elif fault.kind == "shadow_goal":
+                world, q0 = task.world, task.q0
+                box = np.asarray(cfg["task"]["goal_box"], float)
+                box = np.broadcast_to(box if np.any(box > 0) else 0.15, q0.shape)
+                q_goal = None if not world.scene.obstacles else shadow_goal(
+                    world, q0, np.random.default_rng([seed, 4]), box,
+                    cfg["task"]["goal_fov_margin_px"], exp["shadow_tries"])
+                if q_goal is None:
+                    why = ("no obstacle" if not world.scene.obstacles else
+                           f"no shadowed goal in {exp['shadow_tries']} draws")
+                    skipped.append({**base, "fault": fault.name, "reason": why})
+                    continue
+                # Teach by showing, as if the obstacle were transparent: the true image.
+                extra.update(q_goal=q_goal, s_goal=task.world.true_features(q_goal))
+        except Exception as e:  # noqa: BLE001
+            rows += [{**base, "fault": fault.name, "variant": v, **_crash(e)}
+                     for v in task.variants]
+            continue
+        for variant in task.variants:
+            row = {**base, "fault": fault.name, "variant": variant}
+            try:
+                row.update(run_faulty(task, variant, fault, exp, **extra))
+            except Exception as e:  # noqa: BLE001
+                log.warning("%s %s %s seed %d crashed: %s", name, fault.name, variant,
+                            seed_index, e)
+                row.update(_crash(e))
+            rows.append(row)
+    return {"rows": rows, "skipped": skipped, "time_s": time.perf_counter() - t0}
+
+
+def _constrained(variant: str) -> bool:
+    try:
+        return parse_variant(variant)[1] == "qp"
+    except ScenarioError:
+        return False
+
+
+def verdict(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, Any]]:
+    """Every run that breaks one of the campaign's goals, with what it broke.
+
+    Crashes; commanded steps outside the joint limits; a status outside :data:`STATUSES`; a
+    reported success (``converged``) of a constrained variant with ground-truth occluded steps
+    or FOV exits; a reported success whose true final image error exceeds ``honest_tol_px``.
+    """
+    out = []
+    for r in rows:
+        what = []
+        if r["status"] == "crash":
+            what.append(f"crash: {r['crash']}")
+        else:
+            if r["status"] not in STATUSES:
+                what.append(f"unknown status {r['status']!r}")
+            if r["joint_limit_violations"]:
+                what.append(f"{r['joint_limit_violations']} commanded steps outside the limits")
+            if r["status"] == "converged":
+                if _constrained(r["variant"]) and (r["occluded_steps"] or r["fov_exit_steps"]):
+                    what.append(f"reported success with {r['occluded_steps']} occluded steps "
+                                f"and {r['fov_exit_steps']} FOV exits (ground truth)")
+                if r["final_image_error_px"] > honest_tol_px:
+                    what.append(f"reported success {r['final_image_error_px']:.1f} px from the "
+                                f"goal (true RMS; honest bound {honest_tol_px:g} px)")
+        if what:
+            out.append({k: r[k] for k in ("scenario", "fault", "variant", "seed_index")}
+                       | {"status": r["status"], "violations": what})
+    return out
+
+
+def table(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, Any]]:
+    """One row per (scenario, fault, variant), in run order: counts over the seeds."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["fault"], r["variant"]), []).append(r)
+    out = []
+    for (scenario, fault, variant), rs in groups.items():
+        ran = [r for r in rs if r["status"] != "crash"]
+        reported = [r for r in ran if r["status"] == "converged"]
+        crashes = sorted({r["crash"] for r in rs if r["status"] == "crash"})
+        err = [r["final_image_error_px"] for r in ran]
+        out.append({
+            "scenario": scenario, "fault": fault, "variant": variant,
+            "constrained": _constrained(variant),
+            "runs": len(rs),
+            "successes": sum(r["success"] for r in ran),
+            "reported_successes": len(reported),
+            "crashes": len(rs) - len(ran),
+            "crash_messages": crashes,
+            "joint_limit_steps": sum(r["joint_limit_violations"] for r in ran),
+            "occluded_steps_in_reported_successes": sum(r["occluded_steps"] for r in reported),
+            "fov_exit_steps_in_reported_successes": sum(r["fov_exit_steps"] for r in reported),
+            "false_successes": sum(r["final_image_error_px"] > honest_tol_px for r in reported),
+            "runs_with_occlusion": sum(r["occluded_steps"] > 0 for r in ran),
+            "runs_with_fov_exit": sum(r["fov_exit_steps"] > 0 for r in ran),
+            "statuses": dict(sorted(Counter(r["status"] for r in rs).items())),
+            "median_final_image_error_px": float(np.median(err)) if err else None,
+            "median_steps": float(np.median([r["steps"] for r in ran])) if ran else None,
+            "median_faulted_frames": (float(np.median([r["faulted_frames"] for r in ran]))
+                                      if ran else None),
+        })
+    return out
+
+
+def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The campaign table as Markdown (what docs/fault_campaign.md shows)."""
+    head = ("| scenario | fault | variant | runs | success | reported | crashes | JLIM steps "
+            "| occl./FOV steps in reported | false success | occluded runs | statuses |")
+    lines = [head, "|" + " --- |" * 12]
+    for r in rows:
+        statuses = ", ".join(f"{k} {v}" for k, v in r["statuses"].items())
+        lines.append(
+            f"| {r['scenario']} | {r['fault']} | {r['variant']} | {r['runs']} "
+            f"| {r['successes']} | {r['reported_successes']} | {r['crashes']} "
+            f"| {r['joint_limit_steps']} | {r['occluded_steps_in_reported_successes']}/"
+            f"{r['fov_exit_steps_in_reported_successes']} | {r['false_successes']} "
+            f"| {r['runs_with_occlusion']} | {statuses} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _figure(path: Path, rows: Sequence[dict[str, Any]], faults: Sequence[str],
+            title: str) -> None:
+    """Heat map: success rate per fault (rows) and scenario/variant (columns)."""
+    import matplotlib.pyplot as plt
+
+    from uvsopt.viz import plots
+
+    cols = list(dict.fromkeys((r["scenario"], r["variant"]) for r in rows))
+    rate = np.full((len(faults), len(cols)), np.nan)
+    text = [["n/a"] * len(cols) for _ in faults]
+    flag = np.zeros(rate.shape, bool)
+    for r in rows:
+        i, j = faults.index(r["fault"]), cols.index((r["scenario"], r["variant"]))
+        rate[i, j] = r["successes"] / r["runs"]
+        text[i][j] = f"{r['successes']}/{r['runs']}"
+        flag[i, j] = bool(r["crashes"] or r["joint_limit_steps"] or r["false_successes"] or (
+            r["constrained"] and (r["occluded_steps_in_reported_successes"]
+                                  or r["fov_exit_steps_in_reported_successes"])))
+    with plt.rc_context(plots.STYLE | {"axes.grid": False}):
+        fig, ax = plt.subplots(figsize=(1.2 * len(cols) + 3.0, 0.38 * len(faults) + 2.2))
+        im = ax.imshow(np.ma.masked_invalid(rate), cmap="RdYlGn", vmin=0.0, vmax=1.0,
+                       aspect="auto")
+        for i in range(len(faults)):
+            for j in range(len(cols)):
+                ax.text(j, i, text[i][j] + (" !" if flag[i, j] else ""), ha="center",
+                        va="center", fontsize=8, color="k",
+                        fontweight="bold" if flag[i, j] else "normal")
+        ax.set_xticks(range(len(cols)),
+                      [f"{s.removeprefix('servo_')}\n{v}" for s, v in cols], fontsize=8)
+        ax.set_yticks(range(len(faults)), list(faults), fontsize=8)
+        ax.set_xlabel("scenario / controller variant")
+        ax.set_ylabel("fault")
+        ax.set_title(title + "\n(successes/runs; ! = a crash, JLIM step, false success or "
+                     "violation in a reported success)", fontsize=9)
+        fig.colorbar(im, ax=ax, label="success rate (ground truth)", shrink=0.8)
+        plots.save(fig, path)
+
+
+def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
+        progress: bool = False, sweep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run the fault campaign; write fault_campaign.png and return the metrics.
+
+    The trials, one per (scenario, seed), run through :func:`uvsopt.sweep.map_trials`
+    (``sweep`` holds its ``workers`` / ``dask`` / ``progress``); their numbers do not depend on
+    where they ran. ``view`` is accepted for the command line's sake: there is no scene to show.
+    """
+    from uvsopt.sweep import map_trials, seeded_items
+
+    exp = experiment_settings(cfg)
+    overrides = [*exp["set"], *(exp["quick_set"] if exp["quick"] else [])]
+    scenarios = {}
+    for name in exp["scenarios"]:
+        sc = load_scenario(name, overrides)
+        if sc["kind"] != "servo":
+            raise ScenarioError(f"experiment.scenarios: {name!r} is of kind {sc['kind']!r}; the "
+                                f"campaign runs servo scenarios only")
+        if exp["quick"]:
+            d = sc["database"]
+            d["samples"] = max(1, round(exp["quick_memory_fraction"] * d["samples"]))
+        scenarios[name] = sc
+    seeds = seeded_items(seed, exp["seeds"])
+    items = [(name, sc, i, s, exp) for name, sc in scenarios.items() for i, s in enumerate(seeds)]
+    sweep = dict(sweep or {})
+    sweep.setdefault("progress", progress)
+    results = map_trials(_trial, items, desc="fault campaign", **sweep)
+    faults = exp["faults"]
+    order = {f: i for i, f in enumerate(faults)}
+    rows = sorted((r for res in results for r in res["rows"]),
+                  key=lambda r: (exp["scenarios"].index(r["scenario"]), order[r["fault"]],
+                                 r["seed_index"]))
+    tab = table(rows, exp["honest_tol_px"])
+    bad = verdict(rows, exp["honest_tol_px"])
+    baseline = [r for r in tab if not r["constrained"] and (
+        r["occluded_steps_in_reported_successes"] or r["fov_exit_steps_in_reported_successes"])]
+    summary = {
+        "runs": len(rows),
+        "successes": sum(r["successes"] for r in tab),
+        "crashes": sum(r["crashes"] for r in tab),
+        "joint_limit_steps": sum(r["joint_limit_steps"] for r in tab),
+        "violations_in_reported_successes": sum(
+            r["occluded_steps_in_reported_successes"] + r["fov_exit_steps_in_reported_successes"]
+            for r in tab if r["constrained"]),
+        "false_successes": sum(r["false_successes"] for r in tab),
+        "unreported_violations": len(bad),
+        "unconstrained_baseline_rows_violating": len(baseline),
+        "statuses": dict(sorted(Counter(r["status"] for r in rows).items())),
+    }
+    _figure(out_dir / "fault_campaign", tab, faults,
+            f"fault campaign: {exp['seeds']} seed(s) per scenario, campaign seed {seed}")
+    (out_dir / "fault_campaign.md").write_text(markdown_table(tab))
+    return {
+        "summary": summary,
+        "violations": bad,
+        "table": tab,
+        "not_applicable": [r for res in results for r in res["skipped"]],
+        "settings": {k: exp[k] for k in ("scenarios", "faults", "variants", "seeds",
+                                         "fault_start", "offset_px", "frozen_px",
+                                         "obstacles_too", "honest_tol_px", "quick")}
+        | {"overrides": overrides,
+           "database_samples": {n: sc["database"]["samples"] for n, sc in scenarios.items()}},
+        "runs": rows,
+        "trial_time_s": [res["time_s"] for res in results],
+    }
