@@ -14,6 +14,7 @@ ones (the buffer, at most ``buffer_size`` rows) by brute force. When the buffer 
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 import os
@@ -173,10 +174,12 @@ class VisualMotorDatabase:
         # Rows below _n_tree are never written again, so the tree may share their memory.
         self._tree: cKDTree | None = None
         self._n_tree = 0
-        # The repeat check of the tree's rows: their values in one column, sorted (see _rebuild).
+        # The repeat check of the tree's rows: their values in one column, sorted (see _rebuild);
+        # of the buffer's rows: (value in that column, row) pairs, kept sorted as rows arrive.
         self._key_col = 0
         self._key_sorted = np.empty(0)
         self._key_order = np.empty(0, dtype=np.intp)
+        self._buf_keys: list[tuple[float, int]] = []
         try:
             self._q = np.empty((_INITIAL_ROWS, self._n_joints))
             self._s = np.empty((_INITIAL_ROWS, self._n_features))
@@ -359,6 +362,7 @@ class VisualMotorDatabase:
             self._rebuild()
         else:
             self._buf_t[:, j] = q
+            bisect.insort(self._buf_keys, (float(q[self._key_col]), i))
         return True
 
     def extend(self, Q: Any, S: Any, **fields: Any) -> int:
@@ -411,6 +415,10 @@ class VisualMotorDatabase:
             self._rebuild()
         else:
             self._buf_t[:, rows.start - self._n_tree : self._n - self._n_tree] = Q[keep].T
+            keys = self._q[rows, self._key_col].tolist()
+            self._buf_keys = sorted(
+                self._buf_keys + list(zip(keys, range(rows.start, self._n), strict=True))
+            )
         return n_new
 
     def _width_of(self, name: str) -> int:
@@ -426,11 +434,11 @@ class VisualMotorDatabase:
         tol = self._repeat_tol
         c = self._key_col
         x = float(q[c])  # Python floats and ints: numpy scalars cost several times more here
+        # A repeat lies in the slab |q_c - x| <= tol of the key column, found by bisection in
+        # its sorted values; the slab is widened by a few ulps against rounding, and its rows
+        # are checked exactly. A crowded slab of the tree (clustered data) asks the tree.
+        pad = tol + 1e-15 * (abs(x) + tol) + 5e-324  # > 0: the slab holds x itself
         if self._n_tree:
-            # A repeat lies in the slab |q_c - x| <= tol of the key column, found by bisection
-            # in its sorted values; the slab is widened by a few ulps against rounding, and its
-            # rows are checked exactly. A crowded slab (clustered data) asks the tree instead.
-            pad = tol + 1e-15 * (abs(x) + tol) + 5e-324  # > 0: the slab holds x itself
             lo, hi = self._key_sorted.searchsorted((x - pad, x + pad)).tolist()
             if hi - lo > _SLAB_MAX:
                 if self._tree.query_ball_point(  # type: ignore[union-attr]
@@ -439,13 +447,10 @@ class VisualMotorDatabase:
                     return True
             elif hi > lo and self._within_tol(self._q[self._key_order[lo:hi]], q):
                 return True
-        nb = self._n - self._n_tree
-        if nb == 0:
-            return False
-        # The key column first: one pass over the buffer usually settles it.
-        buf = self._buf_t[:, :nb]
-        cand = np.flatnonzero(np.abs(buf[c] - x) <= tol)
-        return bool(cand.size) and self._within_tol(buf[:, cand].T, q)
+        keys = self._buf_keys
+        lo = bisect.bisect_left(keys, (x - pad, -1))
+        hi = bisect.bisect_right(keys, (x + pad, math.inf), lo)
+        return hi > lo and self._within_tol(self._q[[row for _, row in keys[lo:hi]]], q)
 
     def _within_tol(self, rows: FloatArray, q: FloatArray) -> bool:
         """Whether any of ``rows`` (n, N) lies within repeat_tol of ``q`` in the infinity norm."""
@@ -492,11 +497,12 @@ class VisualMotorDatabase:
             with np.errstate(over="ignore", invalid="ignore"):
                 spread = q.max(axis=0) - q.min(axis=0)
             c = int(np.argmax(np.nan_to_num(spread, nan=np.inf)))
-            order = np.argsort(q[:, c], kind="stable")
+            order = np.argsort(q[:, c])  # the order of equal keys does not matter
             self._key_col, self._key_order, self._key_sorted = c, order, q[order, c]
         else:
             self._tree = None
         self._n_tree = n
+        self._buf_keys = []
         logger.debug("kd-tree rebuilt over %d samples", self._n)
 
     # ------------------------------------------------------------------ queries
