@@ -15,6 +15,7 @@ ones (the buffer, at most ``buffer_size`` rows) by brute force. When the buffer 
 from __future__ import annotations
 
 import bisect
+import io
 import logging
 import math
 import os
@@ -23,7 +24,7 @@ import struct
 import zipfile
 import zlib
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -589,16 +590,14 @@ class VisualMotorDatabase:
         check_positive(k, "k", integer=True)
         return self._knn_batch(Q, int(k))
 
-    def _knn_batch(
-        self, Q: FloatArray, k: int, workers: int = 1
-    ) -> tuple[IntArray, FloatArray]:
+    def _knn_batch(self, Q: FloatArray, k: int) -> tuple[IntArray, FloatArray]:
         n, nt, b = self._n, self._n_tree, Q.shape[0]
         k = min(k, n)
         if k == 0 or b == 0:
             return _empty_result(b)
         if nt:
             kt = min(k, nt)
-            dt, it = self._tree.query(Q, k=kt, workers=workers)  # type: ignore[union-attr]
+            dt, it = self._tree.query(Q, k=kt)  # type: ignore[union-attr]
             dt, it = dt.reshape(b, kt), it.reshape(b, kt)
         if n == nt:
             d, i = dt, it  # sorted by the tree
@@ -1037,7 +1036,9 @@ def _read_member(
             raise bad(f"member {name!r} declares shape {shape} of {dtype} ({need} bytes) but "
                       f"holds {have} bytes of data")
         arr = np.empty(shape[::-1] if fortran else shape, dtype=dtype)
-        if need and f.readinto(memoryview(arr.reshape(-1).view(np.uint8))) != need:
+        # Straight into the array: one copy of the data in memory, never two.
+        into = cast(io.BufferedIOBase, f).readinto
+        if need and into(arr.reshape(-1).view(np.uint8).data) != need:
             raise bad(f"member {name!r} is truncated")
     return arr.T if fortran else arr
 

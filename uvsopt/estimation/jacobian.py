@@ -264,7 +264,7 @@ def _irls(
     # A joint that never moved (a zero column) leaves its Jacobian column undetermined, and so
     # does a difference beyond the float range (q_k - q overflowed).
     usable = (colscale > 0) & np.isfinite(colscale)
-    motionless = ~usable.all(axis=-1)  # (B,)
+    motionless = np.asarray(~usable.all(axis=-1))  # (B,)
     if motionless.any():
         colscale = np.where(usable, colscale, 1.0)
         X = np.where(np.isfinite(X), X, 0.0)

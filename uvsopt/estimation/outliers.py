@@ -144,7 +144,7 @@ def _local(
     # (A reduction over the short last axis is slow in numpy: only when needed.)
     all_finite = bool(np.isfinite(dq).all())
     if not all_finite:
-        dq_finite = np.isfinite(dq).all(axis=-1)  # (B, K)
+        dq_finite = np.asarray(np.isfinite(dq).all(axis=-1))  # (B, K)
         dq = np.where(dq_finite[..., None], dq, 0.0)
     R = K if S is None else K + 1
     X = np.empty((B, R, N + 1))
