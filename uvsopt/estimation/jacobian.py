@@ -149,12 +149,14 @@ def _masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[
     return np.where(nf > 0, med, np.nan).reshape(n.shape)
 
 
-def _row_norms(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Euclidean norms over the last axis (np.hypot and einsum are several times slower)."""
-    if r.shape[-1] == 2:
-        a, b = r[..., 0], r[..., 1]
-        return np.sqrt(a * a + b * b)
-    return np.sqrt((r * r).sum(axis=-1))
+def _norms_over_d(r: NDArray[np.float64], overwrite: bool = False) -> NDArray[np.float64]:
+    """Euclidean norms of residuals (..., d, R) over their d coordinates: (..., R).
+
+    ``overwrite`` lets it square ``r`` in place. (np.hypot and einsum are several times slower.)
+    """
+    sq = np.multiply(r, r, out=r if overwrite else None)
+    s = sq[..., 0, :] + sq[..., 1, :] if r.shape[-2] == 2 else sq.sum(axis=-2)
+    return np.sqrt(s, out=s)
 
 
 def _column_rms(X: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -209,7 +211,7 @@ class _Work:
 
 def _irls(
     X: NDArray[np.float64],
-    Y: NDArray[np.float64],
+    Yt: NDArray[np.float64],
     valid: NDArray[np.bool_],
     est: MEstimator,
     *,
@@ -219,26 +221,23 @@ def _irls(
     init: str,
     refine: str,
     offset_col: int | None = None,
-    x0: NDArray[np.float64] | None = None,
 ) -> _Solution:
-    """Robust weighted least squares ``Y[b, j] ~ X[b] @ coef[b, j]`` for a batch of problems.
+    """Robust weighted least squares ``Yt[b, j].T ~ X[b] @ coef[b, j]`` for a batch of problems.
 
     Parameters
     ----------
     X : ndarray, shape (B, R, P)
         Regressors (``dq`` rows, with a column of ones at ``offset_col`` for an offset).
-    Y : ndarray, shape (B, m, R, d)
-        Responses grouped by point; entries of invalid rows must be 0 (they get weight 0).
+    Yt : ndarray, shape (B, m, d, R), C-contiguous
+        Responses grouped by point, the rows innermost (weighting and reducing them then runs
+        over contiguous memory); entries of invalid rows must be 0 (they get weight 0).
     valid : ndarray of bool, shape (B, m, R)
         Rows usable for each group.
     offset_col : int or None
         Column of ``X`` that is the constant 1 (the affine model), if any.
-    x0 : ndarray, shape (B, m, R), optional
-        Scalars of the initial binary weights (4.20) for ``init="raw"`` / ``"median"``;
-        ``||Y||`` per row when omitted (``||ds_k||`` per point).
     """
     B, R, P = X.shape
-    m, d = Y.shape[1], Y.shape[3]
+    m, d = Yt.shape[1], Yt.shape[2]
     if R == 0:  # no neighbours at all
         return _Solution(np.full((B, m, P, d), np.nan), np.zeros((B, m, 0)),
                          np.zeros((B, m, 0), dtype=bool), np.full((B, m), np.nan),
@@ -276,14 +275,11 @@ def _irls(
     XX = np.empty((B, len(iu[0]), R))
     for t, (i, j) in enumerate(zip(*iu, strict=True)):
         np.multiply(Xt[:, i], Xt[:, j], out=XX[:, t])
-    # The responses again with the rows innermost (B, m, d, R): weighting them then runs over
-    # contiguous rows, and the right-hand sides of all groups are one matmul per problem.
-    Yt = np.ascontiguousarray(Y.transpose(0, 1, 3, 2))
     ridge = _ridge(P, R)
     chi_med = _chi_quantile(d, 0.5)
     cut = _chi_quantile(d, _INLIER_QUANTILE)
     # Scale floor: an exact fit has residuals at rounding level, whose ratios mean nothing.
-    floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1), initial=0.0), 1.0)  # (B, m)
+    floor = _SCALE_FLOOR * np.fmax(np.abs(Yt).max(axis=(-2, -1), initial=0.0), 1.0)  # (B, m)
 
     def normal(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
         """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
@@ -297,15 +293,16 @@ def _irls(
     def solve(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
         return np.linalg.solve(*normal(w, XX, Xt, Yt))
 
-    def norms(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
-        """Residual norms (b, m, R) of coefficients (b, m, P, d); in place, no big temporaries
-        (each new array of this size costs page faults)."""
+    def residuals(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
+        """Residuals (b, m, d, R) of coefficients (b, m, P, d)."""
         b = coef.shape[0]
         r = (coef.transpose(0, 1, 3, 2).reshape(b, m * d, P) @ Xt).reshape(b, m, d, R)
-        np.subtract(Yt, r, out=r)
-        r *= r
-        sq = r[:, :, 0] + r[:, :, 1] if d == 2 else r.sum(axis=2)
-        return np.sqrt(sq, out=sq)
+        return np.subtract(Yt, r, out=r)
+
+    def norms(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
+        """Residual norms (b, m, R); in place, no big temporaries (each new array of this size
+        costs page faults)."""
+        return _norms_over_d(residuals(coef, Xt, Yt), overwrite=True)
 
     def scale(e: NDArray, v: NDArray | None, floor: NDArray) -> NDArray[np.float64]:
         return np.fmax(median(e, v) * (1.0 / chi_med), floor)  # fmax: NaN (no rows) -> floor
@@ -327,15 +324,14 @@ def _irls(
                 coef = np.linalg.solve(A[:, None], rhs)
             else:
                 coef = solve(fvalid, XX, Xt, Yt)
-            r = Y - Xs[:, None] @ coef
+            r = residuals(coef, Xt, Yt)
             if offset_col is not None:
                 if all_valid:
-                    loc = median(r.transpose(0, 1, 3, 2), None)
+                    loc = median(r, None)
                 else:
-                    vr = np.broadcast_to(valid[:, :, None, :], (B, m, d, R))
-                    loc = _masked_median(r.transpose(0, 1, 3, 2), vr)
-                r -= loc[:, :, None, :]
-            x = _row_norms(r)
+                    loc = _masked_median(r, np.broadcast_to(valid[:, :, None, :], r.shape))
+                r -= loc[..., None]
+            x = _norms_over_d(r, overwrite=True)
             h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
             for _ in range(_C_STEPS):
                 if all_valid:
@@ -352,8 +348,7 @@ def _irls(
             sigma_fixed = sig
         else:
             # Initial binary weights (4.20), in the reading asked for, on x0 (||ds_k||).
-            if x0 is None:
-                x0 = _row_norms(Y)
+            x0 = _norms_over_d(Yt)
             med = median(x0, vmask)
             dev = np.abs(x0 - med[..., None])
             sigma_fixed = np.maximum(MAD_CONSISTENCY * np.fmax(median(dev, vmask), 0.0), floor)
@@ -526,7 +521,8 @@ def _settings(
 def group_features(
     Y: NDArray[np.float64], pointwise: bool, name: str
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Split features (..., R, M) into groups (..., m, R, d) and their valid-row mask (..., m, R).
+    """Split features (..., R, M) into groups (..., m, d, R), rows innermost (a new C-contiguous
+    array), and their valid-row mask (..., m, R).
 
     Point-wise, a group is one image point (d = 2); otherwise the whole vector (m = 1, d = M),
     and a row with any NaN is left out. Invalid entries are set to 0 (their weight is 0).
@@ -546,13 +542,15 @@ def group_features(
         G = Y.reshape(Y.shape[:-1] + (M // 2, 2))
     else:
         G = Y[..., None, :]
-    G = np.swapaxes(G, -2, -3).copy()  # (..., m, R, d), never a view of the input
-    nan = np.isnan(G)
+    Gt = np.ascontiguousarray(np.moveaxis(G, -3, -1))  # (..., m, d, R)
+    if np.may_share_memory(Gt, Y):
+        Gt = Gt.copy()  # never a view of the input
+    nan = np.isnan(Gt)
     if not nan.any():
-        return G, np.ones(G.shape[:-1], dtype=bool)
-    valid: NDArray[np.bool_] = np.logical_not(nan.any(axis=-1))
-    G[~valid] = 0.0
-    return G, valid
+        return Gt, np.ones(Gt.shape[:-2] + Gt.shape[-1:], dtype=bool)
+    valid: NDArray[np.bool_] = np.logical_not(nan.any(axis=-2))
+    np.copyto(Gt, 0.0, where=~valid[..., None, :])
+    return Gt, valid
 
 
 def robust_jacobian(
@@ -618,8 +616,8 @@ def robust_jacobian(
     ds = as_array(ds, "ds", shape=(dq.shape[0], None), allow_nan=True)
     est, settings = _settings(estimator, max_iter, tol, sigma_update, init, refine)
     K, N = dq.shape
-    Y, valid = group_features(ds[None], pointwise, "ds")
-    sol = _irls(dq[None], Y, valid, est, **settings)
+    Yt, valid = group_features(ds[None], pointwise, "ds")
+    sol = _irls(dq[None], Yt, valid, est, **settings)
     J = coef_to_jacobian(sol.coef, N)[0]
     weights, inliers = sol.weights[0].T, sol.inliers[0].T
     sigma: float | NDArray[np.float64] = sol.sigma[0]

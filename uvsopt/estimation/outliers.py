@@ -155,11 +155,10 @@ def _local(
     else:
         X[:, K, :N] = 0.0
         rows = np.concatenate([S_nb, S[:, None, :]], axis=1)
-    Y, valid = group_features(rows, pointwise, "s_nb")  # (B, m, R, d)
-    m, d = Y.shape[1], Y.shape[3]
+    Yt, valid = group_features(rows, pointwise, "s_nb")  # (B, m, d, R)
+    m, d = Yt.shape[1], Yt.shape[2]
     # Centre on the coordinate-wise median: it only shifts the offset, but keeps the numbers
     # small and gives the scalars of the initial weights (4.20).
-    Yt = Y.transpose(0, 1, 3, 2)  # (B, m, d, R)
     if R == 0:
         centre = np.zeros((B, m, d))
     elif valid.all():
@@ -169,13 +168,13 @@ def _local(
         centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
         centre[np.isnan(centre)] = 0.0
     with np.errstate(over="ignore"):
-        Y -= centre[:, :, None, :]
-    if not (all_finite and np.isfinite(Y).all()):  # |s| near 1e308, or a q_k - q overflow
-        valid = valid & np.isfinite(Y).all(axis=-1)
+        Yt -= centre[..., None]
+    if not (all_finite and np.isfinite(Yt).all()):  # |s| near 1e308, or a q_k - q overflow
+        valid = valid & np.isfinite(Yt).all(axis=-2)
         if not all_finite:
             valid[:, :, :K] &= dq_finite[:, None, :]
-        Y[~valid] = 0.0
-    sol = _irls(X, Y, valid, est, offset_col=N, **settings)
+        np.copyto(Yt, 0.0, where=~valid[:, :, None, :])
+    sol = _irls(X, Yt, valid, est, offset_col=N, **settings)
     J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
     failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
 
