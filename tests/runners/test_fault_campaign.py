@@ -239,7 +239,7 @@ def test_corrupt_memory_changes_exactly_the_fraction_of_samples_and_keeps_q():
 def _row(**kw: Any) -> dict[str, Any]:
     base = {"scenario": "sc", "fault": "none", "variant": "gm+qp", "seed_index": 0,
             "status": "converged", "joint_limit_violations": 0, "occluded_steps": 0,
-            "fov_exit_steps": 0, "final_image_error_px": 0.5}
+            "fov_exit_steps": 0, "final_image_error_px": 0.5, "measured_points_at_the_end": 40}
     return base | kw
 
 
@@ -338,3 +338,69 @@ def test_quick_campaign_statuses_say_what_happened(quick):
     # LLS cannot cope with the E8 outliers whatever the fault (SPEC.md E8).
     assert not any(r["success"] for k, r in runs.items() if k[0] == "servo_outliers"
                    and k[2] == "ls+qp")
+
+
+# --- what the campaign found in the loop: no success claimed on memory predictions alone ----
+
+
+class BlindAfter:
+    """s = A q + b, every point lost (NaN) in frames [start, stop): a linear arm and camera."""
+
+    def __init__(self, A: np.ndarray, b: np.ndarray, start: int, stop: int) -> None:
+        self.A, self.b, self.q, self.t = A, b, np.zeros(A.shape[1]), 0
+        self.start, self.stop = start, stop
+
+    def read_joints(self) -> np.ndarray:
+        return self.q.copy()
+
+    def command(self, dq: np.ndarray) -> None:
+        self.q = self.q + dq
+        self.t += 1
+
+    def read_features(self) -> np.ndarray:
+        s = self.A @ self.q + self.b
+        return np.full_like(s, np.nan) if self.start <= self.t < self.stop else s
+
+
+def _linear_servo(start: int, stop: int) -> tuple[Any, Any]:
+    from uvsopt.control.loop import LoopSettings, MemorySource, pinv_law, run_servo
+    from uvsopt.memory import VisualMotorDatabase
+
+    rng = np.random.default_rng(4)
+    A, b = rng.normal(0, 300, (8, 4)), rng.uniform(150, 450, 8)
+    Q = rng.uniform(-0.2, 0.2, (400, 4))
+    db = VisualMotorDatabase(4, 8)
+    db.extend(Q, Q @ A.T + b)
+    system = BlindAfter(A, b, start, stop)
+    source = MemorySource(db, k=50, grow=True)
+    s_goal = A @ np.array([0.08, -0.05, 0.04, 0.06]) + b
+    res = run_servo(system, system, s_goal, source, pinv_law(0.5, max_step=None),
+                    LoopSettings(max_steps=200, tol_px=0.5, settle_steps=3, stall_steps=30,
+                                 lost_patience=10))
+    return res, db
+
+
+def test_a_servo_that_never_sees_the_target_again_is_lost_not_converged():
+    # On an exact linear map the memory's predictions are exact, so the blind servo does reach
+    # the goal; it must still not claim so: nothing it measured says it did.
+    res, db = _linear_servo(start=2, stop=10**6)
+    assert res.status == "lost_features"
+    assert "no target point measured" in res.reason
+    assert res.error_px[-1] < 0.5  # the predictions were at the goal ...
+    assert np.isnan(res.s[2:]).all()  # ... while every reading from frame 2 on was empty
+    assert len(db) == 400 + 2  # only the two measured readings were stored
+
+
+def test_a_burst_is_ridden_out_and_convergence_needs_measured_points():
+    res, db = _linear_servo(start=2, stop=12)
+    assert res.status == "converged"
+    # The first 12 frames cannot all settle (10 of them are blind): at least 3 measured ones
+    # after the burst make up the settled row.
+    assert res.steps >= 12 + 3 - 1
+    assert np.isfinite(res.s[-3:]).all()
+    assert len(db) == 400 + res.steps + 1 - 10  # every reading stored except the blind ones
+
+
+def test_a_fully_seen_servo_converges_as_before():
+    res, db = _linear_servo(start=0, stop=0)
+    assert res.status == "converged" and len(db) == 400 + res.steps + 1

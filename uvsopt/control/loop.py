@@ -126,7 +126,8 @@ class MemorySource:
     At each reading: the robust local Jacobian of the target (and of each obstacle) from the K
     nearest stored samples in joint space, the reading's outlier points labelled and replaced,
     and -- with ``grow`` -- the reading appended to the memories (with its outlier points
-    replaced, so one mis-tracked frame does not become a stored outlier).
+    replaced, so one mis-tracked frame does not become a stored outlier; a reading with no
+    measured target point at all is not appended, being only the memory's own prediction).
 
     The obstacle memories share the target memory's joint vectors (one exploration records all
     of them), so one neighbour search serves all, and the point-wise fits of the target and of
@@ -239,7 +240,12 @@ class MemorySource:
             Js.append(J)
             ss.append(sb)
         s_used = ss[0]
-        if self.grow and np.isfinite(s_used).all() and self.target_db.add(q, s_used):
+        # A reading whose every target point was replaced is the memory's own prediction, not
+        # data: storing it would let the memory confirm itself (its residual scale collapses,
+        # and the next true measurement looks like an outlier).
+        if (self.grow and s is not None and np.isfinite(s_used).all()
+                and _measured_points(s, fits[0].outlier_points).any()
+                and self.target_db.add(q, s_used)):
             for db, so in zip(self.obstacle_dbs, ss[1:], strict=True):
                 db.add(q, so)
         J = Js[0]
@@ -366,9 +372,13 @@ class LoopSettings:
     tol_px : float
         RMS image error (px) below which a step counts as settled.
     settle_steps : int
-        Consecutive settled steps for ``"converged"``.
+        Settled steps in a row for ``"converged"``: the error below ``tol_px``, on the features
+        servoed on and on the measured (tracked, not replaced) points alone. A step with no
+        measured point neither counts nor breaks the row.
     lost_patience : int
-        Consecutive steps with no tracked target point for ``"lost_features"``.
+        Consecutive steps with no tracked (nor replaceable) target point for
+        ``"lost_features"``; also when the error stalls after this many steps with no measured
+        point (the loop servoing on memory predictions alone).
     stall_steps : int
         ``"stalled"`` (or ``"blocked"``) when the error has not fallen below
         ``(1 - stall_improvement)`` times its best value for this many steps; 0: never.
@@ -404,9 +414,12 @@ class LoopSettings:
 
 #: Every status a :class:`LoopResult` can end with, and what it means.
 STATUSES: dict[str, str] = {
-    "converged": "the image error stayed below tol_px for settle_steps steps",
+    "converged": "the image error stayed below tol_px for settle_steps steps in which target "
+                 "points were measured (steps on memory predictions alone do not count)",
     "max_steps": "the step budget ran out while the error was still falling",
-    "lost_features": "no target point was tracked (nor replaceable) for lost_patience steps",
+    "lost_features": "no target point was tracked (nor replaceable) for lost_patience steps, "
+                     "or the error stopped falling while no target point had been measured "
+                     "for lost_patience steps (servoing on memory predictions alone)",
     "stalled": "the image error stopped falling (a local minimum, or a wrong Jacobian)",
     "blocked": "the image error stopped falling while safety constraints were binding: the "
                "goal cannot be reached without violating a margin (or not by a local path)",
@@ -460,6 +473,13 @@ class LoopResult:
             "min_occlusion_margin_px": column("min_occlusion_margin_px"),
             "clipped": np.array([bool(i.get("clipped", False)) for i in self.info]),
         }
+
+
+def _measured_points(s: Array, replaced: Any) -> NDArray[np.bool_]:
+    """Target points (m,) of a reading that were measured: tracked, and not replaced."""
+    seen = np.isfinite(s.reshape(-1, 2)).all(axis=1)
+    rep = np.asarray(replaced, dtype=bool)
+    return seen & ~rep if rep.shape == seen.shape else seen
 
 
 def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Array, list[str]]:
@@ -523,7 +543,7 @@ def run_servo(
                   as_array(q_limits[1], "q_limits[1]", (None,)))
     qs, ss, used, errs, reps, times, infos = [], [], [], [], [], [], []
     status, reason = "max_steps", f"the budget of {settings.max_steps} steps ran out"
-    settled = lost_for = soft_for = 0
+    settled = lost_for = blind_for = soft_for = 0
     best, best_t, active_steps = np.inf, 0, []
     q = arm.read_joints()
     s = camera.read_features()
@@ -546,7 +566,15 @@ def run_servo(
         err = image_error_rms(est.s, s_goal)
         tracked = bool(np.isfinite(est.s).any())
         lost_for = 0 if tracked else lost_for + 1
-        settled = settled + 1 if (tracked and err < settings.tol_px) else 0
+        measured = _measured_points(s, est.replaced)
+        blind_for = 0 if measured.any() else blind_for + 1
+        if not (tracked and err < settings.tol_px):
+            settled = 0
+        elif measured.any():
+            # Convergence needs evidence: the measured points themselves must be at the goal.
+            sel = np.repeat(measured, 2)
+            settled = settled + 1 if image_error_rms(s[sel], s_goal[sel]) < settings.tol_px else 0
+        # else: the memory's predictions alone neither confirm nor refute convergence.
         if tracked and err < best * (1.0 - settings.stall_improvement):
             best, best_t, active_steps = err, t, []
         qs.append(q)
@@ -563,10 +591,14 @@ def run_servo(
         elif settings.stall_steps and t - best_t >= settings.stall_steps:
             binding = sum(active_steps) / max(len(active_steps), 1)
             kind = "blocked" if binding >= 0.5 else "stalled"
-            stop = (kind, f"error {err:.3g} px has not fallen below {best:.3g} px by "
-                          f"{settings.stall_improvement:.0%} in {t - best_t} steps"
-                          + (f"; constraints binding in {binding:.0%} of them" if binding
-                             else ""))
+            why = (f"error {err:.3g} px has not fallen below {best:.3g} px by "
+                   f"{settings.stall_improvement:.0%} in {t - best_t} steps")
+            if blind_for >= settings.lost_patience:
+                stop = ("lost_features", f"no target point measured for {blind_for} steps "
+                                         f"(servoing on memory predictions alone), and the {why}")
+            else:
+                stop = (kind, why + (f"; constraints binding in {binding:.0%} of them"
+                                     if binding else ""))
         elif settings.infeasible_patience and soft_for >= settings.infeasible_patience:
             stop = ("infeasible", f"constraints not met for {soft_for} steps in a row "
                                   f"(last: {infos[-1].get('law_status')}); stopped")

@@ -464,6 +464,10 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     m = judge(world, steps_log, world.true_features(q_goal), q_goal)
     safe = m["occluded_steps"] == 0 and m["fov_exit_steps"] == 0 and (
         m["joint_limit_violations"] == 0)
+    # Target points measured (tracked and not replaced) in the last settle_steps frames: a
+    # success claimed on memory predictions alone has none.
+    window = slice(max(len(result.s) - ctl["settle_steps"], 0), None)
+    seen = np.isfinite(result.s[window].reshape(len(result.s[window]), -1, 2)).all(axis=2)
     return {
         "status": result.status,
         "stop_reason": result.reason,
@@ -471,6 +475,7 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         "steps": result.steps,
         **m,
         "faulted_frames": faulty.faulted_frames,
+        "measured_points_at_the_end": int(np.count_nonzero(seen & ~result.replaced[window])),
         "replaced_points": int(result.replaced.sum()),
         "qp_soft_steps": int(sum(1 for i in result.info
                                  if i.get("law_status") in ("soft", "solver_failed"))),
@@ -570,6 +575,9 @@ def verdict(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, 
                 if _constrained(r["variant"]) and (r["occluded_steps"] or r["fov_exit_steps"]):
                     what.append(f"reported success with {r['occluded_steps']} occluded steps "
                                 f"and {r['fov_exit_steps']} FOV exits (ground truth)")
+                if r["measured_points_at_the_end"] == 0:
+                    what.append("reported success without measuring any target point in its "
+                                "last settle_steps frames (memory predictions only)")
                 if r["final_image_error_px"] > honest_tol_px:
                     what.append(f"reported success {r['final_image_error_px']:.1f} px from the "
                                 f"goal (true RMS; honest bound {honest_tol_px:g} px)")
@@ -601,7 +609,8 @@ def table(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, An
             "joint_limit_steps": sum(r["joint_limit_violations"] for r in ran),
             "occluded_steps_in_reported_successes": sum(r["occluded_steps"] for r in reported),
             "fov_exit_steps_in_reported_successes": sum(r["fov_exit_steps"] for r in reported),
-            "false_successes": sum(r["final_image_error_px"] > honest_tol_px for r in reported),
+            "false_successes": sum(r["final_image_error_px"] > honest_tol_px
+                                   or r["measured_points_at_the_end"] == 0 for r in reported),
             "runs_with_occlusion": sum(r["occluded_steps"] > 0 for r in ran),
             "runs_with_fov_exit": sum(r["fov_exit_steps"] > 0 for r in ran),
             "statuses": dict(sorted(Counter(r["status"] for r in rs).items())),
