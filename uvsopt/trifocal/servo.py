@@ -212,21 +212,22 @@ def _depth_ratio(p2: Array, norm: TensorNormalization) -> float:
     return float(np.mean((X @ p2[8:12]) / (X @ norm.P3[2])))
 
 
-def _reprojection_map(norm: TensorNormalization) -> Array:
-    """(2 m, 12): d(pixels of the m structure points in the goal view) / d(camera), at P3.
+def _reprojection_map(P: Array, norm: TensorNormalization) -> Array:
+    """(2 m, 12): d(pixels of the m structure points in the current view) / d(camera), at P.
 
-    The goal view's normalising similarity is undone, so the rows are in pixels.
+    ``P`` (3, 4) is a current camera in the current view's normalised coordinates (those of
+    ``norm.T2``), whose similarity is undone so that the rows are pixels.
     """
-    assert norm.X is not None and norm.P3 is not None
+    assert norm.X is not None
     X = norm.X[np.isfinite(norm.X).all(axis=1)]
-    z = X @ norm.P3.T
+    z = X @ P.T
     u, v = z[:, 0] / z[:, 2], z[:, 1] / z[:, 2]
     A = np.zeros((len(X), 2, 12))
     A[:, 0, 0:4] = X / z[:, 2:]
     A[:, 0, 8:12] = -u[:, None] * X / z[:, 2:]
     A[:, 1, 4:8] = X / z[:, 2:]
     A[:, 1, 8:12] = -v[:, None] * X / z[:, 2:]
-    return A.reshape(-1, 12) / norm.T3[0, 0]
+    return A.reshape(-1, 12) / norm.T2[0, 0]
 
 
 def _build(
@@ -242,13 +243,16 @@ def _build(
             f"mask must keep tensor elements that determine the current camera; the "
             f"{int(mask.sum())} kept ones do not (rank {rank} < 12)"
         )
-    metric = np.column_stack([_reprojection_map(norm) @ np.linalg.pinv(Lk),
-                              np.zeros(2 * int(np.isfinite(norm.X).all(axis=1).sum()))])
-    task = TensorTask(x1, x3, norm, mask, metric, np.zeros(int(mask.sum()) + 1), 1.0,
-                      structure, np.linalg.pinv(L))
+    pinv_L = np.linalg.pinv(L)
+    task = TensorTask(x1, x3, norm, mask, np.zeros((0, int(mask.sum()) + 1)),
+                      np.zeros(int(mask.sum()) + 1), 1.0, structure, pinv_L)
     T_goal = task.tensor(x3.ravel())
     if not np.isfinite(T_goal).all():
         raise InputError("the goal image determines no tensor (degenerate point configuration)")
+    # The goal camera in the current view's coordinates, depth-normalised like every frame's.
+    P_goal = (pinv_L @ T_goal).reshape(3, 4)
+    metric = _reprojection_map(P_goal, norm) @ np.linalg.pinv(Lk)
+    object.__setattr__(task, "metric", np.column_stack([metric, np.zeros(len(metric))]))
     object.__setattr__(task, "scale_weight", float(np.linalg.norm(T_goal[mask])))
     object.__setattr__(task, "tau_goal", task.features(x3.ravel()))
     return task
