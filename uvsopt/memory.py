@@ -10,6 +10,10 @@ keeps a ``scipy.spatial.cKDTree`` over the first samples (the bulk) and searches
 ones (the buffer, at most ``buffer_size`` rows) by brute force. When the buffer outgrows
 ``buffer_size`` the tree is rebuilt over everything, so the rebuild cost is shared by
 ``buffer_size`` inserts and a query costs one tree query plus one small brute-force pass.
+The repeat check of an insert bisects the stored values of one joint (the widest-spread one),
+sorted, and checks exactly only the few samples in the slab ``|q_j - x_j| <= repeat_tol``.
+Distances whose squares overflow (|dq| > 1e154) are computed again by a scaled full scan, so
+the search stays exact at any finite magnitude.
 """
 
 from __future__ import annotations
