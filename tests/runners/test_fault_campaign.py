@@ -205,6 +205,7 @@ def test_parse_fault_names_the_bad_entry(text, match):
     ({"faults": [3]}, "array of strings"),
     ({"variants": ["gm+lqr"]}, "experiment.variants"),
     ({"quick_memory_fraction": 0.0}, r"in \(0, 1\]"),
+    ({"fault_start": 40}, "fault_start <= fault_start_max"),
 ])
 def test_bad_experiment_settings_are_refused_by_name(experiment, match):
     with pytest.raises(ScenarioError, match=match):

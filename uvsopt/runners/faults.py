@@ -13,7 +13,8 @@ A fault is a short spec string, ``kind`` or ``kind=value``:
 ``none``            the scenario as shipped (``dropout=0`` is the same)
 ``dropout=r``       every tracked point (target and obstacle vertices) lost with probability
                     ``r`` in every frame, independently
-``burst=n``         every point lost for ``n`` frames from frame ``fault_start``
+``burst=n``         every point lost for ``n`` frames from a start frame drawn per seed in
+                    ``[fault_start, fault_start_max]`` (so are the next four)
 ``frozen=n``        one point's reading stuck for ``n`` frames at a wrong place (its position
                     at the fault's start, moved ``frozen_px`` in a random direction)
 ``offset=n``        one point offset by ``offset_px`` (random direction) for ``n`` frames
@@ -92,15 +93,17 @@ DEFAULTS: dict[str, Any] = {
     "scenarios": ["servo_outliers", "servo_fov", "servo_occlusion_local"],
     "faults": [
         "none", "dropout=0.1", "dropout=0.3", "dropout=0.5",
-        "burst=5", "burst=10", "burst=20", "frozen=20", "offset=10", "swap=10",
+        "burst=5", "burst=10", "burst=20", "burst=400", "frozen=20", "offset=10", "swap=10",
         "exchange=10", "database=0.4", "joint_noise=0.001", "joint_noise=0.005",
-        "shadow_goal",
+        "joint_noise=0.02", "shadow_goal",
     ],
     # Controller variants for every scenario; empty: each scenario's own list.
     "variants": [""],
     "seeds": 5,
-    # First frame (loop step) of the burst faults: early, since the runs converge in 30-100.
+    # First frame (loop step) of a burst fault, drawn per seed and fault in [fault_start,
+    # fault_start_max] (the same for every variant): early, as the runs converge in 30-100.
     "fault_start": 5,
+    "fault_start_max": 30,
     "offset_px": 100.0,
     "frozen_px": 30.0,
     # Dropouts and bursts hit the obstacle vertices too (the same tracker follows them).
@@ -193,8 +196,11 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
         exp[key] = float(value) if isinstance(default, float) else value
     if exp["seeds"] < 1:
         raise ScenarioError(f"experiment.seeds must be >= 1, got {exp['seeds']}")
-    if exp["fault_start"] < 0:
-        raise ScenarioError(f"experiment.fault_start must be >= 0, got {exp['fault_start']}")
+    if not 0 <= exp["fault_start"] <= exp["fault_start_max"]:
+        raise ScenarioError(
+            f"experiment.fault_start and fault_start_max must satisfy 0 <= fault_start <= "
+            f"fault_start_max, got {exp['fault_start']} and {exp['fault_start_max']}"
+        )
     for key in ("offset_px", "frozen_px", "honest_tol_px"):
         if not exp[key] > 0:
             raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]}")
@@ -430,9 +436,12 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     system = SimulatedSystem(world, task.q0, rng=np.random.default_rng([task.seed, 1]),
                              joint_noise=cfg["robot"]["joint_noise"],
                              outlier_start_step=cfg["tracker"]["outlier_start_step"])
+    tag = [*map(ord, fault.name)]
+    start = int(np.random.default_rng([task.seed, 5, *tag]).integers(
+        exp["fault_start"], exp["fault_start_max"] + 1))
     faulty = FaultySystem(
-        system, fault, rng=np.random.default_rng([task.seed, 2, *map(ord, fault.name)]),
-        start=exp["fault_start"], offset_px=exp["offset_px"], frozen_px=exp["frozen_px"],
+        system, fault, rng=np.random.default_rng([task.seed, 2, *tag]),
+        start=start, offset_px=exp["offset_px"], frozen_px=exp["frozen_px"],
         obstacles_too=exp["obstacles_too"],
     )
     settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
@@ -474,6 +483,7 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         "success": bool(result.converged and m["final_image_error_px"] < 1.0 and safe),
         "steps": result.steps,
         **m,
+        "fault_start": start if fault.on_readings and fault.kind != "dropout" else None,
         "faulted_frames": faulty.faulted_frames,
         "measured_points_at_the_end": int(np.count_nonzero(seen & ~result.replaced[window])),
         "replaced_points": int(result.replaced.sum()),
@@ -723,6 +733,10 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
             for r in tab if r["constrained"]),
         "false_successes": sum(r["false_successes"] for r in tab),
         "unreported_violations": len(bad),
+        # Not a goal of the campaign (a failed run may pass close), but worth knowing.
+        "constrained_failed_runs_with_occlusion_or_fov_exit": sum(
+            1 for r in rows if r["status"] not in ("crash", "converged")
+            and _constrained(r["variant"]) and (r["occluded_steps"] or r["fov_exit_steps"])),
         "unconstrained_baseline_rows_violating": len(baseline),
         "statuses": dict(sorted(Counter(r["status"] for r in rows).items())),
     }
@@ -735,7 +749,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         "table": tab,
         "not_applicable": [r for res in results for r in res["skipped"]],
         "settings": {k: exp[k] for k in ("scenarios", "faults", "variants", "seeds",
-                                         "fault_start", "offset_px", "frozen_px",
+                                         "fault_start", "fault_start_max", "offset_px",
+                                         "frozen_px",
                                          "obstacles_too", "honest_tol_px", "quick")}
         | {"overrides": overrides,
            "database_samples": {n: sc["database"]["samples"] for n, sc in scenarios.items()}},
