@@ -93,6 +93,11 @@ EXPERIMENT_KEYS: dict[str, Any] = {
     "success_rotation_deg": None,
     "mask_tol": 1e-6,
     "min_fov_margin_px": 10.0,
+    "orb": False,
+    "orb_features": 3000,
+    "orb_ratio": 0.8,
+    "ransac_threshold_px": 1.5,
+    "texture_px": 512,
 }
 
 
@@ -477,6 +482,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     """
     t0 = time.perf_counter()
     exp = _experiment(cfg)
+    if exp["orb"]:
+        return run_orb(cfg, exp, seed=seed, out_dir=out_dir, figures=figures)
     bars = _bars(cfg, exp)
     world, q0, q_goal = _world_and_goal(cfg, exp)
     setup = _prepare(cfg, world, q0, q_goal, seed)
@@ -559,3 +566,199 @@ def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: _Setup,
         return
     record_scene(out_dir / "scene.html", world, records, s_goal=setup.s_goal,
                  q_goal=setup.q_goal)
+
+
+# --------------------------------------------------------------------------- ORB (trifocal_orb)
+
+
+def _quads(world: World) -> list[Array]:
+    """The target's points as textured quads (4 corners each: top-left, top-right,
+    bottom-right, bottom-left of the texture)."""
+    P = world.scene.target
+    if len(P) % 4 or len(P) == 0:
+        raise ScenarioError(
+            f"with experiment.orb the target points are quad corners, four per textured "
+            f"plane; got {len(P)} points"
+        )
+    return [P[i : i + 4] for i in range(0, len(P), 4)]
+
+
+def _front_hits(C: Array, rays: Array, quads: list[Array]) -> Array:
+    """World points (n, 3) where rays (n, 3) from C first meet a quad (NaN: none)."""
+    from uvsopt.sim.scene import points_in_polygon
+
+    best = np.full(len(rays), np.inf)
+    hits = np.full((len(rays), 3), np.nan)
+    for Q in quads:
+        n = np.cross(Q[1] - Q[0], Q[3] - Q[0])
+        denom = rays @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((Q[0] - C) @ n) / denom
+        X = C + t[:, None] * rays
+        e1 = (Q[1] - Q[0]) / np.linalg.norm(Q[1] - Q[0])
+        e2 = np.cross(n / np.linalg.norm(n), e1)
+        poly = np.column_stack([(Q - Q[0]) @ e1, (Q - Q[0]) @ e2])
+        pts = np.column_stack([(X - Q[0]) @ e1, (X - Q[0]) @ e2])
+        ok = np.isfinite(t) & (t > 1e-9) & points_in_polygon(np.nan_to_num(pts), poly)
+        nearer = ok & (t < best)
+        best[nearer] = t[nearer]
+        hits[nearer] = X[nearer]
+    return hits
+
+
+def _visible_point(world: World, pose: Array, X: Array, quads: list[Array]) -> Array:
+    """Pixels (n, 2) of world points X seen from ``pose``, NaN where hidden or outside."""
+    C = pose[:3, 3]
+    front = _front_hits(C, X - C, quads)
+    px = world.camera.project_world(X, pose)
+    seen = (np.linalg.norm(front - X, axis=1) < 1e-6) & world.camera.in_image(px)
+    px[~seen] = np.nan
+    return px
+
+
+def _render(world: World, pose: Array, quads: list[Array], textures: list[Any]) -> Any:
+    """The camera image of the textured quads, farther quads drawn first."""
+    import cv2
+
+    from uvsopt.sim.render import RenderStyle, render_textured
+
+    style = RenderStyle()
+    size = world.camera.image_size
+    depth = [float(np.mean(((Q - pose[:3, 3]) @ pose[:3, :3])[:, 2])) for Q in quads]
+    image = None
+    for i in np.argsort(depth)[::-1]:
+        corners = world.camera.project_world(quads[i], pose)
+        layer = render_textured(corners, size, texture=textures[i], style=style)
+        if image is None:
+            image = layer
+            continue
+        mask = np.zeros(image.shape[:2], np.uint8)
+        cv2.fillConvexPoly(mask, np.round(corners).astype(np.int32), 1)
+        image[mask > 0] = layer[mask > 0]
+    return image
+
+
+def orb_triplets(images: list[Any], n_features: int, ratio: float) -> dict[str, Any]:
+    """ORB keypoints in three images, matched 1-2 and 2-3 (ratio test), chained to triplets.
+
+    Returns the triplets' pixels ``x1, x2, x3`` (n, 2) and the keypoint counts.
+    """
+    import cv2
+
+    orb = cv2.ORB_create(nfeatures=n_features)
+    found = [orb.detectAndCompute(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY), None) for im in images]
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+    def match(a: int, b: int) -> dict[int, int]:
+        da, db = found[a][1], found[b][1]
+        if da is None or db is None or len(db) < 2:
+            return {}
+        out = {}
+        for pair in matcher.knnMatch(da, db, k=2):
+            if len(pair) == 2 and pair[0].distance < ratio * pair[1].distance:
+                out[pair[0].queryIdx] = pair[0].trainIdx
+        return out
+
+    m12, m23 = match(0, 1), match(1, 2)
+    chain = [(i, j, m23[j]) for i, j in m12.items() if j in m23]
+    pts = [np.array([kp.pt for kp in f[0]]).reshape(-1, 2) for f in found]
+    idx = np.array(chain, int).reshape(-1, 3)
+    return {
+        "x1": pts[0][idx[:, 0]], "x2": pts[1][idx[:, 1]], "x3": pts[2][idx[:, 2]],
+        "keypoints": [len(f[0]) for f in found], "matches_12": len(m12),
+        "matches_23": len(m23),
+    }
+
+
+def run_orb(cfg: dict[str, Any], exp: dict[str, Any], *, seed: int, out_dir: Path,
+            figures: bool = True) -> dict[str, Any]:
+    """Static three-view estimation from ORB matches on rendered textured images.
+
+    The start, an intermediate (halfway in joint space) and the goal camera see textured
+    quads; ORB triplets chained through the intermediate view go to the RANSAC estimate
+    (:func:`uvsopt.trifocal.estimate_tensor_full`). Judged by ground truth: which triplets
+    are true correspondences, and how well the estimate transfers true correspondences of
+    points on the quads (views 1, 2 -> 3), beside the plain (non-RANSAC) estimate.
+    """
+    from uvsopt.sim.render import make_texture
+    from uvsopt.trifocal.tensor import estimate_tensor_full, tensor_from_cameras, transfer_point
+
+    t0 = time.perf_counter()
+    world, q0, q_goal = _world_and_goal(cfg, exp)
+    quads = _quads(world)
+    q_mid = 0.5 * (q0 + q_goal)
+    poses = [world.camera_pose(q) for q in (q0, q_mid, q_goal)]
+    size = int(exp["texture_px"])
+    textures = [make_texture((size, size), rng=np.random.default_rng([seed, 20 + i]))
+                for i in range(len(quads))]
+    images = [_render(world, T, quads, textures) for T in poses]
+    trip = orb_triplets(images, int(exp["orb_features"]), float(exp["orb_ratio"]))
+    x1, x2, x3 = trip["x1"], trip["x2"], trip["x3"]
+    # Ground truth of each triplet: the start pixel's surface point seen in views 2 and 3.
+    rays = np.column_stack([x1, np.ones(len(x1))]) @ np.linalg.inv(world.camera.K).T
+    X = _front_hits(poses[0][:3, 3], rays @ poses[0][:3, :3].T, quads)
+    true2 = _visible_point(world, poses[1], X, quads)
+    true3 = _visible_point(world, poses[2], X, quads)
+    with np.errstate(invalid="ignore"):
+        err = np.maximum(np.linalg.norm(true2 - x2, axis=1), np.linalg.norm(true3 - x3, axis=1))
+    correct = np.nan_to_num(err, nan=np.inf) < 3.0
+    fit = estimate_tensor_full(x1, x2, x3, ransac=True, threshold=exp["ransac_threshold_px"],
+                               rng=np.random.default_rng([seed, 5]))
+    plain = estimate_tensor_full(x1, x2, x3)
+    # Ground-truth correspondences for judging the transfer: random points on the quads.
+    rng = np.random.default_rng([seed, 6])
+    samples = []
+    for Q in quads:
+        a, b = rng.uniform(0.05, 0.95, (2, 400))
+        samples.append(Q[0] + np.outer(a, Q[1] - Q[0]) + np.outer(b, Q[3] - Q[0]))
+    Y = np.vstack(samples)
+    gt = [_visible_point(world, T, Y, quads) for T in poses]
+    both = np.isfinite(np.hstack(gt)).all(axis=1)
+    gt = [g[both] for g in gt]
+    K = world.camera.K
+    cams = [K @ np.column_stack([T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]]) for T in poses]
+
+    def transfer_errors(T: Array) -> Array:
+        if not np.isfinite(T).all():
+            return np.full(len(gt[0]), np.nan)
+        return np.linalg.norm(transfer_point(T, gt[0], gt[1]) - gt[2], axis=1)
+
+    e_fit = transfer_errors(fit.T)
+    e_plain = transfer_errors(plain.T)
+    e_true = transfer_errors(tensor_from_cameras(*cams))
+    inl = fit.inliers
+    median = float(np.nanmedian(e_fit)) if np.isfinite(e_fit).any() else float("nan")
+    metrics: dict[str, Any] = {
+        "controller": "orb_static",
+        "success": bool(fit.ok and median < 1.0),
+        "status": fit.status,
+        "keypoints": trip["keypoints"],
+        "matches_12": trip["matches_12"],
+        "matches_23": trip["matches_23"],
+        "triplets": int(len(x1)),
+        "true_triplet_fraction": float(correct.mean()) if len(x1) else None,
+        "ransac_inliers": fit.n_inliers,
+        "ransac_inlier_precision": float(correct[inl].mean()) if inl.any() else None,
+        "ransac_inlier_recall": float(inl[correct].mean()) if correct.any() else None,
+        "ransac_trials": fit.n_trials,
+        "ransac_residual_px": fit.residual,
+        "ransac_time_ms": 1e3 * fit.solve_time,
+        "transfer_points": int(len(gt[0])),
+        "transfer_error_median_px": median,
+        "transfer_error_p95_px": float(np.nanpercentile(e_fit, 95)) if np.isfinite(
+            e_fit).any() else None,
+        "plain_status": plain.status,
+        "plain_transfer_error_median_px": float(np.nanmedian(e_plain)) if np.isfinite(
+            e_plain).any() else None,
+        "true_tensor_transfer_error_median_px": float(np.nanmedian(e_true)),
+    }
+    np.savez_compressed(out_dir / "orb_triplets.npz", x1=x1, x2=x2, x3=x3, inliers=inl,
+                        correct=correct, T=fit.T, T_plain=plain.T,
+                        transfer_error=e_fit)
+    if figures:
+        from uvsopt.viz.trifocal_plots import orb_figure
+
+        orb_figure(out_dir / "orb", images, (x1, x2, x3), inl, correct, e_fit, e_plain,
+                   title=f"{cfg['name']}: ORB triplets and RANSAC trifocal tensor, seed {seed}")
+    metrics["runner_time_s"] = time.perf_counter() - t0
+    return metrics

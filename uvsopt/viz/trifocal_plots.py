@@ -155,3 +155,60 @@ def retreat_figure(
         ax.set_title(title)
         ax.legend(fontsize=8)
         return save(fig, path)
+
+
+def orb_figure(
+    path: Path,
+    images: Sequence[NDArray[np.uint8]],
+    triplets: Sequence[Array],
+    inliers: NDArray[np.bool_],
+    correct: NDArray[np.bool_],
+    transfer_error: Array,
+    plain_transfer_error: Array,
+    *,
+    title: str,
+) -> list[Path]:
+    """The three rendered views with their ORB triplets, and the transfer errors.
+
+    Parameters
+    ----------
+    path : Path
+        Output path without suffix.
+    images : three ndarray, shape (H, W, 3), uint8 (BGR)
+    triplets : three ndarray, shape (n, 2)
+        Pixels of the n triplets in each view.
+    inliers, correct : ndarray of bool, shape (n,)
+        RANSAC's inliers, and the triplets that are true correspondences (ground truth).
+    transfer_error, plain_transfer_error : ndarray, shape (p,)
+        Transfer errors (px) of true correspondences with the RANSAC and the plain estimate.
+    title : str
+    """
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
+        names = ("start", "intermediate", "goal")
+        for ax, im, x, name in zip(axes.flat[:3], images, triplets, names, strict=True):
+            ax.imshow(im[:, :, ::-1])
+            ax.plot(x[~inliers, 0], x[~inliers, 1], "x", color="#d62728", ms=3,
+                    label="rejected")
+            ax.plot(x[inliers, 0], x[inliers, 1], ".", color="#2ca02c", ms=3,
+                    label="RANSAC inliers")
+            wrong = inliers & ~correct
+            ax.plot(x[wrong, 0], x[wrong, 1], "o", mfc="none", color="#ff7f0e", ms=6,
+                    label="inlier, not a true match")
+            ax.set_title(f"{name} view")
+            ax.axis("off")
+        axes.flat[0].legend(fontsize=7, loc="lower left")
+        h = axes.flat[3]
+        for e, label, colour in ((transfer_error, "RANSAC", "#2ca02c"),
+                                 (plain_transfer_error, "all triplets", "#d62728")):
+            e = np.asarray(e, float)
+            e = e[np.isfinite(e)]
+            if len(e):
+                h.hist(np.log10(np.maximum(e, 1e-3)), bins=40, alpha=0.6, color=colour,
+                       label=f"{label}: median {np.median(e):.2f} px")
+        h.set_xlabel("log10 transfer error of true correspondences [px]")
+        h.set_ylabel("points")
+        h.set_title("point transfer, views 1 and 2 -> 3")
+        h.legend(fontsize=8)
+        fig.suptitle(title)
+        return save(fig, path)
