@@ -216,6 +216,10 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
             for r in runs
         },
         zeta_fov=ctl["zeta_fov"],
+        obstacle_trajectories=[
+            np.array([obs[k] for obs in (world.true_obstacle_features(r.q) for r in main.log)])
+            for k in range(len(world.scene.obstacles))
+        ],
     )
     try:
         from uvsopt.viz.meshcat import record_scene

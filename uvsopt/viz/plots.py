@@ -116,6 +116,7 @@ def servo_figure(
     extra_trajectories: Mapping[str, Array] | None = None,
     position_error_m: Mapping[str, Array] | None = None,
     zeta_fov: float | None = 10.0,
+    obstacle_trajectories: Sequence[Array] = (),
 ) -> list[Path]:
     """The servo run figure: image-space trajectories, image error and camera position error.
 
@@ -133,6 +134,16 @@ def servo_figure(
             for i in range(traj.shape[1] // 2):
                 a.plot(traj[:, 2 * i], traj[:, 2 * i + 1], "--", color=palette[k % 4], lw=1,
                        label=name if i == 0 else None)
+        # The obstacle moves in the image too: its polygon every few steps, faint, and at the
+        # end, dashed (the solid one is the start).
+        for traj in obstacle_trajectories:
+            T = len(traj)
+            for i in sorted(set(np.linspace(0, T - 1, 7).astype(int).tolist()))[1:]:
+                p = np.asarray(traj[i]).reshape(-1, 2)
+                closed = np.vstack([p, p[:1]]) if len(p) > 2 else p
+                ax_style = {"ls": "--", "lw": 1.2, "alpha": 0.9} if i == T - 1 else {
+                    "ls": "-", "lw": 0.6, "alpha": 0.35}
+                a.plot(closed[:, 0], closed[:, 1], color=COLOURS["obstacle"], **ax_style)
         if extra_trajectories:
             a.legend(loc="best", fontsize=8)
         a.set_title("image-space trajectories (ground truth)")
