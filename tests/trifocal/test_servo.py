@@ -1,0 +1,275 @@
+"""Tests of uvsopt.trifocal.servo: the tensor task's features, the exploration and the servo.
+
+Known answers come from exact synthetic cameras (numpy only): the depth-normalised tensor is
+the true tensor of the cameras divided by their true mean depth ratio, up to one factor fixed
+for the task; the goal-image metric is the first-order image motion. The closed loop runs on
+a free-flying camera (joints = translation and rotation vector), so it needs no robot model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uvsopt.control.law import image_error_rms
+from uvsopt.errors import InputError, InputTypeError
+from uvsopt.memory import VisualMotorDatabase
+from uvsopt.trifocal.features import nonzero_mask
+from uvsopt.trifocal.servo import (
+    TensorTask,
+    TrifocalServo,
+    TrifocalSettings,
+    explore_start,
+    tensor_task,
+)
+from uvsopt.trifocal.tensor import tensor_from_cameras, tensor_to_vector
+
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def rotation(r) -> np.ndarray:
+    r = np.asarray(r, float)
+    theta = np.linalg.norm(r)
+    if theta == 0:
+        return np.eye(3)
+    k = r / theta
+    S = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * S + (1 - np.cos(theta)) * S @ S
+
+
+def camera(q) -> np.ndarray:
+    """Pixel camera K [R | t] of a pose q = (centre (3,), rotation vector (3,)), world->camera
+    rotation R = rotation(q[3:])^T."""
+    C, R = np.asarray(q[:3], float), rotation(q[3:])
+    return K @ np.column_stack([R.T, -R.T @ C])
+
+
+def project(P, X) -> np.ndarray:
+    y = np.column_stack([X, np.ones(len(X))]) @ P.T
+    return (y[:, :2] / y[:, 2:]).ravel()
+
+
+def depth(P, X) -> np.ndarray:
+    return (np.column_stack([X, np.ones(len(X))]) @ P.T)[:, 2]
+
+
+def scene(rng, n=12) -> np.ndarray:
+    return np.column_stack([rng.uniform(-0.1, 0.1, (n, 2)), rng.uniform(0.7, 1.1, n)])
+
+
+Q_START = np.zeros(6)
+Q_GOAL = np.array([0.05, 0.04, 0.12, 0.05, -0.04, 0.3])
+
+
+def true_scaled_tensor(task: TensorTask, q, X) -> np.ndarray:
+    """The tensor of the normalised true cameras divided by their mean true depth ratio."""
+    Ps = [task.norm.T1 @ camera(Q_START), task.norm.T2 @ camera(q), task.norm.T3 @ camera(Q_GOAL)]
+    w = np.mean(depth(camera(q), X) / depth(camera(Q_GOAL), X))
+    return tensor_to_vector(tensor_from_cameras(*Ps)) / w
+
+
+# --- the feature map: known answers --------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [12, 6])
+def test_tensor_is_the_true_depth_normalised_tensor_up_to_one_factor(n):
+    rng = np.random.default_rng(0)
+    X = scene(rng, n)
+    explored = np.array([project(camera(rng.uniform(-0.03, 0.03, 6)), X) for _ in range(40)])
+    task = tensor_task(project(camera(Q_START), X), project(camera(Q_GOAL), X),
+                       explored=explored)
+    assert task.structure == ("two_view" if n >= 8 else "six_point")
+    ratios = []
+    for _ in range(5):
+        q = Q_GOAL * rng.uniform(0.0, 1.0) + rng.uniform(-0.05, 0.05, 6)
+        ours, truth = task.tensor(project(camera(q), X)), true_scaled_tensor(task, q, X)
+        big = np.abs(truth) > 1e-3 * np.abs(truth).max()
+        ratios.append(ours[big] / truth[big])
+    ratios = np.concatenate(ratios)
+    # One factor (the projective frame's scale) for every element of every frame.
+    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-6)
+
+
+def test_goal_features_and_scale_feature():
+    rng = np.random.default_rng(1)
+    X = scene(rng)
+    s_goal = project(camera(Q_GOAL), X)
+    task = tensor_task(project(camera(Q_START), X), s_goal)
+    np.testing.assert_allclose(task.features(s_goal), task.tau_goal, atol=1e-12)
+    assert task.n_features == 28 and task.features(s_goal).shape == (28,)
+    tensor = task.tensor(s_goal)
+    assert task.scale_weight == pytest.approx(np.linalg.norm(tensor))
+    assert task.tau_goal[-1] == pytest.approx(task.scale_weight * np.log(task.scale_weight))
+    np.testing.assert_allclose(task.pixel_error(task.tau_goal), 0.0, atol=1e-12)
+
+
+def test_pixel_metric_is_the_first_order_image_motion():
+    rng = np.random.default_rng(2)
+    X = scene(rng)
+    s_goal = project(camera(Q_GOAL), X)
+    task = tensor_task(project(camera(Q_START), X), s_goal)
+    for _ in range(5):
+        dq = rng.normal(size=6) * 1e-5
+        s = project(camera(Q_GOAL + dq), X)
+        predicted = task.pixel_error(task.features(s))
+        np.testing.assert_allclose(predicted, s - s_goal, rtol=2e-3, atol=1e-8)
+        assert np.linalg.norm(predicted) / np.sqrt(len(X)) == pytest.approx(
+            image_error_rms(s, s_goal), rel=2e-3)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.floats(-0.05, 0.05), min_size=6, max_size=6))
+def test_the_depth_normalised_camera_has_mean_depth_ratio_one(dq):
+    from uvsopt.trifocal.servo import _depth_ratio
+
+    rng = np.random.default_rng(3)
+    X = scene(rng)
+    task = tensor_task(project(camera(Q_START), X), project(camera(Q_GOAL), X))
+    tensor = task.tensor(project(camera(Q_GOAL * 0.5 + np.asarray(dq)), X))
+    assert _depth_ratio(task._camera_from_tensor @ tensor, task.norm) == pytest.approx(1.0)
+
+
+def test_features_batch_and_nan_frames():
+    rng = np.random.default_rng(4)
+    X = scene(rng)
+    task = tensor_task(project(camera(Q_START), X), project(camera(Q_GOAL), X))
+    S = np.array([project(camera(rng.uniform(-0.02, 0.02, 6)), X) for _ in range(3)])
+    S[1, 2:] = np.nan  # one point left: no tensor
+    F = task.features_batch(S)
+    assert F.shape == (3, task.n_features)
+    np.testing.assert_array_equal(F[0], task.features(S[0]))
+    assert np.isnan(F[1]).all() and np.isfinite(F[2]).all()
+
+
+def test_optical_axis_memory_keeps_25_elements():
+    # Rotations about and translations along the optical axis leave tau_9 and tau_18 zero in
+    # image-normalised coordinates (tests/trifocal/test_features.py); depth scaling keeps
+    # zeros zero, and 25 elements still determine the camera.
+    rng = np.random.default_rng(5)
+    X = scene(rng)
+    goal = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.8])
+    task = tensor_task(project(camera(Q_START), X), project(camera(goal), X))
+    views = [np.array([0, 0, rng.uniform(0.0, 0.3), 0, 0, rng.uniform(0.0, 0.8)])
+             for _ in range(20)]
+    tensors = np.array([task.tensor(project(camera(q), X)) for q in views])
+    mask = nonzero_mask(tensors, 1e-8)
+    assert list(np.flatnonzero(~mask) + 1) == [9, 18]
+    masked = task.with_mask(mask)
+    assert masked.n_features == 26
+    np.testing.assert_allclose(masked.tau_goal[:-1], task.tau_goal[:-1][mask])
+
+
+def test_bad_task_input():
+    rng = np.random.default_rng(6)
+    X = scene(rng, 12)
+    s1, s3 = project(camera(Q_START), X), project(camera(Q_GOAL), X)
+    with pytest.raises(InputError, match="even length"):
+        tensor_task(s1[:-1], s3[:-1])
+    with pytest.raises(InputError, match="at least 6 points, got 5"):
+        tensor_task(s1[:10], s3[:10])
+    with pytest.raises(InputError, match="needs explored views"):
+        tensor_task(s1[:12], s3[:12])
+    task = tensor_task(s1, s3)
+    with pytest.raises(InputError, match="do not .rank"):
+        task.with_mask(np.arange(27) < 5)
+    with pytest.raises(InputError, match=r"shape \(27,\)"):
+        task.with_mask(np.ones(26, bool))
+
+
+# --- a free-flying camera: the loop's protocols without a robot ----------------------------
+
+
+class FreeCamera:
+    """Joints are the camera pose (centre, rotation vector); readings are exact pixels."""
+
+    def __init__(self, q, X):
+        self.q = np.asarray(q, float).copy()
+        self.X = X
+
+    def read_joints(self):
+        return self.q.copy()
+
+    def command(self, dq):
+        self.q = self.q + np.asarray(dq, float)
+
+    def read_features(self):
+        return project(camera(self.q), self.X)
+
+
+def test_explore_start_stays_in_the_box_and_returns():
+    rng = np.random.default_rng(7)
+    cam = FreeCamera(Q_START, scene(rng))
+    ex = explore_start(cam, cam, 50, 0.03, max_step=0.01, rng=8)
+    assert ex.q.shape == (50, 6) and ex.s.shape == (50, 24)
+    assert np.all(np.abs(ex.q - Q_START) <= 0.03 + 1e-12)
+    assert np.all(np.abs(np.diff(ex.q, axis=0)) <= 0.01 + 1e-12)
+    np.testing.assert_allclose(cam.q, Q_START, atol=1e-12)
+    np.testing.assert_allclose(ex.s[0], project(camera(Q_START), cam.X))
+    again = explore_start(FreeCamera(Q_START, cam.X), cam, 50, 0.03, max_step=0.01, rng=8)
+    np.testing.assert_array_equal(again.q, ex.q)
+
+
+def test_servo_converges_on_a_small_noise_free_task():
+    rng = np.random.default_rng(9)
+    X = scene(rng)
+    cam = FreeCamera(Q_START, X)
+    ex = explore_start(cam, cam, 60, 0.03, rng=10)
+    task = tensor_task(cam.read_features(), project(camera(Q_GOAL), X), explored=ex.s)
+    memory = TrifocalServo.memory_from_readings(task, ex.q, ex.s)
+    # Samples within repeat_tol (5 mrad) of a stored one are repeats.
+    assert 40 < len(memory) < 60
+    assert len(TrifocalServo.memory_from_readings(task, ex.q, ex.s, repeat_tol=0.0)) == 60
+    n0 = len(memory)
+    servo = TrifocalServo(task, memory, TrifocalSettings(max_steps=150), rng=11)
+    result = servo.run(cam, cam)
+    assert result.converged, result.status
+    assert result.steps < 150
+    np.testing.assert_allclose(cam.q, Q_GOAL, atol=1e-5)
+    assert result.error_px[-1] < servo.settings.tol_px
+    assert result.normalized_error[0] == 1.0 and result.normalized_error[-1] < 1e-4
+    assert result.memory_size > n0 and set(result.jacobian_status) == {"ok"}
+    assert result.q.shape == (result.steps + 1, 6)
+    assert result.tau.shape == (result.steps + 1, task.n_features)
+
+
+def test_step_reports_lost_tensor_and_holds():
+    rng = np.random.default_rng(12)
+    X = scene(rng)
+    cam = FreeCamera(Q_START, X)
+    ex = explore_start(cam, cam, 30, 0.03, rng=13)
+    task = tensor_task(cam.read_features(), project(camera(Q_GOAL), X))
+    servo = TrifocalServo(task, TrifocalServo.memory_from_readings(task, ex.q, ex.s), rng=0)
+    n0 = len(servo.memory)
+    s = cam.read_features()
+    s[4:] = np.nan
+    step = servo.step(cam.read_joints(), s)
+    assert step.jacobian_status == "no_tensor" and not step.dq.any()
+    assert len(servo.memory) == n0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"beta": 1.5}, "beta must be in"),
+    ({"gain": 0.0}, "gain must be > 0"),
+    ({"fine_gain": 2.0}, "fine_gain must be in"),
+    ({"k": 50, "k_max": 40}, "k_max must be >= k"),
+    ({"estimator": "median"}, "estimator must be one of"),
+    ({"dither": -0.1}, "dither must be >= 0"),
+])
+def test_settings_name_the_bad_value(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        TrifocalSettings(**kwargs)
+
+
+def test_settings_refuse_a_float_count():
+    with pytest.raises(InputTypeError, match="max_steps must be an int"):
+        TrifocalSettings(max_steps=1.5)
+
+
+def test_servo_rejects_a_memory_of_other_features():
+    rng = np.random.default_rng(14)
+    X = scene(rng)
+    task = tensor_task(project(camera(Q_START), X), project(camera(Q_GOAL), X))
+    with pytest.raises(InputError, match="memory must store 28 features"):
+        TrifocalServo(task, VisualMotorDatabase(6, 24))
