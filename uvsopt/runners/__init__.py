@@ -18,6 +18,7 @@ Runner = Callable[..., dict[str, Any]]
 _REGISTRY: dict[str, str] = {
     "servo": "servo:run",
     "jacobian": "jacobian:run",
+    "planning": "planning:run",
 }
 
 

@@ -1,0 +1,479 @@
+"""The planning runner (``kind = "planning"``): E9, E10 and the flagship occlusion demo.
+
+One run, on one world, start, goal image, memory and noise seed:
+
+1. **Direct servo** (the baselines that do not plan): each of ``experiment.direct_variants``
+   (default the QP servo ``gm+qp`` and the source's pseudo-inverse law ``gm+pinv``) servos
+   straight to the goal image, judged by ground truth. Goals are drawn (``task`` table) so that
+   the straight image path covers a target point.
+2. **UVSBiRRT + QP** (the method): :func:`uvsopt.planning.follow.plan_and_servo` on copies of
+   the memories (which grow during the run), judged by ground truth.
+3. **Planner comparisons** on the same problem: the single-tree UVSRRT with the same UVS
+   extension (on the same memories, a fresh planning space, so it pays for its own robust
+   estimates), and OMPL's RRTConnect in joint space with a *model-based* validity checker --
+   ground-truth FOV, occlusion and joint margins from the simulator, an oracle no uncalibrated
+   method has -- planning to the true goal joints.
+
+Every planned path (UVSBiRRT, UVSRRT, oracle) is also checked against the ground truth along
+its joint waypoints (``path_true_*``): the planner guarantees its margins on *predicted*
+features; this says how far the truth is from them.
+
+Settings of the planner and the follower are in the ``[experiment]`` table (:data:`DEFAULTS`);
+the servo's gains, margins and stopping rules are the ``[controller]`` table's, and the
+planner's margins (``zeta_fov``, ``zeta_vov``, ``joint_margin``) and ``k``, ``estimator`` are
+the controller's too, so planner and servo keep the same constraints.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvsopt.control.loop import LoopSettings
+from uvsopt.errors import ScenarioError
+from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, plan_and_servo
+from uvsopt.planning.goal import GoalSettings
+from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace, plan
+from uvsopt.runners.judge import judge, save_trajectory
+from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant, run_variant
+from uvsopt.scenario import build_world, random_goal
+from uvsopt.sim.world import SimulatedSystem, World
+
+log = logging.getLogger(__name__)
+
+BASELINES = ("rrtconnect", "uvsrrt")
+# Goals drawn before giving up on a solvable one.
+_GOAL_ATTEMPTS = 20
+
+DEFAULTS: dict[str, Any] = {
+    # Direct (unplanned) servo variants run first, "<jacobian>+<law>" as in the servo runner.
+    "direct_variants": ["gm+qp", "gm+pinv"],
+    # Planner comparisons: "rrtconnect" (oracle validity checker), "uvsrrt" (single tree).
+    "baselines": ["rrtconnect", "uvsrrt"],
+    "algorithm": "uvsbirrt",
+    "time_limit": 10.0,
+    "oracle_time_limit": 10.0,
+    # Joint-space resolution of the oracle's segment checks (rad).
+    "oracle_resolution": 0.01,
+    # Keep only drawn goals the oracle can reach inside the explored box (see draw_goal).
+    "solvable_goals": True,
+    "solvable_time_limit": 2.0,
+    "max_iterations": 2000,
+    "planner_gain": 0.5,
+    "planner_max_step": 0.05,
+    "max_image_step": 5.0,
+    "epsilon": 2.0,
+    "extend_steps": 40,
+    "shortcut_attempts": 20,
+    "goal_tol_px": 5.0,
+    # Plan to the true goal joints instead of estimating them from the goal image.
+    "known_goal": False,
+    "spacing_px": 15.0,
+    "pass_px": 4.0,
+    "segment_steps": 40,
+    # Joint axes of the tree figure (Fig. 7.17); empty: the two the plan moves most.
+    "tree_axes": [0],
+}
+
+
+def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
+    exp = {k: (list(v) if isinstance(v, list) else v) for k, v in DEFAULTS.items()}
+    exp["tree_axes"] = []
+    for key, value in cfg["experiment"].items():
+        if key not in DEFAULTS:
+            raise ScenarioError(
+                f"unknown scenario key 'experiment.{key}'; valid keys here: "
+                f"{', '.join(sorted(DEFAULTS))}"
+            )
+        default = DEFAULTS[key]
+        ok = (isinstance(value, bool) == isinstance(default, bool)) and (
+            isinstance(value, type(default)) or (isinstance(default, float)
+                                                 and isinstance(value, int))
+        )
+        if isinstance(default, list) and ok:
+            item = type(default[0])
+            ok = all(isinstance(v, item) and not isinstance(v, bool) for v in value)
+        if not ok:
+            raise ScenarioError(
+                f"experiment.{key} must be of type {type(default).__name__}, got {value!r}"
+            )
+        exp[key] = float(value) if isinstance(default, float) else value
+    for v in exp["direct_variants"]:
+        parse_variant(v)
+    for b in exp["baselines"]:
+        if b not in BASELINES:
+            raise ScenarioError(f"experiment.baselines entries must be in {list(BASELINES)}, "
+                                f"got {b!r}")
+    if exp["algorithm"] not in ("uvsbirrt", "uvsrrt"):
+        raise ScenarioError(f"experiment.algorithm must be 'uvsbirrt' or 'uvsrrt', got "
+                            f"{exp['algorithm']!r}")
+    if exp["tree_axes"] and len(exp["tree_axes"]) != 2:
+        raise ScenarioError(f"experiment.tree_axes must name two joints (or be empty), got "
+                            f"{exp['tree_axes']}")
+    for key in ("time_limit", "oracle_time_limit", "oracle_resolution", "solvable_time_limit",
+                "planner_gain",
+                "planner_max_step", "max_image_step", "epsilon", "goal_tol_px", "spacing_px",
+                "pass_px"):
+        if not exp[key] > 0:
+            raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
+    return exp
+
+
+def planner_settings(cfg: dict[str, Any], exp: dict[str, Any]) -> UVSPlannerSettings:
+    """The planner's settings: search from the experiment table, margins from the controller."""
+    ctl = cfg["controller"]
+    return UVSPlannerSettings(
+        max_iterations=exp["max_iterations"], gain=exp["planner_gain"],
+        max_step=exp["planner_max_step"], max_image_step=exp["max_image_step"],
+        extend_steps=exp["extend_steps"], epsilon=exp["epsilon"], zeta_fov=ctl["zeta_fov"],
+        zeta_vov=ctl["zeta_vov"], joint_margin=ctl["joint_margin"], k=ctl["k"],
+        estimator=ctl["estimator"], shortcut=exp["shortcut_attempts"] > 0,
+        shortcut_attempts=exp["shortcut_attempts"],
+        goal=GoalSettings(k=ctl["k"], estimator=ctl["estimator"], tol=exp["goal_tol_px"]),
+    )
+
+
+def explored_box(cfg: dict[str, Any], world: World, q0: np.ndarray,
+                 joint_margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The joint box the exploration of :func:`~uvsopt.runners.servo.build_memory` covers."""
+    d = cfg["database"]
+    center = np.asarray(d["center"], float) if d["center"] else q0
+    radius = (np.asarray(d["joint_radius"], float) if any(r > 0 for r in d["joint_radius"])
+              else np.full(q0.shape, d["radius"]))
+    return (np.maximum(center - radius, world.robot.lower + joint_margin),
+            np.minimum(center + radius, world.robot.upper - joint_margin))
+
+
+def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.ndarray,
+              rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """The task's goal configuration and how many drawn goals were refused as unsolvable.
+
+    Given by ``task.goal``, or drawn by :func:`uvsopt.scenario.random_goal`. With
+    ``experiment.solvable_goals`` a drawn goal is kept only when the oracle (RRTConnect on
+    ground truth, sim side) finds a free path to it *inside the explored box*: the planner
+    knows nothing beyond its memory (the source's stated limit), so a problem with no free
+    path there says nothing about the planner.
+    """
+    task = cfg["task"]
+    if task["goal"]:
+        q_goal = np.asarray(task["goal"], float)
+        if q_goal.shape != q0.shape:
+            raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
+        return q_goal, 0
+    ctl = cfg["controller"]
+    lo, hi = explored_box(cfg, world, q0)
+    for refused in range(_GOAL_ATTEMPTS):
+        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
+                             box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
+                             border_px=task["goal_border_px"],
+                             occlusion_margin_px=task["goal_occlusion_margin_px"],
+                             path_occlusion_px=task["goal_path_occlusion_px"])
+        if not exp["solvable_goals"]:
+            return q_goal, 0
+        check = _rrtconnect(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
+                            ctl["joint_margin"], exp["solvable_time_limit"],
+                            exp["oracle_resolution"], simplify=False)
+        if check["solved"]:
+            return q_goal, refused
+    raise ScenarioError(
+        f"no goal of {_GOAL_ATTEMPTS} drawn has a free path inside the explored box "
+        f"(experiment.solvable_goals); widen database.radius or change the task table"
+    )
+
+
+# ---------------------------------------------------------------------------------- ground truth
+
+
+def true_validity(world: World, zeta_fov: float, zeta_vov: float, joint_margin: float) -> Any:
+    """The oracle's state check: ground-truth JLIM, FOV and occlusion margins (sim side)."""
+
+    def valid(q: np.ndarray) -> bool:
+        if not world.robot.within_limits(q, joint_margin):
+            return False
+        gt = world.ground_truth(q)
+        if not gt.in_front.all() or gt.occluded.any():
+            return False
+        return bool(np.min(gt.fov_margin_px) >= zeta_fov
+                    and gt.occlusion_margin_px >= zeta_vov)
+
+    return valid
+
+
+def true_path_margins(world: World, q: np.ndarray, resolution: float = 0.01) -> dict[str, Any]:
+    """Ground-truth margins along joint waypoints (W, N), segments sampled every ``resolution``."""
+    if len(q) == 0:
+        return {"path_true_min_fov_margin_px": None, "path_true_min_occlusion_margin_px": None,
+                "path_true_occluded_states": None}
+    pts = [q[0]]
+    for a, b in zip(q[:-1], q[1:], strict=True):
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
+        pts.extend(a + (b - a) * t for t in np.linspace(0.0, 1.0, n + 1)[1:])
+    fov, occ, hidden = np.inf, np.inf, 0
+    for x in pts:
+        gt = world.ground_truth(x)
+        fov = min(fov, float(np.min(gt.fov_margin_px)))
+        occ = min(occ, float(gt.occlusion_margin_px))
+        hidden += int(gt.occluded.any())
+    return {"path_true_min_fov_margin_px": fov, "path_true_min_occlusion_margin_px": occ,
+            "path_true_occluded_states": hidden}
+
+
+def oracle_rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray,
+                      settings: UVSPlannerSettings, time_limit: float,
+                      resolution: float) -> dict[str, Any]:
+    """OMPL's RRTConnect in joint space with the model-based (ground-truth) validity checker.
+
+    The oracle plans over the whole joint range, to the true goal joints, and its path is
+    simplified afterwards (``simplify_time_s``, not part of ``planning_time_s``).
+    """
+    return _rrtconnect(world, q_start, q_goal, world.robot.lower, world.robot.upper,
+                       settings.zeta_fov, settings.zeta_vov, settings.joint_margin, time_limit,
+                       resolution, simplify=True)
+
+
+def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, zeta_fov: float, zeta_vov: float, joint_margin: float,
+                time_limit: float, resolution: float, *, simplify: bool) -> dict[str, Any]:
+    import ompl.base as ob
+    import ompl.geometric as og
+
+    from uvsopt.planning import ompl_adapter as oa
+
+    oa.quiet()
+    N = world.n_joints
+    valid = true_validity(world, zeta_fov, zeta_vov, joint_margin)
+    calls = [0]
+
+    def check(q: np.ndarray) -> bool:
+        calls[0] += 1
+        return valid(q)
+
+    ss = og.SimpleSetup(oa.joint_state_space(lower, upper))
+    ss.setStateValidityChecker(oa.validity_checker(check, N))
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(resolution / float(np.linalg.norm(upper - lower)))
+    ss.setPlanner(og.RRTConnect(si))
+    ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal))
+    t0 = time.perf_counter()
+    status = ss.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
+    elapsed = time.perf_counter() - t0
+    solved = bool(ss.haveExactSolutionPath())
+    path = np.empty((0, N))
+    simplify_time = 0.0
+    if solved:
+        if simplify:
+            t1 = time.perf_counter()
+            ss.simplifySolution(1.0)
+            simplify_time = time.perf_counter() - t1
+        p = ss.getSolutionPath()
+        path = np.array([oa.state_values(p.getState(i), N) for i in range(p.getStateCount())])
+    ss.clear()
+    return {"solved": solved, "status": str(status), "planning_time_s": elapsed,
+            "simplify_time_s": simplify_time, "validity_checks": calls[0],
+            "waypoints": int(len(path)), "path_length_rad": _length(path), "q": path}
+
+
+def _length(q: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum()) if len(q) > 1 else 0.0
+
+
+# ---------------------------------------------------------------------------------- one run
+
+
+def plan_metrics(p: Plan, q_goal_true: np.ndarray) -> dict[str, Any]:
+    """What a plan reports: status, time, tree size, waypoints, goal-estimate error."""
+    out: dict[str, Any] = {
+        "planning_status": p.status,
+        "planning_solved": p.solved,
+        "planning_time_s": p.total_time,
+        "search_time_s": p.search_time,
+        "shortcut_time_s": p.shortcut_time,
+        "iterations": p.iterations,
+        "tree_nodes": int(sum(p.tree_sizes)) if p.tree_sizes[0] or p.tree_sizes[1] else int(
+            sum(len(t[0]) for t in p.trees)),
+        "waypoints": p.n_waypoints,
+        "raw_waypoints": p.raw_waypoints,
+        "path_length_rad": _length(p.q),
+    }
+    if p.goal is not None:
+        err = np.degrees(np.abs(p.goal.q_goal - q_goal_true))
+        out.update({
+            "goal_estimate_status": p.goal.status,
+            "goal_estimate_error_deg": float(err.max()),
+            "goal_estimate_error_per_joint_deg": err,
+            "goal_estimate_image_error_px": p.goal.image_error,
+        })
+    return out
+
+
+def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
+        progress: bool = False, figures: bool = True) -> dict[str, Any]:
+    """Run one planning scenario; write trajectory.npz and, with ``figures``, the planning
+    figures and scene.html (sweeps turn them off)."""
+    exp = experiment_settings(cfg)
+    ctl = cfg["controller"]
+    rng = np.random.default_rng(seed)
+    world, q0 = build_world(cfg)
+    q_goal, refused_goals = draw_goal(cfg, exp, world, q0, rng)
+    task = cfg["task"]
+    s_goal = np.nanmean(
+        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
+    )
+    target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
+    s_goal_true = world.true_features(q_goal)
+
+    # 1. The direct servo baselines.
+    direct = [run_variant(cfg, world, q0, q_goal, s_goal, v, (target_db, obstacle_dbs), seed)
+              for v in exp["direct_variants"]]
+
+    # 2. The method: plan, then follow with the QP servo (on copies: the memories grow).
+    settings = planner_settings(cfg, exp)
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]),
+                             joint_noise=cfg["robot"]["joint_noise"],
+                             outlier_start_step=cfg["tracker"]["outlier_start_step"])
+    follow = FollowSettings(
+        spacing_px=exp["spacing_px"], pass_px=exp["pass_px"], segment_steps=exp["segment_steps"],
+        final=LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
+                           settle_steps=ctl["settle_steps"]),
+    )
+    space = VisualMotorSpace.from_databases(target_db, obstacle_dbs, world.robot.lower,
+                                            world.robot.upper, world.camera.image_size, settings)
+    result = plan_and_servo(
+        system, system, target_db.copy(), [db.copy() for db in obstacle_dbs], s_goal,
+        world.robot.lower, world.robot.upper, world.camera.image_size, planner=settings,
+        qp=_qp_settings(ctl), follow=follow, q_goal=q_goal if exp["known_goal"] else None,
+        algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
+        space=space, rng=np.random.default_rng([seed, 2]),
+    )
+    p = result.plan
+    m = judge(world, system.log, s_goal_true, q_goal)
+    safe = (m["occluded_steps"] == 0 and m["min_fov_margin_px"] >= ctl["zeta_fov"] - 2.0
+            and m["joint_limit_violations"] == 0)
+    metrics: dict[str, Any] = {
+        "success": bool(p.solved and result.converged and m["final_image_error_px"] < 1.0
+                        and safe),
+        "status": result.status,
+        "stop_reason": result.reason,
+        **plan_metrics(p, q_goal),
+        "direct_servo_occluded": bool(direct[0].metrics["occluded_steps"] > 0) if direct
+        else None,
+        "direct_servo_success": bool(direct[0].metrics["success"]) if direct else None,
+        "direct_servo_status": direct[0].metrics["status"] if direct else None,
+        "steps": result.steps,
+        "intermediate_goals": int(len(result.goals)),
+        "skipped_goals": result.skipped_goals,
+        **m,
+        "initial_image_error_px": float(result.error_px[0]),
+        "follow_time_s": result.follow_time,
+        "qp_infeasible_steps": int(sum(1 for i in result.info
+                                       if i.get("law_status") in ("soft", "solver_failed"))),
+        **true_path_margins(world, p.q),
+        **mem_info,
+        "refused_goals": refused_goals,
+    }
+
+    # 3. The planner comparisons on the same problem.
+    baselines: dict[str, Any] = {f"direct {r.name}": r.metrics for r in direct}
+    oracle = None
+    if "rrtconnect" in exp["baselines"]:
+        oracle = oracle_rrtconnect(world, q0, q_goal, settings, exp["oracle_time_limit"],
+                                   exp["oracle_resolution"])
+        baselines["oracle rrtconnect"] = {
+            **{k: v for k, v in oracle.items() if k != "q"},
+            **true_path_margins(world, oracle["q"]),
+        }
+    if "uvsrrt" in exp["baselines"]:
+        single = plan(target_db, obstacle_dbs, q0, s_goal, world.robot.lower, world.robot.upper,
+                      world.camera.image_size, settings,
+                      q_goal=q_goal if exp["known_goal"] else None, algorithm="uvsrrt",
+                      time_limit=exp["time_limit"], rng=np.random.default_rng([seed, 3]))
+        baselines["uvsrrt"] = {**plan_metrics(single, q_goal), **true_path_margins(world,
+                                                                                   single.q)}
+    metrics["baselines"] = baselines
+
+    save_trajectory(
+        out_dir / "trajectory.npz", world, system.log, s_goal=s_goal, q_goal=q_goal,
+        error_px=result.error_px, segment=result.segment, plan_q=p.q, plan_s=p.s,
+        **{f"plan_s_obstacle{k}": so for k, so in enumerate(p.s_obstacles)},
+        intermediate_goals=result.goals,
+        **{f"direct{k}_q": np.array([x.q for x in r.log]) for k, r in enumerate(direct)},
+    )
+    if figures:
+        _figures(cfg, exp, world, q0, q_goal, s_goal, s_goal_true, system, result, direct, space,
+                 oracle, out_dir, seed)
+    return metrics
+
+
+def _figures(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.ndarray,
+             q_goal: np.ndarray, s_goal: np.ndarray, s_goal_true: np.ndarray,
+             system: SimulatedSystem, result: PlanAndServoResult, direct: list[Any],
+             space: VisualMotorSpace, oracle: dict[str, Any] | None, out_dir: Path,
+             seed: int) -> None:
+    from uvsopt.viz import planning_plots
+
+    ctl = cfg["controller"]
+    p = result.plan
+    title = f"{cfg['name']}: UVSBiRRT + QP, seed {seed}"
+    executed = np.array([r.s_true for r in system.log])
+    obstacles = [np.array(x) for x in zip(*(world.true_obstacle_features(r.q)
+                                            for r in system.log), strict=True)]
+    planning_plots.image_figure(
+        out_dir / "planning_image", executed, s_goal_true, world.camera.image_size,
+        obstacles=obstacles, plan_s=p.s, plan_obstacles=list(p.s_obstacles),
+        goals=result.goals,
+        direct={f"direct {r.name}": np.array([x.s_true for x in r.log]) for r in direct},
+        zeta_fov=ctl["zeta_fov"], title=title,
+    )
+    occupied = space.occupied()
+    planning_plots.tree_figure(
+        out_dir / "planning_trees", p.trees, p.q, space.predictor.q, occupied,
+        executed_q=np.array([r.q for r in system.log]), q_start=q0, q_goal=q_goal,
+        q_goal_estimate=None if p.goal is None else p.goal.q_goal,
+        direct_q={f"direct {r.name}": np.array([x.q for x in r.log]) for r in direct},
+        oracle_q=None if oracle is None or not oracle["solved"] else oracle["q"],
+        axes=tuple(exp["tree_axes"]) or None, title=title,
+    )
+    planning_plots.error_figure(
+        out_dir / "planning_errors",
+        {"UVSBiRRT + QP": _true_errors(system.log, s_goal_true),
+         **{f"direct {r.name}": _true_errors(r.log, s_goal_true) for r in direct}},
+        {"UVSBiRRT + QP": np.array([r.occlusion_margin_px for r in system.log]),
+         **{f"direct {r.name}": np.array([x.occlusion_margin_px for x in r.log])
+            for r in direct}},
+        {"UVSBiRRT + QP": np.array([np.min(r.fov_margin_px) for r in system.log]),
+         **{f"direct {r.name}": np.array([np.min(x.fov_margin_px) for x in r.log])
+            for r in direct}},
+        segment=result.segment, zeta_fov=ctl["zeta_fov"], zeta_vov=ctl["zeta_vov"],
+        tol_px=ctl["tol_px"], title=title,
+    )
+    try:
+        from uvsopt.viz.meshcat import record_scene
+    except ImportError:  # the viewer is optional
+        return
+
+    def camera_path(q: np.ndarray) -> np.ndarray:
+        return np.array([world.camera_pose(x)[:3, 3] for x in q])
+
+    paths = {"planned path": camera_path(p.q)} if p.n_waypoints >= 2 else {}
+    for r in direct:
+        if len(r.log) >= 2:
+            paths[f"direct {r.name}"] = camera_path(np.array([x.q for x in r.log]))
+    trees = {}
+    for name, (tq, parent) in zip(("start tree", "goal tree"), p.trees, strict=False):
+        child = np.flatnonzero(parent >= 0)
+        if child.size:
+            pos = camera_path(tq)
+            trees[name] = np.stack([pos[parent[child]], pos[child]], axis=1)
+    record_scene(out_dir / "scene.html", world, system.log, s_goal=s_goal, q_goal=q_goal,
+                 paths=paths, trees=trees)
+
+
+def _true_errors(log_: list[Any], s_goal_true: np.ndarray) -> np.ndarray:
+    from uvsopt.control.law import image_error_rms
+
+    return np.array([image_error_rms(r.s_true, s_goal_true) for r in log_])
