@@ -401,8 +401,11 @@ def interaction_matrix(x: Array, Z: Array) -> Array:
     return L.reshape(-1, 6)
 
 
-def run_uvs_points(cfg: dict[str, Any], setup: _Setup, seed: int) -> tuple[str, list[Any]]:
-    """Uncalibrated point-feature servoing on a robust memory of the same exploration."""
+def run_uvs_points(cfg: dict[str, Any], setup: _Setup, seed: int,
+                   dither: float = 0.0) -> tuple[str, list[Any], int]:
+    """Uncalibrated point-feature servoing on a robust memory of the same exploration, with
+    the same dither as the trifocal servo; returns the status, the step log and the number of
+    steps in which the memory replaced a point it labelled an outlier."""
     world, ctl = setup.world, cfg["controller"]
     db = VisualMotorDatabase(world.n_joints, world.n_features,
                              repeat_tol=cfg["database"]["repeat_tol"])
@@ -414,9 +417,18 @@ def run_uvs_points(cfg: dict[str, Any], setup: _Setup, seed: int) -> tuple[str, 
     # No stall rule: every controller runs the same step budget.
     settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
                             settle_steps=ctl["settle_steps"], stall_steps=0)
-    result = run_servo(system, system, setup.s_goal, source,
-                       pinv_law(ctl["gain"], ctl["max_step"]), settings)
-    return result.status, system.log
+    law = pinv_law(ctl["gain"], ctl["max_step"])
+    rng = np.random.default_rng([seed, 4])
+
+    def dithered(q: Array, s: Array, s_goal: Array, est: Any) -> tuple[Array, dict]:
+        # The trifocal servo's excitation, so that both memories grow alike along the path.
+        dq, info = law(q, s, s_goal, est)
+        u = rng.normal(size=len(dq))
+        return dq + dither * float(np.linalg.norm(dq)) * u / np.linalg.norm(u), info
+
+    result = run_servo(system, system, setup.s_goal, source, dithered if dither else law,
+                       settings)
+    return result.status, system.log, int(result.replaced.any(axis=1).sum())
 
 
 # --------------------------------------------------------------------------- the run
@@ -516,8 +528,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         status, rec = run_ibvs(cfg, setup, exp, seed)
         base["ibvs"] = judge_run(world, rec, q_goal, s_goal_true, bars, status)
         runs["IBVS (true depth)"] = rec
-        status, rec = run_uvs_points(cfg, setup, seed)
-        base["uvs_points"] = judge_run(world, rec, q_goal, s_goal_true, bars, status)
+        status, rec, replaced = run_uvs_points(cfg, setup, seed, exp["dither"])
+        base["uvs_points"] = {**judge_run(world, rec, q_goal, s_goal_true, bars, status),
+                              "replaced_steps": replaced}
         runs["UVS points"] = rec
         if exp["six_point"]:
             if world.scene.n_points < 6:
@@ -609,10 +622,14 @@ def _front_hits(C: Array, rays: Array, quads: list[Array]) -> Array:
 def _visible_point(world: World, pose: Array, X: Array, quads: list[Array]) -> Array:
     """Pixels (n, 2) of world points X seen from ``pose``, NaN where hidden or outside."""
     C = pose[:3, 3]
-    front = _front_hits(C, X - C, quads)
-    px = world.camera.project_world(X, pose)
-    seen = (np.linalg.norm(front - X, axis=1) < 1e-6) & world.camera.in_image(px)
-    px[~seen] = np.nan
+    px = np.full((len(X), 2), np.nan)
+    ok = np.isfinite(X).all(axis=1)
+    front = _front_hits(C, X[ok] - C, quads)
+    proj = world.camera.project_world(X[ok], pose)
+    with np.errstate(invalid="ignore"):
+        seen = (np.linalg.norm(front - X[ok], axis=1) < 1e-6) & world.camera.in_image(proj)
+    proj[~seen] = np.nan
+    px[ok] = proj
     return px
 
 
