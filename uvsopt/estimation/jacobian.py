@@ -168,6 +168,8 @@ def _column_rms(X: NDArray[np.float64]) -> NDArray[np.float64]:
     R = X.shape[1]
     with np.errstate(over="ignore", under="ignore"):
         rms = np.sqrt(np.einsum("brp,brp->bp", X, X) * (1.0 / max(R, 1)))
+    if rms.size and 1e-150 < rms.min() and rms.max() < 1e150:  # the common case, two passes
+        return rms
     redo = ~((rms > 1e-150) & (rms < 1e150))
     if redo.any():
         b, p = np.nonzero(redo)
@@ -262,19 +264,27 @@ def _irls(
     colscale = _column_rms(X)
     # A joint that never moved (a zero column) leaves its Jacobian column undetermined, and so
     # does a difference beyond the float range (q_k - q overflowed).
-    usable = (colscale > 0) & np.isfinite(colscale)
-    motionless = np.asarray(~usable.all(axis=-1))  # (B,)
-    if motionless.any():
+    if colscale.size and 0 < colscale.min() and colscale.max() < np.inf:
+        motionless = np.zeros(B, dtype=bool)
+    else:
+        usable = (colscale > 0) & np.isfinite(colscale)
+        motionless = np.asarray(~usable.all(axis=-1))  # (B,)
         colscale = np.where(usable, colscale, 1.0)
         X = np.where(np.isfinite(X), X, 0.0)
     Xs = X / colscale[:, None, :]
-    # Products of the column pairs (B, T, R), T = P (P + 1) / 2: the upper triangles of the
-    # rank-one matrices x_r x_r^T, so a weighted normal matrix is one matmul per problem.
-    iu, full = _triangle(P)
+    # Products of the column pairs (B, T, R), so that a weighted normal matrix is one matmul
+    # per problem: for a large batch the upper triangles of the rank-one matrices x_r x_r^T,
+    # T = P (P + 1) / 2, spread to P x P by ``full``; for a few problems (a single query) all
+    # P^2 entries, which costs fewer numpy calls.
     Xt = np.ascontiguousarray(Xs.transpose(0, 2, 1))  # (B, P, R)
-    XX = np.empty((B, len(iu[0]), R))
-    for t, (i, j) in enumerate(zip(*iu, strict=True)):
-        np.multiply(Xt[:, i], Xt[:, j], out=XX[:, t])
+    full: NDArray[np.intp] | None = None
+    if B < 8:
+        XX = (Xt[:, :, None, :] * Xt[:, None, :, :]).reshape(B, P * P, R)
+    else:
+        iu, full = _triangle(P)
+        XX = np.empty((B, len(iu[0]), R))
+        for t, (i, j) in enumerate(zip(*iu, strict=True)):
+            np.multiply(Xt[:, i], Xt[:, j], out=XX[:, t])
     ridge = _ridge(P, R)
     chi_med = _chi_quantile(d, 0.5)
     cut = _chi_quantile(d, _INLIER_QUANTILE)
@@ -284,7 +294,8 @@ def _irls(
     def normal(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
         """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
         b = w.shape[0]
-        A = np.matmul(w, XX.transpose(0, 2, 1))[..., full].reshape(w.shape[:-1] + (P, P))
+        A = np.matmul(w, XX.transpose(0, 2, 1))
+        A = (A if full is None else A[..., full]).reshape(w.shape[:-1] + (P, P))
         A += ridge
         rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xt.transpose(0, 2, 1))
         rhs = rhs.reshape(b, m, d, P)
@@ -465,7 +476,11 @@ def _irls(
         coef = coef / colscale[:, None, :, None]
     # A Jacobian beyond the float range (dq near the smallest normal numbers) is undetermined,
     # and so is one that the arithmetic left non-finite: never report garbage as "ok".
-    overflow = ~np.isfinite(coef).all(axis=(-2, -1)) & ~failed
+    overflow = (
+        np.zeros_like(failed)
+        if np.isfinite(coef).all()
+        else ~np.isfinite(coef).all(axis=(-2, -1)) & ~failed
+    )
     if overflow.any():
         bad_cond |= overflow
         failed |= overflow
@@ -542,7 +557,8 @@ def group_features(
         G = Y.reshape(Y.shape[:-1] + (M // 2, 2))
     else:
         G = Y[..., None, :]
-    Gt = np.ascontiguousarray(np.moveaxis(G, -3, -1))  # (..., m, d, R)
+    n = G.ndim
+    Gt = np.ascontiguousarray(G.transpose(*range(n - 3), n - 2, n - 1, n - 3))  # (..., m, d, R)
     if np.may_share_memory(Gt, Y):
         Gt = Gt.copy()  # never a view of the input
     nan = np.isnan(Gt)

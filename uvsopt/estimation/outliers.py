@@ -115,6 +115,58 @@ class _Local:
     status: NDArray[np.str_]
 
 
+def _affine_problem(
+    Q: NDArray[np.float64],
+    S: NDArray[np.float64] | None,
+    Q_nb: NDArray[np.float64],
+    S_nb: NDArray[np.float64],
+    pointwise: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """The K+1 regression of :func:`_local`: ``dq`` (B, K, N), the regressors ``X``
+    (B, R, N + 1) with the offset column last, the centred responses ``Yt`` (B, m, d, R) and
+    their valid rows (B, m, R); R = K + 1 with a query reading (its row last), K without."""
+    B, K, N = Q_nb.shape
+    # Differences or features beyond the float range overflow to inf: those rows are left out
+    # below, so the overflow is expected and not worth a warning.
+    with np.errstate(over="ignore"):
+        dq = Q_nb - Q[:, None, :]  # (B, K, N): q_k - q
+        # A neighbour whose difference is beyond the float range carries no usable
+        # information: it is left out like a row with no features. (A reduction over the short
+        # last axis is slow in numpy: only when needed.)
+        all_finite = bool(np.isfinite(dq).all())
+        if not all_finite:
+            dq_finite = np.asarray(np.isfinite(dq).all(axis=-1))  # (B, K)
+            dq = np.where(dq_finite[..., None], dq, 0.0)
+        R = K if S is None else K + 1
+        X = np.empty((B, R, N + 1))
+        X[:, :K, :N] = dq
+        X[:, :, N] = 1.0
+        if S is None:
+            rows = S_nb
+        else:
+            X[:, K, :N] = 0.0
+            rows = np.concatenate([S_nb, S[:, None, :]], axis=1)
+        Yt, valid = group_features(rows, pointwise, "s_nb")  # (B, m, d, R)
+        m, d = Yt.shape[1], Yt.shape[2]
+        # Centre on the coordinate-wise median: it only shifts the offset, but keeps the
+        # numbers small and gives the scalars of the initial weights (4.20).
+        if R == 0:
+            centre = np.zeros((B, m, d))
+        elif valid.all():
+            srt = np.sort(Yt, axis=-1)
+            centre = 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
+        else:
+            centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
+            centre[np.isnan(centre)] = 0.0
+        Yt -= centre[..., None]
+    if not (all_finite and np.isfinite(Yt).all()):  # |s| near 1e308, or a q_k - q overflow
+        valid = valid & np.isfinite(Yt).all(axis=-2)
+        if not all_finite:
+            valid[:, :, :K] &= dq_finite[:, None, :]
+        np.copyto(Yt, 0.0, where=~valid[:, :, None, :])
+    return dq, X, Yt, valid
+
+
 def _local(
     Q: NDArray[np.float64],
     S: NDArray[np.float64] | None,
@@ -137,43 +189,8 @@ def _local(
     est, settings = _settings(estimator, **fit_kwargs)
     B, K, N = Q_nb.shape
     M = S_nb.shape[-1]
-    with np.errstate(over="ignore"):
-        dq = Q_nb - Q[:, None, :]  # (B, K, N): q_k - q
-    # A neighbour whose difference is beyond the float range carries no usable information:
-    # it is left out like a row with no features.
-    # (A reduction over the short last axis is slow in numpy: only when needed.)
-    all_finite = bool(np.isfinite(dq).all())
-    if not all_finite:
-        dq_finite = np.asarray(np.isfinite(dq).all(axis=-1))  # (B, K)
-        dq = np.where(dq_finite[..., None], dq, 0.0)
-    R = K if S is None else K + 1
-    X = np.empty((B, R, N + 1))
-    X[:, :K, :N] = dq
-    X[:, :, N] = 1.0
-    if S is None:
-        rows = S_nb
-    else:
-        X[:, K, :N] = 0.0
-        rows = np.concatenate([S_nb, S[:, None, :]], axis=1)
-    Yt, valid = group_features(rows, pointwise, "s_nb")  # (B, m, d, R)
+    dq, X, Yt, valid = _affine_problem(Q, S, Q_nb, S_nb, pointwise)
     m, d = Yt.shape[1], Yt.shape[2]
-    # Centre on the coordinate-wise median: it only shifts the offset, but keeps the numbers
-    # small and gives the scalars of the initial weights (4.20).
-    if R == 0:
-        centre = np.zeros((B, m, d))
-    elif valid.all():
-        srt = np.sort(Yt, axis=-1)
-        centre = 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
-    else:
-        centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
-        centre[np.isnan(centre)] = 0.0
-    with np.errstate(over="ignore"):
-        Yt -= centre[..., None]
-    if not (all_finite and np.isfinite(Yt).all()):  # |s| near 1e308, or a q_k - q overflow
-        valid = valid & np.isfinite(Yt).all(axis=-2)
-        if not all_finite:
-            valid[:, :, :K] &= dq_finite[:, None, :]
-        np.copyto(Yt, 0.0, where=~valid[:, :, None, :])
     sol = _irls(X, Yt, valid, est, offset_col=N, **settings)
     J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
     failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
