@@ -171,6 +171,8 @@ def test_bad_task_input():
         tensor_task(s1[:10], s3[:10])
     with pytest.raises(InputError, match="needs explored views"):
         tensor_task(s1[:12], s3[:12])
+    with pytest.raises(InputError, match="at least 2 views seeing every point of the task, got 0"):
+        tensor_task(s1[:12], s3[:12], explored=np.zeros((0, 12)))
     task = tensor_task(s1, s3)
     with pytest.raises(InputError, match="do not .rank"):
         task.with_mask(np.arange(27) < 5)

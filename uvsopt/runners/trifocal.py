@@ -662,7 +662,7 @@ def orb_triplets(images: list[Any], n_features: int, ratio: float) -> dict[str, 
     """
     import cv2
 
-    orb = cv2.ORB_create(nfeatures=n_features)
+    orb = cv2.ORB_create(nfeatures=n_features)  # type: ignore[attr-defined]
     found = [orb.detectAndCompute(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY), None) for im in images]
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
 

@@ -27,7 +27,8 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
   camera, equal to the goal's at the goal, with no sign to choose. Such features can also be
   made smaller by moving away from the target (a camera-retreat mode for rotations beyond
   about 90 degrees), so one feature more, the logarithm of the tensor's norm, holds that
-  scale at the goal's; with 0.5 px noise it raised T5's success from 1 in 12 to 6 in 12.
+  scale at the goal's (with 0.5 px noise, in the experiment that chose it, T5 reached the goal
+  in 6 of 12 seeds with it and in 1 of 12 without).
 - **Metric W.** Far from the goal the law uses the features' own Euclidean metric: the camera
   moves as in position-based servoing and does not retreat. Near the goal it uses the goal
   image's metric (``TensorTask.metric``: the first-order image motion of the structure's
@@ -35,20 +36,26 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
   eleven parameters are intrinsics that a few points barely fix -- weighs as little as the
   tracker noise itself; with the Euclidean metric the final joint jitter is several times
   that of point features. The metric blends between ``2 switch_px`` and ``switch_px`` of
-  image-metric error. The image metric everywhere makes the camera retreat as image-based
-  servoing does.
+  image-metric error. The image metric everywhere (or the features whitened by their noise
+  covariance) makes the camera retreat as image-based servoing does.
 - **J_d.** Nothing has been recorded at the goal, so J_d is the memory's estimate at the
   stored sample whose features are nearest to tau_d, chosen again at every step as the memory
-  grows: the best guess before the robot nears the goal, the Jacobian there once it has. In
-  practice this is the latest sample's, so beta changes little. A J_d from small motions
-  recorded at the goal while teaching it was tried too: averaged with the start's, it cancels
-  the wrist columns of a 170-degree rotation and made T5 fail, so it is not offered.
+  grows: the best guess before the robot nears the goal, the Jacobian there once it has. Early
+  on it is an explored sample's, near the start, so a large beta servos on a stale Jacobian
+  (T3 with beta = 0.9 fails in most seeds; 0.1 and 0.5 do not); later it is the latest
+  sample's and beta changes little. A J_d from small motions recorded at the goal while
+  teaching it was tried too: averaged with the start's, it cancels the wrist columns of a
+  170-degree rotation and made T5 fail, so it is not offered.
 - **Neighbourhoods and excitation.** A memory grown along the servo path is a curve in joint
   space, whose neighbourhoods are rank-deficient: each step adds a small random motion (a
   dither proportional to the step, ``settings.dither``). Neighbours are those within
-  ``settings.radius`` of the query (the exploration's density, up to ``k_max``), at least
-  ``k``: near the start many samples average the noise out of the weak columns (rotation
-  about the optical axis moves the features least), along the path a few keep the fit local.
+  ``settings.radius`` of the query (up to ``k_max``), at least ``k``: near the start many
+  samples average the noise out of the weak columns (rotation about the optical axis moves
+  the features least), along the path a few keep the fit local.
+- **No outlier replacement of the query.** The memory's outlier labelling flags nearly every
+  reading once the robot leaves the explored region (the query lies outside its trailing
+  neighbourhood), and servoing on the predictions stops short of the goal; readings are used
+  as measured.
 """
 
 from __future__ import annotations
@@ -243,7 +250,7 @@ def _build(
             f"mask must keep tensor elements that determine the current camera; the "
             f"{int(mask.sum())} kept ones do not (rank {rank} < 12)"
         )
-    pinv_L = np.linalg.pinv(L)
+    pinv_L = np.asarray(np.linalg.pinv(L), float)
     task = TensorTask(x1, x3, norm, mask, np.zeros((0, int(mask.sum()) + 1)),
                       np.zeros(int(mask.sum()) + 1), 1.0, structure, pinv_L)
     T_goal = task.tensor(x3.ravel())
@@ -307,7 +314,7 @@ def tensor_task(s_start: Any, s_goal: Any, *, explored: Any = None) -> TensorTas
                 f"{STRUCTURE_POINTS}) tensor_task needs explored views to fix the structure"
             )
         S = as_array(explored, "explored", shape=(None, len(s_start)), allow_nan=True)
-        norm = _six_point_structure(x1, x3, S.reshape(len(S), -1, 2), norm)
+        norm = _six_point_structure(x1, x3, S.reshape(len(S), len(x1), 2), norm)
         structure = "six_point"
     return _build(x1, x3, norm, np.ones(27, bool), structure)
 
@@ -367,8 +374,8 @@ def _six_point_structure(
     the other explored views (a wrong structure explains them worse).
     """
     seen = np.isfinite(x1).all(axis=1)
-    full = np.isfinite(views).all(axis=2).all(axis=1) if views.size else np.zeros(0, bool)
-    usable = views[full] if views.size else views
+    full = np.all(np.isfinite(views), axis=(1, 2))
+    usable = views[full]
     if len(usable) < 2:
         raise InputError(
             "explored must hold at least 2 views seeing every point of the task, got "
@@ -512,7 +519,7 @@ class TrifocalSettings:
     gain: float = 0.3
     fine_gain: float = 0.1
     max_step: float = 0.02
-    k: int = 30
+    k: int = 45
     k_max: int = 200
     radius: float = 0.06
     estimator: str = "gm"
