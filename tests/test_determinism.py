@@ -40,6 +40,14 @@ QUICK: dict[str, list[str]] = {
         "experiment.ks=[10,20]",
         "experiment.fractions=[0.3]",
     ],
+    "trifocal": [
+        "database.samples=60",
+        "controller.max_steps=20",
+        "task.goal_frames=2",
+        "experiment.noise_free=false",
+        "experiment.six_point=false",
+    ],
+    "fault_campaign": ["experiment.seeds=1", "experiment.quick=true"],
 }
 
 #: Keys that hold wall-clock measurements, which no seed can fix.

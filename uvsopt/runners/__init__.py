@@ -19,6 +19,8 @@ _REGISTRY: dict[str, str] = {
     "servo": "servo:run",
     "jacobian": "jacobian:run",
     "planning": "planning:run",
+    "trifocal": "trifocal:run",
+    "fault_campaign": "faults:run",
 }
 
 
