@@ -3,7 +3,8 @@
 :mod:`uvsopt.trifocal.tensor` builds the tensor from cameras or estimates it from pixel
 triplets (normalised linear algorithm with the constraints enforced, six-point solver, RANSAC,
 Gold Standard); :mod:`uvsopt.trifocal.features` turns the tensor of (start, current, goal)
-into servo features with a fixed normalisation, scale and sign.
+into servo features with a fixed normalisation, scale and sign; :mod:`uvsopt.trifocal.servo`
+is the tensor-feature servo with its tensor-joint memory (the beta-weighted law (6.45)-(6.46)).
 """
 
 from uvsopt.trifocal.features import (
@@ -11,6 +12,16 @@ from uvsopt.trifocal.features import (
     fixed_normalization,
     nonzero_mask,
     tensor_features,
+)
+from uvsopt.trifocal.servo import (
+    ExplorationReadings,
+    TensorTask,
+    TrifocalResult,
+    TrifocalServo,
+    TrifocalSettings,
+    TrifocalStep,
+    explore_start,
+    tensor_task,
 )
 from uvsopt.trifocal.tensor import (
     MIN_TRIPLETS,
@@ -32,6 +43,14 @@ from uvsopt.trifocal.tensor import (
 
 __all__ = [
     "MIN_TRIPLETS",
+    "ExplorationReadings",
+    "TensorTask",
+    "TrifocalResult",
+    "TrifocalServo",
+    "TrifocalSettings",
+    "TrifocalStep",
+    "explore_start",
+    "tensor_task",
     "CameraPair",
     "Epipoles",
     "TensorFit",
