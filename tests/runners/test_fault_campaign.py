@@ -336,6 +336,10 @@ def test_quick_campaign_statuses_say_what_happened(quick):
     assert shadow["status"] in ("blocked", "stalled", "infeasible", "max_steps")
     assert shadow["occluded_steps"] == 0 and not shadow["success"]
     assert runs[("servo_occlusion_local", "shadow_goal", "gm+pinv")]["occluded_steps"] > 0
+    # Lost for good: whatever the memory predicts, no run claims success (in quick mode's 150
+    # steps a run may still be moving on predictions when the budget ends).
+    lost = {r["status"] for k, r in runs.items() if k[1] == "burst=400"}
+    assert "lost_features" in lost and lost <= {"lost_features", "max_steps"}
     # LLS cannot cope with the E8 outliers whatever the fault (SPEC.md E8).
     assert not any(r["success"] for k, r in runs.items() if k[0] == "servo_outliers"
                    and k[2] == "ls+qp")

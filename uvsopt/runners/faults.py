@@ -99,7 +99,7 @@ DEFAULTS: dict[str, Any] = {
     ],
     # Controller variants for every scenario; empty: each scenario's own list.
     "variants": [""],
-    "seeds": 5,
+    "seeds": 20,
     # First frame (loop step) of a burst fault, drawn per seed and fault in [fault_start,
     # fault_start_max] (the same for every variant): early, as the runs converge in 30-100.
     "fault_start": 5,
