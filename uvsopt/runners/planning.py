@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 
 BASELINES = ("rrtconnect", "uvsrrt")
 # Goals drawn before giving up on a solvable one.
-_GOAL_ATTEMPTS = 20
+_GOAL_ATTEMPTS = 50
 
 DEFAULTS: dict[str, Any] = {
     # Direct (unplanned) servo variants run first, "<jacobian>+<law>" as in the servo runner.
@@ -59,8 +59,10 @@ DEFAULTS: dict[str, Any] = {
     "oracle_time_limit": 10.0,
     # Joint-space resolution of the oracle's segment checks (rad).
     "oracle_resolution": 0.01,
-    # Keep only drawn goals the oracle can reach inside the explored box (see draw_goal).
+    # Keep only drawn goals the oracle can reach inside the explored box, and (as in E9, where
+    # the obstacle is tracked throughout) whose image shows every obstacle vertex (draw_goal).
     "solvable_goals": True,
+    "goal_obstacle_in_view": True,
     "solvable_time_limit": 2.0,
     "max_iterations": 2000,
     "planner_gain": 0.5,
@@ -154,10 +156,13 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
     """The task's goal configuration and how many drawn goals were refused as unsolvable.
 
     Given by ``task.goal``, or drawn by :func:`uvsopt.scenario.random_goal`. With
-    ``experiment.solvable_goals`` a drawn goal is kept only when the oracle (RRTConnect on
-    ground truth, sim side) finds a free path to it *inside the explored box*: the planner
-    knows nothing beyond its memory (the source's stated limit), so a problem with no free
-    path there says nothing about the planner.
+    ``experiment.goal_obstacle_in_view`` a drawn goal is kept only when every tracked obstacle
+    vertex is in the image there (E9's setting: the obstacle is tracked throughout; where the
+    memory saw a vertex leave the image, its position is extrapolated, tens of pixels off).
+    With ``experiment.solvable_goals`` it is kept only when the oracle (RRTConnect on ground
+    truth, sim side) finds a free path to it *inside the explored box*: the planner knows
+    nothing beyond its memory (the source's stated limit), so a problem with no free path
+    there says nothing about the planner. Refused goals are counted.
     """
     task = cfg["task"]
     if task["goal"]:
@@ -173,17 +178,28 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
                              border_px=task["goal_border_px"],
                              occlusion_margin_px=task["goal_occlusion_margin_px"],
                              path_occlusion_px=task["goal_path_occlusion_px"])
+        if exp["goal_obstacle_in_view"] and not _obstacles_in_view(world, q_goal):
+            continue
         if not exp["solvable_goals"]:
-            return q_goal, 0
+            return q_goal, refused
         check = _rrtconnect(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["solvable_time_limit"],
                             exp["oracle_resolution"], simplify=False)
         if check["solved"]:
             return q_goal, refused
     raise ScenarioError(
-        f"no goal of {_GOAL_ATTEMPTS} drawn has a free path inside the explored box "
-        f"(experiment.solvable_goals); widen database.radius or change the task table"
+        f"no goal of {_GOAL_ATTEMPTS} drawn has the obstacles in view and a free path inside "
+        f"the explored box (experiment.goal_obstacle_in_view, solvable_goals); widen "
+        f"database.radius or change the task table"
     )
+
+
+def _obstacles_in_view(world: World, q: np.ndarray) -> bool:
+    """Whether every tracked obstacle vertex projects inside the image at ``q`` (sim side)."""
+    for so in world.true_obstacle_features(q):
+        if not world.camera.in_image(so.reshape(-1, 2)).all():
+            return False
+    return True
 
 
 # ---------------------------------------------------------------------------------- ground truth
@@ -305,7 +321,7 @@ def plan_metrics(p: Plan, q_goal_true: np.ndarray) -> dict[str, Any]:
         out.update({
             "goal_estimate_status": p.goal.status,
             "goal_estimate_error_deg": float(err.max()),
-            "goal_estimate_error_per_joint_deg": err,
+            "goal_estimate_error_per_joint_deg": err.tolist(),
             "goal_estimate_image_error_px": p.goal.image_error,
         })
     return out

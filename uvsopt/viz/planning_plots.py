@@ -208,7 +208,7 @@ def tree_figure(
         axes = pick_axes(ref)
     i, j = axes
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(6.4, 5.2))
+        fig, ax = plt.subplots(figsize=(8.4, 5.2))
         free = ~occupied
         ax.plot(sample_q[free, i], sample_q[free, j], ".", color="0.8", ms=2,
                 label="free samples")
@@ -250,7 +250,7 @@ def tree_figure(
         ax.set_xlabel(f"q{i + 1} [rad]")
         ax.set_ylabel(f"q{j + 1} [rad]")
         ax.set_title(f"trees and occupied space on joints {i + 1} and {j + 1}")
-        ax.legend(loc="best", fontsize=7, markerscale=1.5)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, markerscale=1.5)
         if title:
             fig.suptitle(title)
         return save(fig, path)
