@@ -184,7 +184,8 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
             return q_goal, refused
         check = _rrtconnect(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["solvable_time_limit"],
-                            exp["oracle_resolution"], simplify=False)
+                            exp["oracle_resolution"], simplify=False,
+                            seed=1000 + refused)
         if check["solved"]:
             return q_goal, refused
     raise ScenarioError(
@@ -241,7 +242,7 @@ def true_path_margins(world: World, q: np.ndarray, resolution: float = 0.01) -> 
 
 def oracle_rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray,
                       settings: UVSPlannerSettings, time_limit: float,
-                      resolution: float) -> dict[str, Any]:
+                      resolution: float, seed: int = 0) -> dict[str, Any]:
     """OMPL's RRTConnect in joint space with the model-based (ground-truth) validity checker.
 
     The oracle plans over the whole joint range, to the true goal joints, and its path is
@@ -249,17 +250,23 @@ def oracle_rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray,
     """
     return _rrtconnect(world, q_start, q_goal, world.robot.lower, world.robot.upper,
                        settings.zeta_fov, settings.zeta_vov, settings.joint_margin, time_limit,
-                       resolution, simplify=True)
+                       resolution, simplify=True, seed=seed)
 
 
 def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, zeta_fov: float, zeta_vov: float, joint_margin: float,
-                time_limit: float, resolution: float, *, simplify: bool) -> dict[str, Any]:
+                time_limit: float, resolution: float, *, simplify: bool,
+                seed: int) -> dict[str, Any]:
     import ompl.base as ob
     import ompl.geometric as og
+    import ompl.util as ou
 
     from uvsopt.planning import ompl_adapter as oa
 
+    # OMPL seeds each planner's sampler from one process-wide generator. Reseeding it makes the
+    # oracle repeat itself; OMPL logs an error when sampling has started before, yet reseeds.
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(int(seed))
     oa.quiet()
     N = world.n_joints
     valid = true_validity(world, zeta_fov, zeta_vov, joint_margin)
@@ -398,7 +405,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     oracle = None
     if "rrtconnect" in exp["baselines"]:
         oracle = oracle_rrtconnect(world, q0, q_goal, settings, exp["oracle_time_limit"],
-                                   exp["oracle_resolution"])
+                                   exp["oracle_resolution"], seed=seed + 1)
         baselines["oracle rrtconnect"] = {
             **{k: v for k, v in oracle.items() if k != "q"},
             **true_path_margins(world, oracle["q"]),
