@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-DEMO   ?= broyden_wam4
+DEMO   ?= occlusion_demo
 
 .PHONY: demo test lint bench clean
 

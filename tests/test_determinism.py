@@ -48,6 +48,7 @@ QUICK: dict[str, list[str]] = {
         "experiment.six_point=false",
     ],
     "fault_campaign": ["experiment.seeds=1", "experiment.quick=true"],
+    "planning": ["experiment.baselines=[]", "task.goal_frames=2"],
 }
 
 #: Keys that hold wall-clock measurements, which no seed can fix.
