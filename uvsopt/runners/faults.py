@@ -56,17 +56,11 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_array, as_rng
 from uvsopt.control.loop import (
     STATUSES,
-    BroydenSource,
-    LoopSettings,
-    MemorySource,
-    orthogonal_motions,
-    pinv_law,
-    qp_law,
     run_servo,
 )
 from uvsopt.errors import InputError, ScenarioError
 from uvsopt.runners.judge import judge
-from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant
+from uvsopt.runners.servo import build_memory, controller_for, parse_variant
 from uvsopt.scenario import build_world, load_scenario, random_goal
 from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
 from uvsopt.sim.world import SimulatedSystem, World
@@ -444,29 +438,9 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         start=start, offset_px=exp["offset_px"], frozen_px=exp["frozen_px"],
         obstacles_too=exp["obstacles_too"],
     )
-    settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
-                            settle_steps=ctl["settle_steps"])
-    n_skip = 0
-    if jac == "broyden":
-        # The initial exploratory motions see clean readings; the fault's clock starts after.
-        J0 = orthogonal_motions(system, system, ctl["delta"])
-        n_skip = 1 + 2 * world.n_joints
-        source: Any = BroydenSource(J0, ctl["alpha"], ctl["min_step"])
-    else:
-        if memory is None:
-            raise ScenarioError("a memory-based variant needs database.samples > 0")
-        target_db, obstacle_dbs = memory
-        source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
-                              estimator=jac, grow=ctl["grow"])
-    if law_name == "qp":
-        from uvsopt.control.qp import QPServo
-
-        servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
-                        world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
-                        settings=_qp_settings(ctl))
-        law = qp_law(servo)
-    else:
-        law = pinv_law(ctl["gain"], ctl["max_step"])
+    # A Broyden variant's initial exploratory motions see clean readings (on ``system``); the
+    # fault's clock starts after.
+    source, law, settings, n_skip = controller_for(cfg, world, system, variant, memory)
     result = run_servo(faulty, faulty, s_goal, source, law, settings,
                        q_limits=(world.robot.lower, world.robot.upper))
     steps_log = system.log[n_skip:]

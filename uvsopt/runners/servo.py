@@ -103,16 +103,17 @@ def _qp_settings(ctl: dict[str, Any]) -> Any:
     )
 
 
-def run_variant(
-    cfg: dict[str, Any], world: World, q0: np.ndarray, q_goal: np.ndarray, s_goal: np.ndarray,
-    variant: str, memory: tuple[Any, list[Any]] | None, seed: int,
-) -> VariantRun:
-    """One closed-loop run of one controller variant, judged by ground truth."""
+def controller_for(
+    cfg: dict[str, Any], world: World, system: Any, variant: str,
+    memory: tuple[Any, list[Any]] | None,
+) -> tuple[Any, Any, LoopSettings, int]:
+    """The Jacobian source, step law and loop settings of one variant, and the log rows to skip.
+
+    A Broyden variant first makes its orthogonal exploratory motions on ``system`` (clean
+    readings); those ``1 + 2N`` logged steps are not part of the servo run.
+    """
     ctl = cfg["controller"]
     jac, law_name = parse_variant(variant)
-    system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]),
-                             joint_noise=cfg["robot"]["joint_noise"],
-                             outlier_start_step=cfg["tracker"]["outlier_start_step"])
     settings = LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
                             settle_steps=ctl["settle_steps"])
     n_skip = 0
@@ -126,7 +127,6 @@ def run_variant(
         target_db, obstacle_dbs = memory
         source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
                               estimator=jac, grow=ctl["grow"])
-        n_skip = 0
     if law_name == "qp":
         from uvsopt.control.qp import QPServo
 
@@ -136,6 +136,18 @@ def run_variant(
         law = qp_law(servo)
     else:
         law = pinv_law(ctl["gain"], ctl["max_step"])
+    return source, law, settings, n_skip
+
+
+def run_variant(
+    cfg: dict[str, Any], world: World, q0: np.ndarray, q_goal: np.ndarray, s_goal: np.ndarray,
+    variant: str, memory: tuple[Any, list[Any]] | None, seed: int,
+) -> VariantRun:
+    """One closed-loop run of one controller variant, judged by ground truth."""
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]),
+                             joint_noise=cfg["robot"]["joint_noise"],
+                             outlier_start_step=cfg["tracker"]["outlier_start_step"])
+    source, law, settings, n_skip = controller_for(cfg, world, system, variant, memory)
     result = run_servo(system, system, s_goal, source, law, settings,
                        q_limits=(world.robot.lower, world.robot.upper))
     log = system.log[n_skip:] if n_skip else system.log
