@@ -187,6 +187,22 @@ def test_callbacks_count_the_steps_of_the_whole_execution(world, space):
     np.testing.assert_allclose(np.array([q for _, q in seen]), res.q[1:])
 
 
+def test_follow_plan_follows_a_plan_made_before(world, space):
+    from uvsopt.control.loop import MemorySource
+    from uvsopt.control.qp import QPServo
+
+    dt, dos = copies(world.clean)
+    s_goal = world.target_features(world.q_goal)
+    p = plan(dt, dos, world.q_start, s_goal, world.lower, world.upper, world.image, FAST,
+             rng=0, space=space)
+    arm = ToyArm(world, world.q_start)
+    servo = QPServo(3, 8, world.lower, world.upper, world.image, obstacle_sizes=[3], settings=QP)
+    res = follow_plan(arm, arm, p, s_goal, MemorySource(dt, dos, k=30), servo)
+    assert isinstance(res, PlanAndServoResult) and res.converged and res.plan is p
+    assert res.planning_time == p.total_time
+    assert min(world.true_violations(q).min_vov_margin for q in arm.visited) > 0.0
+
+
 def test_follow_plan_refuses_an_unsolved_plan(world, space):
     from uvsopt.control.loop import MemorySource
     from uvsopt.control.qp import QPServo

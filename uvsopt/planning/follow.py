@@ -141,7 +141,8 @@ class PlanAndServoResult:
     error_px : ndarray, shape (T,)
         RMS image error of ``s_used`` to the goal image.
     segment : ndarray of int, shape (T,)
-        Index of the servo run each step belongs to (``len(goals)`` for the final servo).
+        Index in ``segments`` of the servo run each step belongs to (``len(goals)`` for the
+        final servo).
     skipped_goals : int
         Intermediate goals not passed within ``segment_steps``.
     planning_time : float
@@ -242,10 +243,10 @@ def follow_plan(
     *,
     q_limits: tuple[Any, Any] | None = None,
     callbacks: Sequence[Callable[[int, Array, Array], None]] = (),
-) -> tuple[str, str, list[LoopResult], IntArray, int]:
+) -> PlanAndServoResult:
     """Servo through a plan's waypoint images, then onto ``s_goal`` (M,).
 
-    The lower-level half of :func:`plan_and_servo`, for a caller who planned already.
+    The second half of :func:`plan_and_servo`, for a caller who planned already.
 
     Parameters
     ----------
@@ -268,17 +269,15 @@ def follow_plan(
 
     Returns
     -------
-    status : str
-        The final servo's status, or the status that stopped the following.
-    reason : str
-    segments : list of LoopResult
-        One run per intermediate goal followed, then the final run.
-    goal_waypoints : ndarray of int, shape (G,)
-        Waypoint index of each intermediate goal.
-    skipped : int
-        Intermediate goals not passed within ``segment_steps``.
+    PlanAndServoResult
+        ``planning_time`` is the plan's; ``total_time`` the wall time of this call.
     """
+    t0 = time.perf_counter()
     settings = settings if settings is not None else FollowSettings()
+    if not isinstance(settings, FollowSettings):
+        raise InputTypeError(
+            f"settings must be a FollowSettings, got {type(settings).__name__}"
+        )
     if not isinstance(the_plan, Plan):
         raise InputTypeError(f"the_plan must be a uvsopt.Plan, got {type(the_plan).__name__}")
     if not the_plan.solved:
@@ -306,21 +305,26 @@ def follow_plan(
 
     segments: list[LoopResult] = []
     skipped = 0
-    for w in waypoints:
+    status = reason = ""
+    for k, w in enumerate(waypoints):
         res = run_servo(arm, camera, the_plan.s[w], source, law, segment_settings,
                         q_limits=q_limits, callbacks=counted())
         segments.append(res)
         steps += res.steps
         if res.status in ("lost_features", "infeasible"):
             logger.info("following stopped at waypoint %d: %s", w, res.reason)
-            return res.status, f"while following waypoint {w}: {res.reason}", segments, \
-                waypoints, skipped
+            status, reason = res.status, f"while following waypoint {w}: {res.reason}"
+            waypoints = waypoints[: k + 1]
+            break
         if res.status != "converged":
             skipped += 1
-    final = run_servo(arm, camera, s_goal, source, law, settings.final, q_limits=q_limits,
-                      callbacks=counted())
-    segments.append(final)
-    return final.status, final.reason, segments, waypoints, skipped
+    else:
+        final = run_servo(arm, camera, s_goal, source, law, settings.final, q_limits=q_limits,
+                          callbacks=counted())
+        segments.append(final)
+        status, reason = final.status, final.reason
+    return _assemble(status, reason, the_plan, s_goal, segments, waypoints, skipped,
+                     the_plan.total_time, t0)
 
 
 def plan_and_servo(
@@ -429,12 +433,9 @@ def plan_and_servo(
                     obstacle_sizes=[db.n_features // 2 for db in obstacle_dbs], settings=qp)
     source = MemorySource(target_db, obstacle_dbs, k=planner.k, estimator=planner.estimator,
                           grow=grow)
-    status, reason, segments, waypoints, skipped = follow_plan(
-        arm, camera, the_plan, s_goal, source, servo, follow, q_limits=(q_lower, q_upper),
-        callbacks=callbacks,
-    )
-    return _assemble(status, reason, the_plan, s_goal, segments, waypoints, skipped,
-                     planning_time, t0)
+    result = follow_plan(arm, camera, the_plan, s_goal, source, servo, follow,
+                         q_limits=(q_lower, q_upper), callbacks=callbacks)
+    return dataclasses.replace(result, total_time=time.perf_counter() - t0)
 
 
 def _assemble(

@@ -317,8 +317,7 @@ def plan_metrics(p: Plan, q_goal_true: np.ndarray) -> dict[str, Any]:
         "search_time_s": p.search_time,
         "shortcut_time_s": p.shortcut_time,
         "iterations": p.iterations,
-        "tree_nodes": int(sum(p.tree_sizes)) if p.tree_sizes[0] or p.tree_sizes[1] else int(
-            sum(len(t[0]) for t in p.trees)),
+        "tree_nodes": int(sum(p.tree_sizes)),
         "waypoints": p.n_waypoints,
         "raw_waypoints": p.raw_waypoints,
         "path_length_rad": _length(p.q),
