@@ -62,11 +62,12 @@ def test_e9_wam4_goes_round_where_the_direct_servo_covers_the_target(tmp_path):
 
 
 def test_e9_wam3_with_the_third_joint_locked(tmp_path):
-    m = run_quick("planning_wam3", 0, tmp_path,
-                  **{"experiment.baselines": [], "experiment.direct_variants": ["gm+pinv"]})
+    m = run_quick("planning_wam3", 1, tmp_path, **{"experiment.baselines": []})
     assert_method_succeeded(m)
     assert len(m["goal_estimate_error_per_joint_deg"]) == 3
+    # With three joints the QP cannot slide past the triangle: both direct servos fail.
     assert m["baselines"]["direct gm+pinv"]["occluded_steps"] > 0
+    assert not m["direct_servo_success"] and m["direct_servo_status"] == "blocked"
 
 
 def test_e10_line_obstacle_keeps_every_point_below_the_line(tmp_path):
