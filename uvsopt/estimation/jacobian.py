@@ -134,19 +134,43 @@ def _chi_quantile(d: int, p: float) -> float:
 
 def _masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
     """Median over the last axis of the entries where ``valid``; NaN where none is."""
-    R = x.shape[-1]
-    n = valid.sum(axis=-1)
-    srt = np.sort(np.where(valid, x, np.inf), axis=-1)
-    if R and (n == R).all():
-        return 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
-    flat = srt.reshape(-1, R)
-    nf = n.reshape(-1)
-    rows = np.arange(flat.shape[0])
-    lo, hi = np.maximum((nf - 1) // 2, 0), np.minimum(nf // 2, max(R - 1, 0))
-    if R == 0:
-        return np.full(n.shape, np.nan)
-    med = 0.5 * (flat[rows, lo] + flat[rows, hi])
-    return np.where(nf > 0, med, np.nan).reshape(n.shape)
+    return _MaskedMedian(valid)(x)
+
+
+class _MaskedMedian:
+    """The median over the last axis of the entries where ``valid``, for a fixed mask.
+
+    The ranks of the middle entries depend on the mask only: computed once, a median is then a
+    sort and two flat gathers (the IRLS loop re-estimates its scale every iteration on the same
+    rows, and numpy's fancy indexing with fresh index arrays was most of that cost).
+    """
+
+    def __init__(self, valid: NDArray[np.bool_]) -> None:
+        self.valid = valid
+        self.shape = valid.shape[:-1]
+        R = valid.shape[-1]
+        n = np.count_nonzero(valid, axis=-1).reshape(-1)
+        self.all = bool(R) and bool((n == R).all())
+        base = np.arange(n.size) * R
+        self.lo = base + np.maximum((n - 1) // 2, 0)
+        self.hi = base + np.minimum(n // 2, max(R - 1, 0))
+        self.empty = n == 0 if R and (n == 0).any() else None
+        self.R = R
+
+    def __call__(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        R = self.R
+        if R == 0:
+            return np.full(self.shape, np.nan)
+        if self.all:
+            srt = np.sort(x, axis=-1)
+            return 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
+        srt = np.where(self.valid, x, np.inf)
+        srt.sort(axis=-1)
+        flat = srt.reshape(-1)
+        med = 0.5 * (flat[self.lo] + flat[self.hi])
+        if self.empty is not None:
+            med[self.empty] = np.nan
+        return med.reshape(self.shape)
 
 
 def _norms_over_d(r: NDArray[np.float64], overwrite: bool = False) -> NDArray[np.float64]:
@@ -250,6 +274,8 @@ def _irls(
     fvalid = valid.astype(np.float64)
     robust = est.robust
 
+    plan: list[Any] = [None, None]  # the last mask and its median plan
+
     def median(x: NDArray, v: NDArray | None) -> NDArray[np.float64]:
         """Median over the last axis; ``v`` the valid mask (None: all valid)."""
         if v is None:
@@ -258,7 +284,9 @@ def _irls(
             if n % 2:
                 return srt[..., n // 2]
             return 0.5 * (srt[..., n // 2 - 1] + srt[..., n // 2])
-        return _masked_median(x, v)
+        if plan[0] is not v:  # the mask changes only when finished problems are dropped
+            plan[:] = [v, _MaskedMedian(v)]
+        return plan[1](x)
 
     # Equilibrated columns: the condition test then measures geometry, not units.
     colscale = _column_rms(X)
