@@ -63,6 +63,13 @@ _SCALE_FLOOR = 1e-9
 # Efficient final step: a neighbour is an inlier when its residual norm is inside this quantile
 # of sigma * chi_d, the inlier residual distribution.
 _INLIER_QUANTILE = 0.9999
+# IRLS also stops once an iteration moves every group's coefficients by less than this many of
+# their standard errors (the step's Mahalanobis length in the metric sigma^2 (X^T W X)^-1). With
+# the scale re-estimated every iteration, GM-IRLS creeps on at 0.2-0.4 standard errors per
+# iteration for 10-20 iterations on curved neighbourhoods, reshuffling the labels of rows at the
+# inlier boundary; measured (docs/estimation_choices.md) the error against the true Jacobian
+# does not fall during that creep, and stopping here halves the iterations of a servo step.
+_SE_TOL = 0.5
 # A weighted, column-equilibrated normal matrix whose condition number (bounded by
 # tr(A) tr(A^-1)) exceeds this is rank deficient: the Jacobian along its weakest direction would
 # be noise.
@@ -130,6 +137,21 @@ class _Solution:
 def _chi_quantile(d: int, p: float) -> float:
     """Quantile ``p`` of the chi distribution with ``d`` degrees of freedom."""
     return float(np.sqrt(chi2.ppf(p, d)))
+
+
+try:  # numpy's solve gufunc without the wrapper's checks (5 us a call: the IRLS makes ~12)
+    from numpy.linalg import _umath_linalg
+
+    def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Batched ``solve(A, b)`` for float64 stacks; a singular matrix gives NaN."""
+        with np.errstate(invalid="ignore"):
+            return _umath_linalg.solve(A, b, signature="dd->d")
+
+except ImportError:  # pragma: no cover - a numpy without the private module
+
+    def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Batched ``solve(A, b)``."""
+        return np.linalg.solve(A, b)
 
 
 def _masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -407,31 +429,59 @@ def _irls(
         # --- IRLS; a problem stops when its inlier labels or its coefficients stop changing
         update = sigma_update == "mad"
         tol2 = tol * tol
+        se_lim = _SE_TOL * _SE_TOL * d  # summed over the d response coordinates
         if B == 1:
-            # One problem (the common single query): no bookkeeping of finished problems.
+            # One problem (the common single query): no bookkeeping of finished problems, and
+            # the batch axis dropped (numpy's per-call overhead is most of the cost here).
+            XXT1 = np.ascontiguousarray(XX[0].T)  # (R, P * P) or (R, T)
+            Xs1, Xt1, Yt1 = Xt[0].T, Xt[0], Yt[0]  # (R, P), (P, R), (m, d, R)
+            Ym = Yt1.reshape(m * d, R)
+            valid1 = None if all_valid else valid[0]
+            med1 = None if all_valid else _MaskedMedian(valid1)
+            fvalid1, floor1 = fvalid[0], floor[0]
+            sw1 = None if update else sigma_fixed[0]
+            x1, sig1, labels1, coef1 = x[0], sig[0], labels[0], coef[0]
+            inv_chi = 1.0 / chi_med
             for it in range(max_iter - 1):
-                w_a = est.weight(x / (sig if update else sigma_fixed)[..., None])
-                if not all_valid:
-                    w_a *= fvalid
+                w1 = est.weight(x1 / (sig1 if sw1 is None else sw1)[:, None])
+                if valid1 is not None:
+                    w1 *= fvalid1
                 if not est.bounded:
-                    w_a = _unit_max(w_a)
-                new = solve(w_a, XX, Xt, Yt)
-                x = norms(new, Xt, Yt)
-                sig = scale(x, vmask, floor)
-                new_labels = x <= cut * sig[..., None]
-                if not all_valid:
-                    new_labels &= valid
-                w = w_a
-                same = bool((new_labels == labels).all())
+                    w1 = _unit_max(w1)
+                A1 = (w1 @ XXT1)
+                A1 = (A1 if full is None else A1[:, full]).reshape(m, P, P)
+                A1 += ridge
+                rhs1 = ((Yt1 * w1[:, None, :]).reshape(m * d, R) @ Xs1).reshape(m, d, P)
+                new1 = _lin_solve(A1, rhs1.transpose(0, 2, 1))  # (m, P, d)
+                r1 = new1.transpose(0, 2, 1).reshape(m * d, P) @ Xt1
+                np.subtract(Ym, r1, out=r1)
+                x1 = _norms_over_d(r1.reshape(m, d, R), overwrite=True)
+                if med1 is None:
+                    srt = np.sort(x1, axis=-1)
+                    mid = 0.5 * (srt[:, (R - 1) // 2] + srt[:, R // 2])
+                else:
+                    mid = med1(x1)
+                sig1 = np.fmax(mid * inv_chi, floor1)
+                new_labels = x1 <= cut * sig1[:, None]
+                if valid1 is not None:
+                    new_labels &= valid1
+                w = w1
+                same = bool(np.array_equal(new_labels, labels1))
                 if not same:
-                    diff = (new - coef).ravel()
-                    flat = new.ravel()
-                    same = bool(diff @ diff <= tol2 * (flat @ flat))
-                coef, labels = new, new_labels
+                    diff = new1 - coef1
+                    flat = new1.ravel()
+                    same = bool(diff.ravel() @ diff.ravel() <= tol2 * (flat @ flat))
+                    if not same:
+                        se2 = np.einsum("jpd,jpq,jqd->j", diff, A1, diff)
+                        same = bool((se2 <= se_lim * (sig1 * sig1)).all())
+                coef1, labels1 = new1, new_labels
                 if same or it == max_iter - 2:
                     n_iter += it + 1
                     converged[0] = same
                     break
+            coef, labels, sig = coef1[None], labels1[None], sig1[None]
+            if w is not fvalid:
+                w = w[None]
             inliers, sigma = labels, sig
         else:
             out = _Work(coef=coef.copy(), w=np.array(fvalid), labels=labels.copy(),
@@ -450,7 +500,8 @@ def _irls(
                     w_a *= work.fvalid
                 if not est.bounded:
                     w_a = _unit_max(w_a)
-                new = solve(w_a, work.XX, work.Xt, work.Yt)
+                A_w, rhs_w = normal(w_a, work.XX, work.Xt, work.Yt)
+                new = _lin_solve(A_w, rhs_w)
                 e = norms(new, work.Xt, work.Yt)
                 sig = scale(e, None if all_valid else work.valid, work.floor)
                 labels = e <= cut * sig[..., None]
@@ -459,7 +510,9 @@ def _irls(
                 diff = new - work.coef
                 step = np.einsum("bjpd,bjpd->b", diff, diff)
                 size = np.einsum("bjpd,bjpd->b", new, new)
-                done = (step <= tol2 * size) | (labels == work.labels).all(axis=(1, 2))
+                se2 = np.einsum("bjpd,bjpq,bjqd->bj", diff, A_w, diff)
+                done = ((step <= tol2 * size) | (labels == work.labels).all(axis=(1, 2))
+                        | (se2 <= se_lim * (sig * sig)).all(axis=1))
                 work.coef, work.e, work.sig, work.labels = new, e, sig, labels
                 last = it == max_iter - 2
                 if last or done.any():
@@ -627,9 +680,10 @@ def robust_jacobian(
         Maximum weighted least-squares solves from the start on (the start's own solve, then
         the IRLS iterations), as the source counts them.
     tol : float
-        IRLS stops when the inlier labels stop changing, or when
+        IRLS stops when the inlier labels stop changing, when
         ``||C_t - C_{t-1}||_F <= tol ||C_t||_F`` for the coefficients ``C`` (``J`` on
-        equilibrated columns); ``status`` is ``"max_iter"`` if neither happened.
+        equilibrated columns), or when the last step moved every point's coefficients by less
+        than half their standard error; ``status`` is ``"max_iter"`` if none happened.
     sigma_update : {"mad", "fixed"}
         Re-estimate the scale from the residuals every iteration (default), or keep the scale
         of the start (for ``init="raw"``/``"median"``, the MAD of ``||ds_k||``: the source).
