@@ -39,6 +39,11 @@ __version__ = "0.1.0"
 
 #: name -> module, imported on first access
 _LAZY = {
+    "plan_and_servo": "uvsopt.planning.follow",
+    "follow_plan": "uvsopt.planning.follow",
+    "FollowSettings": "uvsopt.planning.follow",
+    "PlanAndServoResult": "uvsopt.planning.follow",
+    "FOLLOW_STATUSES": "uvsopt.planning.follow",
     "tensor_from_cameras": "uvsopt.trifocal.tensor",
     "estimate_tensor": "uvsopt.trifocal.tensor",
     "estimate_tensor_full": "uvsopt.trifocal.tensor",
