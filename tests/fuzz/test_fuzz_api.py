@@ -14,17 +14,16 @@ fast; a SIGALRM guard turns a hang into a failure.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import json
 import math
-import signal
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
+from hang import no_hang
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -42,27 +41,10 @@ FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
 FEW = settings(FUZZ, max_examples=15)
 
 #: Seconds after which a single call counts as hung.
-HANG_S = 20.0
 
 DOCUMENTED = (InputError, InputTypeError)
 ESTIMATOR_NAMES = sorted(ESTIMATORS)
 TENSOR_STATUSES = ("ok", "too_few_points", "degenerate", "ransac_failed")
-
-
-@contextlib.contextmanager
-def no_hang(seconds: float = HANG_S) -> Iterator[None]:
-    """Fail instead of hanging: raise in the main thread after ``seconds``."""
-
-    def alarm(signum: int, frame: Any) -> None:
-        raise TimeoutError(f"the call did not return within {seconds} s (a hang)")
-
-    old = signal.signal(signal.SIGALRM, alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def outcome(call: Callable[[], Any], *names: str, errors: tuple = DOCUMENTED) -> Any:

@@ -30,6 +30,7 @@ import numpy as np
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
+from uvsopt.runners._settings import merge_experiment
 from uvsopt.scenario import build_world
 from uvsopt.sim.explore import explore
 from uvsopt.sim.tracker import OUTLIER_TYPES, inject_outliers
@@ -62,23 +63,7 @@ DEFAULTS: dict[str, Any] = {
 
 def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
-    exp = dict(DEFAULTS)
-    for key, value in cfg["experiment"].items():
-        if key not in DEFAULTS:
-            raise ScenarioError(
-                f"unknown scenario key 'experiment.{key}'; valid keys here: "
-                f"{', '.join(sorted(DEFAULTS))}"
-            )
-        default = DEFAULTS[key]
-        ok = (isinstance(value, bool) == isinstance(default, bool)) and (
-            isinstance(value, type(default)) or (isinstance(default, float)
-                                                 and isinstance(value, int))
-        )
-        if not ok:
-            raise ScenarioError(
-                f"experiment.{key} must be of type {type(default).__name__}, got {value!r}"
-            )
-        exp[key] = value
+    exp = merge_experiment(cfg["experiment"], DEFAULTS)
     if exp["mode"] not in MODES:
         raise ScenarioError(f"experiment.mode must be one of {list(MODES)}, got {exp['mode']!r}")
     for t in exp["types"]:

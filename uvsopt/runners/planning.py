@@ -38,6 +38,7 @@ from uvsopt.errors import ScenarioError
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, plan_and_servo
 from uvsopt.planning.goal import GoalSettings
 from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace, plan
+from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge, save_trajectory
 from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant, run_variant
 from uvsopt.scenario import build_world, random_goal
@@ -84,27 +85,9 @@ DEFAULTS: dict[str, Any] = {
 
 def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
-    exp = {k: (list(v) if isinstance(v, list) else v) for k, v in DEFAULTS.items()}
-    exp["tree_axes"] = []
-    for key, value in cfg["experiment"].items():
-        if key not in DEFAULTS:
-            raise ScenarioError(
-                f"unknown scenario key 'experiment.{key}'; valid keys here: "
-                f"{', '.join(sorted(DEFAULTS))}"
-            )
-        default = DEFAULTS[key]
-        ok = (isinstance(value, bool) == isinstance(default, bool)) and (
-            isinstance(value, type(default)) or (isinstance(default, float)
-                                                 and isinstance(value, int))
-        )
-        if isinstance(default, list) and ok:
-            item = type(default[0])
-            ok = all(isinstance(v, item) and not isinstance(v, bool) for v in value)
-        if not ok:
-            raise ScenarioError(
-                f"experiment.{key} must be of type {type(default).__name__}, got {value!r}"
-            )
-        exp[key] = float(value) if isinstance(default, float) else value
+    exp = merge_experiment(cfg["experiment"], DEFAULTS)
+    if "tree_axes" not in cfg["experiment"]:
+        exp["tree_axes"] = []  # the default's [0] only types the key: no tree figure
     for v in exp["direct_variants"]:
         parse_variant(v)
     for b in exp["baselines"]:
