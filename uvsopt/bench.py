@@ -22,8 +22,8 @@ from uvsopt.errors import UvsoptError
 BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
 
 #: The suite, in the order data flows; scripts that are not present are reported as missing.
-SUITE = ("bench_memory", "bench_jacobian", "bench_qp", "bench_loop", "bench_planner",
-         "bench_trifocal")
+SUITE = ("bench_memory", "bench_jacobian", "bench_qp", "bench_loop", "bench_loop_scaling",
+         "bench_planner", "bench_trifocal")
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
