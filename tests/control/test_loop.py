@@ -312,3 +312,49 @@ def test_bad_joint_limits_shape(linear):
     with pytest.raises(InputError, match="q_limits"):
         run_servo(system, system, A @ np.zeros(4) + system.b, BroydenSource(A),
                   q_limits=(np.zeros(3), np.ones(3)))
+
+
+def test_a_reading_that_outvotes_the_memory_is_kept_and_stored():
+    # Every point (target and obstacle) read at q + dq_err, as with a wrong joint reading: the
+    # memory's prediction at q disagrees with all of them, and a robust fit cannot label a
+    # majority of its data outliers, so the reading is kept (and learnt), not replaced.
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [obstacle], k=60, grow=True)
+    q = np.array([0.05, -0.03, 0.02, 0.01])
+    q_true = q + np.array([0.02, -0.02, 0.02, 0.02])
+    s, so = A @ q_true + b, Ao @ q_true + bo
+    size = len(target)
+    est = src.estimate(q, s, (so,))
+    assert "reading kept" in est.status
+    np.testing.assert_array_equal(est.s, s)
+    np.testing.assert_array_equal(est.s_obstacles[0], so)
+    assert not est.replaced.any()
+    assert len(target) == size + 1  # the kept reading is stored: the memory learns the region
+    np.testing.assert_array_equal(target.s[-1], s)
+
+
+def test_a_gross_fault_on_an_outvoting_reading_is_still_replaced():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [obstacle], k=60, grow=False)
+    q = np.array([0.05, -0.03, 0.02, 0.01])
+    q_true = q + np.array([0.02, -0.02, 0.02, 0.02])
+    s, so = A @ q_true + b, Ao @ q_true + bo
+    s[6:8] += 100.0  # a tracker fault on top of the shifted reading
+    est = src.estimate(q, s, (so,))
+    assert "reading kept" in est.status
+    np.testing.assert_array_equal(est.replaced, [False, False, False, True])
+    np.testing.assert_array_equal(est.s[:6], s[:6])
+    assert np.abs(est.s[6:8] - s[6:8]).min() > 50.0  # not the faulty reading
+
+
+def test_a_minority_of_outlying_points_is_replaced_as_before():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [obstacle], k=60, grow=False)
+    q = np.array([0.05, -0.03, 0.02, 0.01])
+    s, so = A @ q + b, Ao @ q + bo
+    s[0:2] += 100.0
+    s[4:6] -= 80.0
+    est = src.estimate(q, s, (so,))
+    assert "reading kept" not in est.status
+    np.testing.assert_array_equal(est.replaced, [True, False, True, False])
+    np.testing.assert_allclose(est.s, A @ q + b, atol=1e-6)

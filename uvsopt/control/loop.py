@@ -212,7 +212,11 @@ class MemorySource:
         ]
         fits = self._fits(q, readings)
         notes: list[str] = []
+        outvoted = self._reading_outvotes_memory(fits, readings)
+        if outvoted is not None:
+            notes.append(outvoted[0])
         Js, ss = [], []
+        replaced = np.asarray(fits[0].outlier_points, bool)
         for b, (fit, reading) in enumerate(zip(fits, readings, strict=True)):
             J = np.array(fit.J, dtype=float)
             bad = ~np.isfinite(J).all(axis=1)
@@ -227,8 +231,14 @@ class MemorySource:
                 self._last_J[b] = J
             sb = np.array(fit.s, dtype=float)
             if reading is not None:
-                # A point the fit could not label keeps its reading (NaN if untracked).
-                sb = np.where(np.isfinite(sb), sb, reading)
+                # A point the fit could not label keeps its reading (NaN if untracked), and so
+                # does one kept because the reading outvoted the memory.
+                keep_b = ~np.isfinite(sb)
+                if outvoted is not None:
+                    keep_b |= np.repeat(outvoted[1][b], 2)
+                    if b == 0:
+                        replaced = replaced & ~outvoted[1][0]
+                sb = np.where(keep_b, reading, sb)
             if b > 0:
                 lost = ~np.isfinite(sb)
                 last_s = self._last_s[b]
@@ -240,11 +250,12 @@ class MemorySource:
             Js.append(J)
             ss.append(sb)
         s_used = ss[0]
+        outlier_points = replaced
         # A reading whose every target point was replaced is the memory's own prediction, not
         # data: storing it would let the memory confirm itself (its residual scale collapses,
         # and the next true measurement looks like an outlier).
         if (self.grow and s is not None and np.isfinite(s_used).all()
-                and _measured_points(s, fits[0].outlier_points).any()
+                and _measured_points(s, outlier_points).any()
                 and self.target_db.add(q, s_used)):
             for db, so in zip(self.obstacle_dbs, ss[1:], strict=True):
                 db.add(q, so)
@@ -252,10 +263,50 @@ class MemorySource:
         ok = bool(np.isfinite(J).all() and np.any(J))
         status = fits[0].status if not notes else "; ".join(notes)
         return JacobianEstimate(
-            J=J, s=s_used, replaced=np.asarray(fits[0].outlier_points, bool), ok=ok,
+            J=J, s=s_used, replaced=outlier_points, ok=ok,
             status=status if ok else f"no usable Jacobian ({status})",
             s_obstacles=tuple(ss[1:]), J_obstacles=tuple(Js[1:]),
         )
+
+    @staticmethod
+    def _reading_outvotes_memory(
+        fits: list[Any], readings: list[Array | None]
+    ) -> tuple[str, list[NDArray[np.bool_]]] | None:
+        """Points (per memory, (m_b,)) whose reading is kept against the fit's label, or None.
+
+        A tracker fault corrupts a few points of a frame; when more than half of the tracked
+        points (target and obstacle vertices pooled) disagree with the memory's prediction,
+        the prediction is the outlier: a robust fit cannot label a majority of its data
+        outliers (its breakdown point), and the usual cause is a query outside the region
+        the memory covers (the affine fit extrapolates) or a wrong joint reading. Replacing
+        the whole reading by that prediction would servo on it and, as such readings are not
+        stored, keep the memory from ever learning the new region. The readings are then kept,
+        except points that disagree by more than ``3`` times the median disagreement (a tracker
+        fault on top of the shifted prediction).
+        """
+        seen, labels, dist = [], [], []
+        for fit, reading in zip(fits, readings, strict=True):
+            lab = np.asarray(fit.outlier_points, bool)
+            if reading is None:
+                seen.append(np.zeros(lab.shape, bool))
+                labels.append(lab)
+                dist.append(np.zeros(lab.shape))
+                continue
+            ok = np.isfinite(reading.reshape(-1, 2)).all(axis=1)
+            seen.append(ok)
+            labels.append(lab & ok if lab.shape == ok.shape else np.zeros(ok.shape, bool))
+            diff = (reading - np.asarray(fit.s, float)).reshape(-1, 2)
+            dist.append(np.where(ok, np.sqrt((diff**2).sum(axis=1)), np.nan))
+        n_tracked = sum(int(x.sum()) for x in seen)
+        n_labelled = sum(int(x.sum()) for x in labels)
+        if not (n_tracked and 2 * n_labelled > n_tracked):
+            return None
+        d_med = float(np.median(np.concatenate([d[lab] for d, lab in zip(dist, labels,
+                                                                          strict=True)])))
+        keep = [lab & (d <= 3.0 * d_med) for d, lab in zip(dist, labels, strict=True)]
+        n_kept = sum(int(k.sum()) for k in keep)
+        return (f"reading kept: {n_labelled} of {n_tracked} tracked points disagreed with the "
+                f"memory's prediction (median {d_med:.3g} px), {n_kept} kept"), keep
 
     def observe(self, q: Array, s: Array) -> None:
         """Nothing to do: the memory learns in :meth:`estimate`, once outliers are replaced."""
