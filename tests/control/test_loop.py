@@ -358,3 +358,70 @@ def test_a_minority_of_outlying_points_is_replaced_as_before():
     assert "reading kept" not in est.status
     np.testing.assert_array_equal(est.replaced, [True, False, True, False])
     np.testing.assert_allclose(est.s, A @ q + b, atol=1e-6)
+
+
+def _est(s):
+    from uvsopt.control.loop import JacobianEstimate
+
+    return JacobianEstimate(J=np.tile(100 * np.eye(2), (len(s) // 2, 1)), s=s,
+                            replaced=np.zeros(len(s) // 2, bool))
+
+
+@pytest.mark.parametrize(("u0", "expected"), [(3.0, ["fov:p0:left"]), (300.0, [])])
+def test_qp_law_reports_a_point_lost_next_to_the_border_as_a_constraint_event(u0, expected):
+    from uvsopt.control.loop import qp_law
+    from uvsopt.control.qp import QPServo
+
+    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480))  # zeta_fov = 10: events below 5 px
+    law = qp_law(servo)
+    s_goal = np.array([320.0, 240.0, 360.0, 240.0])
+    s = np.array([u0, 240.0, 360.0, 240.0])
+    _, first = law(np.zeros(2), s, s_goal, _est(s))
+    assert "constraint_events" not in first  # nothing lost yet
+    lost = s.copy()
+    lost[0:2] = np.nan  # the tracker lost point 0
+    _, info = law(np.zeros(2), lost, s_goal, _est(np.where(np.isnan(lost), s, lost)))
+    events = info.get("constraint_events", [])
+    assert [e["constraint"] for e in events] == expected
+    if expected:
+        assert events[0]["margin_px"] == pytest.approx(u0)
+
+
+class DroppingSystem(LinearSystem):
+    """A linear system whose tracker loses point 0 in one frame (the reads after command k)."""
+
+    def __init__(self, *args, drop_at=1, **kw):
+        super().__init__(*args, **kw)
+        self.n_commands, self.drop_at = 0, drop_at
+
+    def command(self, dq):
+        super().command(dq)
+        self.n_commands += 1
+
+    def read_features(self):
+        s = super().read_features()
+        if self.n_commands == self.drop_at:
+            s[0:2] = np.nan
+        return s
+
+
+@pytest.mark.parametrize(("u0", "status"), [(4.0, "converged_after_violation"),
+                                            (200.0, "converged")])
+def test_a_converged_run_with_a_constraint_event_says_so(u0, status):
+    from uvsopt.control.loop import STATUSES, qp_law
+    from uvsopt.control.qp import QPServo
+
+    A = np.tile(np.array([[200.0, 0.0], [0.0, 200.0]]), (2, 1))
+    b = np.array([u0, 240.0, u0 + 40.0, 240.0])
+    system = DroppingSystem(A, b, np.zeros(2), drop_at=1)
+    s_goal = b + np.array([30.0, 0.0, 30.0, 0.0])  # away from the border
+    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480))
+    res = run_servo(system, system, s_goal, BroydenSource(A), qp_law(servo),
+                    LoopSettings(max_steps=100, tol_px=0.1))
+    assert res.status == status and status in STATUSES
+    assert res.converged == (status == "converged")
+    assert len(res.constraint_events) == (status != "converged")
+    if res.constraint_events:
+        assert res.constraint_events[0]["constraint"] == "fov:p0:left"
+        assert res.constraint_events[0]["step"] == 1
+        assert res.log_arrays()["constraint_events"].sum() == 1

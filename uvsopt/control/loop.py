@@ -368,14 +368,46 @@ def qp_law(servo: Any) -> StepLaw:
 
     The step's info holds the QP's status, solve time, largest slack, the number and names of
     the binding constraints, and the smallest measured FOV and occlusion margins (px).
+
+    It also holds ``constraint_events`` when the tracker has just lost a target point whose
+    margin to the image border or to an obstacle, at the previous step, was below half its
+    safety distance (``zeta_fov / 2``, ``zeta_vov / 2``): the simulated tracker, like a real
+    one, loses a point that leaves the image or goes behind an obstacle, so such a loss means
+    the margin was probably violated, which the controller cannot see otherwise (the lost
+    point is replaced by the memory's prediction). A dropout elsewhere in the image is not an
+    event. Each event is ``{"constraint": name, "margin_px": last margin}``.
     """
 
     names = np.asarray(servo.constraint_names)
     is_fov = np.char.startswith(names, "fov")
+    st = servo.settings
+    near = np.where(is_fov, 0.5 * st.zeta_fov, 0.5 * st.zeta_vov)
+    # The target point of every constraint: "fov:p<i>:<side>" and "vov:o<k>:p<i>".
+    point_of = np.array([int(n.split(":")[1 if n.startswith("fov") else 2][1:])
+                         for n in servo.constraint_names], dtype=np.intp)
+    last: dict[str, Array] = {}
+
+    def events(s: Array) -> list[dict[str, Any]]:
+        seen = np.isfinite(s.reshape(-1, 2)).all(axis=1)
+        out: list[dict[str, Any]] = []
+        if "seen" in last and "margins" in last:
+            lost = last["seen"] & ~seen
+            if lost.any():
+                hit = lost[point_of] & (last["margins"] < near)
+                out = [{"constraint": str(names[i]), "margin_px": float(last["margins"][i])}
+                       for i in np.flatnonzero(hit)]
+        last["seen"] = seen
+        return out
 
     def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
+        found = events(s)
         if not est.ok:
-            return np.zeros(len(q)), {"law_status": "no_jacobian"}
+            last.pop("margins", None)
+            last.pop("seen", None)
+            info_nj: dict[str, Any] = {"law_status": "no_jacobian"}
+            if found:
+                info_nj["constraint_events"] = found
+            return np.zeros(len(q)), info_nj
         s_used = np.where(np.isfinite(est.s), est.s, s_goal)
         obstacles, J_obs, unknown = [], [], []
         for k, (so, Jo) in enumerate(zip(est.s_obstacles, est.J_obstacles, strict=True)):
@@ -401,6 +433,11 @@ def qp_law(servo: Any) -> StepLaw:
         }
         if unknown:
             info["obstacles_unknown"] = unknown
+        if found:
+            info["constraint_events"] = found
+        # Margins of the points as servoed on (measured, or the memory's replacement).
+        m = res.margins
+        last["margins"] = np.where(np.isfinite(m) & (np.abs(m) < 0.5 * abs(_FAR_AWAY)), m, np.inf)
         return res.dq, info
 
     return law
@@ -466,7 +503,11 @@ class LoopSettings:
 #: Every status a :class:`LoopResult` can end with, and what it means.
 STATUSES: dict[str, str] = {
     "converged": "the image error stayed below tol_px for settle_steps steps in which target "
-                 "points were measured (steps on memory predictions alone do not count)",
+                 "points were measured (steps on memory predictions alone do not count), and "
+                 "no constraint event was seen on the way",
+    "converged_after_violation": "as converged, but on the way the tracker lost a target point "
+                                 "right next to the image border or an obstacle (a constraint "
+                                 "event): a safety margin was probably violated",
     "max_steps": "the step budget ran out while the error was still falling",
     "lost_features": "no target point was tracked (nor replaceable) for lost_patience steps, "
                      "or the error stopped falling while no target point had been measured "
@@ -488,7 +529,9 @@ class LoopResult:
     ``status`` is one of :data:`STATUSES`; ``reason`` says in words why the loop stopped.
     ``info[t]`` holds step t's estimate status and the law's info (for the QP law: status,
     solve time, slack, binding constraints and measured margins), and ``"clipped"`` when the
-    loop's joint-limit guard shortened the step.
+    loop's joint-limit guard shortened the step. ``constraint_events`` lists every probable
+    margin violation the law reported (``{"step", "constraint", "margin_px"}``, see
+    :func:`qp_law`); with any, a converged run ends ``"converged_after_violation"``.
     """
 
     status: str
@@ -501,9 +544,11 @@ class LoopResult:
     step_time: Array              # (T,) seconds of computation per step
     info: list[dict[str, Any]] = field(default_factory=list)
     reason: str = ""
+    constraint_events: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
+        """Reached the goal with no constraint event on the way (status ``"converged"``)."""
         return self.status == "converged"
 
     def log_arrays(self) -> dict[str, NDArray[Any]]:
@@ -523,6 +568,8 @@ class LoopResult:
             "min_fov_margin_px": column("min_fov_margin_px"),
             "min_occlusion_margin_px": column("min_occlusion_margin_px"),
             "clipped": np.array([bool(i.get("clipped", False)) for i in self.info]),
+            "constraint_events": np.array([len(i.get("constraint_events", ()))
+                                           for i in self.info]),
         }
 
 
@@ -593,6 +640,7 @@ def run_servo(
         limits = (as_array(q_limits[0], "q_limits[0]", (None,)),
                   as_array(q_limits[1], "q_limits[1]", (None,)))
     qs, ss, used, errs, reps, times, infos = [], [], [], [], [], [], []
+    events: list[dict[str, Any]] = []
     status, reason = "max_steps", f"the budget of {settings.max_steps} steps ran out"
     settled = lost_for = blind_for = soft_for = 0
     best, best_t, active_steps = np.inf, 0, []
@@ -667,6 +715,7 @@ def run_servo(
         dq, notes = _guard(np.asarray(dq, dtype=float), q, limits)
         if notes:
             info = {**info, "clipped": True, "guard": "; ".join(notes)}
+        events += [{"step": t, **ev} for ev in info.get("constraint_events", ())]
         soft_for = soft_for + 1 if info.get("law_status") in _SOFT else 0
         active_steps.append(bool(info.get("n_active", 0)))
         times.append(time.perf_counter() - t0)
@@ -678,6 +727,11 @@ def run_servo(
         source.observe(q, s)
         for cb in callbacks:
             cb(t, q, s)
+    if status == "converged" and events:
+        status = "converged_after_violation"
+        reason += (f"; but {len(events)} constraint event(s) on the way (first: "
+                   f"{events[0]['constraint']} lost at step {events[0]['step']}, "
+                   f"{events[0]['margin_px']:.3g} px from its limit before)")
     log.info("servo ended: %s after %d steps (%s)", status, len(errs) - 1, reason)
     return LoopResult(
         status=status,
@@ -690,4 +744,5 @@ def run_servo(
         step_time=np.array(times),
         info=infos,
         reason=reason,
+        constraint_events=events,
     )

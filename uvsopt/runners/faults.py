@@ -464,6 +464,7 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         "qp_soft_steps": int(sum(1 for i in result.info
                                  if i.get("law_status") in ("soft", "solver_failed"))),
         "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
+        "constraint_events": len(result.constraint_events),
     }
 
 

@@ -169,6 +169,7 @@ def run_variant(
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
         "median_qp_solve_time_ms": float(np.median(qp_times) * 1e3) if qp_times else None,
         "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
+        "constraint_events": len(result.constraint_events),
     }
     return VariantRun(variant, result, log, metrics)
 
