@@ -184,15 +184,27 @@ def test_an_unreplaceable_obstacle_vertex_keeps_its_last_position():
     assert np.isfinite(second.J_obstacles[0]).all()  # failed rows: last good / zero, not NaN
 
 
-def test_memory_grows_with_replaced_readings_in_step():
+def test_memory_stores_what_was_measured_and_nan_for_replaced_points():
     target, obstacle, (A, b, Ao, bo) = _linear_memories()
     src = MemorySource(target, [obstacle], k=50, grow=True)
     q = np.full(4, 0.011)
     s = A @ q + b
     s[0:2] = 0.0  # type-1 outlier (lost as zeros)
-    src.estimate(q, s, (Ao @ q + bo,))
-    assert len(target) == len(obstacle) == 401
-    np.testing.assert_allclose(target.s[-1], A @ q + b, atol=1e-6)  # stored replaced
+    so = Ao @ q + bo
+    est = src.estimate(q, s, (so,))
+    np.testing.assert_allclose(est.s, A @ q + b, atol=1e-6)  # servoed on the replacement
+    assert len(target) == len(obstacle) == 401  # still aligned on q
+    assert np.isnan(target.s[-1][0:2]).all()  # stored as unknown, not as the prediction
+    np.testing.assert_array_equal(target.s[-1][2:], s[2:])  # the measured points as read
+    np.testing.assert_array_equal(obstacle.s[-1], so)
+
+
+def test_a_reading_with_every_point_replaced_is_not_stored():
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [obstacle], k=50, grow=True)
+    q = np.full(4, 0.013)
+    src.estimate(q, np.full(len(b), np.nan), (Ao @ q + bo,))
+    assert len(target) == len(obstacle) == 400
 
 
 # ------------------------------------------------------------------ statuses and guard
@@ -367,12 +379,12 @@ def _est(s):
                             replaced=np.zeros(len(s) // 2, bool))
 
 
-@pytest.mark.parametrize(("u0", "expected"), [(3.0, ["fov:p0:left"]), (300.0, [])])
+@pytest.mark.parametrize(("u0", "expected"), [(8.0, ["fov:p0:left"]), (12.0, []), (300.0, [])])
 def test_qp_law_reports_a_point_lost_next_to_the_border_as_a_constraint_event(u0, expected):
     from uvsopt.control.loop import qp_law
     from uvsopt.control.qp import QPServo
 
-    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480))  # zeta_fov = 10: events below 5 px
+    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480))  # zeta_fov = 10: events below it
     law = qp_law(servo)
     s_goal = np.array([320.0, 240.0, 360.0, 240.0])
     s = np.array([u0, 240.0, 360.0, 240.0])

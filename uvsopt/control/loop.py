@@ -251,14 +251,17 @@ class MemorySource:
             ss.append(sb)
         s_used = ss[0]
         outlier_points = replaced
-        # A reading whose every target point was replaced is the memory's own prediction, not
-        # data: storing it would let the memory confirm itself (its residual scale collapses,
-        # and the next true measurement looks like an outlier).
+        # The memory stores what was measured: a replaced point (an outlier, or lost and
+        # predicted) is stored as NaN, never as the memory's own prediction, and a reading
+        # with no measured target point not at all. Stored predictions let the memory confirm
+        # itself: the servo's newest samples are the next query's nearest neighbours, so its
+        # residual scale there collapses and the next true measurement looks like an outlier
+        # (E7, a small memory: IRLS stalled in 2 of 20 seeds that way).
         if (self.grow and s is not None and np.isfinite(s_used).all()
                 and _measured_points(s, outlier_points).any()
-                and self.target_db.add(q, s_used)):
-            for db, so in zip(self.obstacle_dbs, ss[1:], strict=True):
-                db.add(q, so)
+                and self.target_db.add(q, np.where(np.repeat(outlier_points, 2), np.nan, s))):
+            for b, db in enumerate(self.obstacle_dbs, start=1):
+                db.add(q, self._measured(fits[b], readings[b], outvoted, b))
         J = Js[0]
         ok = bool(np.isfinite(J).all() and np.any(J))
         status = fits[0].status if not notes else "; ".join(notes)
@@ -267,6 +270,19 @@ class MemorySource:
             status=status if ok else f"no usable Jacobian ({status})",
             s_obstacles=tuple(ss[1:]), J_obstacles=tuple(Js[1:]),
         )
+
+    @staticmethod
+    def _measured(fit: Any, reading: Array | None, outvoted: Any, b: int) -> Array:
+        """Obstacle ``b``'s reading as stored: NaN where it was untracked or replaced."""
+        n = len(np.asarray(fit.s))
+        if reading is None:
+            return np.full(n, np.nan)
+        out = np.asarray(fit.outlier_points, bool)
+        if out.shape != (n // 2,):
+            out = np.zeros(n // 2, bool)
+        if outvoted is not None:
+            out = out & ~outvoted[1][b]
+        return np.where(np.repeat(out, 2), np.nan, reading)
 
     @staticmethod
     def _reading_outvotes_memory(
