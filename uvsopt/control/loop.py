@@ -125,9 +125,10 @@ class MemorySource:
 
     At each reading: the robust local Jacobian of the target (and of each obstacle) from the K
     nearest stored samples in joint space, the reading's outlier points labelled and replaced,
-    and -- with ``grow`` -- the reading appended to the memories (with its outlier points
-    replaced, so one mis-tracked frame does not become a stored outlier; a reading with no
-    measured target point at all is not appended, being only the memory's own prediction).
+    and -- with ``grow`` -- the reading appended to the memories with its outlier points
+    stored as NaN (unknown): one mis-tracked frame does not become a stored outlier, and the
+    memory's own predictions never become data (a reading with no measured target point at all
+    is not appended).
 
     The obstacle memories share the target memory's joint vectors (one exploration records all
     of them), so one neighbour search serves all, and the point-wise fits of the target and of
