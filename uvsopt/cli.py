@@ -11,20 +11,51 @@ from pathlib import Path
 
 from uvsopt.errors import UvsoptError
 
+#: The metrics a one-screen summary shows first, when a scenario has them (the rest are in
+#: metrics.json).
+_HEADLINE = (
+    "success", "status", "stop_reason", "steps", "final_image_error_px",
+    "final_position_error_m", "final_rotation_error_deg", "min_fov_margin_px",
+    "min_occlusion_margin_px", "occluded_steps", "fov_exit_steps", "joint_limit_violations",
+    "constraint_events", "planning_status", "planning_time_s", "waypoints",
+    "goal_estimate_error_deg", "direct_servo_status", "median_step_time_ms", "wall_time_s",
+)
+
+
+def _shown(v: object) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (dict, list)):
+        return json.dumps(v)[:60]
+    return str(v)
+
 
 def _summary(metrics: dict, out_dir: Path) -> str:
+    """One screen: the headline metrics, one line per baseline, the files written."""
     lines = [f"uvsopt run {metrics.get('scenario')} (seed {metrics.get('seed')})", ""]
-    width = max(len(k) for k in metrics)
-    for k, v in metrics.items():
-        if isinstance(v, (dict, list)):
-            v = json.dumps(v)[:60]
-        elif isinstance(v, float):
-            v = f"{v:.4g}"
-        lines.append(f"  {k:<{width}}  {v}")
+    keys = [k for k in _HEADLINE if k in metrics]
+    if not keys:  # an experiment runner: its own top-level scalars
+        keys = [k for k, v in metrics.items() if not isinstance(v, (dict, list))
+                and k not in ("scenario", "seed")][:20]
+    width = max([len(k) for k in keys] + [8])
+    for k in keys:
+        lines.append(f"  {k:<{width}}  {_shown(metrics[k])}")
+    baselines = metrics.get("baselines")
+    if isinstance(baselines, dict) and baselines:
+        lines += ["", "  baselines (same world, same goal):"]
+        for name, b in baselines.items():
+            if not isinstance(b, dict):
+                continue
+            parts = [f"{k} {_shown(b[k])}" for k in ("success", "status", "steps",
+                                                     "final_image_error_px", "occluded_steps",
+                                                     "fov_exit_steps") if k in b]
+            lines.append(f"    {name:<18} " + ", ".join(parts))
+    rest = len(metrics) - len(keys) - 2 - ("baselines" in metrics)
+    if rest > 0:
+        lines.append(f"  ... and {rest} more in metrics.json")
     lines += ["", f"written to {out_dir}/:"]
-    for p in sorted(out_dir.iterdir()):
-        if p.is_file():
-            lines.append(f"  {p.name}")
+    files = sorted(p.name for p in out_dir.iterdir() if p.is_file())
+    lines.append("  " + "  ".join(files))
     return "\n".join(lines)
 
 
