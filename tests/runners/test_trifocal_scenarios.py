@@ -52,7 +52,10 @@ def test_t1_trifocal_converges_and_writes_the_figures(tmp_path):
 
 
 def test_t5_trifocal_converges_where_ibvs_retreats(tmp_path):
-    m = run_quick("trifocal_t5", tmp_path, **{"controller.max_steps": 400})
+    # Near the start the 170-degree roll is a second-order effect on the features, so the
+    # servo wanders until the dither breaks the symmetry (40 to 330 steps over seeds 0-9,
+    # noise-free); seed 5 commits early, which keeps this test short.
+    m = run_quick("trifocal_t5", tmp_path, seed=5, **{"controller.max_steps": 400})
     assert m["success"], m
     assert m["final_position_error_m"] < 1e-3 and m["final_rotation_error_deg"] < 0.1
     ibvs = m["baselines"]["ibvs"]

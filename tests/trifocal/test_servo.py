@@ -251,8 +251,71 @@ def test_step_reports_lost_tensor_and_holds():
     assert len(servo.memory) == n0
 
 
+def test_desired_jacobian_counts_only_once_the_memory_holds_a_sample_near_the_goal():
+    # J_d is the memory's estimate at its sample nearest the goal image; far from the goal
+    # that is an extrapolation, so its weight is beta only within switch_px / 2 of the goal
+    # image (image metric), 0 beyond switch_px.
+    rng = np.random.default_rng(15)
+    X = scene(rng)
+    cam = FreeCamera(Q_START, X)
+    ex = explore_start(cam, cam, 40, 0.03, rng=16)
+    task = tensor_task(cam.read_features(), project(camera(Q_GOAL), X))
+    memory = TrifocalServo.memory_from_readings(task, ex.q, ex.s)
+    settings = TrifocalSettings(beta=0.9)
+    servo = TrifocalServo(task, memory, settings, rng=0)
+    far = servo.step(cam.read_joints(), cam.read_features())
+    assert far.beta == 0.0 and far.error_px > settings.switch_px
+    # A few readings around the goal enter the memory; the weight is then beta itself.
+    for dq in rng.uniform(-0.01, 0.01, (12, 6)):
+        q = Q_GOAL + dq
+        memory.add(q, task.features(project(camera(q), X)))
+    near = servo.step(cam.read_joints(), cam.read_features())
+    assert near.beta == pytest.approx(0.9)
+    np.testing.assert_allclose(near.J, 0.9 * servo._J_d + 0.1 * servo._last_J, atol=1e-12)
+
+
+def test_probe_walks_in_its_box_in_bounded_moves_and_returns():
+    from uvsopt.trifocal.servo import _Probe
+
+    gen = np.random.default_rng(17)
+    centre = np.array([0.3, -0.2, 0.1, 0.0, 0.5, -1.0])
+    probe, q, moves = _Probe(centre, 10), centre.copy(), []
+    while not probe.done:
+        dq = probe.move(q, 0.03, 0.02, gen)
+        q = q + dq
+        moves.append(dq)
+        assert np.all(np.abs(q - centre) <= 0.03 + 1e-12)
+        assert len(moves) < 100
+    assert np.max(np.abs(moves)) <= 0.02 + 1e-12
+    assert len(moves) >= 11  # ten readings in the box, then at least one move back
+    np.testing.assert_allclose(q, centre, atol=1e-12)
+
+
+def test_a_stalled_servo_probes_and_a_probe_free_one_does_not():
+    # A memory in which the image never changed gives a zero Jacobian, so the law does not
+    # move; the servo then probes around itself (its readings are steps and enter the memory).
+    rng = np.random.default_rng(18)
+    X = scene(rng)
+    cam = FreeCamera(Q_START, X)
+    ex = explore_start(cam, cam, 40, 0.03, rng=19)
+    task = tensor_task(cam.read_features(), project(camera(Q_GOAL), X))
+    still = np.repeat(ex.s[:1], len(ex.s), axis=0)
+    memory = TrifocalServo.memory_from_readings(task, ex.q, still)
+    for stall in (10, 0):
+        cam.q = Q_START.copy()
+        settings = TrifocalSettings(max_steps=40, stall_steps=stall, probe_samples=8)
+        result = TrifocalServo(task, memory.copy(), settings, rng=0).run(cam, cam)
+        assert (result.probes > 0) == (stall > 0), (stall, result.probes)
+        assert result.q.shape == (result.steps + 1, 6)
+        moved = np.abs(result.q - Q_START).max()
+        assert (moved > 0.005) == (stall > 0), (stall, moved)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"beta": 1.5}, "beta must be in"),
+    ({"stall_steps": -1}, "stall_steps must be >= 0"),
+    ({"probe_samples": 0}, "probe_samples must be > 0"),
+    ({"probe_radius": 0.0}, "probe_radius must be > 0"),
     ({"gain": 0.0}, "gain must be > 0"),
     ({"fine_gain": 2.0}, "fine_gain must be in"),
     ({"k": 50, "k_max": 40}, "k_max must be >= k"),

@@ -28,7 +28,8 @@ the runner's own ``[experiment]`` table:
   the first angle is taken about the optical axis;
 - ``goal_translation_cm`` = [x, y, z]: the goal camera centre in the start camera's axes;
 - ``beta``, ``fine_gain``, ``dither``, ``switch_px``, ``k_max``, ``neighbour_radius``,
-  ``tol_px``: the trifocal servo's settings (:class:`~uvsopt.trifocal.servo.TrifocalSettings`);
+  ``tol_px``, ``stall_steps`` (0: no probes), ``probe_samples``, ``probe_radius``: the trifocal
+  servo's settings (:class:`~uvsopt.trifocal.servo.TrifocalSettings`);
 - ``ibvs_gain``: the IBVS gain (default ``controller.gain``);
 - ``noise_free``: also run the trifocal servo with noise-free tracking (``noise_free.*``);
 - ``six_point``: also run the trifocal servo on the first six points only
@@ -86,6 +87,9 @@ EXPERIMENT_KEYS: dict[str, Any] = {
     "k_max": 200,
     "neighbour_radius": 0.06,
     "tol_px": 1e-3,
+    "stall_steps": 40,
+    "probe_samples": 30,
+    "probe_radius": 0.03,
     "ibvs_gain": None,
     "noise_free": False,
     "six_point": False,
@@ -126,8 +130,8 @@ def _experiment(cfg: dict[str, Any]) -> dict[str, Any]:
             if not isinstance(value, bool):
                 raise ScenarioError(f"{name} must be a boolean, got {value!r}")
         elif isinstance(default, int):
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ScenarioError(f"{name} must be a positive integer, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ScenarioError(f"{name} must be a non-negative integer, got {value!r}")
         elif isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
             raise ScenarioError(f"{name} must be a non-negative number, got {value!r}")
         else:
@@ -145,6 +149,8 @@ def _servo_settings(cfg: dict[str, Any], exp: dict[str, Any]) -> TrifocalSetting
             radius=exp["neighbour_radius"], estimator=ctl["estimator"], dither=exp["dither"],
             switch_px=exp["switch_px"], tol_px=exp["tol_px"],
             settle_steps=ctl["settle_steps"], max_steps=ctl["max_steps"],
+            stall_steps=exp["stall_steps"], probe_samples=exp["probe_samples"],
+            probe_radius=exp["probe_radius"],
         )
     except ValueError as e:  # the settings' own checks, reported as a scenario error
         raise ScenarioError(f"trifocal settings: {e}") from e
@@ -511,6 +517,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         "structure": task.structure,
         "memory_samples_start": len(setup.explored_q),
         "memory_samples_end": result.memory_size,
+        "probes": result.probes,
         "final_image_metric_error_px": float(result.error_px[-1]),
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
         "bars": {"position_m": bars[0], "rotation_deg": bars[1]},

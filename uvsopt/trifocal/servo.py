@@ -38,14 +38,34 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
   that of point features. The metric blends between ``2 switch_px`` and ``switch_px`` of
   image-metric error. The image metric everywhere (or the features whitened by their noise
   covariance) makes the camera retreat as image-based servoing does.
-- **J_d.** Nothing has been recorded at the goal, so J_d is the memory's estimate at the
-  stored sample whose features are nearest to tau_d, chosen again at every step as the memory
-  grows: the best guess before the robot nears the goal, the Jacobian there once it has. Early
-  on it is an explored sample's, near the start, so a large beta servos on a stale Jacobian
-  (T3 with beta = 0.9 fails in most seeds; 0.1 and 0.5 do not); later it is the latest
-  sample's and beta changes little. A J_d from small motions recorded at the goal while
-  teaching it was tried too: averaged with the start's, it cancels the wrist columns of a
-  170-degree rotation and made T5 fail, so it is not offered.
+- **J_d, and how much it counts.** Nothing has been recorded at the goal, so J_d is the
+  memory's estimate at its stored sample nearest tau_d in the goal image's metric, chosen again
+  at every step as the memory grows. While that sample is far from the goal J_d is an
+  extrapolation, and worse than J_tau(q): early on it is the estimate at the edge of the
+  explored box (one-sided neighbourhood, about 30 % error against the true Jacobian there,
+  against 6 % at the start), later a lagging estimate along the path. Its weight in (6.45) is
+  therefore ``beta`` only once that sample is within ``switch_px / 2`` of the goal image, zero
+  beyond ``switch_px``, linear between (:attr:`TrifocalStep.beta`). Measured over seeds 0-9
+  (0.5 px noise / noise-free), T3 with beta = 0.9 reached the bars in 3/10 and 7/10 with J_d
+  at full weight throughout, 10/10 and 10/10 with the weight; with the simulator's true
+  Jacobian at the goal as J_d (a diagnostic, not a method) beta = 0.9 gave 10/10 on T3 but
+  4/10 and 6/10 on T5, where the goal's Jacobian points the 170-degree roll the wrong way from
+  the start. The price: beta changes the path only near the goal, so the source's "larger
+  beta, longer path" is not reproduced. A J_d from small motions recorded at the goal while
+  teaching it would need the goal's joint angles, which teach-by-showing does not give.
+- **Probes.** Where the memory's Jacobian is wrong enough that the law's steps shrink while
+  the error stays (a false equilibrium: readings then fall within ``repeat_tol`` of stored
+  ones, the memory stops growing and the estimate never improves), the servo makes a probe:
+  a short random walk in a small joint box around itself, recorded like the exploration
+  around the start, then back (``stall_steps``, ``probe_samples``, ``probe_radius``). T4
+  without noise stalled so in 3 of 10 seeds before. A servo that still moves (T5's search for
+  the direction of the roll, below) is not probed.
+- **T5's start.** At the start the 170-degree roll is nearly invisible to first order: 99 %
+  of the feature error is orthogonal to the range of the Jacobian there (the roll's effect
+  on the features is ``cos(phi) - 1``, second order at phi = 0), so the law's direction is
+  set by a small projection that Jacobian errors of a few per cent swamp. The servo wanders
+  near the start until the dither and the growing memory break the symmetry (40-330 steps
+  over seeds 0-9 without noise), then converges in about 200 steps.
 - **Neighbourhoods and excitation.** A memory grown along the servo path is a curve in joint
   space, whose neighbourhoods are rank-deficient: each step adds a small random motion (a
   dither proportional to the step, ``settings.dither``). Neighbours are those within
@@ -478,6 +498,16 @@ def explore_start(
 # --------------------------------------------------------------------------- the servo
 
 
+def _rms_px(e_px: Array) -> Array:
+    """RMS image-metric error per point (pixels) of stacked errors (2 m,) or (2 m, P)."""
+    return np.sqrt(2.0 * np.mean(e_px**2, axis=0))
+
+
+def _fine_weight(rms_px: float, switch_px: float) -> float:
+    """1 at and below ``switch_px`` of image-metric error, 0 from twice it up, linear between."""
+    return float(np.clip(2.0 - rms_px / switch_px, 0.0, 1.0))
+
+
 @dataclass(frozen=True)
 class TrifocalSettings:
     """Settings of the tensor-feature servo (the module docstring says how they were chosen).
@@ -513,6 +543,15 @@ class TrifocalSettings:
     settle_steps, max_steps : int
     lost_patience : int
         Give up after this many consecutive frames without a tensor (too few points).
+    stall_steps : int
+        A probe starts when the image-metric error, above ``2 switch_px``, has not fallen
+        below 0.95 of its best for this many steps (0: never probe).
+    probe_samples : int
+        Readings of one probe: a random walk in ``q +- probe_radius`` around the stalled
+        reading, each step at most ``max_step``, then back (the memory learns the Jacobian
+        where its estimate failed).
+    probe_radius : float
+        Half-width (rad) of the probe's joint box.
     """
 
     beta: float = 0.5
@@ -529,6 +568,9 @@ class TrifocalSettings:
     settle_steps: int = 3
     max_steps: int = 600
     lost_patience: int = 10
+    stall_steps: int = 40
+    probe_samples: int = 30
+    probe_radius: float = 0.03
 
     def __post_init__(self) -> None:
         if isinstance(self.beta, bool) or not 0.0 <= float(self.beta) <= 1.0:
@@ -537,10 +579,12 @@ class TrifocalSettings:
             value = check_positive(getattr(self, name), name)
             if value > 1:
                 raise InputError(f"{name} must be in (0, 1], got {value!r}")
-        for name in ("max_step", "radius", "switch_px", "tol_px"):
+        for name in ("max_step", "radius", "switch_px", "tol_px", "probe_radius"):
             check_positive(getattr(self, name), name)
-        for name in ("k", "k_max", "settle_steps", "max_steps", "lost_patience"):
+        for name in ("k", "k_max", "settle_steps", "max_steps", "lost_patience",
+                     "probe_samples"):
             check_positive(getattr(self, name), name, integer=True)
+        check_positive(self.stall_steps, "stall_steps", integer=True, allow_zero=True)
         if self.k_max < self.k:
             raise InputError(f"k_max must be >= k ({self.k}), got {self.k_max}")
         check_choice(self.estimator, "estimator", tuple(ESTIMATORS))
@@ -563,6 +607,9 @@ class TrifocalStep:
         RMS image-metric error, pixels.
     J : ndarray, shape (F, N)
         J_beta.
+    beta : float
+        The weight of J_d in J_beta: ``settings.beta`` times the weight of the memory's
+        J_d (0 while no stored sample is near the goal; see the module docstring).
     jacobian_status : str
         ``"ok"``, ``"no_tensor"``, or the estimator's status and what was done about it.
     """
@@ -572,6 +619,7 @@ class TrifocalStep:
     error: float
     error_px: float
     J: Array
+    beta: float
     jacobian_status: str
 
 
@@ -596,12 +644,16 @@ class TrifocalResult:
         ``||tau - tau_d||``.
     error_px : ndarray, shape (T,)
         RMS image-metric error (pixels; see :attr:`TensorTask.metric`).
+    beta : ndarray, shape (T,)
+        The weight of J_d per step (:attr:`TrifocalStep.beta`).
     jacobian_status : list of str
         Per step, see :class:`TrifocalStep`.
     step_time : ndarray, shape (T,)
         Seconds of computation per step.
     memory_size : int
         Samples in the tensor-joint memory at the end.
+    probes : int
+        Probes made (see :attr:`TrifocalSettings.stall_steps`); their readings are steps too.
     """
 
     status: str
@@ -611,9 +663,11 @@ class TrifocalResult:
     tau: Array
     error: Array
     error_px: Array
+    beta: Array
     jacobian_status: list[str]
     step_time: Array
     memory_size: int
+    probes: int = 0
 
     @property
     def converged(self) -> bool:
@@ -625,6 +679,33 @@ class TrifocalResult:
         """``error / error[0]``: the source's normalised tensor-feature error."""
         e0 = float(self.error[0]) if len(self.error) and self.error[0] > 0 else 1.0
         return self.error / e0
+
+
+class _Probe:
+    """A random walk in a joint box around ``centre``, ``samples`` moves, then back to it."""
+
+    def __init__(self, centre: Array, samples: int) -> None:
+        self.centre = centre.copy()
+        self.left = samples
+        self.target: Array | None = None
+        self.done = False
+
+    def move(self, q: Array, radius: float, max_step: float, rng: np.random.Generator) -> Array:
+        """The next joint move (N,) from the reading ``q``."""
+        if self.left <= 0:
+            self.target = self.centre
+        elif self.target is None:
+            self.target = self.centre + rng.uniform(-radius, radius, q.shape)
+        d = self.target - q
+        peak = float(np.max(np.abs(d)))
+        if peak <= max_step:
+            if self.left <= 0:
+                self.done = True
+            self.target = None
+            self.left -= 1
+            return d
+        self.left -= 1
+        return d * (max_step / peak)
 
 
 class TrifocalServo:
@@ -715,14 +796,21 @@ class TrifocalServo:
             return np.zeros((len(tau), len(q))), est.status
         return self._last_J, f"{est.status}; last good Jacobian kept"
 
-    def _jacobian_desired(self, J_current: Array) -> Array:
+    def _jacobian_desired(self, J_current: Array) -> tuple[Array, float]:
+        """J_d and its weight c in [0, 1]: ``beta c`` is the weight of J_d in (6.45)."""
         db = self.memory
-        p = int(np.argmin(np.linalg.norm(db.s - self.task.tau_goal, axis=1)))
+        rms = _rms_px(self.task.metric @ (db.s - self.task.tau_goal).T)
+        p = int(np.argmin(rms))
         if p != self._J_d_index:
             est = self._fit(db.q[p], db.s[p])
             if est.ok and np.isfinite(est.J).all():
                 self._J_d, self._J_d_index = est.J, p
-        return self._J_d if self._J_d is not None else J_current
+        if self._J_d is None:
+            return J_current, 0.0
+        # J_d stands for the Jacobian at the goal only once a stored sample is near it, well
+        # inside the goal image's metric regime: full weight from switch_px / 2 down, none
+        # from switch_px up (with switch_px .. 2 switch_px, T3 with beta 0.9 failed 1 in 10).
+        return self._J_d, _fine_weight(float(rms[self._J_d_index]), 0.5 * self.settings.switch_px)
 
     # ------------------------------------------------------------------ the law
 
@@ -736,18 +824,18 @@ class TrifocalServo:
         N, F = len(q), self.task.n_features
         if not np.isfinite(tau).all():
             return TrifocalStep(np.zeros(N), tau, np.nan, np.nan, np.full((F, N), np.nan),
-                                "no_tensor")
+                                0.0, "no_tensor")
         st = self.settings
         J, status = self._jacobian_current(q, tau)
-        J_beta = J
+        J_beta, beta = J, 0.0
         if st.beta > 0 and len(self.memory):
-            J_beta = st.beta * self._jacobian_desired(J) + (1 - st.beta) * J
+            J_d, c = self._jacobian_desired(J)
+            beta = st.beta * c
+            J_beta = beta * J_d + (1 - beta) * J
         self.memory.add(q, tau)
         e = tau - self.task.tau_goal
-        e_px = self.task.metric @ e
-        rms_px = float(np.linalg.norm(e_px) / np.sqrt(len(e_px) / 2))
-        # 1 at and below switch_px (image metric), 0 from 2 switch_px up (features' metric).
-        gamma = float(np.clip(2.0 - rms_px / st.switch_px, 0.0, 1.0))
+        rms_px = float(_rms_px(self.task.metric @ e))
+        gamma = _fine_weight(rms_px, st.switch_px)
         W = np.vstack([(1.0 - gamma) * self._feature_weight * np.eye(F),
                        gamma * self.task.metric])
         gain = (1.0 - gamma) * st.gain + gamma * st.fine_gain
@@ -755,7 +843,7 @@ class TrifocalServo:
         if st.dither > 0:
             u = self._rng.normal(size=N)
             dq = dq + st.dither * float(np.linalg.norm(dq)) * u / np.linalg.norm(u)
-        return TrifocalStep(dq, tau, float(np.linalg.norm(e)), rms_px, J_beta, status)
+        return TrifocalStep(dq, tau, float(np.linalg.norm(e)), rms_px, J_beta, beta, status)
 
     def run(self, arm: Arm, camera: Camera) -> TrifocalResult:
         """Servo from the current reading until the features reach tau_d or the budget ends.
@@ -772,6 +860,10 @@ class TrifocalServo:
         st = self.settings
         log: list[tuple[Array, Array, TrifocalStep, float]] = []
         status, settled, lost = "max_steps", 0, 0
+        best, progress_t = np.inf, 0
+        moved: list[float] = []
+        probe: _Probe | None = None
+        n_probes = 0
         for t in range(st.max_steps + 1):
             q = np.asarray(arm.read_joints(), float)
             s = np.asarray(camera.read_features(), float)
@@ -786,7 +878,27 @@ class TrifocalServo:
             if lost >= st.lost_patience:
                 status = "lost_features"
                 break
-            if t < st.max_steps:
+            if t == st.max_steps:
+                break
+            if probe is None and stp.error_px < 0.95 * best:
+                best, progress_t = stp.error_px, t
+            moved.append(float(np.max(np.abs(stp.dq))))
+            # Stuck, not searching: the law's steps have shrunk while the error stays, so the
+            # memory stops growing (repeats) and its Jacobian can no longer improve.
+            stalled = (st.stall_steps > 0 and t - progress_t >= st.stall_steps
+                       and stp.error_px > st.switch_px
+                       and float(np.mean(moved[-st.stall_steps:])) < 0.25 * st.max_step)
+            if probe is None and stalled:
+                probe = _Probe(q, st.probe_samples)
+                n_probes += 1
+                logger.debug("trifocal servo: no progress for %d steps at %.3g px; probing",
+                             st.stall_steps, stp.error_px)
+            if probe is not None:
+                dq = probe.move(q, st.probe_radius, st.max_step, self._rng)
+                if probe.done:
+                    probe, best, progress_t = None, stp.error_px, t
+                arm.command(dq)
+            else:
                 arm.command(stp.dq)
         logger.info("trifocal servo: %s after %d steps, image-metric error %.3g px", status,
                     len(log) - 1, log[-1][2].error_px)
@@ -798,7 +910,9 @@ class TrifocalServo:
             tau=np.array([x[2].tau for x in log]),
             error=np.array([x[2].error for x in log]),
             error_px=np.array([x[2].error_px for x in log]),
+            beta=np.array([x[2].beta for x in log]),
             jacobian_status=[x[2].jacobian_status for x in log],
             step_time=np.array([x[3] for x in log]),
             memory_size=len(self.memory),
+            probes=n_probes,
         )
