@@ -224,7 +224,9 @@ def test_servo_converges_on_a_small_noise_free_task():
     assert 40 < len(memory) < 60
     assert len(TrifocalServo.memory_from_readings(task, ex.q, ex.s, repeat_tol=0.0)) == 60
     n0 = len(memory)
-    servo = TrifocalServo(task, memory, TrifocalSettings(max_steps=150), rng=11)
+    # average_steps=0: the per-reading rule alone, which noise-free data meet exactly.
+    servo = TrifocalServo(task, memory, TrifocalSettings(max_steps=150, average_steps=0),
+                          rng=11)
     result = servo.run(cam, cam)
     assert result.converged, result.status
     assert result.steps < 150

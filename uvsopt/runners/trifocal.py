@@ -28,7 +28,8 @@ the runner's own ``[experiment]`` table:
   the first angle is taken about the optical axis;
 - ``goal_translation_cm`` = [x, y, z]: the goal camera centre in the start camera's axes;
 - ``beta``, ``fine_gain``, ``dither``, ``switch_px``, ``k_max``, ``neighbour_radius``,
-  ``tol_px``, ``stall_steps`` (0: no probes), ``probe_samples``, ``probe_radius``: the trifocal
+  ``tol_px``, ``average_steps`` / ``average_tol_px`` (the averaged stopping rule),
+  ``stall_steps`` (0: no probes), ``probe_samples``, ``probe_radius``: the trifocal
   servo's settings (:class:`~uvsopt.trifocal.servo.TrifocalSettings`);
 - ``ibvs_gain``: the IBVS gain (default ``controller.gain``);
 - ``noise_free``: also run the trifocal servo with noise-free tracking (``noise_free.*``);
@@ -87,6 +88,8 @@ EXPERIMENT_KEYS: dict[str, Any] = {
     "k_max": 200,
     "neighbour_radius": 0.06,
     "tol_px": 1e-3,
+    "average_steps": 30,
+    "average_tol_px": 0.1,
     "stall_steps": 40,
     "probe_samples": 30,
     "probe_radius": 0.03,
@@ -149,6 +152,7 @@ def _servo_settings(cfg: dict[str, Any], exp: dict[str, Any]) -> TrifocalSetting
             radius=exp["neighbour_radius"], estimator=ctl["estimator"], dither=exp["dither"],
             switch_px=exp["switch_px"], tol_px=exp["tol_px"],
             settle_steps=ctl["settle_steps"], max_steps=ctl["max_steps"],
+            average_steps=exp["average_steps"], average_tol_px=exp["average_tol_px"],
             stall_steps=exp["stall_steps"], probe_samples=exp["probe_samples"],
             probe_radius=exp["probe_radius"],
         )

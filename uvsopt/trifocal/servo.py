@@ -543,6 +543,11 @@ class TrifocalSettings:
     settle_steps, max_steps : int
     lost_patience : int
         Give up after this many consecutive frames without a tensor (too few points).
+    average_steps : int
+        Also converged when the mean features of this many consecutive readings are within
+        ``average_tol_px`` of the goal (0: only the per-reading rule).
+    average_tol_px : float
+        RMS image-metric error (pixels) of that mean.
     stall_steps : int
         A probe starts when the image-metric error, above ``2 switch_px``, has not fallen
         below 0.95 of its best for this many steps (0: never probe).
@@ -568,6 +573,8 @@ class TrifocalSettings:
     settle_steps: int = 3
     max_steps: int = 600
     lost_patience: int = 10
+    average_steps: int = 30
+    average_tol_px: float = 0.1
     stall_steps: int = 40
     probe_samples: int = 30
     probe_radius: float = 0.03
@@ -579,12 +586,14 @@ class TrifocalSettings:
             value = check_positive(getattr(self, name), name)
             if value > 1:
                 raise InputError(f"{name} must be in (0, 1], got {value!r}")
-        for name in ("max_step", "radius", "switch_px", "tol_px", "probe_radius"):
+        for name in ("max_step", "radius", "switch_px", "tol_px", "probe_radius",
+                     "average_tol_px"):
             check_positive(getattr(self, name), name)
         for name in ("k", "k_max", "settle_steps", "max_steps", "lost_patience",
                      "probe_samples"):
             check_positive(getattr(self, name), name, integer=True)
-        check_positive(self.stall_steps, "stall_steps", integer=True, allow_zero=True)
+        for name in ("stall_steps", "average_steps"):
+            check_positive(getattr(self, name), name, integer=True, allow_zero=True)
         if self.k_max < self.k:
             raise InputError(f"k_max must be >= k ({self.k}), got {self.k_max}")
         check_choice(self.estimator, "estimator", tuple(ESTIMATORS))
@@ -845,6 +854,19 @@ class TrifocalServo:
             dq = dq + st.dither * float(np.linalg.norm(dq)) * u / np.linalg.norm(u)
         return TrifocalStep(dq, tau, float(np.linalg.norm(e)), rms_px, J_beta, beta, status)
 
+    def _settled_on_average(self, log: list[tuple[Array, Array, TrifocalStep, float]]) -> bool:
+        """Whether the mean features of the last ``average_steps`` readings are within
+        ``average_tol_px`` of the goal (image metric): tracker noise keeps every single
+        reading off the goal by about its own level, their mean does not."""
+        n = self.settings.average_steps
+        if n == 0 or len(log) < n:
+            return False
+        taus = np.array([x[2].tau for x in log[-n:]])
+        if not np.isfinite(taus).all():
+            return False
+        return bool(_rms_px(self.task.pixel_error(taus.mean(axis=0)))
+                    < self.settings.average_tol_px)
+
     def run(self, arm: Arm, camera: Camera) -> TrifocalResult:
         """Servo from the current reading until the features reach tau_d or the budget ends.
 
@@ -872,7 +894,7 @@ class TrifocalServo:
             log.append((q, s, stp, time.perf_counter() - t0))
             lost = lost + 1 if stp.jacobian_status == "no_tensor" else 0
             settled = settled + 1 if stp.error_px < st.tol_px else 0
-            if settled >= st.settle_steps:
+            if settled >= st.settle_steps or self._settled_on_average(log):
                 status = "converged"
                 break
             if lost >= st.lost_patience:
