@@ -123,6 +123,7 @@ SCHEMA: dict[str, Any] = {
         "influence_fov": 40.0,
         "influence_vov": 40.0,
         "xi": 15.0,
+        "prediction_tol_px": 0.0,
         "slack_weight": 1e4,
         "solver": "qpoases",
     },

@@ -83,6 +83,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "controller.influence_fov": ("px", "FOV margin below which the damper engages"),
     "controller.influence_vov": ("px", "occlusion margin below which the damper engages"),
     "controller.xi": ("px/step", "damper gain"),
+    "controller.prediction_tol_px": ("px", "robust dampers: a point's observed one-step "
+                                     "prediction error beyond this tightens its dampers "
+                                     "(0: nominal dampers)"),
     "controller.slack_weight": ("", "weight of the soft image constraints' slack"),
     "controller.solver": ("", "CasADi conic plugin: `qpoases`, `osqp`, `proxqp`, `daqp`"),
     "experiment": ("", "the runner's own settings (see the runner's `DEFAULTS`)"),

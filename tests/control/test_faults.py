@@ -119,7 +119,13 @@ def test_tracker_dropping_30_percent_of_points_at_random(setup):
     assert 0.2 < seen < 0.4  # the fault really dropped about 30 % of the points
     assert np.isfinite(res.s_used).all()  # every lost point was replaced from memory
     assert np.isfinite(measured).all()  # (the simulator itself tracked them all)
-    assert res.status == "converged"
+    # A dropout of a point inside an obstacle's safety band cannot be told from its going
+    # behind the obstacle: the run then says it converged after a probable violation.
+    zeta = setup["cfg"]["controller"]["zeta_vov"]
+    assert res.status in ("converged", "converged_after_violation")
+    assert (res.status == "converged") == (not res.constraint_events)
+    assert all(e["margin_px"] < zeta and e["constraint"].startswith("vov")
+               for e in res.constraint_events)
     assert final_true_error(system, setup["world"].true_features(setup["q_goal"])) < 1.5
 
 

@@ -437,3 +437,32 @@ def test_a_converged_run_with_a_constraint_event_says_so(u0, status):
         assert res.constraint_events[0]["constraint"] == "fov:p0:left"
         assert res.constraint_events[0]["step"] == 1
         assert res.log_arrays()["constraint_events"].sum() == 1
+
+
+@pytest.mark.parametrize("wrong", [False, True])
+def test_qp_law_tightens_the_dampers_of_a_point_whose_prediction_missed(wrong):
+    from uvsopt.control.loop import JacobianEstimate, qp_law
+    from uvsopt.control.qp import QPServo, QPSettings
+
+    A = np.tile(np.array([[200.0, 0.0], [0.0, 200.0]]), (2, 1))  # the true map
+    J = A.copy()
+    if wrong:
+        J[0:2] = 0.1 * A[0:2]  # point 0's rows ten times too small
+    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480),
+                    settings=QPSettings(prediction_tol_px=3.0))
+    law = qp_law(servo)
+    s0 = np.array([30.0, 240.0, 300.0, 240.0])  # point 0 inside the FOV damper's band
+    s_goal = s0 + np.array([20.0, 0.0, 20.0, 0.0])
+
+    def est(s):
+        return JacobianEstimate(J=J, s=s, replaced=np.zeros(2, bool))
+
+    dq, first = law(np.zeros(2), s0, s_goal, est(s0))
+    assert first["max_tightening_px"] == 0.0  # no evidence yet
+    s1 = s0 + A @ dq  # what the arm really did
+    _, second = law(dq, s1, s_goal, est(s1))
+    miss = np.linalg.norm(((A - J) @ dq)[0:2])  # point 0's prediction error (px)
+    if wrong:
+        assert miss > 3.0 and second["max_tightening_px"] > 0.0
+    else:
+        assert second["max_tightening_px"] == 0.0

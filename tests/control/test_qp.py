@@ -383,3 +383,78 @@ def test_bad_settings_name_the_setting(kwargs: dict, error: type, match: str) ->
 def test_bad_construction_names_the_argument(args: tuple, kwargs: dict, match: str) -> None:
     with pytest.raises(InputError, match=match):
         QPServo(*args, **kwargs)
+
+
+# ------------------------------------------------------------------------ robust dampers
+
+
+def test_robust_dampers_match_an_independent_slsqp_solution() -> None:
+    # The robust counterpart G dq - r ||dq||_1 >= b of every engaged damper, from the module's
+    # equations, with ||dq||_1 = sum a, a >= |dq| (cost mu a^2), solved by scipy's SLSQP.
+    J, s, s_goal, tri, J_o = _constrained_problem()
+    st_ = QPSettings(prediction_tol_px=1.0)
+    servo = QPServo(4, 8, -np.ones(4), np.ones(4), SIZE, obstacle_sizes=(3,), settings=st_)
+    r = np.full(len(servo.constraint_names), 300.0)
+    res = servo.step(np.zeros(4), s, s_goal, J, s_obstacles=[tri], J_obstacles=[J_o],
+                     gradient_error=r)
+    fov = fov_margins(s, SIZE)
+    occ = polygon_signed_distance(s.reshape(4, 2), tri.reshape(3, 2))
+    G = np.vstack([
+        fov.grad @ J,
+        occ.grad_points[:, :1] * J[0::2] + occ.grad_points[:, 1:] * J[1::2]
+        + occ.grad_polygon.reshape(4, 6) @ J_o,
+    ])
+    m = np.r_[fov.values, occ.d]
+    on = m < 40.0
+    b = -st_.xi * (m - 10.0) / (40.0 - 10.0)
+    e = s - s_goal
+
+    def cost(x: np.ndarray) -> float:
+        res_ = J @ x[:4] + st_.lam * e
+        return float(res_ @ res_ + st_.mu * (x @ x)) / 1e3
+
+    cons = [{"type": "ineq", "fun": lambda x: G[on] @ x[:4] - 300.0 * x[4:].sum() - b[on]},
+            {"type": "ineq", "fun": lambda x: x[4:] - x[:4]},
+            {"type": "ineq", "fun": lambda x: x[4:] + x[:4]}]
+    best = minimize(cost, np.zeros(8), bounds=[(-0.05, 0.05)] * 4 + [(0.0, 0.05)] * 4,
+                    method="SLSQP", constraints=cons, options={"ftol": 1e-15, "maxiter": 1000})
+    # (SLSQP may end on "positive directional derivative" at this nonsmooth-looking optimum:
+    # judged by its point, which must be feasible and no better than the QP's.)
+    assert res.status == "ok"
+    assert min(c["fun"](best.x).min() for c in cons) > -1e-8
+    x_qp = np.r_[res.dq, np.abs(res.dq)]
+    assert cost(x_qp) <= best.fun + 1e-9
+    np.testing.assert_allclose(res.dq, best.x[:4], atol=1e-5)
+    np.testing.assert_allclose(res.tightening[on], 300.0 * np.abs(res.dq).sum(), rtol=1e-9)
+    assert (res.tightening[~on] == 0).all()
+    # The tightening is real: the nominal step differs and violates a robust constraint.
+    nominal = QPServo(4, 8, -np.ones(4), np.ones(4), SIZE, obstacle_sizes=(3,)).step(
+        np.zeros(4), s, s_goal, J, s_obstacles=[tri], J_obstacles=[J_o])
+    assert (G[on] @ nominal.dq - 300.0 * np.abs(nominal.dq).sum() - b[on]).min() < -1e-3
+
+
+def test_robust_dampers_with_zero_gradient_error_are_the_nominal_step() -> None:
+    J, s, s_goal, tri, J_o = _constrained_problem()
+    kw = {"s_obstacles": [tri], "J_obstacles": [J_o]}
+    nominal = QPServo(4, 8, -np.ones(4), np.ones(4), SIZE, obstacle_sizes=(3,)).step(
+        np.zeros(4), s, s_goal, J, **kw)
+    robust = QPServo(4, 8, -np.ones(4), np.ones(4), SIZE, obstacle_sizes=(3,),
+                     settings=QPSettings(prediction_tol_px=1.0)).step(
+        np.zeros(4), s, s_goal, J, **kw)  # gradient_error omitted: zeros
+    # Only the a-variables' tiny cost mu |dq|^2 separates the two problems.
+    np.testing.assert_allclose(robust.dq, nominal.dq, atol=1e-4)
+    assert (robust.tightening == 0).all()
+
+
+@pytest.mark.parametrize(
+    ("settings_", "r", "match"),
+    [(QPSettings(), np.zeros(20), "prediction_tol_px"),
+     (QPSettings(prediction_tol_px=1.0), np.zeros(19), r"gradient_error must have shape"),
+     (QPSettings(prediction_tol_px=1.0), -np.ones(20), "gradient_error must be >= 0")],
+)
+def test_bad_gradient_error_names_the_argument(settings_, r, match) -> None:
+    J, s, s_goal, tri, J_o = _constrained_problem()
+    servo = QPServo(4, 8, -np.ones(4), np.ones(4), SIZE, obstacle_sizes=(3,), settings=settings_)
+    with pytest.raises(InputError, match=match):
+        servo.step(np.zeros(4), s, s_goal, J, s_obstacles=[tri], J_obstacles=[J_o],
+                   gradient_error=r)

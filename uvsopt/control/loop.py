@@ -387,22 +387,67 @@ def qp_law(servo: Any) -> StepLaw:
     the binding constraints, and the smallest measured FOV and occlusion margins (px).
 
     It also holds ``constraint_events`` when the tracker has just lost a target point whose
-    margin to the image border or to an obstacle, at the previous step, was below half its
-    safety distance (``zeta_fov / 2``, ``zeta_vov / 2``): the simulated tracker, like a real
-    one, loses a point that leaves the image or goes behind an obstacle, so such a loss means
-    the margin was probably violated, which the controller cannot see otherwise (the lost
-    point is replaced by the memory's prediction). A dropout elsewhere in the image is not an
-    event. Each event is ``{"constraint": name, "margin_px": last margin}``.
+    margin to the image border or to an obstacle, at the previous step, was below its safety
+    distance (``zeta_fov``, ``zeta_vov``): a tracker loses a point that leaves the image or
+    goes behind an obstacle, so a loss inside the safety band means the margin was probably
+    violated, which the controller cannot see otherwise (the lost point is replaced by the
+    memory's prediction). A dropout elsewhere in the image is not an event; one inside the
+    band is counted too, as the loop cannot tell it from an exit. Each event is
+    ``{"constraint": name, "margin_px": last margin}``.
+
+    With robust dampers (``servo.settings.prediction_tol_px > 0``) the law measures, for every
+    target point and obstacle vertex seen at two consecutive steps, how far its displacement
+    was from the one predicted, ``J dq``: beyond the tolerance, that error divided by the step
+    ``||dq||_1`` is the point's gradient error ``r`` (px/rad; halved at every step without new
+    evidence), which tightens its dampers at the next step by ``r ||dq||_1`` (see
+    :mod:`uvsopt.control.qp`). A point whose Jacobian rows are wrong is thus kept from
+    taking a large step toward its limit, while well-predicted points are not slowed.
     """
 
     names = np.asarray(servo.constraint_names)
     is_fov = np.char.startswith(names, "fov")
     st = servo.settings
-    near = np.where(is_fov, 0.5 * st.zeta_fov, 0.5 * st.zeta_vov)
+    near = np.where(is_fov, st.zeta_fov, st.zeta_vov)
     # The target point of every constraint: "fov:p<i>:<side>" and "vov:o<k>:p<i>".
     point_of = np.array([int(n.split(":")[1 if n.startswith("fov") else 2][1:])
                          for n in servo.constraint_names], dtype=np.intp)
     last: dict[str, Array] = {}
+    tol = float(getattr(st, "prediction_tol_px", 0.0))
+    m_pts = servo.n_features // 2
+    sizes = tuple(servo.obstacle_sizes)
+    # Columns of every constraint in the per-point error vector [target (m), obstacle
+    # vertices ...]: FOV rows use their point; an occlusion row its point and its obstacle.
+    starts = np.cumsum((m_pts, *sizes))[:-1] if sizes else np.zeros(0, np.intp)
+    obstacle_of = np.array([-1 if n.startswith("fov") else int(n.split(":")[1][1:])
+                            for n in servo.constraint_names], dtype=np.intp)
+    track: dict[str, Any] = {"r": np.zeros(m_pts + sum(sizes))}
+
+    def gradient_error(s: Array, est: JacobianEstimate) -> Array:
+        """Per-constraint r (c,) from the last step's prediction errors (robust dampers)."""
+        pos = np.concatenate([np.where(np.repeat(est.replaced, 2), np.nan, s),
+                              *est.s_obstacles]).reshape(-1, 2)
+        r = 0.5 * track["r"]
+        if "pos" in track:
+            moved = (pos - track["pos"]) - track["pred"]
+            err = np.sqrt((moved**2).sum(axis=1))
+            ok = np.isfinite(err)
+            new = np.maximum(err - tol, 0.0) / max(track["step"], 1e-2)
+            r[ok] = np.maximum(r[ok], new[ok])
+        track["r"] = r
+        per_point = r[point_of]
+        if sizes:
+            vov = obstacle_of >= 0
+            k = obstacle_of[vov]
+            worst = np.array([r[a:a + n].max() for a, n in zip(starts, sizes, strict=True)])
+            per_point[vov] += worst[k]
+        return per_point
+
+    def remember(est: JacobianEstimate, s: Array, dq: Array) -> None:
+        track["pos"] = np.concatenate([np.where(np.repeat(est.replaced, 2), np.nan, s),
+                                       *est.s_obstacles]).reshape(-1, 2)
+        J_all = np.vstack([est.J, *est.J_obstacles]) if est.J_obstacles else est.J
+        track["pred"] = (J_all @ dq).reshape(-1, 2)
+        track["step"] = float(np.abs(dq).sum())
 
     def events(s: Array) -> list[dict[str, Any]]:
         seen = np.isfinite(s.reshape(-1, 2)).all(axis=1)
@@ -421,6 +466,7 @@ def qp_law(servo: Any) -> StepLaw:
         if not est.ok:
             last.pop("margins", None)
             last.pop("seen", None)
+            track.pop("pos", None)
             info_nj: dict[str, Any] = {"law_status": "no_jacobian"}
             if found:
                 info_nj["constraint_events"] = found
@@ -438,7 +484,11 @@ def qp_law(servo: Any) -> StepLaw:
                 far[3::2] += np.arange(len(so) // 2 - 1) ** 2
                 obstacles.append(far)
                 J_obs.append(np.zeros_like(Jo))
-        res = servo.step(q, s_used, s_goal, est.J, s_obstacles=obstacles, J_obstacles=J_obs)
+        r = gradient_error(s, est) if tol > 0 else None
+        # The step's inputs are the loop's own float arrays, of the servo's sizes: the QP's
+        # unchecked path (its public step checks every argument, a third of its cost).
+        res = servo._step_checked(np.asarray(q, float), s_used, np.asarray(s_goal, float),
+                                  np.asarray(est.J, float), obstacles, J_obs, r)
         info: dict[str, Any] = {
             "law_status": res.status,
             "qp_solve_time": res.solve_time,
@@ -452,6 +502,9 @@ def qp_law(servo: Any) -> StepLaw:
             info["obstacles_unknown"] = unknown
         if found:
             info["constraint_events"] = found
+        if r is not None:
+            info["max_tightening_px"] = float(np.max(res.tightening, initial=0.0))
+            remember(est, s, res.dq)
         # Margins of the points as servoed on (measured, or the memory's replacement).
         m = res.margins
         last["margins"] = np.where(np.isfinite(m) & (np.abs(m) < 0.5 * abs(_FAR_AWAY)), m, np.inf)

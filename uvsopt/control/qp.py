@@ -40,6 +40,35 @@ as long as ``kappa <= 1`` (checked by :class:`QPSettings`); a margin already bel
 pushed back at the same rate. ``kappa < 1`` leaves room for Jacobian error: the bound still
 holds when the true change of the margin is up to ``1 / kappa`` times the predicted one.
 
+Robust dampers: the estimated gradients' error
+----------------------------------------------
+``G_i`` comes from estimated Jacobians, so the true one-step change of a margin misses
+``G_i dq`` (measured on the servo scenarios: 10-25 px per rad of ``||dq||_1``, about 3 px at a
+full step, more where the memory is sparse or corrupted). Two guards, chosen by experiment
+(20 seeds of ``servo_occlusion_local`` and ``servo_fov``, docs/fault_campaign.md):
+
+1. The scenarios set the safety distance ``zeta`` 4 px above SPEC.md's 10 px: the worst-case
+   tightening ``r ||dq||_1`` at the largest step (``r`` ~ 20 px/rad, ``||dq||_1 <= 0.2``),
+   spent once as a band rather than at every step. Spending it at every step, as the robust
+   counterpart with a constant ``r`` below, was measured and rejected: a point sliding along an
+   edge must move tangentially, which costs ``r ||dq||_1`` whatever its direction, so the
+   steps shrink toward the edge and 2-4 runs of 20 end ``blocked`` (``r`` = 20-40 px/rad).
+2. With ``prediction_tol_px > 0`` each engaged damper is tightened by the *observed* error of
+   its point's last prediction (robust counterpart for an error of at most ``r_i`` px/rad in
+   every entry of ``G_i``):
+
+       G_i dq - r_i ||dq||_1 + sl_i >= -xi (m_i - zeta_i) / (delta_i - zeta_i)
+
+   written with ``a_j >= |dq_j|`` (N more variables, cost ``mu a^2``, 2N more rows) so the
+   step stays a QP. :func:`uvsopt.control.loop.qp_law` sets ``r_i`` from the last step: the
+   miss of a point's displacement beyond the tracker-noise tolerance, per rad of the step,
+   halved at every step without new evidence. Well-predicted points are not slowed (their
+   miss is noise, ``r_i = 0``); a point whose Jacobian rows are wrong is kept from a large
+   step toward its limit. Correcting the margin by the last step's miss itself (a disturbance
+   estimate) was rejected: on these runs the misses of consecutive steps are anti-correlated
+   (the tracker noise of the margin, ~1 px, enters one step's miss and the next with opposite
+   signs).
+
 Infeasibility
 -------------
 The joint bounds always admit ``lo <= hi`` (they are clipped to the step limit), so the QP is
@@ -65,7 +94,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_choice, check_positive
-from uvsopt.constraints import fov_margins, polygon_signed_distance
+from uvsopt.constraints import _signed_distance, fov_margins
 from uvsopt.errors import InputError, InputTypeError, SolverError
 
 __all__ = ["SOLVERS", "QPServo", "QPSettings", "QPStepResult"]
@@ -132,6 +161,12 @@ class QPSettings:
         gives ``kappa = 0.5`` with the default distances: above ``lam`` (so a goal inside the
         influence band is approached at the law's own rate) and half the ``kappa = 1`` limit (so
         a Jacobian estimate that is off by up to 100 % still does not cross the safety distance).
+    prediction_tol_px : float
+        0: the nominal dampers. Above 0: robust dampers, tightened by ``r_i ||dq||_1``, with
+        ``r_i`` (px/rad) a bound on the error of each entry of ``G_i`` given to
+        :meth:`QPServo.step` as ``gradient_error``; :func:`uvsopt.control.loop.qp_law` sets
+        it from each point's observed one-step prediction error beyond this tolerance (px:
+        the tracker noise of a displacement between two readings).
     slack_weight : float
         ``rho``, the weight of each constraint's slack (per px). It must exceed the damper's
         multiplier, about ``2 lam ||e||`` px: 1e4 covers image errors of thousands of pixels.
@@ -156,6 +191,7 @@ class QPSettings:
     influence_fov: float = 40.0
     influence_vov: float = 40.0
     xi: float = 15.0
+    prediction_tol_px: float = 0.0
     slack_weight: float = 1e4
     slack_tol: float = 1e-3
     centering_weight: float = 0.0
@@ -186,6 +222,7 @@ class QPSettings:
                     f"xi must be <= influence_{kind} - zeta_{kind} = {influence - zeta!r} px, "
                     f"or one step may cross the safety distance; got xi = {self.xi!r}"
                 )
+        check_positive(self.prediction_tol_px, "prediction_tol_px", allow_zero=True)
         check_positive(self.slack_weight, "slack_weight")
         check_positive(self.slack_tol, "slack_tol")
         check_positive(self.centering_weight, "centering_weight", allow_zero=True)
@@ -212,6 +249,9 @@ class QPStepResult:
         Slack of each image constraint (px).
     margins : ndarray, shape (c,)
         Each image constraint's margin before the step (px).
+    tightening : ndarray, shape (c,)
+        How much each engaged damper was tightened for gradient error, ``r ||dq||_1`` (px;
+        0 for the nominal dampers and for constraints that were not engaged).
     constraint_names : tuple of str, length c
         ``"fov:p<i>:<side>"`` for the 4 FOV margins of each target point, then
         ``"vov:o<k>:p<i>"`` for each obstacle ``k`` and target point ``i``.
@@ -237,6 +277,7 @@ class QPStepResult:
     status: str
     slack: Array
     margins: Array
+    tightening: Array
     constraint_names: tuple[str, ...]
     engaged: NDArray[np.bool_]
     active: NDArray[np.bool_]
@@ -346,6 +387,9 @@ class QPServo:
 
         m = M // 2
         self._c = c = 4 * m + m * len(self.obstacle_sizes)
+        # Row of J and sign of each FOV margin: u, -u, v, -v per point.
+        self._fov_row = np.repeat(np.arange(M), 2)
+        self._fov_sign = np.tile([1.0, -1.0], M)
         self.constraint_names: tuple[str, ...] = fov_margins(
             np.zeros(M), self.image_size
         ).names + tuple(
@@ -365,30 +409,47 @@ class QPServo:
         self.build_time = time.perf_counter() - t0
 
     def _build(self, N: int, c: int) -> None:
-        nx = N + c
+        # Variables x = [dq (N), a (n_a), sl (c)]; a_j >= |dq_j| exists only for the robust
+        # dampers (prediction_tol_px > 0), so the nominal QP is the one documented above.
+        self._n_a = n_a = N if self.settings.prediction_tol_px > 0 else 0
+        nx = N + n_a + c
+        self._nc = nc = c + 2 * n_a
+        s0 = N + n_a  # first slack
         # Sparsity fixed once: dense in dq (J^T J is dense), one slack per image constraint.
         h_rows = [i for j in range(N) for i in range(N)] + list(range(N, nx))
         h_cols = [j for j in range(N) for _ in range(N)] + list(range(N, nx))
-        a_rows = [i for j in range(N) for i in range(c)] + list(range(c))
-        a_cols = [j for j in range(N) for _ in range(c)] + list(range(N, nx))
+        a_rows = [i for j in range(N + n_a) for i in range(c)] + list(range(c))
+        a_cols = [j for j in range(N + n_a) for _ in range(c)] + list(range(s0, nx))
+        # |dq_j| <= a_j as two rows: a_j - dq_j >= 0 and a_j + dq_j >= 0.
+        for j in range(n_a):
+            a_rows += [c + j, c + j, c + n_a + j, c + n_a + j]
+            a_cols += [j, N + j, j, N + j]
         self._sp_h = ca.Sparsity.triplet(nx, nx, h_rows, h_cols)
-        self._sp_a = ca.Sparsity.triplet(c, nx, a_rows, a_cols)
+        self._sp_a = ca.Sparsity.triplet(nc, nx, a_rows, a_cols)
         self._h_idx = tuple(np.asarray(v, dtype=np.intp) for v in self._sp_h.get_triplet())
         self._a_idx = tuple(np.asarray(v, dtype=np.intp) for v in self._sp_a.get_triplet())
         self._H = np.zeros((nx, nx))
-        self._H[np.arange(N, nx), np.arange(N, nx)] = self.settings.slack_weight
-        self._A = np.zeros((c, nx))
-        self._A[np.arange(c), np.arange(N, nx)] = 1.0
+        # a costs mu a^2 like dq: it keeps the Hessian definite, and a = |dq| at the optimum.
+        self._H[np.arange(N, s0), np.arange(N, s0)] = 2.0 * self.settings.mu
+        self._H[np.arange(s0, nx), np.arange(s0, nx)] = self.settings.slack_weight
+        self._A = np.zeros((nc, nx))
+        self._A[np.arange(c), np.arange(s0, nx)] = 1.0
+        rows = np.arange(n_a)
+        self._A[c + rows, rows], self._A[c + rows, N + rows] = -1.0, 1.0
+        self._A[c + n_a + rows, rows], self._A[c + n_a + rows, N + rows] = 1.0, 1.0
         self._g = np.zeros(nx)
-        self._g[N:] = self.settings.slack_weight
+        self._g[s0:] = self.settings.slack_weight
+        self._lba = np.zeros(nc)
         self._lbx = np.zeros(nx)
         self._ubx = np.full(nx, np.inf)
+        if n_a:
+            self._ubx[N:s0] = self._dq_max
 
         solver = self.settings.solver
         opts = _merged_options(solver, self.settings.solver_options)
         # All numbers of one step travel as one vector into an MX wrapper around the conic:
         # one conversion instead of ten, which is most of the Python-side cost of a solve.
-        sizes = (self._sp_h.nnz(), nx, self._sp_a.nnz(), c, nx, nx, nx, nx, c)
+        sizes = (self._sp_h.nnz(), nx, self._sp_a.nnz(), nc, nx, nx, nx, nx, nc)
         self._offsets = np.cumsum((0,) + sizes)
         P = ca.MX.sym("p", int(self._offsets[-1]))
         h_nz, g, a_nz, lba, lbx, ubx, x0, lam_x0, lam_a0 = (
@@ -468,6 +529,7 @@ class QPServo:
         *,
         s_obstacles: Sequence[Any] = (),
         J_obstacles: Sequence[Any] = (),
+        gradient_error: Any = None,
     ) -> QPStepResult:
         """Solve one constrained servo step.
 
@@ -487,6 +549,9 @@ class QPServo:
             ``obstacle_sizes``.
         J_obstacles : sequence of array_like, each shape (2V_k, N)
             Estimated Jacobian of each obstacle's features.
+        gradient_error : array_like, shape (c,), optional
+            ``r_i`` (px/rad, >= 0) of the robust dampers, one per constraint in the order of
+            ``constraint_names``; only with ``settings.prediction_tol_px > 0``. None: zeros.
 
         Returns
         -------
@@ -495,6 +560,22 @@ class QPServo:
         q, s, s_goal, J, s_obs, J_obs = self._check_step_inputs(
             q, s, s_goal, J, s_obstacles, J_obstacles
         )
+        r = None
+        if gradient_error is not None:
+            if not self._n_a:
+                raise InputError(
+                    "gradient_error needs robust dampers: set QPSettings(prediction_tol_px > 0)"
+                )
+            r = as_array(gradient_error, "gradient_error", shape=(self._c,))
+            if (r < 0).any():
+                raise InputError(f"gradient_error must be >= 0, got {r.min()!r}")
+        return self._step_checked(q, s, s_goal, J, s_obs, J_obs, r)
+
+    def _step_checked(
+        self, q: Array, s: Array, s_goal: Array, J: Array, s_obs: Sequence[Array],
+        J_obs: Sequence[Array], r: Array | None = None,
+    ) -> QPStepResult:
+        """:meth:`step` on checked float arrays of the right shapes (the loop's fast path)."""
         N, c, st = self.n_joints, self._c, self.settings
         if np.isnan(s).all():
             return self._stop("no_tracked_points", np.full(c, np.nan), "not solved", 0.0)
@@ -505,12 +586,14 @@ class QPServo:
                 f"(the database's outlier replacement) before the QP step"
             )
 
-        fov = fov_margins(s, self.image_size)
-        margins = [fov.values]
-        G = [fov.grad @ J]
+        width, height = self.image_size
+        u, v = s[0::2], s[1::2]
+        margins = [np.stack([u, width - u, v, height - v], axis=1).reshape(-1)]
+        # FOV margins are +-1 times one coordinate: their gradient rows are rows of +-J.
+        G = [self._fov_sign[:, None] * J[self._fov_row]]
         points = s.reshape(-1, 2)
         for k, (s_o, J_o) in enumerate(zip(s_obs, J_obs, strict=True)):
-            occ = polygon_signed_distance(points, s_o.reshape(-1, 2))
+            occ = _signed_distance(points, s_o.reshape(-1, 2))
             if np.isnan(occ.d).any():
                 raise InputError(
                     f"s_obstacles[{k}] does not define a polygon (a line's two points "
@@ -528,7 +611,10 @@ class QPServo:
 
         engaged = m_all < self._influence
         b = -st.xi * (m_all - self._zeta) / (self._influence - self._zeta)
-        lba = np.where(engaged, b, -np.inf)
+        self._lba[:c] = np.where(engaged, b, -np.inf)
+        if self._n_a:
+            r = np.zeros(c) if r is None else r
+            self._A[:c, N:N + self._n_a] = -r[:, None]
 
         lb = np.clip(self._q_lo - q, -self._dq_max, self._dq_max)
         ub = np.clip(self._q_hi - q, -self._dq_max, self._dq_max)
@@ -542,13 +628,13 @@ class QPServo:
         g = self._g
         g[:N] = 2.0 * st.lam * (J.T @ e) + 2.0 * self._w_center * (q - self._q_mid)
         A = self._A
-        A[:, :N] = G_all
+        A[:c, :N] = G_all
 
         p, o = self._p, self._offsets
         p[o[0] : o[1]] = H[self._h_idx]
         p[o[1] : o[2]] = g
         p[o[2] : o[3]] = A[self._a_idx]
-        p[o[3] : o[4]] = lba
+        p[o[3] : o[4]] = self._lba
         p[o[4] : o[5]] = self._lbx
         p[o[5] : o[6]] = self._ubx
         # p[o[6]:] keeps the previous solution and multipliers: the warm start.
@@ -565,6 +651,7 @@ class QPServo:
             )
         sol = np.asarray(out, dtype=np.float64).reshape(-1)
         x = sol[: o[5] - o[4]]
+        s0 = N + self._n_a
         solver_status = str(stats.get("return_status", ""))
         if not stats.get("success", False) or not np.isfinite(sol).all():
             logger.warning("QP solver %s failed (%s), safe stop", st.solver, solver_status)
@@ -574,8 +661,9 @@ class QPServo:
 
         # Iterative solvers meet the bounds to their tolerance only; the joint bounds are hard.
         dq = np.clip(x[:N], lb, ub)
-        slack = np.maximum(x[N:], 0.0)
-        residual = G_all @ dq + slack - b
+        slack = np.maximum(x[s0:], 0.0)
+        tightening = (np.zeros(c) if r is None else r) * np.abs(dq).sum()
+        residual = G_all @ dq - tightening + slack - b
         active = engaged & ((residual <= 1e-6 * (1.0 + np.abs(b))) | (slack > st.slack_tol))
         tol_b = 1e-8 * (1.0 + self._dq_max)
         bound_active = (dq <= lb + tol_b) | (dq >= ub - tol_b)
@@ -585,6 +673,7 @@ class QPServo:
             r @ r
             + st.mu * dq @ dq
             + d_center @ (self._w_center * d_center)
+            + (st.mu * dq @ dq if self._n_a else 0.0)
             + st.slack_weight * (slack.sum() + 0.5 * slack @ slack)
         )
         status = "soft" if slack.max(initial=0.0) > st.slack_tol else "ok"
@@ -593,6 +682,7 @@ class QPServo:
             status=status,
             slack=slack,
             margins=m_all,
+            tightening=np.where(engaged, tightening, 0.0),
             constraint_names=self.constraint_names,
             engaged=engaged,
             active=active,
@@ -618,6 +708,7 @@ class QPServo:
             status=status,
             slack=np.zeros(c),
             margins=margins,
+            tightening=np.zeros(c),
             constraint_names=self.constraint_names,
             engaged=np.zeros(c, dtype=bool) if engaged is None else engaged,
             active=np.zeros(c, dtype=bool),

@@ -465,6 +465,8 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
                                  if i.get("law_status") in ("soft", "solver_failed"))),
         "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
         "constraint_events": len(result.constraint_events),
+        "constraint_event_margins_px": [round(e["margin_px"], 2)
+                                        for e in result.constraint_events],
     }
 
 

@@ -99,6 +99,7 @@ def _qp_settings(ctl: dict[str, Any]) -> Any:
         lam=ctl["gain"], mu=ctl["mu"], dq_max=ctl["max_step"], joint_margin=ctl["joint_margin"],
         zeta_fov=ctl["zeta_fov"], zeta_vov=ctl["zeta_vov"], influence_fov=ctl["influence_fov"],
         influence_vov=ctl["influence_vov"], xi=ctl["xi"], slack_weight=ctl["slack_weight"],
+        prediction_tol_px=ctl["prediction_tol_px"],
         solver=ctl["solver"],
     )
 
