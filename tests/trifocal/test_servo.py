@@ -313,8 +313,46 @@ def test_a_stalled_servo_probes_and_a_probe_free_one_does_not():
         assert (moved > 0.005) == (stall > 0), (stall, moved)
 
 
+def test_joint_limits_clamp_the_joint_and_solve_for_the_others():
+    rng = np.random.default_rng(20)
+    X = scene(rng)
+    cam = FreeCamera(Q_START, X)
+    ex = explore_start(cam, cam, 60, 0.03, rng=21)
+    task = tensor_task(cam.read_features(), project(camera(Q_GOAL), X), explored=ex.s)
+    memory = TrifocalServo.memory_from_readings(task, ex.q, ex.s)
+    # The goal needs joint 5 (rotation about the optical axis) at 0.3; its limit is 0.15.
+    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
+    upper[5] = 0.2
+    settings = TrifocalSettings(max_steps=120, joint_margin=0.05, stall_steps=0)
+    servo = TrifocalServo(task, memory, settings, q_limits=(lower, upper), rng=22)
+    result = servo.run(cam, cam)
+    assert np.all(result.q[:, 5] <= 0.15 + 1e-12)
+    assert result.q[-1, 5] == pytest.approx(0.15, abs=1e-3)  # held at the limit
+    # clip: a step stays inside the shrunk limits; a joint outside them may only move back.
+    np.testing.assert_allclose(servo.clip(np.zeros(6), np.full(6, 2.0)),
+                               [0.95, 0.95, 0.95, 0.95, 0.95, 0.15])
+    q = np.array([0, 0, 0, 0, 0, 0.18])
+    assert servo.clip(q, np.full(6, 0.01))[5] == 0.0
+    assert servo.clip(q, np.full(6, -0.01))[5] == pytest.approx(-0.01)
+    assert TrifocalServo(task, memory).clip(q, np.full(6, 5.0)).tolist() == [5.0] * 6
+
+
+def test_joint_limits_must_leave_room():
+    rng = np.random.default_rng(23)
+    X = scene(rng)
+    task = tensor_task(project(camera(Q_START), X), project(camera(Q_GOAL), X))
+    memory = VisualMotorDatabase(6, task.n_features)
+    with pytest.raises(InputError, match="q_limits must leave more than 2 joint_margin"):
+        TrifocalServo(task, memory, q_limits=(np.zeros(6), np.full(6, 0.05)))
+    with pytest.raises(InputError, match="q_limits"):
+        TrifocalServo(task, memory, q_limits=(np.zeros(5), np.ones(5)))
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"beta": 1.5}, "beta must be in"),
+    ({"joint_margin": 0.0}, "joint_margin must be > 0"),
+    ({"average_tol_px": 0.0}, "average_tol_px must be > 0"),
+    ({"average_steps": -2}, "average_steps must be >= 0"),
     ({"stall_steps": -1}, "stall_steps must be >= 0"),
     ({"probe_samples": 0}, "probe_samples must be > 0"),
     ({"probe_radius": 0.0}, "probe_radius must be > 0"),

@@ -356,6 +356,7 @@ def run_trifocal(
                              joint_noise=cfg["robot"]["joint_noise"])
     camera: Any = _Subset(system, points) if points else system
     servo = TrifocalServo(task, memory, _servo_settings(cfg, exp),
+                          q_limits=(setup.world.robot.lower, setup.world.robot.upper),
                           rng=np.random.default_rng([seed, 4]))
     result = servo.run(system, camera)
     return result, system.log, task

@@ -557,6 +557,9 @@ class TrifocalSettings:
         where its estimate failed).
     probe_radius : float
         Half-width (rad) of the probe's joint box.
+    joint_margin : float
+        Distance (rad) from a joint limit at which the joint counts as at it (with
+        ``q_limits`` given to the servo).
     """
 
     beta: float = 0.5
@@ -578,6 +581,7 @@ class TrifocalSettings:
     stall_steps: int = 40
     probe_samples: int = 30
     probe_radius: float = 0.03
+    joint_margin: float = 0.05
 
     def __post_init__(self) -> None:
         if isinstance(self.beta, bool) or not 0.0 <= float(self.beta) <= 1.0:
@@ -587,7 +591,7 @@ class TrifocalSettings:
             if value > 1:
                 raise InputError(f"{name} must be in (0, 1], got {value!r}")
         for name in ("max_step", "radius", "switch_px", "tol_px", "probe_radius",
-                     "average_tol_px"):
+                     "average_tol_px", "joint_margin"):
             check_positive(getattr(self, name), name)
         for name in ("k", "k_max", "settle_steps", "max_steps", "lost_patience",
                      "probe_samples"):
@@ -728,6 +732,11 @@ class TrifocalServo:
         Tensor-joint memory (N joints, ``task.n_features`` features), e.g. from
         :meth:`memory_from_readings`; every step is appended to it.
     settings : TrifocalSettings, optional
+    q_limits : (array_like, array_like), optional
+        The arm's joint limits (lower (N,), upper (N,), rad): a joint within
+        ``settings.joint_margin`` of a limit that the law pushes further is clamped, and the
+        step solved again without it (a command into the limit is not executed, so the
+        other joints would be solved for a motion that does not happen). None: no limits.
     rng : numpy.random.Generator, int or None
         Randomness of the dither.
 
@@ -746,6 +755,7 @@ class TrifocalServo:
         memory: VisualMotorDatabase,
         settings: TrifocalSettings | None = None,
         *,
+        q_limits: tuple[Any, Any] | None = None,
         rng: Any = None,
     ) -> None:
         if not isinstance(task, TensorTask):
@@ -766,6 +776,19 @@ class TrifocalServo:
         self._feature_weight = float(np.median(sv[sv > 1e-12 * sv[0]]))
         self._J_d: Array | None = None
         self._J_d_index = -1
+        self._limits: tuple[Array, Array] | None = None
+        if q_limits is not None:
+            N = memory.n_joints
+            lo = as_array(q_limits[0], "q_limits[0]", shape=(N,), copy=True)
+            hi = as_array(q_limits[1], "q_limits[1]", shape=(N,), copy=True)
+            if not np.all(hi - lo > 2 * self.settings.joint_margin):
+                j = int(np.argmin(hi - lo))
+                raise InputError(
+                    f"q_limits must leave more than 2 joint_margin "
+                    f"({2 * self.settings.joint_margin:g}) between lower and upper, got "
+                    f"{lo[j]!r} and {hi[j]!r} for joint {j}"
+                )
+            self._limits = (lo + self.settings.joint_margin, hi - self.settings.joint_margin)
 
     @staticmethod
     def memory_from_readings(
@@ -848,11 +871,35 @@ class TrifocalServo:
         W = np.vstack([(1.0 - gamma) * self._feature_weight * np.eye(F),
                        gamma * self.task.metric])
         gain = (1.0 - gamma) * st.gain + gamma * st.fine_gain
-        dq = uvs_step(W @ J_beta, W @ e, np.zeros(len(W)), gain, max_step=st.max_step)
+        WJ, We = W @ J_beta, W @ e
+        free = np.ones(N, bool)
+        for _ in range(N):
+            dq = uvs_step(WJ * free, We, np.zeros(len(W)), gain, max_step=st.max_step)
+            blocked = free & self._pushed_out(q, dq)
+            if not blocked.any():
+                break
+            free &= ~blocked
         if st.dither > 0:
             u = self._rng.normal(size=N)
             dq = dq + st.dither * float(np.linalg.norm(dq)) * u / np.linalg.norm(u)
-        return TrifocalStep(dq, tau, float(np.linalg.norm(e)), rms_px, J_beta, beta, status)
+        return TrifocalStep(self.clip(q, dq), tau, float(np.linalg.norm(e)), rms_px, J_beta,
+                            beta, status)
+
+    def _pushed_out(self, q: Array, dq: Array) -> NDArray[np.bool_]:
+        """Joints at (within the margin of) a limit that ``dq`` moves further out."""
+        if self._limits is None:
+            return np.zeros(len(q), bool)
+        lo, hi = self._limits
+        return ((q >= hi) & (dq > 0)) | ((q <= lo) & (dq < 0))
+
+    def clip(self, q: Any, dq: Any) -> Array:
+        """``dq`` (N,) limited so that ``q + dq`` stays inside the margin-shrunk limits (a
+        joint already outside them may only move back); unchanged without limits."""
+        q, dq = np.asarray(q, float), np.asarray(dq, float)
+        if self._limits is None:
+            return dq
+        lo, hi = self._limits
+        return np.clip(q + dq, np.minimum(lo, q), np.maximum(hi, q)) - q
 
     def _settled_on_average(self, log: list[tuple[Array, Array, TrifocalStep, float]]) -> bool:
         """Whether the mean features of the last ``average_steps`` readings are within
@@ -916,7 +963,7 @@ class TrifocalServo:
                 logger.debug("trifocal servo: no progress for %d steps at %.3g px; probing",
                              st.stall_steps, stp.error_px)
             if probe is not None:
-                dq = probe.move(q, st.probe_radius, st.max_step, self._rng)
+                dq = self.clip(q, probe.move(q, st.probe_radius, st.max_step, self._rng))
                 if probe.done:
                     probe, best, progress_t = None, stp.error_px, t
                 arm.command(dq)
