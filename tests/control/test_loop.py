@@ -379,32 +379,48 @@ def _est(s):
                             replaced=np.zeros(len(s) // 2, bool))
 
 
-@pytest.mark.parametrize(("u0", "expected"), [(8.0, ["fov:p0:left"]), (12.0, []), (300.0, [])])
-def test_qp_law_reports_a_point_lost_next_to_the_border_as_a_constraint_event(u0, expected):
+@pytest.mark.parametrize(
+    ("u0", "du", "expected"),
+    [(8.0, -10.0, ["fov:p0:left"]),  # the image moved it out: an exit
+     (12.0, -10.0, ["fov:p0:left"]),  # 2 px inside: within zeta_fov / 2 = 5 px, probably out
+     (8.0, 0.0, []),                 # 8 px inside, the image did not move: a dropout
+     (300.0, -10.0, [])],            # far from any limit
+)
+def test_qp_law_reports_a_point_lost_across_the_border_as_a_constraint_event(u0, du, expected):
     from uvsopt.control.loop import qp_law
     from uvsopt.control.qp import QPServo
 
-    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480))  # zeta_fov = 10: events below it
+    servo = QPServo(2, 6, [-1, -1], [1, 1], (640, 480))
     law = qp_law(servo)
-    s_goal = np.array([320.0, 240.0, 360.0, 240.0])
-    s = np.array([u0, 240.0, 360.0, 240.0])
+    s_goal = np.array([320.0, 240.0, 360.0, 240.0, 400.0, 260.0])
+    s = np.array([u0, 240.0, 360.0, 240.0, 400.0, 260.0])
     _, first = law(np.zeros(2), s, s_goal, _est(s))
     assert "constraint_events" not in first  # nothing lost yet
-    lost = s.copy()
-    lost[0:2] = np.nan  # the tracker lost point 0
-    _, info = law(np.zeros(2), lost, s_goal, _est(np.where(np.isnan(lost), s, lost)))
+    moved = s + np.tile([du, 0.0], 3)
+    moved[0:2] = np.nan  # the tracker lost point 0
+    _, info = law(np.zeros(2), moved, s_goal, _est(np.where(np.isnan(moved), s, moved)))
     events = info.get("constraint_events", [])
     assert [e["constraint"] for e in events] == expected
     if expected:
         assert events[0]["margin_px"] == pytest.approx(u0)
+        assert events[0]["estimated_margin_px"] == pytest.approx(u0 + du)  # a translation
 
 
-class DroppingSystem(LinearSystem):
-    """A linear system whose tracker loses point 0 in one frame (the reads after command k)."""
+class BorderSystem(LinearSystem):
+    """A linear system whose tracker, like a real one, loses points outside the image."""
 
-    def __init__(self, *args, drop_at=1, **kw):
+    def read_features(self):
+        s = super().read_features()
+        out = (s[0::2] < 0) | (s[0::2] > 640) | (s[1::2] < 0) | (s[1::2] > 480)
+        return np.where(np.repeat(out, 2), np.nan, s)
+
+
+class DroppingSystem(BorderSystem):
+    """... and that also drops point 0 in the reading after the first command."""
+
+    def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
-        self.n_commands, self.drop_at = 0, drop_at
+        self.n_commands = 0
 
     def command(self, dq):
         super().command(dq)
@@ -412,30 +428,41 @@ class DroppingSystem(LinearSystem):
 
     def read_features(self):
         s = super().read_features()
-        if self.n_commands == self.drop_at:
+        if self.n_commands == 1:
             s[0:2] = np.nan
         return s
 
 
-@pytest.mark.parametrize(("u0", "status"), [(4.0, "converged_after_violation"),
-                                            (200.0, "converged")])
-def test_a_converged_run_with_a_constraint_event_says_so(u0, status):
+@pytest.mark.parametrize("exits", [True, False])
+def test_a_converged_run_with_a_constraint_event_says_so(exits):
     from uvsopt.control.loop import STATUSES, qp_law
-    from uvsopt.control.qp import QPServo
+    from uvsopt.control.qp import QPServo, QPSettings
 
-    A = np.tile(np.array([[200.0, 0.0], [0.0, 200.0]]), (2, 1))
-    b = np.array([u0, 240.0, u0 + 40.0, 240.0])
-    system = DroppingSystem(A, b, np.zeros(2), drop_at=1)
-    s_goal = b + np.array([30.0, 0.0, 30.0, 0.0])  # away from the border
-    servo = QPServo(2, 4, [-1, -1], [1, 1], (640, 480))
-    res = run_servo(system, system, s_goal, BroydenSource(A), qp_law(servo),
+    A = np.tile(200.0 * np.eye(2), (3, 1))
+    if exits:
+        # A Jacobian 0.3 times the true one: one step overshoots 1.7 times, taking point 0
+        # from 60 px to 15 px beyond the left border before the servo brings it back.
+        b = np.array([60.0, 240.0, 160.0, 240.0, 260.0, 260.0])
+        system, J, shift = BorderSystem(A, b, np.zeros(2)), 0.3 * A, -45.0
+    else:
+        # Exact Jacobian, point 0 starting 8 px from the border (inside zeta_fov = 10) and
+        # servoed away from it, but dropped by the tracker at the next reading: a dropout.
+        b = np.array([8.0, 240.0, 108.0, 240.0, 208.0, 260.0])
+        system, J, shift = DroppingSystem(A, b, np.zeros(2)), A, 30.0
+    s_goal = b + np.tile([shift, 0.0], 3)
+    servo = QPServo(2, 6, [-2, -2], [2, 2], (640, 480),
+                    settings=QPSettings(lam=0.5, dq_max=1.0))
+    res = run_servo(system, system, s_goal, BroydenSource(J, min_step=1e9), qp_law(servo),
                     LoopSettings(max_steps=100, tol_px=0.1))
+    status = "converged_after_violation" if exits else "converged"
     assert res.status == status and status in STATUSES
-    assert res.converged == (status == "converged")
-    assert len(res.constraint_events) == (status != "converged")
-    if res.constraint_events:
+    assert res.converged == (not exits)
+    assert np.isnan(res.s[1:, 0]).any()  # point 0 was lost in both cases
+    assert len(res.constraint_events) == int(exits)
+    if exits:
         assert res.constraint_events[0]["constraint"] == "fov:p0:left"
         assert res.constraint_events[0]["step"] == 1
+        assert res.constraint_events[0]["estimated_margin_px"] == pytest.approx(-15.0, abs=0.1)
         assert res.log_arrays()["constraint_events"].sum() == 1
 
 
@@ -466,3 +493,17 @@ def test_qp_law_tightens_the_dampers_of_a_point_whose_prediction_missed(wrong):
         assert miss > 3.0 and second["max_tightening_px"] > 0.0
     else:
         assert second["max_tightening_px"] == 0.0
+
+
+def test_two_disagreeing_points_do_not_outvote_the_memory():
+    # Half the frame lost; of the two tracked points one is a gross fault: no majority of
+    # three, so both keep the fit's labels and are replaced.
+    target, obstacle, (A, b, Ao, bo) = _linear_memories()
+    src = MemorySource(target, [], k=60, grow=False)
+    q = np.array([0.05, -0.03, 0.02, 0.01])
+    s = A @ (q + np.array([0.02, -0.02, 0.02, 0.02])) + b
+    s[0:4] = np.nan
+    s[4:6] += 150.0
+    est = src.estimate(q, s)
+    assert "reading kept" not in est.status
+    assert est.replaced.all()

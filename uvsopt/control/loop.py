@@ -299,7 +299,8 @@ class MemorySource:
         the whole reading by that prediction would servo on it and, as such readings are not
         stored, keep the memory from ever learning the new region. The readings are then kept,
         except points that disagree by more than ``3`` times the median disagreement (a tracker
-        fault on top of the shifted prediction).
+        fault on top of the shifted prediction). It takes at least three disagreeing points:
+        with two (a frame mostly lost), one fault and one shifted point cannot be told apart.
         """
         seen, labels, dist = [], [], []
         for fit, reading in zip(fits, readings, strict=True):
@@ -316,7 +317,7 @@ class MemorySource:
             dist.append(np.where(ok, np.sqrt((diff**2).sum(axis=1)), np.nan))
         n_tracked = sum(int(x.sum()) for x in seen)
         n_labelled = sum(int(x.sum()) for x in labels)
-        if not (n_tracked and 2 * n_labelled > n_tracked):
+        if not (2 * n_labelled > n_tracked and n_labelled >= 3):
             return None
         d_med = float(np.median(np.concatenate([d[lab] for d, lab in zip(dist, labels,
                                                                           strict=True)])))
@@ -386,14 +387,16 @@ def qp_law(servo: Any) -> StepLaw:
     The step's info holds the QP's status, solve time, largest slack, the number and names of
     the binding constraints, and the smallest measured FOV and occlusion margins (px).
 
-    It also holds ``constraint_events`` when the tracker has just lost a target point whose
-    margin to the image border or to an obstacle, at the previous step, was below its safety
-    distance (``zeta_fov``, ``zeta_vov``): a tracker loses a point that leaves the image or
-    goes behind an obstacle, so a loss inside the safety band means the margin was probably
-    violated, which the controller cannot see otherwise (the lost point is replaced by the
-    memory's prediction). A dropout elsewhere in the image is not an event; one inside the
-    band is counted too, as the loop cannot tell it from an exit. Each event is
-    ``{"constraint": name, "margin_px": last margin}``.
+    It also holds ``constraint_events`` when the tracker has just lost a target point that has
+    probably crossed the image border or gone behind an obstacle, which the controller cannot
+    see otherwise (the lost point is replaced by the memory's prediction, from a Jacobian that
+    may be what took it out). Where the lost point is now is estimated from the readings
+    alone: the step's image motion, a similarity transform fitted to the points tracked in
+    both readings, applied to its last position; an event when that estimate is less than half
+    the safety distance (``zeta_fov / 2``, ``zeta_vov / 2``) from the border or the obstacle
+    (a tracker loses a point only once it is out). A dropout elsewhere, and a loss of the whole
+    frame (nothing to estimate the motion from), are not events. Each event is
+    ``{"constraint": name, "margin_px": margin at the last reading, "estimated_margin_px"}``.
 
     With robust dampers (``servo.settings.prediction_tol_px > 0``) the law measures, for every
     target point and obstacle vertex seen at two consecutive steps, how far its displacement
@@ -421,6 +424,10 @@ def qp_law(servo: Any) -> StepLaw:
     obstacle_of = np.array([-1 if n.startswith("fov") else int(n.split(":")[1][1:])
                             for n in servo.constraint_names], dtype=np.intp)
     track: dict[str, Any] = {"r": np.zeros(m_pts + sum(sizes))}
+    # Which of a point's margins each constraint is: side 0-3 of FOV, 0 for occlusion.
+    fov_side = np.array([("left", "right", "top", "bottom").index(n.split(":")[2])
+                         if n.startswith("fov") else 0 for n in servo.constraint_names],
+                        dtype=np.intp)
 
     def gradient_error(s: Array, est: JacobianEstimate) -> Array:
         """Per-constraint r (c,) from the last step's prediction errors (robust dampers)."""
@@ -449,20 +456,29 @@ def qp_law(servo: Any) -> StepLaw:
         track["pred"] = (J_all @ dq).reshape(-1, 2)
         track["step"] = float(np.abs(dq).sum())
 
-    def events(s: Array) -> list[dict[str, Any]]:
-        seen = np.isfinite(s.reshape(-1, 2)).all(axis=1)
+    def events(s: Array, est: JacobianEstimate) -> list[dict[str, Any]]:
+        pts = s.reshape(-1, 2)
+        seen = np.isfinite(pts).all(axis=1)
         out: list[dict[str, Any]] = []
         if "seen" in last and "margins" in last:
             lost = last["seen"] & ~seen
-            if lost.any():
-                hit = lost[point_of] & (last["margins"] < near)
-                out = [{"constraint": str(names[i]), "margin_px": float(last["margins"][i])}
-                       for i in np.flatnonzero(hit)]
+            hit = lost[point_of] & np.isfinite(last["margins"])
+            if hit.any():
+                where = _follow_lost_points(last["points"], pts, lost)
+                if where is not None:
+                    now = _point_margins(where, servo.image_size, est.s_obstacles, m_pts)
+                    hit &= now[point_of, np.maximum(obstacle_of + 1, 0), fov_side] < 0.5 * near
+                    out = [{"constraint": str(names[i]), "margin_px": float(last["margins"][i]),
+                            "estimated_margin_px": float(now[point_of[i],
+                                                             max(obstacle_of[i] + 1, 0),
+                                                             fov_side[i]])}
+                           for i in np.flatnonzero(hit)]
         last["seen"] = seen
+        last["points"] = pts.copy()
         return out
 
     def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
-        found = events(s)
+        found = events(s, est)
         if not est.ok:
             last.pop("margins", None)
             last.pop("seen", None)
@@ -511,6 +527,48 @@ def qp_law(servo: Any) -> StepLaw:
         return res.dq, info
 
     return law
+
+
+def _follow_lost_points(before: Array, now: Array, lost: NDArray[np.bool_]) -> Array | None:
+    """Where the lost points (m, 2) probably are now, from the motion of those still tracked.
+
+    The image motion of one step is fitted by a similarity transform (scale, rotation about
+    the optical axis, translation: what the target's image does under small camera motions)
+    to the points tracked in both readings, by least squares, and applied to the lost points'
+    last positions. None when fewer than two points were tracked in both (a loss of the whole
+    frame is the tracker's failure, not a point leaving the image).
+    """
+    both = np.isfinite(before).all(axis=1) & np.isfinite(now).all(axis=1)
+    if both.sum() < 2:
+        return None
+    p, r = before[both], now[both]
+    # [u' v'] = [a -b; b a] [u v] + t: linear in (a, b, tu, tv).
+    rows = np.zeros((2 * len(p), 4))
+    rows[0::2] = np.column_stack([p[:, 0], -p[:, 1], np.ones(len(p)), np.zeros(len(p))])
+    rows[1::2] = np.column_stack([p[:, 1], p[:, 0], np.zeros(len(p)), np.ones(len(p))])
+    a, b, tu, tv = np.linalg.lstsq(rows, r.reshape(-1), rcond=None)[0]
+    out = now.copy()
+    q = before[lost]
+    out[lost] = np.column_stack([a * q[:, 0] - b * q[:, 1] + tu, b * q[:, 0] + a * q[:, 1] + tv])
+    return out
+
+
+def _point_margins(points: Array, image_size: tuple[float, float],
+                   obstacles: Sequence[Array], m: int) -> Array:
+    """Margins (m, 1 + K, 4) of image points: [FOV left, right, top, bottom], then the signed
+    distance to each obstacle polygon (in slot 0; inf where the polygon is unknown)."""
+    from uvsopt.constraints import _signed_distance
+
+    width, height = image_size
+    out = np.full((m, 1 + len(obstacles), 4), np.inf)
+    u, v = points[:, 0], points[:, 1]
+    out[:, 0] = np.column_stack([u, width - u, v, height - v])
+    for k, so in enumerate(obstacles):
+        poly = np.asarray(so, float).reshape(-1, 2)
+        if np.isfinite(poly).all():
+            d = _signed_distance(points, poly).d
+            out[:, 1 + k, 0] = np.where(np.isfinite(d), d, np.inf)
+    return out
 
 
 def _nanmin(x: Array) -> float:
@@ -576,8 +634,9 @@ STATUSES: dict[str, str] = {
                  "points were measured (steps on memory predictions alone do not count), and "
                  "no constraint event was seen on the way",
     "converged_after_violation": "as converged, but on the way the tracker lost a target point "
-                                 "right next to the image border or an obstacle (a constraint "
-                                 "event): a safety margin was probably violated",
+                                 "where the image motion puts it across (or within half the "
+                                 "safety distance of) the image border or an obstacle: a "
+                                 "constraint event, a margin was probably violated",
     "max_steps": "the step budget ran out while the error was still falling",
     "lost_features": "no target point was tracked (nor replaceable) for lost_patience steps, "
                      "or the error stopped falling while no target point had been measured "
