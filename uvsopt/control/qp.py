@@ -161,12 +161,6 @@ class QPSettings:
         gives ``kappa = 0.5`` with the default distances: above ``lam`` (so a goal inside the
         influence band is approached at the law's own rate) and half the ``kappa = 1`` limit (so
         a Jacobian estimate that is off by up to 100 % still does not cross the safety distance).
-    prediction_tol_px : float
-        0: the nominal dampers. Above 0: robust dampers, tightened by ``r_i ||dq||_1``, with
-        ``r_i`` (px/rad) a bound on the error of each entry of ``G_i`` given to
-        :meth:`QPServo.step` as ``gradient_error``; :func:`uvsopt.control.loop.qp_law` sets
-        it from each point's observed one-step prediction error beyond this tolerance (px:
-        the tracker noise of a displacement between two readings).
     slack_weight : float
         ``rho``, the weight of each constraint's slack (per px). It must exceed the damper's
         multiplier, about ``2 lam ||e||`` px: 1e4 covers image errors of thousands of pixels.
@@ -180,6 +174,12 @@ class QPSettings:
     solver_options : dict or None
         Extra plugin options, merged over the defaults (nested dicts such as ``{"osqp": {...}}``
         are merged one level deep).
+    prediction_tol_px : float
+        0: the nominal dampers. Above 0: robust dampers, tightened by ``r_i ||dq||_1``, with
+        ``r_i`` (px/rad) a bound on the error of each entry of ``G_i`` given to
+        :meth:`QPServo.step` as ``gradient_error``; :func:`uvsopt.control.loop.qp_law` sets
+        it from each point's observed one-step prediction error beyond this tolerance (px:
+        the tracker noise of a displacement between two readings).
     """
 
     lam: float = 0.3
@@ -191,12 +191,12 @@ class QPSettings:
     influence_fov: float = 40.0
     influence_vov: float = 40.0
     xi: float = 15.0
-    prediction_tol_px: float = 0.0
     slack_weight: float = 1e4
     slack_tol: float = 1e-3
     centering_weight: float = 0.0
     solver: str = "qpoases"
     solver_options: Mapping[str, Any] | None = None
+    prediction_tol_px: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive(self.lam, "lam")
@@ -384,6 +384,8 @@ class QPServo:
             )
         dq_max = np.broadcast_to(dq_max, (N,)).copy()
         self._dq_max = dq_max
+        self._tol_b = 1e-8 * (1.0 + dq_max)
+        self._diag = np.arange(N)
 
         m = M // 2
         self._c = c = 4 * m + m * len(self.obstacle_sizes)
@@ -577,9 +579,10 @@ class QPServo:
     ) -> QPStepResult:
         """:meth:`step` on checked float arrays of the right shapes (the loop's fast path)."""
         N, c, st = self.n_joints, self._c, self.settings
-        if np.isnan(s).all():
+        nan = np.isnan(s)
+        if nan.all():
             return self._stop("no_tracked_points", np.full(c, np.nan), "not solved", 0.0)
-        if np.isnan(s).any():
+        if nan.any():
             lost = np.flatnonzero(np.isnan(s[0::2]) | np.isnan(s[1::2])).tolist()
             raise InputError(
                 f"s must not contain NaN: points {lost} are untracked; replace lost points "
@@ -616,15 +619,16 @@ class QPServo:
             r = np.zeros(c) if r is None else r
             self._A[:c, N:N + self._n_a] = -r[:, None]
 
-        lb = np.clip(self._q_lo - q, -self._dq_max, self._dq_max)
-        ub = np.clip(self._q_hi - q, -self._dq_max, self._dq_max)
+        # (np.minimum/np.maximum: np.clip's dispatch costs more than the arithmetic here)
+        lb = np.minimum(np.maximum(self._q_lo - q, -self._dq_max), self._dq_max)
+        ub = np.minimum(np.maximum(self._q_hi - q, -self._dq_max), self._dq_max)
         self._lbx[:N] = lb
         self._ubx[:N] = ub
 
         e = s - s_goal
         H = self._H
         H[:N, :N] = 2.0 * (J.T @ J)
-        H[np.arange(N), np.arange(N)] += 2.0 * (st.mu + self._w_center)
+        H[self._diag, self._diag] += 2.0 * (st.mu + self._w_center)
         g = self._g
         g[:N] = 2.0 * st.lam * (J.T @ e) + 2.0 * self._w_center * (q - self._q_mid)
         A = self._A
@@ -660,12 +664,12 @@ class QPServo:
         p[o[6] :] = sol
 
         # Iterative solvers meet the bounds to their tolerance only; the joint bounds are hard.
-        dq = np.clip(x[:N], lb, ub)
+        dq = np.minimum(np.maximum(x[:N], lb), ub)
         slack = np.maximum(x[s0:], 0.0)
         tightening = (np.zeros(c) if r is None else r) * np.abs(dq).sum()
         residual = G_all @ dq - tightening + slack - b
         active = engaged & ((residual <= 1e-6 * (1.0 + np.abs(b))) | (slack > st.slack_tol))
-        tol_b = 1e-8 * (1.0 + self._dq_max)
+        tol_b = self._tol_b
         bound_active = (dq <= lb + tol_b) | (dq >= ub - tol_b)
         r = J @ dq + st.lam * e
         d_center = q + dq - self._q_mid
