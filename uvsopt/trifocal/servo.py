@@ -36,8 +36,11 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
   eleven parameters are intrinsics that a few points barely fix -- weighs as little as the
   tracker noise itself; with the Euclidean metric the final joint jitter is several times
   that of point features. The metric blends between ``2 switch_px`` and ``switch_px`` of
-  image-metric error. The image metric everywhere (or the features whitened by their noise
-  covariance) makes the camera retreat as image-based servoing does.
+  error, the larger of the image-metric error and half the features' own error in the same
+  pixel scale: the image metric is first order, and T4 (0.5 px noise, 1 seed in 20) drifted
+  for 500 steps at about 10 px of it with the features far from the goal. The image metric
+  everywhere (or the features whitened by their noise covariance) makes the camera retreat
+  as image-based servoing does.
 - **J_d, and how much it counts.** Nothing has been recorded at the goal, so J_d is the
   memory's estimate at its stored sample nearest tau_d in the goal image's metric, chosen again
   at every step as the memory grows. While that sample is far from the goal J_d is an
@@ -53,6 +56,10 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
   the start. The price: beta changes the path only near the goal, so the source's "larger
   beta, longer path" is not reproduced. A J_d from small motions recorded at the goal while
   teaching it would need the goal's joint angles, which teach-by-showing does not give.
+- **Joint limits.** Given the arm's limits (``q_limits``), a joint at a limit that the law
+  pushes further is clamped and the step solved again for the others: with noise, T5 lost
+  its features in 4 of seeds 10-19 after the wrist's joint 5 saturated while the law kept
+  solving for a motion the arm could not make.
 - **Probes.** Where the memory's Jacobian is wrong enough that the law's steps shrink while
   the error stays (a false equilibrium: readings then fall within ``repeat_tol`` of stored
   ones, the memory stops growing and the estimate never improves), the servo makes a probe:
@@ -867,7 +874,13 @@ class TrifocalServo:
         self.memory.add(q, tau)
         e = tau - self.task.tau_goal
         rms_px = float(_rms_px(self.task.metric @ e))
-        gamma = _fine_weight(rms_px, st.switch_px)
+        n_points = len(self.task.metric) // 2  # image points of the metric
+        # The goal image's metric is first order: away from the goal it can miss a large
+        # feature error (T4 drifted for hundreds of steps at ~10 px of it with the features
+        # far off), so it rules only once the features' own error, in the same pixel scale,
+        # is within twice the switch too.
+        feature_px = 0.5 * self._feature_weight * float(np.linalg.norm(e)) / np.sqrt(n_points)
+        gamma = _fine_weight(max(rms_px, feature_px), st.switch_px)
         W = np.vstack([(1.0 - gamma) * self._feature_weight * np.eye(F),
                        gamma * self.task.metric])
         gain = (1.0 - gamma) * st.gain + gamma * st.fine_gain
