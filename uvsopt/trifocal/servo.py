@@ -65,14 +65,20 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
   ones, the memory stops growing and the estimate never improves), the servo makes a probe:
   a short random walk in a small joint box around itself, recorded like the exploration
   around the start, then back (``stall_steps``, ``probe_samples``, ``probe_radius``). T4
-  without noise stalled so in 3 of 10 seeds before. A servo that still moves (T5's search for
-  the direction of the roll, below) is not probed.
+  without noise stalled so, at 85 px, in seeds 4 and 6 of 0-9 before. A servo that still
+  moves (T5's search for the direction of the roll, below) is not probed.
 - **T5's start.** At the start the 170-degree roll is nearly invisible to first order: 99 %
   of the feature error is orthogonal to the range of the Jacobian there (the roll's effect
   on the features is ``cos(phi) - 1``, second order at phi = 0), so the law's direction is
   set by a small projection that Jacobian errors of a few per cent swamp. The servo wanders
   near the start until the dither and the growing memory break the symmetry (40-330 steps
-  over seeds 0-9 without noise), then converges in about 200 steps.
+  over seeds 0-9 without noise), then converges in about 200 steps; the T5 scenario's step
+  budget is 900 for that (with 600, seed 1 of 0-9 ran out at 105 px with 0.5 px noise). It
+  may turn either way: -190 degrees is the same camera pose.
+- **Stopping.** Besides ``tol_px`` on every reading of ``settle_steps`` in a row (met only
+  without noise), the servo stops converged when the mean features of ``average_steps``
+  readings are within ``average_tol_px`` of the goal: with 0.5 px tracker noise single
+  readings stay about 0.5 px off it.
 - **Neighbourhoods and excitation.** A memory grown along the servo path is a curve in joint
   space, whose neighbourhoods are rank-deficient: each step adds a small random motion (a
   dither proportional to the step, ``settings.dither``). Neighbours are those within
