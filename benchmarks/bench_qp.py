@@ -14,7 +14,11 @@ same steps in the same run:
 - ``qp_solve_<plugin>``: the median wall time of the solver call alone (``solve_time``; issue 4
   asks for <= 0.2 ms);
 - ``qp_step_<plugin>``: the median wall time of a whole ``QPServo.step`` (input checks, margins
-  and gradients, assembly, solve, result).
+  and gradients, assembly, solve, result);
+- ``qp_loop_step_<plugin>``: the same step by the unchecked path the closed loop uses
+  (``qp_law``: its inputs are the loop's own arrays);
+- ``qp_robust_loop_step_qpoases``: the loop's step with robust dampers (``prediction_tol_px``
+  > 0: N more variables and 2N more rows), every damper tightened by 20 px/rad.
 """
 
 from __future__ import annotations
@@ -77,19 +81,28 @@ def record_steps(n_episodes: int, steps: int, rng: np.random.Generator) -> list[
     return problems
 
 
-def time_solver(solver: str, problems: list[dict[str, Any]], repeat: int) -> dict[str, Any]:
-    servo = QPServo(N, M, LOWER, UPPER, SIZE, obstacle_sizes=(3,),
-                    settings=QPSettings(solver=solver))
-    solve, step, statuses = [], [], {}
+def time_solver(solver: str, problems: list[dict[str, Any]], repeat: int,
+                robust: bool = False) -> dict[str, Any]:
+    settings = QPSettings(solver=solver, prediction_tol_px=3.0 if robust else 0.0)
+    servo = QPServo(N, M, LOWER, UPPER, SIZE, obstacle_sizes=(3,), settings=settings)
+    loop_servo = QPServo(N, M, LOWER, UPPER, SIZE, obstacle_sizes=(3,), settings=settings)
+    r = np.full(len(servo.constraint_names), 20.0) if robust else None
+    solve, step, loop, statuses = [], [], [], {}
     for _ in range(repeat):
         for p in problems:
             t0 = time.perf_counter()
             res = servo.step(p["q"], p["s"], p["s_goal"], p["J"],
-                             s_obstacles=p["s_obstacles"], J_obstacles=p["J_obstacles"])
+                             s_obstacles=p["s_obstacles"], J_obstacles=p["J_obstacles"],
+                             gradient_error=r)
             step.append(time.perf_counter() - t0)
             solve.append(res.solve_time)
             statuses[res.status] = statuses.get(res.status, 0) + 1
+            t0 = time.perf_counter()
+            loop_servo._step_checked(p["q"], p["s"], p["s_goal"], p["J"], p["s_obstacles"],
+                                     p["J_obstacles"], r)
+            loop.append(time.perf_counter() - t0)
     return {"solve": float(np.median(solve)), "step": float(np.median(step)),
+            "loop_step": float(np.median(loop)),
             "p95_solve": float(np.percentile(solve, 95)), "statuses": statuses,
             "build": servo.build_time}
 
@@ -125,17 +138,25 @@ def main(argv: list[str] | None = None) -> int:
             continue
         extra[solver] = {"statuses": t["statuses"], "p95_solve_s": t["p95_solve"],
                          "build_time_s": t["build"]}
-        for kind in ("solve", "step"):
+        for kind in ("solve", "step", "loop_step"):
             results.append({
                 "name": f"qp_{kind}_{solver}", "value": t[kind], "unit": "s",
                 "baseline": "numpy_pinv_law", "baseline_value": baseline,
                 "ratio": t[kind] / baseline,
             })
+    t = time_solver("qpoases", problems, repeat, robust=True)
+    extra["qpoases_robust"] = {"statuses": t["statuses"]}
+    for kind in ("solve", "loop_step"):
+        results.append({
+            "name": f"qp_robust_{kind}_qpoases", "value": t[kind], "unit": "s",
+            "baseline": "numpy_pinv_law", "baseline_value": baseline,
+            "ratio": t[kind] / baseline,
+        })
 
     print(f"{len(problems)} steps, {engaged_share:.0%} with a binding image constraint")
-    print(f"{'measurement':<22} {'value':>10} {'baseline':>10} {'ratio':>7}")
+    print(f"{'measurement':<28} {'value':>10} {'baseline':>10} {'ratio':>7}")
     for r in results:
-        print(f"{r['name']:<22} {r['value'] * 1e3:>7.3f} ms {r['baseline_value'] * 1e3:>7.3f} ms "
+        print(f"{r['name']:<28} {r['value'] * 1e3:>7.3f} ms {r['baseline_value'] * 1e3:>7.3f} ms "
               f"{r['ratio']:>7.1f}")
     if args.out:
         meta = {"machine": platform.platform(), "python": platform.python_version(),

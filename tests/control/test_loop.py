@@ -507,3 +507,24 @@ def test_two_disagreeing_points_do_not_outvote_the_memory():
     est = src.estimate(q, s)
     assert "reading kept" not in est.status
     assert est.replaced.all()
+
+
+def test_mis_tracked_points_neither_move_nor_follow_a_lost_point():
+    # E8's outliers read a lost point as (0, 0): labelled and replaced, it is no position. A
+    # point read so and then lost, and a motion fitted through such a point, raise no event.
+    from uvsopt.control.loop import JacobianEstimate, qp_law
+    from uvsopt.control.qp import QPServo
+
+    servo = QPServo(2, 8, [-1, -1], [1, 1], (640, 480))
+    law = qp_law(servo)
+    s_goal = np.array([320.0, 240.0, 360.0, 240.0, 400.0, 260.0, 380.0, 300.0])
+    J = np.tile(100 * np.eye(2), (4, 1))
+    s = s_goal.copy()
+    s[2:4] = 0.0  # point 1 mis-tracked at the image corner
+    replaced = np.array([False, True, False, False])
+    law(np.zeros(2), s, s_goal, JacobianEstimate(J=J, s=s_goal, replaced=replaced))
+    now = s_goal.copy()
+    now[0:4] = np.nan  # point 0 dropped mid-image, point 1 lost after its (0, 0) reading
+    _, info = law(np.zeros(2), now, s_goal,
+                  JacobianEstimate(J=J, s=s_goal, replaced=np.array([True, True, False, False])))
+    assert "constraint_events" not in info

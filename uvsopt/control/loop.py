@@ -457,11 +457,14 @@ def qp_law(servo: Any) -> StepLaw:
         track["step"] = float(np.abs(dq).sum())
 
     def events(s: Array, est: JacobianEstimate) -> list[dict[str, Any]]:
-        pts = s.reshape(-1, 2)
+        # Measured points only (tracked and not labelled outliers): a mis-tracked reading
+        # (E8's lost points read as (0, 0)) is neither a position to follow nor a motion.
+        pts = np.where(np.repeat(np.asarray(est.replaced, bool), 2), np.nan, s).reshape(-1, 2)
         seen = np.isfinite(pts).all(axis=1)
+        untracked = ~np.isfinite(s.reshape(-1, 2)).all(axis=1)
         out: list[dict[str, Any]] = []
         if "seen" in last and "margins" in last:
-            lost = last["seen"] & ~seen
+            lost = last["seen"] & untracked
             hit = lost[point_of] & np.isfinite(last["margins"])
             if hit.any():
                 where = _follow_lost_points(last["points"], pts, lost)
