@@ -67,6 +67,16 @@ def test_t5_trifocal_converges_where_ibvs_retreats(tmp_path):
     assert m["min_camera_target_distance_m"] < 0.4  # the trifocal servo advanced
 
 
+def test_t3_with_beta_09_converges(tmp_path):
+    # beta near 1 servoed mostly on J_d, the memory's estimate at its sample nearest the goal
+    # image: an extrapolation until the robot nears the goal (session 1: 7 of 10 seeds without
+    # noise; seed 3 lost its features). J_d now counts only once that sample is near the goal.
+    m = run_quick("trifocal_t3_b09", tmp_path, seed=3, **{"controller.max_steps": 300})
+    assert m["success"] and m["status"] == "converged", m
+    assert m["final_position_error_m"] < 1e-3 and m["final_rotation_error_deg"] < 0.1
+    assert m["beta"] == 0.9
+
+
 def test_t4_reports_the_kept_tensor_elements(tmp_path):
     m = run_quick("trifocal_t4", tmp_path, **{"database.samples": 150,
                                               "controller.max_steps": 300})
