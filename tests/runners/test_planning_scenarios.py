@@ -93,9 +93,10 @@ def test_the_demo_writes_its_figures_scene_and_metrics(tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["success"] and m["occluded_steps"] == 0
     assert m["database_outlier_fraction"] == 0.15
-    # Both direct servos fail on the demo's default seed: pinv covers the target, the QP sticks.
-    assert m["direct_servo_success"] is False
+    # The direct pseudo-inverse servo covers the target on the demo's default seed; whatever the
+    # direct QP servo does (it may slide round locally), it never covers it.
     assert m["baselines"]["direct gm+pinv"]["occluded_steps"] > 0
+    assert m["baselines"]["direct gm+qp"]["occluded_steps"] == 0
     names = {p.name for p in out.files}
     for stem in ("planning_image", "planning_trees", "planning_errors"):
         assert {f"{stem}.png", f"{stem}.svg"} <= names
