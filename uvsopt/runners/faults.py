@@ -33,7 +33,9 @@ under every fault and variant (a paired comparison), and the ``none`` fault repr
 servo runner's run at the same seed exactly. The campaign's verdict (``summary`` in
 metrics.json) counts what issue 8 wants to be zero: crashes (exceptions, caught and counted
 with their message), commanded steps outside the joint limits, ground-truth occlusions or FOV
-exits in runs that report success (status ``converged``) by a constrained (QP) variant, and
+exits in runs that report success (status ``converged``; a run that ends
+``converged_after_violation`` has seen a constraint event and does not claim it) by a
+constrained (QP) variant, and
 runs that report success while the true final image error exceeds ``honest_tol_px``. The
 unconstrained baselines (``+pinv``) are not asked to keep any margin; their occlusions and FOV
 exits are listed apart, as the failure the QP step exists to prevent.
