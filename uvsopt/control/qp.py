@@ -483,6 +483,12 @@ class QPServo:
         if banner.getvalue().strip():
             logger.debug("%s printed at construction: %s", solver, banner.getvalue().strip())
         self._p = np.zeros(int(self._offsets[-1]))
+        # CasADi's buffer interface reads self._p and writes self._sol in place: no conversion
+        # to and from DM at each call (a third of the solver call's wall time).
+        self._sol = np.zeros(self._solve.size1_out(0))
+        self._buffer, self._trigger = self._solve.buffer()
+        self._buffer.set_arg(0, memoryview(self._p))
+        self._buffer.set_res(0, memoryview(self._sol))
 
     def _trivial_problem(self) -> Array:
         p = np.zeros(int(self._offsets[-1]))
@@ -644,16 +650,16 @@ class QPServo:
         # p[o[6]:] keeps the previous solution and multipliers: the warm start.
         t0 = time.perf_counter()
         try:
-            out = self._solve(p)
+            self._trigger()
             solve_time = time.perf_counter() - t0
-            stats = self._solve.stats()
+            stats = self._buffer.stats()
         except RuntimeError as err:
             logger.warning("QP solver %s raised, safe stop: %s", st.solver, err)
             p[o[6] :] = 0.0
             return self._stop(
                 "solver_failed", m_all, f"error: {err}", time.perf_counter() - t0, engaged
             )
-        sol = np.asarray(out, dtype=np.float64).reshape(-1)
+        sol = self._sol
         x = sol[: o[5] - o[4]]
         s0 = N + self._n_a
         solver_status = str(stats.get("return_status", ""))
