@@ -61,13 +61,18 @@ full step, more where the memory is sparse or corrupted). Two guards, chosen by 
 
    written with ``a_j >= |dq_j|`` (N more variables, cost ``mu a^2``, 2N more rows) so the
    step stays a QP. :func:`uvsopt.control.loop.qp_law` sets ``r_i`` from the last step: the
-   miss of a point's displacement beyond the tracker-noise tolerance, per rad of the step,
-   halved at every step without new evidence. Well-predicted points are not slowed (their
-   miss is noise, ``r_i = 0``); a point whose Jacobian rows are wrong is kept from a large
-   step toward its limit. Correcting the margin by the last step's miss itself (a disturbance
-   estimate) was rejected: on these runs the misses of consecutive steps are anti-correlated
-   (the tracker noise of the margin, ~1 px, enters one step's miss and the next with opposite
-   signs).
+   miss of a point's displacement beyond the tracker-noise tolerance, per rad of the step
+   (at least 0.01 rad), halved at every step without new evidence. Well-predicted points are
+   not slowed (their miss is noise, ``r_i = 0``); a point whose Jacobian rows are wrong is
+   kept from a large step toward its limit. Measured with a 3 px tolerance (the scenarios'):
+   all 20 runs of each scenario converge, the smallest true occlusion margin goes from 9.9 to
+   10.5 px and the FOV margin from 10.9 to 11.4 px; 2 px also stopped the fault campaign's
+   40 %-corrupted-memory exit but blocked one occlusion run. Rows far off in direction can
+   still take a point out (the tightening then pushes along the wrong gradient): the loop
+   reports that as a constraint event (:func:`uvsopt.control.loop.qp_law`). Correcting
+   the margin by the last step's miss itself (a disturbance estimate) was rejected: on these
+   runs the misses of consecutive steps are anti-correlated (the tracker noise of the margin,
+   ~1 px, enters one step's miss and the next with opposite signs).
 
 Infeasibility
 -------------
