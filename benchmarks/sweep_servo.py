@@ -14,7 +14,9 @@ noise, judged by ground truth) without figures. The table gives, per variant:
 - ``occluded``: seeds with a truly occluded target point (occluded_steps > 0);
 - ``occ_below``: seeds whose true occlusion margin went below ``zeta - 3 noise``;
 - ``min_fov`` / ``min_occ``: the smallest true margins over all seeds (px);
-- ``soft``: QP steps that needed slack, summed over seeds; median steps and step time.
+- ``soft``: QP steps that needed slack, summed over seeds; median steps and step time;
+- ``events``: seeds in which the QP law recorded a constraint event (a target point lost
+  where the image motion puts it across a limit).
 
 ``--out`` writes the per-seed metrics and the table as JSON. Step times of a parallel sweep
 are inflated by the workers sharing the cores (``--jobs 1``, or ``bench_loop.py``, for timing).
@@ -79,6 +81,7 @@ def table(per_seed: dict[int, dict[str, dict[str, Any]]], zeta_fov: float, zeta_
             "min_fov": float(min(m["min_fov_margin_px"] for m in ms)),
             "min_occ": float(min(occ)) if occ else None,
             "soft": int(sum(m["qp_infeasible_steps"] for m in ms)),
+            "events": sum(m.get("constraint_events", 0) > 0 for m in ms),
             "median_steps": float(np.median([m["steps"] for m in ms])),
             "median_step_ms": float(np.median([m["median_step_time_ms"] for m in ms])),
             "statuses": {s: sum(m["status"] == s for m in ms)
@@ -89,7 +92,7 @@ def table(per_seed: dict[int, dict[str, dict[str, Any]]], zeta_fov: float, zeta_
 
 def format_table(rows: dict[str, dict[str, Any]]) -> str:
     cols = ["seeds", "success", "reached", "fov_viol", "below_zeta", "occluded", "occ_below",
-            "min_fov", "min_occ", "soft", "median_steps", "median_step_ms"]
+            "min_fov", "min_occ", "soft", "events", "median_steps", "median_step_ms"]
     width = max(len(v) for v in rows) + 2
     w = {c: max(8, len(c) + 1) for c in cols}
     lines = ["variant".ljust(width) + "".join(f"{c:>{w[c]}}" for c in cols) + "  statuses"]
