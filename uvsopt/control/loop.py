@@ -662,7 +662,8 @@ class LoopResult:
     ``info[t]`` holds step t's estimate status and the law's info (for the QP law: status,
     solve time, slack, binding constraints and measured margins), and ``"clipped"`` when the
     loop's joint-limit guard shortened the step. ``constraint_events`` lists every probable
-    margin violation the law reported (``{"step", "constraint", "margin_px"}``, see
+    margin violation the law reported (``{"step", "constraint", "margin_px",
+    "estimated_margin_px"}``, see
     :func:`qp_law`); with any, a converged run ends ``"converged_after_violation"``.
     """
 
