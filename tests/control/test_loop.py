@@ -528,3 +528,35 @@ def test_mis_tracked_points_neither_move_nor_follow_a_lost_point():
     _, info = law(np.zeros(2), now, s_goal,
                   JacobianEstimate(J=J, s=s_goal, replaced=np.array([True, True, False, False])))
     assert "constraint_events" not in info
+
+
+class _OffPredictions:
+    """A source that replaces the first n points by predictions 3 px off (joint noise)."""
+
+    def __init__(self, A, n):
+        self.A, self.n = A, n
+
+    def estimate(self, q, s, s_obstacles=()):
+        from uvsopt.control.loop import JacobianEstimate
+
+        used = s.copy()
+        used[: 2 * self.n : 2] += 3.0
+        replaced = np.arange(len(s) // 2) < self.n
+        return JacobianEstimate(J=self.A, s=used, replaced=replaced)
+
+    def observe(self, q, s):
+        pass
+
+
+@pytest.mark.parametrize(("n_replaced", "status"), [(1, "converged"), (3, "stalled")])
+def test_predictions_of_a_minority_do_not_veto_convergence(linear, n_replaced, status):
+    # Measured points at the goal are the evidence; with at least half of them measured, the
+    # memory's (here 3 px off) predictions of the others neither count nor veto. With most
+    # points predicted, the features servoed on must be at the goal too.
+    system, A = linear
+    s_goal = system.read_features()  # at the goal, and a law that holds still there
+    res = run_servo(system, system, s_goal, _OffPredictions(A, n_replaced),
+                    _law(lambda q: np.zeros(4)),
+                    LoopSettings(max_steps=40, tol_px=1.2, settle_steps=3, stall_steps=20))
+    assert res.error_px[-1] > 1.2  # the features servoed on are off by the predictions
+    assert res.status == status

@@ -800,12 +800,15 @@ def run_servo(
         lost_for = 0 if tracked else lost_for + 1
         measured = _measured_points(s, est.replaced)
         blind_for = 0 if measured.any() else blind_for + 1
-        if not (tracked and err < settings.tol_px):
+        # Convergence needs evidence: the measured points themselves must be at the goal. With
+        # at least half of the points measured, the memory's predictions of the others (off
+        # by a few pixels under joint-reading noise) do not veto it either.
+        sel = np.repeat(measured, 2)
+        at_goal = measured.any() and image_error_rms(s[sel], s_goal[sel]) < settings.tol_px
+        if not tracked or (2 * measured.sum() < measured.size and not err < settings.tol_px):
             settled = 0
         elif measured.any():
-            # Convergence needs evidence: the measured points themselves must be at the goal.
-            sel = np.repeat(measured, 2)
-            settled = settled + 1 if image_error_rms(s[sel], s_goal[sel]) < settings.tol_px else 0
+            settled = settled + 1 if at_goal else 0
         # else: the memory's predictions alone neither confirm nor refute convergence.
         if tracked and err < best * (1.0 - settings.stall_improvement):
             best, best_t, active_steps = err, t, []
