@@ -11,7 +11,7 @@ def _metrics() -> dict:
     m = {"scenario": "demo", "seed": 3, "success": True, "status": "converged", "steps": 12,
          "final_image_error_px": 0.123456, "occluded_steps": 0,
          "baselines": {"direct gm+pinv": {"success": False, "status": "converged",
-                                          "occluded_steps": 5}}}
+                                          "occluded_steps": 5}, "uvsrrt": {}}}
     m.update({f"extra_{i}": i for i in range(40)})  # what the screen leaves to metrics.json
     return m
 
@@ -26,6 +26,7 @@ def test_summary_fits_one_screen_and_names_the_headline(tmp_path: Path) -> None:
     assert any(line.split() == ["success", "True"] for line in lines)
     assert any(line.split() == ["final_image_error_px", "0.1235"] for line in lines)
     assert any("direct gm+pinv" in line and "occluded_steps 5" in line for line in lines)
+    assert any(line.split() == ["uvsrrt", "not", "run"] for line in lines)
     assert "40 more in metrics.json" in text
     assert "extra_7" not in text
     assert "metrics.json" in lines[-1] and "scene.html" in lines[-1]

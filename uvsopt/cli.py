@@ -49,7 +49,7 @@ def _summary(metrics: dict, out_dir: Path) -> str:
             parts = [f"{k} {_shown(b[k])}" for k in ("success", "status", "steps",
                                                      "final_image_error_px", "occluded_steps",
                                                      "fov_exit_steps") if k in b]
-            lines.append(f"    {name:<18} " + ", ".join(parts))
+            lines.append(f"    {name:<18} " + (", ".join(parts) or "not run"))
     rest = len(metrics) - len(keys) - 2 - ("baselines" in metrics)
     if rest > 0:
         lines.append(f"  ... and {rest} more in metrics.json")
