@@ -275,6 +275,22 @@ def test_every_solver_gives_the_same_step(solver: str) -> None:
         np.testing.assert_allclose(res.slack, ref.slack, atol=1e-5)
 
 
+def _dampers_by_hand(
+    s: np.ndarray, tri: np.ndarray, J: np.ndarray, J_o: np.ndarray, xi: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The damper rows of the constrained problem written out independently of the QP:
+    gradients G (c, N), margins m (c,), which are engaged (below 40 px) and their bounds b."""
+    fov = fov_margins(s, SIZE)
+    occ = polygon_signed_distance(s.reshape(4, 2), tri.reshape(3, 2))
+    G = np.vstack([
+        fov.grad @ J,
+        occ.grad_points[:, :1] * J[0::2] + occ.grad_points[:, 1:] * J[1::2]
+        + occ.grad_polygon.reshape(4, 6) @ J_o,
+    ])
+    m = np.r_[fov.values, occ.d]
+    return G, m, m < 40.0, -xi * (m - 10.0) / (40.0 - 10.0)
+
+
 def test_constrained_step_matches_an_independent_slsqp_solution() -> None:
     # The same problem written from the module's equations, solved by scipy's SLSQP with the
     # engaged dampers as hard constraints (the slack is zero when they can all be met).
@@ -284,16 +300,7 @@ def test_constrained_step_matches_an_independent_slsqp_solution() -> None:
         np.zeros(4), s, s_goal, J, s_obstacles=[tri], J_obstacles=[J_o]
     )
     assert res.status == "ok"
-    fov = fov_margins(s, SIZE)
-    occ = polygon_signed_distance(s.reshape(4, 2), tri.reshape(3, 2))
-    G = np.vstack([
-        fov.grad @ J,
-        occ.grad_points[:, :1] * J[0::2] + occ.grad_points[:, 1:] * J[1::2]
-        + occ.grad_polygon.reshape(4, 6) @ J_o,
-    ])
-    m = np.r_[fov.values, occ.d]
-    on = m < 40.0
-    b = -st_.xi * (m - 10.0) / (40.0 - 10.0)
+    G, m, on, b = _dampers_by_hand(s, tri, J, J_o, st_.xi)
     e = s - s_goal
 
     def cost(dq: np.ndarray) -> float:
@@ -397,16 +404,7 @@ def test_robust_dampers_match_an_independent_slsqp_solution() -> None:
     r = np.full(len(servo.constraint_names), 300.0)
     res = servo.step(np.zeros(4), s, s_goal, J, s_obstacles=[tri], J_obstacles=[J_o],
                      gradient_error=r)
-    fov = fov_margins(s, SIZE)
-    occ = polygon_signed_distance(s.reshape(4, 2), tri.reshape(3, 2))
-    G = np.vstack([
-        fov.grad @ J,
-        occ.grad_points[:, :1] * J[0::2] + occ.grad_points[:, 1:] * J[1::2]
-        + occ.grad_polygon.reshape(4, 6) @ J_o,
-    ])
-    m = np.r_[fov.values, occ.d]
-    on = m < 40.0
-    b = -st_.xi * (m - 10.0) / (40.0 - 10.0)
+    G, m, on, b = _dampers_by_hand(s, tri, J, J_o, st_.xi)
     e = s - s_goal
 
     def cost(x: np.ndarray) -> float:
