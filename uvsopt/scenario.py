@@ -601,3 +601,33 @@ def random_goal(
            if path_occlusion_px and (path_occlusion_px[0] or path_occlusion_px[1]) else "")
         + "; check the task table"
     )
+
+
+def task_goal(
+    world: Any, q0: np.ndarray, task: Mapping[str, Any], rng: np.random.Generator
+) -> np.ndarray:
+    """The goal configuration of a scenario's ``[task]`` table (sim side).
+
+    ``task.goal`` when given (checked against the joints), otherwise :func:`random_goal` with
+    the table's ``goal_*`` settings, drawing from ``rng``.
+    """
+    if task["goal"]:
+        q_goal = np.asarray(task["goal"], float)
+        if q_goal.shape != q0.shape:
+            raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
+        return q_goal
+    return random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
+                       box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
+                       border_px=task["goal_border_px"],
+                       occlusion_margin_px=task["goal_occlusion_margin_px"],
+                       path_occlusion_px=task["goal_path_occlusion_px"])
+
+
+def goal_image(
+    world: Any, q_goal: np.ndarray, task: Mapping[str, Any], rng: np.random.Generator
+) -> np.ndarray:
+    """Teach by showing: the mean of ``task.goal_frames`` tracker readings at the goal
+    configuration (M,), the only thing of the goal the controller is told."""
+    return np.nanmean(
+        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
+    )

@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt._validation import as_array, as_rng
+from uvsopt._validation import as_rng
 from uvsopt.control.loop import (
     STATUSES,
     run_servo,
@@ -63,7 +63,7 @@ from uvsopt.control.loop import (
 from uvsopt.errors import InputError, ScenarioError
 from uvsopt.runners.judge import judge
 from uvsopt.runners.servo import build_memory, controller_for, parse_variant
-from uvsopt.scenario import build_world, load_scenario, random_goal
+from uvsopt.scenario import build_world, goal_image, load_scenario, task_goal
 from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
 from uvsopt.sim.world import SimulatedSystem, World
 
@@ -393,17 +393,8 @@ def build_task(cfg: dict[str, Any], seed: int, variants: Sequence[str] = ()) -> 
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
     task, ctl = cfg["task"], cfg["controller"]
-    if task["goal"]:
-        q_goal = as_array(task["goal"], "task.goal", q0.shape)
-    else:
-        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
-                             box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
-                             border_px=task["goal_border_px"],
-                             occlusion_margin_px=task["goal_occlusion_margin_px"],
-                             path_occlusion_px=task["goal_path_occlusion_px"])
-    s_goal = np.nanmean(
-        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
-    )
+    q_goal = task_goal(world, q0, task, rng)
+    s_goal = goal_image(world, q_goal, task, rng)
     chosen = list(variants) or ctl["variants"] or [
         f"{'broyden' if ctl['jacobian'] == 'broyden' else ctl['estimator']}+{ctl['law']}"
     ]

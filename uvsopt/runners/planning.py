@@ -41,7 +41,7 @@ from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace,
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge, save_trajectory
 from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant, run_variant
-from uvsopt.scenario import build_world, random_goal
+from uvsopt.scenario import build_world, goal_image, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
 
 log = logging.getLogger(__name__)
@@ -149,18 +149,11 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
     """
     task = cfg["task"]
     if task["goal"]:
-        q_goal = np.asarray(task["goal"], float)
-        if q_goal.shape != q0.shape:
-            raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
-        return q_goal, 0
+        return task_goal(world, q0, task, rng), 0
     ctl = cfg["controller"]
     lo, hi = explored_box(cfg, world, q0)
     for refused in range(_GOAL_ATTEMPTS):
-        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
-                             box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
-                             border_px=task["goal_border_px"],
-                             occlusion_margin_px=task["goal_occlusion_margin_px"],
-                             path_occlusion_px=task["goal_path_occlusion_px"])
+        q_goal = task_goal(world, q0, task, rng)
         if exp["goal_obstacle_in_view"] and not _obstacles_in_view(world, q_goal):
             continue
         if not exp["solvable_goals"]:
@@ -325,10 +318,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
     q_goal, refused_goals = draw_goal(cfg, exp, world, q0, rng)
-    task = cfg["task"]
-    s_goal = np.nanmean(
-        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
-    )
+    s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
     s_goal_true = world.true_features(q_goal)
 

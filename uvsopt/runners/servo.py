@@ -26,7 +26,7 @@ from uvsopt.control.loop import (
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.runners.judge import judge, save_trajectory
-from uvsopt.scenario import build_world, random_goal
+from uvsopt.scenario import build_world, goal_image, task_goal
 from uvsopt.sim.explore import explore
 from uvsopt.sim.tracker import inject_outliers
 from uvsopt.sim.world import SimulatedSystem, World
@@ -182,21 +182,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
     task, ctl = cfg["task"], cfg["controller"]
-    if task["goal"]:
-        q_goal = np.asarray(task["goal"], float)
-        if q_goal.shape != q0.shape:
-            raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
-    else:
-        q_goal = random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
-                             box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
-                             border_px=task["goal_border_px"],
-                             occlusion_margin_px=task["goal_occlusion_margin_px"],
-                             path_occlusion_px=task["goal_path_occlusion_px"])
-    # Teach by showing: the goal image is the mean of a few tracker readings at the goal
-    # configuration, which the controller is never told.
-    s_goal = np.nanmean(
-        [world.read(q_goal, rng, outliers=False).s for _ in range(task["goal_frames"])], axis=0
-    )
+    q_goal = task_goal(world, q0, task, rng)
+    s_goal = goal_image(world, q_goal, task, rng)
     variants = ctl["variants"] or [
         f"{'broyden' if ctl['jacobian'] == 'broyden' else ctl['estimator']}+{ctl['law']}"
     ]
