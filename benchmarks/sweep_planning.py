@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import contextlib
 import json
 import tempfile
 import time
@@ -36,16 +35,7 @@ from typing import Any
 import numpy as np
 
 from uvsopt.scenario import _jsonable, load_scenario
-
-
-def _one_blas_thread() -> Any:
-    """One BLAS thread per worker: the matrices are tiny, and workers that each start a BLAS
-    thread per core oversubscribe the machine."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # a dev dependency (through scikit-learn); without it, no limit
-        return contextlib.nullcontext()
-    return threadpool_limits(1)
+from uvsopt.sweep import one_blas_thread
 
 
 def run_seed(scenario: str, overrides: Sequence[str], seed: int) -> dict[str, Any]:
@@ -53,7 +43,7 @@ def run_seed(scenario: str, overrides: Sequence[str], seed: int) -> dict[str, An
     from uvsopt.runners.planning import run
 
     cfg = load_scenario(scenario, list(overrides))
-    with tempfile.TemporaryDirectory() as tmp, _one_blas_thread():
+    with tempfile.TemporaryDirectory() as tmp, one_blas_thread():
         return run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
 
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import contextlib
 import json
 import sys
 import tempfile
@@ -38,16 +37,7 @@ from typing import Any
 import numpy as np
 
 from uvsopt.scenario import _jsonable, load_scenario
-
-
-def _one_blas_thread() -> Any:
-    """One BLAS thread per worker: the loop's matrices are tiny, and workers that each start
-    a BLAS thread per core oversubscribe the machine (step times several times too long)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # a dev dependency (through scikit-learn); without it, no limit
-        return contextlib.nullcontext()
-    return threadpool_limits(1)
+from uvsopt.sweep import one_blas_thread
 
 
 def run_seed(scenario: str, overrides: Sequence[str], seed: int) -> dict[str, Any]:
@@ -55,7 +45,7 @@ def run_seed(scenario: str, overrides: Sequence[str], seed: int) -> dict[str, An
     from uvsopt.runners.servo import run
 
     cfg = load_scenario(scenario, list(overrides))
-    with tempfile.TemporaryDirectory() as tmp, _one_blas_thread():
+    with tempfile.TemporaryDirectory() as tmp, one_blas_thread():
         metrics = run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
     out = {metrics["variant"]: {k: v for k, v in metrics.items() if k != "baselines"}}
     out.update(metrics.get("baselines", {}))

@@ -46,6 +46,18 @@ LOCAL_DASK_MEMORY_LIMIT = "2GiB"
 _SEED_WORDS = 4
 
 
+def one_blas_thread() -> Any:
+    """A context in which BLAS uses one thread: for a trial worker whose matrices are tiny
+    (workers that each start a BLAS thread per core oversubscribe the machine, and servo step
+    times come out several times too long). A no-op without ``threadpoolctl`` (a dev
+    dependency, through scikit-learn)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
 def seeded_items(seed: int | None, n: int) -> list[int]:
     """Independent per-trial seeds spawned from one seed (``numpy.random.SeedSequence.spawn``).
 
