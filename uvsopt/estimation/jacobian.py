@@ -437,11 +437,9 @@ def _irls(
             Xs1, Xt1, Yt1 = Xt[0].T, Xt[0], Yt[0]  # (R, P), (P, R), (m, d, R)
             Ym = Yt1.reshape(m * d, R)
             valid1 = None if all_valid else valid[0]
-            med1 = None if all_valid else _MaskedMedian(valid1)
-            fvalid1, floor1 = fvalid[0], floor[0]
+            fvalid1 = fvalid[0]
             sw1 = None if update else sigma_fixed[0]
             x1, sig1, labels1, coef1 = x[0], sig[0], labels[0], coef[0]
-            inv_chi = 1.0 / chi_med
             for it in range(max_iter - 1):
                 w1 = est.weight(x1 / (sig1 if sw1 is None else sw1)[:, None])
                 if valid1 is not None:
@@ -456,12 +454,7 @@ def _irls(
                 r1 = new1.transpose(0, 2, 1).reshape(m * d, P) @ Xt1
                 np.subtract(Ym, r1, out=r1)
                 x1 = _norms_over_d(r1.reshape(m, d, R), overwrite=True)
-                if med1 is None:
-                    srt = np.sort(x1, axis=-1)
-                    mid = 0.5 * (srt[:, (R - 1) // 2] + srt[:, R // 2])
-                else:
-                    mid = med1(x1)
-                sig1 = np.fmax(mid * inv_chi, floor1)
+                sig1 = scale(x1[None], vmask, floor)[0]  # the start's median plan, reused
                 new_labels = x1 <= cut * sig1[:, None]
                 if valid1 is not None:
                     new_labels &= valid1
