@@ -216,8 +216,7 @@ class MemorySource:
         outvoted = self._reading_outvotes_memory(fits, readings)
         if outvoted is not None:
             notes.append(outvoted[0])
-        Js, ss = [], []
-        replaced = np.asarray(fits[0].outlier_points, bool)
+        Js, ss, stored = [], [], []
         for b, (fit, reading) in enumerate(zip(fits, readings, strict=True)):
             J = np.array(fit.J, dtype=float)
             bad = ~np.isfinite(J).all(axis=1)
@@ -231,15 +230,20 @@ class MemorySource:
             if np.isfinite(J).all() and np.any(J):
                 self._last_J[b] = J
             sb = np.array(fit.s, dtype=float)
+            replaced_b = np.asarray(fit.outlier_points, bool)
             if reading is not None:
                 # A point the fit could not label keeps its reading (NaN if untracked), and so
                 # does one kept because the reading outvoted the memory.
                 keep_b = ~np.isfinite(sb)
                 if outvoted is not None:
                     keep_b |= np.repeat(outvoted[1][b], 2)
-                    if b == 0:
-                        replaced = replaced & ~outvoted[1][0]
+                    replaced_b = replaced_b & ~outvoted[1][b]
                 sb = np.where(keep_b, reading, sb)
+            # What the memory stores: the reading, NaN where it was untracked or replaced.
+            stored.append(np.full(len(sb), np.nan) if reading is None
+                          else np.where(np.repeat(replaced_b, 2), np.nan, reading))
+            if b == 0:
+                outlier_points = replaced_b
             if b > 0:
                 lost = ~np.isfinite(sb)
                 last_s = self._last_s[b]
@@ -251,7 +255,6 @@ class MemorySource:
             Js.append(J)
             ss.append(sb)
         s_used = ss[0]
-        outlier_points = replaced
         # The memory stores what was measured: a replaced point (an outlier, or lost and
         # predicted) is stored as NaN, never as the memory's own prediction, and a reading
         # with no measured target point not at all. Stored predictions let the memory confirm
@@ -260,9 +263,9 @@ class MemorySource:
         # (E7, a small memory: IRLS stalled in 2 of 20 seeds that way).
         if (self.grow and s is not None and np.isfinite(s_used).all()
                 and _measured_points(s, outlier_points).any()
-                and self.target_db.add(q, np.where(np.repeat(outlier_points, 2), np.nan, s))):
-            for b, db in enumerate(self.obstacle_dbs, start=1):
-                db.add(q, self._measured(fits[b], readings[b], outvoted, b))
+                and self.target_db.add(q, stored[0])):
+            for db, row in zip(self.obstacle_dbs, stored[1:], strict=True):
+                db.add(q, row)
         J = Js[0]
         ok = bool(np.isfinite(J).all() and np.any(J))
         status = fits[0].status if not notes else "; ".join(notes)
@@ -271,19 +274,6 @@ class MemorySource:
             status=status if ok else f"no usable Jacobian ({status})",
             s_obstacles=tuple(ss[1:]), J_obstacles=tuple(Js[1:]),
         )
-
-    @staticmethod
-    def _measured(fit: Any, reading: Array | None, outvoted: Any, b: int) -> Array:
-        """Obstacle ``b``'s reading as stored: NaN where it was untracked or replaced."""
-        n = len(np.asarray(fit.s))
-        if reading is None:
-            return np.full(n, np.nan)
-        out = np.asarray(fit.outlier_points, bool)
-        if out.shape != (n // 2,):
-            out = np.zeros(n // 2, bool)
-        if outvoted is not None:
-            out = out & ~outvoted[1][b]
-        return np.where(np.repeat(out, 2), np.nan, reading)
 
     @staticmethod
     def _reading_outvotes_memory(
