@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 from uvsopt.control.loop import LoopSettings, MemorySource, qp_law, run_servo
 from uvsopt.control.qp import QPServo
 from uvsopt.runners.servo import _qp_settings, build_memory
-from uvsopt.scenario import build_world, load_scenario, random_goal
+from uvsopt.scenario import build_world, load_scenario, task_goal
 from uvsopt.sim.world import SimulatedSystem
 
 SCENARIO = "servo_occlusion_local"
@@ -68,10 +68,7 @@ def episodes(n: int, samples: int) -> dict[str, Any]:
     step_times, solve, readings = [], [], []
     for seed in range(n):
         g_rng = np.random.default_rng(seed)
-        q_goal = random_goal(world, q0, g_rng, task["goal_px"], task["goal_fov_margin_px"],
-                             box=task["goal_box"],
-                             occlusion_margin_px=task["goal_occlusion_margin_px"],
-                             path_occlusion_px=task["goal_path_occlusion_px"])
+        q_goal = task_goal(world, q0, task, g_rng)
         s_goal = world.read(q_goal, g_rng, outliers=False).s
         system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]))
         source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs],
