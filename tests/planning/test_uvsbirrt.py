@@ -489,7 +489,7 @@ def test_planner_checks_its_arguments(world, spaces):
     ],
 )
 def test_step_scale_bounds_target_and_relative_motion(motion, expected):
-    from uvsopt.planning.uvsbirrt import _image_step_scale
+    from uvsopt.planning.search import _image_step_scale
 
     motion = np.array(motion)
     scale = _image_step_scale(motion, 4, 5.0)

@@ -49,7 +49,10 @@ from uvsopt.control.loop import (
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.memory import VisualMotorDatabase
-from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace, plan
+from uvsopt.planning.result import Plan
+from uvsopt.planning.settings import UVSPlannerSettings
+from uvsopt.planning.space import VisualMotorSpace
+from uvsopt.planning.uvsbirrt import plan
 
 __all__ = [
     "FOLLOW_STATUSES",

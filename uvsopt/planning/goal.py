@@ -27,7 +27,7 @@ from uvsopt.control.law import image_error_rms, uvs_step
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.memory import VisualMotorDatabase
-from uvsopt.planning.uvsbirrt import FeaturePredictor
+from uvsopt.planning.predictor import FeaturePredictor
 
 __all__ = ["GOAL_STATUSES", "GoalEstimate", "GoalSettings", "estimate_goal_state"]
 
@@ -206,7 +206,7 @@ def estimate_goal_state(
                 f"q_lower must be < q_upper for every joint, got {q_lower.tolist()} and "
                 f"{q_upper.tolist()}"
             )
-    return _estimate_goal(predictor, q_start, s_goal, q_lower, q_upper, settings)
+    return virtual_servo_goal(predictor, q_start, s_goal, q_lower, q_upper, settings)
 
 
 def _state_at(
@@ -214,12 +214,11 @@ def _state_at(
 ) -> tuple[Array, Array, Array, bool] | None:
     """(q, s, J, snapped) at q: predicted inside the explored region, snapped outside."""
     M = predictor.n_features
-    out, _, status = predictor._predict(q)
+    out, _, status = predictor.predict_unchecked(q)
     if out is not None:
         return q, out[0][:M], out[1][:M], False
     k = min(_SNAP_CANDIDATES, predictor.n_samples)
-    _, idx = predictor._kdtree.query(q, k=k)
-    idx = np.atleast_1d(idx)
+    idx = predictor.nearest_samples(q, k)
     s, J, ok = predictor.sample_estimates(idx)
     if not ok.any():
         return None
@@ -227,7 +226,7 @@ def _state_at(
     return predictor.q[idx[j]].copy(), s[j, :M], J[j, :M], True
 
 
-def _estimate_goal(
+def virtual_servo_goal(
     predictor: FeaturePredictor,
     q_start: Array,
     s_goal: Array,

@@ -1,0 +1,308 @@
+"""The search of UVSBiRRT (Algorithms 4 and 5) and of the single-tree UVSRRT, with shortcuts.
+
+Trees of visual-motor states ``(q, s, J, obstacle features)`` grow by UVS-law walks
+``dq = -lambda J^+ (s - s_rand)`` toward robustified free samples of the target memory; every
+step of a walk is checked by the :class:`~uvsopt.planning.space.VisualMotorSpace`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt.control.law import uvs_step
+from uvsopt.planning.settings import UVSPlannerSettings
+from uvsopt.planning.space import State, VisualMotorSpace
+
+__all__ = ["SearchOutcome", "SearchTree", "search"]
+
+logger = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+# Walk outcomes (Algorithm 4).
+TRAPPED, ADVANCED, REACHED = "trapped", "advanced", "reached"
+
+# A walk whose image error has not fallen by this many pixels in _STALL_STEPS steps is stuck.
+_STALL_PX = 1e-3
+_STALL_STEPS = 5
+
+
+class SearchTree:
+    """A search tree of visual-motor states in growable arrays (``n`` nodes filled)."""
+
+    def __init__(self, root: State, key: Callable[[Array, Array], Array], m: int) -> None:
+        cap = 256
+        N, M_all = root.J.shape[1], root.f.shape[0]
+        self._key, self._m = key, m
+        self.q = np.empty((cap, N))
+        self.f = np.empty((cap, M_all))
+        self.J = np.empty((cap, M_all, N))
+        self.parent = np.empty(cap, dtype=np.intp)
+        self.keys = np.empty((cap, key(root.q, root.f[:m]).size))
+        self.n = 0
+        self.add(root, -1)
+
+    def add(self, st: State, parent: int) -> int:
+        if self.n == self.q.shape[0]:
+            for name in ("q", "f", "J", "parent", "keys"):
+                old = getattr(self, name)
+                new = np.empty((2 * old.shape[0],) + old.shape[1:], dtype=old.dtype)
+                new[: self.n] = old[: self.n]
+                setattr(self, name, new)
+        i = self.n
+        self.q[i], self.f[i], self.J[i], self.parent[i] = st.q, st.f, st.J, parent
+        self.keys[i] = self._key(st.q, st.f[: self._m])
+        self.n = i + 1
+        return i
+
+    def state(self, i: int) -> State:
+        return State(self.q[i], self.f[i], self.J[i])
+
+    def nearest(self, q: Array, s: Array) -> int:
+        """The node nearest to the state (q, s) (s: target features) in the tree's metric."""
+        diff = self.keys[: self.n] - self._key(q, s)
+        return int(np.argmin(np.einsum("ij,ij->i", diff, diff)))
+
+    def branch(self, i: int) -> list[int]:
+        """Node indices from the root to node i."""
+        out = []
+        while i >= 0:
+            out.append(i)
+            i = int(self.parent[i])
+        return out[::-1]
+
+
+def _walk(
+    space: VisualMotorSpace,
+    start: State,
+    s_target: Array,
+    q_target: Array,
+    settings: UVSPlannerSettings,
+    max_steps: int,
+) -> tuple[str, list[State]]:
+    """EXTENDUVSRRT's inner loop: UVS steps from ``start`` toward the image ``s_target``.
+
+    Returns the outcome and the valid states reached (not including ``start``): REACHED when
+    within epsilon of ``s_target`` (and ``max_step`` of ``q_target``), TRAPPED when the next
+    step violated a constraint, ADVANCED when the horizon ended or the walk stalled.
+    """
+    M = space.predictor.n_features
+    eps, joint_tol = settings.epsilon, settings.max_step
+    states: list[State] = []
+    st = start
+    best, since = np.inf, 0
+    for _ in range(max_steps + 1):
+        s, J = st.f[:M], st.J[:M]
+        e = (s - s_target).reshape(-1, 2)
+        err = float(np.sqrt(np.einsum("ij,ij->i", e, e)).max())
+        if err <= eps and float(np.max(np.abs(st.q - q_target))) <= joint_tol:
+            return REACHED, states
+        if len(states) == max_steps:
+            break
+        if err < best - _STALL_PX:
+            best, since = err, 0
+        else:
+            since += 1
+            if since >= _STALL_STEPS:
+                break
+        dq = uvs_step(J, s, s_target, settings.gain, max_step=settings.max_step)
+        dq *= _image_step_scale(st.J @ dq, M, settings.max_image_step)
+        if not np.abs(dq).max() > 1e-12:
+            break
+        nxt = space.state(st.q + dq)
+        if nxt is None:
+            return TRAPPED, states
+        states.append(nxt)
+        st = nxt
+    return ADVANCED, states
+
+
+def _image_step_scale(motion: Array, m: int, max_image_step: float) -> float:
+    """Scale (<= 1) of a step whose predicted feature motion is ``motion`` (M + sum M_k,).
+
+    Target points move at most ``max_image_step`` and relative to every obstacle vertex at
+    most ``2 max_image_step``: an occlusion margin depends on the relative motion only, and
+    bounding that instead of the obstacle's own motion keeps steps long when the obstacle's
+    image moves with the target's.
+    """
+    pts = motion.reshape(-1, 2)
+    target = pts[: m // 2]
+    peak = float(np.sqrt(np.einsum("ij,ij->i", target, target)).max())
+    scale = max_image_step / peak if peak > max_image_step else 1.0
+    obstacle = pts[m // 2 :]
+    obstacle = obstacle[np.isfinite(obstacle).all(axis=1)]
+    if obstacle.shape[0]:
+        rel = (target[:, None, :] - obstacle[None, :, :]).reshape(-1, 2)
+        peak_rel = float(np.sqrt(np.einsum("ij,ij->i", rel, rel)).max())
+        if peak_rel * scale > 2.0 * max_image_step:
+            scale = 2.0 * max_image_step / peak_rel
+    return scale
+
+
+def _length(space: VisualMotorSpace, states: Sequence[State], key_scale: float) -> float:
+    """Visual-motor length of a chain of states (pixels), the shortcut's objective."""
+    M = space.predictor.n_features
+    if len(states) < 2:
+        return 0.0
+    s = np.array([st.f[:M] for st in states])
+    q = np.array([st.q for st in states])
+    ds = np.diff(s, axis=0)
+    dq = np.diff(q, axis=0) * key_scale
+    return float(np.sqrt(np.einsum("ij,ij->i", ds, ds) + np.einsum("ij,ij->i", dq, dq)).sum())
+
+
+@dataclass
+class SearchOutcome:
+    """What a search found: its status, the path of states and the trees, with timings."""
+
+    status: str
+    path: list[State]
+    trees: list[tuple[SearchTree, str]]
+    iterations: int
+    raw_waypoints: int
+    search_time: float
+    shortcut_time: float
+
+
+def search(
+    space: VisualMotorSpace,
+    q_start: Array,
+    q_goal: Array,
+    settings: UVSPlannerSettings,
+    rng: np.random.Generator,
+    should_stop: Callable[[], bool],
+    bidirectional: bool,
+) -> SearchOutcome:
+    """Algorithm 5 (bidirectional, with swap) or a goal-biased single-tree RRT, then shortcuts."""
+    t0 = time.perf_counter()
+
+    def done(status: str, trees: list[tuple[SearchTree, str]], it: int,
+             path: list[State] | None = None) -> SearchOutcome:
+        return SearchOutcome(status, path or [], trees, it, len(path or []),
+                        time.perf_counter() - t0, 0.0)
+
+    start = space.state(q_start)
+    if start is None:
+        return done("invalid_start", [], 0)
+    goal = space.state(q_goal)
+    if goal is None:
+        return done("invalid_goal", [], 0)
+
+    M, N = space.predictor.n_features, space.n_joints
+    c = float(np.linalg.norm(start.J[:M]) / np.sqrt(N))
+    if settings.metric == "visual_motor":
+        def key(q: Array, s: Array) -> Array:
+            return np.concatenate([s, c * q])
+    elif settings.metric == "joint":
+        def key(q: Array, s: Array) -> Array:
+            return q
+    else:
+        def key(q: Array, s: Array) -> Array:
+            return s
+
+    t_start = SearchTree(start, key, M)
+    trees: list[tuple[SearchTree, str]] = [(t_start, "start")]
+    if bidirectional:
+        trees.append((SearchTree(goal, key, M), "goal"))
+    draw = space.free_sampler(rng)
+
+    def extend(tree: SearchTree, s_target: Array, q_target: Array) -> tuple[str, int]:
+        near = tree.nearest(q_target, s_target)
+        outcome, states = _walk(space, tree.state(near), s_target, q_target, settings,
+                                settings.extend_steps)
+        last = near
+        for st in states:
+            last = tree.add(st, last)
+        return outcome, last if states or outcome == REACHED else -1
+
+    ta, tb = trees[0][0], trees[-1][0]
+    for it in range(1, settings.max_iterations + 1):
+        if should_stop():
+            return done("timeout", trees, it - 1)
+        if not bidirectional and rng.random() < settings.goal_bias:
+            p = None
+        else:
+            p = draw()
+            if p is None:
+                logger.info("every stored sample is occupied: nothing to plan through")
+                return done("failure", trees, it)
+        if bidirectional:
+            _, new_a = extend(ta, *space.predictor.robust_target(p))
+            if new_a >= 0:
+                outcome, new_b = extend(tb, ta.f[new_a, :M], ta.q[new_a])
+                if outcome == REACHED:
+                    a_nodes, b_nodes = ta.branch(new_a), tb.branch(new_b)
+                    if ta is t_start:
+                        path = [ta.state(i) for i in a_nodes] + [
+                            tb.state(i) for i in reversed(b_nodes)
+                        ]
+                    else:
+                        path = [tb.state(i) for i in b_nodes] + [
+                            ta.state(i) for i in reversed(a_nodes)
+                        ]
+                    return _finish(space, path, trees, it, settings, rng, should_stop, t0, c)
+            ta, tb = tb, ta
+        else:
+            if p is None:
+                s_t, q_t = goal.f[:M], goal.q
+            else:
+                s_t, q_t = space.predictor.robust_target(p)
+            outcome, new = extend(t_start, s_t, q_t)
+            if new >= 0:
+                e = (t_start.f[new, :M] - goal.f[:M]).reshape(-1, 2)
+                close = float(np.sqrt(np.einsum("ij,ij->i", e, e)).max()) <= settings.epsilon
+                if close and float(np.max(np.abs(t_start.q[new] - goal.q))) <= settings.max_step:
+                    path = [t_start.state(i) for i in t_start.branch(new)] + [goal]
+                    return _finish(space, path, trees, it, settings, rng, should_stop, t0, c)
+    return done("failure", trees, settings.max_iterations)
+
+
+def _finish(
+    space: VisualMotorSpace,
+    path: list[State],
+    trees: list[tuple[SearchTree, str]],
+    iterations: int,
+    settings: UVSPlannerSettings,
+    rng: np.random.Generator,
+    should_stop: Callable[[], bool],
+    t0: float,
+    key_scale: float,
+) -> SearchOutcome:
+    t_search = time.perf_counter() - t0
+    raw = len(path)
+    if settings.shortcut and settings.shortcut_attempts:
+        path = _shortcut(space, path, settings, rng, should_stop, key_scale)
+    return SearchOutcome("exact_solution", path, trees, iterations, raw, t_search,
+                    time.perf_counter() - t0 - t_search)
+
+
+def _shortcut(
+    space: VisualMotorSpace,
+    path: list[State],
+    settings: UVSPlannerSettings,
+    rng: np.random.Generator,
+    should_stop: Callable[[], bool],
+    key_scale: float,
+) -> list[State]:
+    """Random shortcuts, each a checked UVS walk from waypoint i to waypoint j's image."""
+    M = space.predictor.n_features
+    for _ in range(settings.shortcut_attempts):
+        if len(path) < 3 or should_stop():
+            break
+        i, j = sorted(int(x) for x in rng.choice(len(path), size=2, replace=False))
+        if j - i < 2:
+            continue
+        outcome, states = _walk(space, path[i], path[j].f[:M], path[j].q, settings, j - i - 1)
+        if outcome != REACHED:
+            continue
+        new = [path[i], *states, path[j]]
+        if _length(space, new, key_scale) < _length(space, path[i : j + 1], key_scale):
+            path = path[: i + 1] + states + path[j:]
+    return path

@@ -1,0 +1,278 @@
+"""The planning space: predicted features at any q and the JLIM / FOV / VOV checks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, check_positive
+from uvsopt.constraints import Violations, violations
+from uvsopt.errors import InputError, InputTypeError
+from uvsopt.memory import VisualMotorDatabase
+from uvsopt.planning.predictor import FeaturePredictor, Prediction
+from uvsopt.planning.settings import UVSPlannerSettings, check_settings
+
+__all__ = ["State", "StateCheck", "VisualMotorSpace"]
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+# Samples drawn (and estimated in one batch) per refill of the random-state queue.
+_DRAW_BATCH = 32
+
+
+class State(NamedTuple):
+    """A visual-motor state: joints (N,), all features (M + sum M_k,), all Jacobians."""
+
+    q: Array
+    f: Array
+    J: Array
+
+
+@dataclass(frozen=True)
+class StateCheck:
+    """Whether a joint vector is a valid (free) planning state, and why not.
+
+    Attributes
+    ----------
+    valid : bool
+    reason : str
+        ``"free"``, ``"outside"`` (beyond the exploration radius), ``"no_estimate"``,
+        ``"untracked"`` (a predicted target feature is undefined), ``"jlim"``, ``"fov"``,
+        ``"vov"`` (the first violated, in this order). An obstacle with an undefined predicted
+        vertex (out of view wherever the memory looked) is not checked, as in
+        :func:`uvsopt.constraints.violations`, when its known vertices all lie outside the
+        image (grown by ``zeta_vov``); otherwise the state is ``"untracked"``.
+    prediction : Prediction
+    violations : Violations or None
+        None when nothing could be predicted.
+    """
+
+    valid: bool
+    reason: str
+    prediction: Prediction
+    violations: Violations | None
+
+
+class VisualMotorSpace:
+    """The planning space: predicted features at any q and the JLIM / FOV / VOV checks.
+
+    Parameters
+    ----------
+    predictor : FeaturePredictor
+    q_lower, q_upper : array_like, shape (N,)
+        Joint limits (radians).
+    image_size : array_like, shape (2,)
+        ``(width, height)`` in pixels.
+    zeta_fov, zeta_vov : float
+        Safety distances (pixels).
+    joint_margin : float
+        Joint limits shrunk by this for JLIM (radians).
+    """
+
+    def __init__(
+        self,
+        predictor: FeaturePredictor,
+        q_lower: Any,
+        q_upper: Any,
+        image_size: Any,
+        *,
+        zeta_fov: float = 10.0,
+        zeta_vov: float = 10.0,
+        joint_margin: float = 0.05,
+    ) -> None:
+        if not isinstance(predictor, FeaturePredictor):
+            raise InputTypeError(
+                f"predictor must be a FeaturePredictor, got {type(predictor).__name__}"
+            )
+        N = predictor.n_joints
+        self.predictor = predictor
+        self.q_lower = as_array(q_lower, "q_lower", shape=(N,), copy=True)
+        self.q_upper = as_array(q_upper, "q_upper", shape=(N,), copy=True)
+        if not (self.q_lower < self.q_upper).all():
+            raise InputError(
+                f"q_lower must be < q_upper for every joint, got {self.q_lower.tolist()} and "
+                f"{self.q_upper.tolist()}"
+            )
+        size = as_array(image_size, "image_size", shape=(2,))
+        if (size <= 0).any():
+            raise InputError(f"image_size must be (width, height) > 0 pixels, got {size.tolist()}")
+        self.image_size = (float(size[0]), float(size[1]))
+        self.zeta_fov = float(check_positive(zeta_fov, "zeta_fov", allow_zero=True))
+        self.zeta_vov = float(check_positive(zeta_vov, "zeta_vov", allow_zero=True))
+        self.joint_margin = float(check_positive(joint_margin, "joint_margin", allow_zero=True))
+        if not (2 * self.joint_margin < self.q_upper - self.q_lower).all():
+            raise InputError(
+                f"joint_margin must be less than half of every joint's range, got "
+                f"{self.joint_margin!r}"
+            )
+        # Free/occupied label of every stored sample: -1 unknown, 0 free, 1 occupied.
+        self._label = np.full(predictor.n_samples, -1, dtype=np.int8)
+
+    @classmethod
+    def from_databases(
+        cls,
+        target_db: VisualMotorDatabase,
+        obstacle_dbs: Sequence[VisualMotorDatabase],
+        q_lower: Any,
+        q_upper: Any,
+        image_size: Any,
+        settings: UVSPlannerSettings | None = None,
+    ) -> VisualMotorSpace:
+        """Build the predictor and the space with the settings' k, estimator, radius and margins."""
+        settings = check_settings(settings)
+        predictor = FeaturePredictor(
+            target_db, obstacle_dbs, k=settings.k, estimator=settings.estimator,
+            n_transfer=settings.n_transfer, exploration_radius=settings.exploration_radius,
+        )
+        return cls(
+            predictor, q_lower, q_upper, image_size, zeta_fov=settings.zeta_fov,
+            zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin,
+        )
+
+    @property
+    def n_joints(self) -> int:
+        """N."""
+        return self.predictor.n_joints
+
+    # -------------------------------------------------------------- checks
+
+    def _violations(self, q: Array, f: Array) -> Violations:
+        s, obstacles = self.predictor.split(f)
+        return violations(
+            s, obstacles, self.image_size, self.zeta_fov, self.zeta_vov,
+            q=q, lower=self.q_lower, upper=self.q_upper, joint_margin=self.joint_margin,
+        )
+
+    def _partly_seen(self, obstacles: Sequence[Array]) -> bool:
+        """Whether an obstacle has an unknown vertex while a known one is near the image.
+
+        An obstacle the memory cannot fully predict at q was out of view around q in the
+        readings; violations() leaves it unchecked. That is safe only when what is known of it
+        lies outside the image (grown by zeta_vov): otherwise part of it may be in view and
+        its occlusion cannot be checked.
+        """
+        w, h, z = self.image_size[0], self.image_size[1], self.zeta_vov
+        for s_o in obstacles:
+            uv = s_o.reshape(-1, 2)
+            known = np.isfinite(uv).all(axis=1)
+            if known.all():
+                continue
+            u, v = uv[known, 0], uv[known, 1]
+            if ((u > -z) & (u < w + z) & (v > -z) & (v < h + z)).any():
+                return True
+        return False
+
+    def _reason(self, v: Violations, obstacles: Sequence[Array],
+                untracked_ok: bool = False) -> str:
+        if v.n_untracked and not untracked_ok:
+            return "untracked"
+        if v.n_untracked_obstacles and self._partly_seen(obstacles):
+            return "untracked"
+        if v.jlim:
+            return "jlim"
+        if v.fov:
+            return "fov"
+        if v.vov:
+            return "vov"
+        return "free"
+
+    def state(self, q: Array) -> State | None:
+        """The valid state at a float64 ``q`` (N,), or None (the planner's hot path: no checks)."""
+        out, _, _ = self.predictor.predict_unchecked(q)
+        if out is None:
+            return None
+        f, J = out
+        if self._reason(self._violations(q, f), self.predictor.split(f)[1]) != "free":
+            return None
+        return State(q, f, J)
+
+    def check(self, q: Any) -> StateCheck:
+        """Whether ``q`` (N,) is a free state, with the prediction and the violations."""
+        pred = self.predictor.predict(q)
+        if not pred.ok:
+            return StateCheck(False, pred.status, pred, None)
+        f = np.concatenate([pred.s, *pred.s_obstacles])
+        v = self._violations(pred.q, f)
+        reason = self._reason(v, pred.s_obstacles)
+        return StateCheck(reason == "free", reason, pred, v)
+
+    def is_valid(self, q: Any) -> bool:
+        """Whether ``q`` (N,) is a free state (the OMPL state validity check)."""
+        q = as_array(q, "q", shape=(self.n_joints,))
+        return self.state(q) is not None
+
+    def check_image(self, s: Any, q: Any) -> StateCheck:
+        """Check a target image ``s`` (M,) (e.g. the goal image) with the obstacles predicted at q.
+
+        Untracked (NaN) points of ``s`` are not checked (a goal image may miss a point).
+        """
+        pred = self.predictor.predict(q)
+        if not pred.ok:
+            return StateCheck(False, pred.status, pred, None)
+        s = as_array(s, "s", shape=(self.predictor.n_features,), allow_nan=True)
+        v = violations(
+            s, pred.s_obstacles, self.image_size, self.zeta_fov, self.zeta_vov,
+            q=pred.q, lower=self.q_lower, upper=self.q_upper, joint_margin=self.joint_margin,
+        )
+        reason = self._reason(v, pred.s_obstacles, untracked_ok=True)
+        return StateCheck(reason == "free", reason, pred, v)
+
+    # -------------------------------------------------------------- free / occupied samples
+
+    def _label_samples(self, idx: IntArray) -> None:
+        """Label samples occupied when their reading lost a target point, their reading or its
+        robust version violates a constraint, or the robust fit of their target failed."""
+        todo = idx[self._label[idx] < 0]
+        if todo.size == 0:
+            return
+        todo = np.unique(todo)
+        pred = self.predictor
+        m = pred.n_features
+        s_rob, _, ok = pred.sample_estimates(todo)
+        raw = pred.readings[todo]
+        q = pred.q[todo]
+        for j, p in enumerate(todo):
+            occupied = (
+                not ok[j]
+                or bool(np.isnan(raw[j, :m]).any())
+                or self._violations(q[j], raw[j]).any
+                or self._reason(self._violations(q[j], s_rob[j]), pred.split(s_rob[j])[1])
+                != "free"
+            )
+            self._label[p] = 1 if occupied else 0
+
+    def occupied(self, idx: Any = None) -> NDArray[np.bool_]:
+        """Occupied labels of stored samples (all when ``idx`` is None), labelling as needed.
+
+        Returns
+        -------
+        ndarray of bool, shape (P,) or (len(idx),)
+        """
+        P = self.predictor.n_samples
+        rows = np.arange(P) if idx is None else np.asarray(idx, dtype=np.intp).reshape(-1)
+        if rows.size and (rows.min() < 0 or rows.max() >= P):
+            raise InputError(f"idx must lie in [0, {P}), got [{rows.min()}, {rows.max()}]")
+        for start in range(0, rows.size, 512):
+            self._label_samples(rows[start : start + 512])
+        return self._label[rows] == 1
+
+    def free_sampler(self, rng: np.random.Generator) -> Callable[[], int | None]:
+        """RANDOMSTATE: a function that draws a free sample's index (None when none is left)."""
+        P = self.predictor.n_samples
+        queue: list[int] = []
+
+        def draw() -> int | None:
+            while not queue:
+                if (self._label >= 0).all() and not (self._label == 0).any():
+                    return None
+                cand = rng.integers(P, size=_DRAW_BATCH)
+                self._label_samples(cand)
+                queue.extend(int(p) for p in cand[self._label[cand] == 0][::-1])
+            return queue.pop()
+
+        return draw
