@@ -98,7 +98,7 @@ def time_solver(solver: str, problems: list[dict[str, Any]], repeat: int,
             solve.append(res.solve_time)
             statuses[res.status] = statuses.get(res.status, 0) + 1
             t0 = time.perf_counter()
-            loop_servo._step_checked(p["q"], p["s"], p["s_goal"], p["J"], p["s_obstacles"],
+            loop_servo.step_unchecked(p["q"], p["s"], p["s_goal"], p["J"], p["s_obstacles"],
                                      p["J_obstacles"], r)
             loop.append(time.perf_counter() - t0)
     return {"solve": float(np.median(solve)), "step": float(np.median(step)),

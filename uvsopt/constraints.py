@@ -32,10 +32,13 @@ __all__ = [
     "Margins",
     "PolygonDistance",
     "Violations",
+    "border_distances",
     "fov_margins",
     "joint_margins",
     "occlusion_margins",
     "polygon_signed_distance",
+    "signed_distance_unchecked",
+    "smallest_margin",
     "violations",
 ]
 
@@ -143,6 +146,25 @@ def _image_size(image_size: Any) -> tuple[float, float]:
     return float(size[0]), float(size[1])
 
 
+def border_distances(u: Array, v: Array, width: float, height: float) -> Array:
+    """The FOV margins of points at ``(u, v)`` (each shape (m,)): ``(m, 4)`` pixels.
+
+    Columns: ``u`` (left), ``width - u`` (right), ``v`` (top), ``height - v`` (bottom). The
+    one formula behind :func:`fov_margins`, the QP's rows and the loop's measured margins.
+    """
+    return np.stack([u, width - u, v, height - v], axis=1)
+
+
+def smallest_margin(x: Array, *, empty: float = float("nan")) -> float:
+    """The smallest finite value of the margins ``x`` (any shape); ``empty`` when there is none.
+
+    Untracked points have NaN margins and are left out; with no margin left there is nothing
+    to report (``empty``, NaN by default; :func:`violations` uses infinity, "nothing near").
+    """
+    x = x[np.isfinite(x)]
+    return float(np.min(x)) if x.size else float(empty)
+
+
 def fov_margins(s: Any, image_size: Any) -> Margins:
     """Signed distance of every target coordinate to the image border (field of view).
 
@@ -166,7 +188,7 @@ def fov_margins(s: Any, image_size: Any) -> Margins:
     s = _features(s, "s")
     width, height = _image_size(image_size)
     u, v = s[0::2], s[1::2]
-    values = np.stack([u, width - u, v, height - v], axis=1).reshape(-1)
+    values = border_distances(u, v, width, height).reshape(-1)
     grad, names = _fov_structure(s.size // 2)
     return Margins(values=values, grad=grad.copy(), names=names)
 
@@ -255,8 +277,11 @@ def _polygon_distance(p: Array, poly: Array) -> PolygonDistance:
     return PolygonDistance(sign * r, grad_points, grad_polygon)
 
 
-def _signed_distance(p: Array, poly: Array) -> PolygonDistance:
-    """:func:`polygon_signed_distance` on checked arrays (the QP's fast path)."""
+def signed_distance_unchecked(p: Array, poly: Array) -> PolygonDistance:
+    """:func:`polygon_signed_distance` of float arrays ``p`` (m, 2), ``poly`` (V, 2), unchecked.
+
+    The QP's and the loop's fast path: the caller guarantees the shapes.
+    """
     m, V = p.shape[0], poly.shape[0]
     if np.isnan(poly).any():
         return PolygonDistance(
@@ -305,7 +330,7 @@ def polygon_signed_distance(points: Any, polygon: Any) -> PolygonDistance:
         raise InputError(
             f"polygon must have at least 2 vertices (2 = a line, >= 3 = a polygon), got {V}"
         )
-    return _signed_distance(p, poly)
+    return signed_distance_unchecked(p, poly)
 
 
 def occlusion_margins(s_target: Any, s_obstacle: Any, *, label: str = "obstacle") -> Margins:
@@ -335,7 +360,7 @@ def occlusion_margins(s_target: Any, s_obstacle: Any, *, label: str = "obstacle"
             f"got {s_o.size // 2}"
         )
     m = s_t.size // 2
-    res = _signed_distance(s_t.reshape(m, 2), s_o.reshape(-1, 2))
+    res = signed_distance_unchecked(s_t.reshape(m, 2), s_o.reshape(-1, 2))
     grad = np.zeros((m, 2 * m))
     rows = np.arange(m)
     grad[rows, 2 * rows] = res.grad_points[:, 0]
@@ -394,11 +419,6 @@ def joint_margins(q: Any, lower: Any, upper: Any, margin: float = 0.0) -> Margin
     return Margins(values=values, grad=grad, names=names)
 
 
-def _nanmin(x: Array) -> float:
-    x = x[~np.isnan(x)]
-    return float(x.min()) if x.size else float("inf")
-
-
 def violations(
     s_target: Any,
     obstacles: Sequence[Any] = (),
@@ -439,7 +459,7 @@ def violations(
     check_positive(zeta_vov, "zeta_vov", allow_zero=True)
     fov = fov_margins(s_target, image_size)
     n_untracked = int(np.isnan(fov.values[0::4]).sum())
-    min_fov = _nanmin(fov.values)
+    min_fov = smallest_margin(fov.values, empty=float("inf"))
 
     min_vov = float("inf")
     n_bad_obstacles = 0
@@ -448,7 +468,8 @@ def violations(
         if np.isnan(s_o).any():
             n_bad_obstacles += 1
             continue
-        min_vov = min(min_vov, _nanmin(occlusion_margins(s_target, s_o).values))
+        min_vov = min(min_vov, smallest_margin(occlusion_margins(s_target, s_o).values,
+                                               empty=float("inf")))
 
     given = [x is not None for x in (q, lower, upper)]
     if any(given) and not all(given):

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_positive
+from uvsopt.constraints import border_distances, signed_distance_unchecked, smallest_margin
 from uvsopt.control.law import image_error_rms, uvs_step
 from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import broyden_update, orthogonal_jacobian
@@ -496,7 +497,7 @@ def qp_law(servo: Any) -> StepLaw:
         r = gradient_error(s, est) if tol > 0 else None
         # The step's inputs are the loop's own float arrays, of the servo's sizes: the QP's
         # unchecked path (its public step checks every argument, a third of its cost).
-        res = servo._step_checked(np.asarray(q, float), s_used, np.asarray(s_goal, float),
+        res = servo.step_unchecked(np.asarray(q, float), s_used, np.asarray(s_goal, float),
                                   np.asarray(est.J, float), obstacles, J_obs, r)
         info: dict[str, Any] = {
             "law_status": res.status,
@@ -504,8 +505,8 @@ def qp_law(servo: Any) -> StepLaw:
             "max_slack": float(np.max(res.slack)) if len(res.slack) else 0.0,
             "n_active": int(np.count_nonzero(res.active)),
             "active": names[res.active].tolist(),
-            "min_fov_margin_px": _nanmin(res.margins[is_fov]),
-            "min_occlusion_margin_px": _nanmin(res.margins[~is_fov]),
+            "min_fov_margin_px": _real_margin(res.margins[is_fov]),
+            "min_occlusion_margin_px": _real_margin(res.margins[~is_fov]),
         }
         if unknown:
             info["obstacles_unknown"] = unknown
@@ -550,24 +551,21 @@ def _point_margins(points: Array, image_size: tuple[float, float],
                    obstacles: Sequence[Array], m: int) -> Array:
     """Margins (m, 1 + K, 4) of image points: [FOV left, right, top, bottom], then the signed
     distance to each obstacle polygon (in slot 0; inf where the polygon is unknown)."""
-    from uvsopt.constraints import _signed_distance
-
     width, height = image_size
     out = np.full((m, 1 + len(obstacles), 4), np.inf)
     u, v = points[:, 0], points[:, 1]
-    out[:, 0] = np.column_stack([u, width - u, v, height - v])
+    out[:, 0] = border_distances(u, v, width, height)
     for k, so in enumerate(obstacles):
         poly = np.asarray(so, float).reshape(-1, 2)
         if np.isfinite(poly).all():
-            d = _signed_distance(points, poly).d
+            d = signed_distance_unchecked(points, poly).d
             out[:, 1 + k, 0] = np.where(np.isfinite(d), d, np.inf)
     return out
 
 
-def _nanmin(x: Array) -> float:
-    """Smallest finite margin, leaving out those of obstacles put far away; NaN if none."""
-    x = x[np.isfinite(x) & (np.abs(x) < 0.5 * abs(_FAR_AWAY))]
-    return float(np.min(x)) if x.size else float("nan")
+def _real_margin(x: Array) -> float:
+    """Smallest margin, leaving out those of obstacles put far away; NaN if none."""
+    return smallest_margin(x[np.abs(x) < 0.5 * abs(_FAR_AWAY)])
 
 
 @dataclass(frozen=True)

@@ -99,7 +99,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_choice, check_positive
-from uvsopt.constraints import _signed_distance, fov_margins
+from uvsopt.constraints import border_distances, fov_margins, signed_distance_unchecked
 from uvsopt.errors import InputError, InputTypeError, SolverError
 
 __all__ = ["SOLVERS", "QPServo", "QPSettings", "QPStepResult"]
@@ -582,9 +582,9 @@ class QPServo:
             r = as_array(gradient_error, "gradient_error", shape=(self._c,))
             if (r < 0).any():
                 raise InputError(f"gradient_error must be >= 0, got {r.min()!r}")
-        return self._step_checked(q, s, s_goal, J, s_obs, J_obs, r)
+        return self.step_unchecked(q, s, s_goal, J, s_obs, J_obs, r)
 
-    def _step_checked(
+    def step_unchecked(
         self, q: Array, s: Array, s_goal: Array, J: Array, s_obs: Sequence[Array],
         J_obs: Sequence[Array], r: Array | None = None,
     ) -> QPStepResult:
@@ -602,12 +602,12 @@ class QPServo:
 
         width, height = self.image_size
         u, v = s[0::2], s[1::2]
-        margins = [np.stack([u, width - u, v, height - v], axis=1).reshape(-1)]
+        margins = [border_distances(u, v, width, height).reshape(-1)]
         # FOV margins are +-1 times one coordinate: their gradient rows are rows of +-J.
         G = [self._fov_sign[:, None] * J[self._fov_row]]
         points = s.reshape(-1, 2)
         for k, (s_o, J_o) in enumerate(zip(s_obs, J_obs, strict=True)):
-            occ = _signed_distance(points, s_o.reshape(-1, 2))
+            occ = signed_distance_unchecked(points, s_o.reshape(-1, 2))
             if np.isnan(occ.d).any():
                 raise InputError(
                     f"s_obstacles[{k}] does not define a polygon (a line's two points "
