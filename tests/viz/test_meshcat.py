@@ -25,7 +25,8 @@ from uvsopt.sim.camera import PinholeCamera
 from uvsopt.sim.robot import Robot
 from uvsopt.sim.scene import Obstacle, Scene, planar_points
 from uvsopt.sim.world import SimulatedSystem, World
-from uvsopt.viz.meshcat import Viewer, _frame_indices, record_scene, replay
+from uvsopt.viz.meshcat import Viewer, _frame_indices
+from uvsopt.viz.replay import record_scene, replay
 
 ROOT = "/meshcat/uvsopt"
 LOOPBACK = {"0100007F", "00000000000000000000000001000000"}  # /proc/net hex of 127.0.0.1, ::1

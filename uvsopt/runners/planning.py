@@ -447,7 +447,7 @@ def _figures(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.ndar
         tol_px=ctl["tol_px"], title=title,
     )
     try:
-        from uvsopt.viz.meshcat import record_scene
+        from uvsopt.viz.replay import record_scene
     except ImportError:  # the viewer is optional
         return
 

@@ -223,7 +223,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         ],
     )
     try:
-        from uvsopt.viz.meshcat import record_scene
+        from uvsopt.viz.replay import record_scene
     except ImportError:  # the viewer module is optional at this point of the build
         record_scene = None
     if record_scene is not None:

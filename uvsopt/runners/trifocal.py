@@ -586,7 +586,7 @@ def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: _Setup,
         title=f"{cfg['name']}: camera distance to the target",
     )
     try:
-        from uvsopt.viz.meshcat import record_scene
+        from uvsopt.viz.replay import record_scene
     except ImportError:  # the viewer is optional
         return
     record_scene(out_dir / "scene.html", world, records, s_goal=setup.s_goal,

@@ -23,29 +23,22 @@ it. It starts no server on import or in its constructor: the scene is kept in me
 :meth:`Viewer.open` starts meshcat's server, on 127.0.0.1, in a thread of this process.
 """
 
+
 from __future__ import annotations
 
-import asyncio
 import base64
 import json
 import logging
 import os
-import socket
-import threading
-import time
 import warnings
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pinocchio
-import tornado.web
-import umsgpack
-import zmq
 from numpy.typing import NDArray
-from tornado.httpserver import HTTPServer
 
 with warnings.catch_warnings():
     # meshcat's server imports pyzmq's deprecated tornado shim; nothing a user can act on.
@@ -60,9 +53,10 @@ with warnings.catch_warnings():
 from uvsopt._validation import as_array, check_positive
 from uvsopt.errors import InputError, InputTypeError, UvsoptError
 from uvsopt.sim.world import World
+from uvsopt.viz.meshcat_server import LocalServer, SceneWindow
 from uvsopt.viz.plots import COLOURS
 
-__all__ = ["Viewer", "record_scene", "replay"]
+__all__ = ["Viewer"]
 
 logger = logging.getLogger(__name__)
 
@@ -71,7 +65,6 @@ Array = NDArray[np.float64]
 #: Visual meshes above this many bytes on disk are replaced by the collision meshes.
 MESH_BUDGET_BYTES = 2_000_000
 
-_HOST = "127.0.0.1"
 _ROOT = "uvsopt"
 
 
@@ -113,250 +106,6 @@ _LEGEND = (
     ("paths", "plan"),
 )
 
-
-# --------------------------------------------------------------------------- scene in memory
-
-
-@dataclass
-class _Node:
-    object: bytes | None = None
-    transform: bytes | None = None
-    properties: dict[str, bytes] = field(default_factory=dict)
-
-
-class _SceneWindow:
-    """meshcat's window protocol, keeping the scene in memory; forwards it once connected.
-
-    meshcat's own window connects to a server in its constructor and only the server knows the
-    scene; keeping it here lets a recording become a static page with no server at all.
-    """
-
-    def __init__(self) -> None:
-        self.nodes: dict[tuple[str, ...], _Node] = {}
-        self.animation: bytes | None = None
-        self._socket: zmq.Socket[bytes] | None = None
-        self._zmq_url: str | None = None
-
-    @property
-    def connected(self) -> bool:
-        return self._socket is not None
-
-    def send(self, command: Any) -> None:
-        data = command.lower()
-        kind, path_str = data["type"], data["path"]
-        # Single precision is what WebGL draws with; it halves the page.
-        packed = umsgpack.packb(data, force_float_precision="single")
-        self._store(kind, tuple(p for p in path_str.split("/") if p), data, packed)
-        if self._socket is not None:
-            self._request([kind.encode(), path_str.encode(), packed])
-
-    def _store(self, kind: str, path: tuple[str, ...], data: dict[str, Any], packed: bytes) -> None:
-        if kind == "set_animation":
-            self.animation = packed
-        elif kind == "delete":
-            if not path:
-                self.nodes.clear()
-                self.animation = None
-            for key in [k for k in self.nodes if k[: len(path)] == path]:
-                del self.nodes[key]
-        else:
-            node = self.nodes.setdefault(path, _Node())
-            if kind == "set_object":
-                node.object = packed
-            elif kind == "set_transform":
-                node.transform = packed
-            elif kind == "set_property":
-                node.properties[data["property"]] = packed
-
-    def commands(self) -> Iterator[tuple[bytes, bytes, bytes]]:
-        """The stored scene as (type, path, packed command), in an order that rebuilds it."""
-        for path, node in self.nodes.items():
-            path_str = ("/" + "/".join(path)).encode()
-            if node.object is not None:
-                yield b"set_object", path_str, node.object
-            for value in node.properties.values():
-                yield b"set_property", path_str, value
-            if node.transform is not None:
-                yield b"set_transform", path_str, node.transform
-        if self.animation is not None:
-            yield b"set_animation", b"", self.animation
-
-    def connect(self, zmq_url: str, timeout_s: float = 10.0) -> str:
-        """Connect to a meshcat server, send it the stored scene; return its web URL."""
-        self._zmq_url = zmq_url
-        self._open_socket(zmq_url, timeout_s)
-        web_url = self._request([b"url"]).decode()
-        # As in meshcat's own client: asking for the URL before a browser connects leaves the
-        # server's receive callback stuck until the client reconnects.
-        self._open_socket(zmq_url, timeout_s)
-        for kind, path, packed in self.commands():
-            self._request([kind, path, packed])
-        return web_url
-
-    def _open_socket(self, zmq_url: str, timeout_s: float) -> None:
-        self.disconnect()
-        sock: zmq.Socket[bytes] = zmq.Context.instance().socket(zmq.REQ)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.setsockopt(zmq.RCVTIMEO, int(timeout_s * 1000))
-        sock.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
-        try:
-            sock.connect(zmq_url)
-        except zmq.ZMQError as e:
-            sock.close()
-            raise InputError(f"zmq_url: cannot connect to {zmq_url!r} ({e})") from e
-        self._socket = sock
-
-    def _request(self, frames: list[bytes]) -> bytes:
-        assert self._socket is not None
-        try:
-            self._socket.send_multipart(frames)
-            return bytes(self._socket.recv())
-        except zmq.ZMQError as e:
-            # A REQ socket that missed its reply cannot send again: drop it.
-            self.disconnect()
-            raise UvsoptError(
-                f"the meshcat server at {self._zmq_url} did not answer ({e}); is it running?"
-            ) from e
-
-    def disconnect(self) -> None:
-        if self._socket is not None:
-            self._socket.close(linger=0)
-            self._socket = None
-
-
-# --------------------------------------------------------------------------- local server
-
-
-class _LocalApplication(tornado.web.Application):
-    """A tornado application that can only listen on 127.0.0.1 (tornado's default is all)."""
-
-    def listen(self, port: int, address: str | None = None, **kwargs: Any) -> HTTPServer:
-        self.http_server = super().listen(port, address=_HOST, **kwargs)
-        return self.http_server
-
-
-class _QuietWebSocketHandler(zmqserver.WebSocketHandler):
-    """meshcat's websocket handler without its prints on every browser connection."""
-
-    def open(self) -> None:
-        self.bridge.websocket_pool.add(self)
-        self.bridge.send_scene(self)
-
-    def on_close(self) -> None:
-        self.bridge.websocket_pool.discard(self)
-
-
-class _LocalBridge(zmqserver.ZMQWebSocketBridge):
-    def make_app(self) -> _LocalApplication:
-        return _LocalApplication([
-            (r"/static/(.*)", zmqserver.StaticFileHandlerNoCache,
-             {"path": zmqserver.VIEWER_ROOT, "default_filename": zmqserver.VIEWER_HTML}),
-            (r"/", _QuietWebSocketHandler, {"bridge": self}),
-        ], log_function=_log_request)
-
-
-def _log_request(handler: tornado.web.RequestHandler) -> None:
-    # tornado's access log warns on every 404 (a browser asks for /favicon.ico): debug here.
-    logger.debug("%d %s", handler.get_status(), handler._request_summary())
-
-
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind((_HOST, 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-def _port_released(port: int) -> bool:
-    """Whether nothing listens on 127.0.0.1:port (with SO_REUSEADDR only a listener blocks)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((_HOST, port))
-        except OSError:
-            return False
-        return True
-
-
-class _LocalServer:
-    """meshcat's ZMQ-to-websocket bridge on 127.0.0.1, on an event loop in a daemon thread.
-
-    A thread rather than meshcat's subprocess: it binds where we say, and it cannot outlive
-    this process.
-    """
-
-    def __init__(self) -> None:
-        self.zmq_url: str | None = None
-        self.web_url: str | None = None
-        self._bridge: _LocalBridge | None = None
-        self._thread: threading.Thread | None = None
-        self._error: BaseException | None = None
-        self._ports: tuple[int, ...] = ()
-
-    def start(self, timeout_s: float = 10.0, attempts: int = 3) -> None:
-        for _ in range(attempts):
-            # Another process can take a port between our probe and the bind: try again.
-            zmq_port, web_port = _free_ports(2)
-            ready = threading.Event()
-            self._error = None
-            thread = threading.Thread(
-                target=self._run, args=(f"tcp://{_HOST}:{zmq_port}", web_port, ready),
-                name="uvsopt-meshcat-server", daemon=True,
-            )
-            thread.start()
-            if not ready.wait(timeout_s):
-                raise UvsoptError(f"the meshcat server did not start within {timeout_s} s")
-            if self._error is None:
-                self._thread = thread
-                self._ports = (zmq_port, web_port)
-                return
-            thread.join(timeout_s)
-            logger.debug("meshcat server failed to bind (%s); retrying", self._error)
-        raise UvsoptError(f"could not start the meshcat server: {self._error}") from self._error
-
-    def _run(self, zmq_url: str, web_port: int, ready: threading.Event) -> None:
-        loop = asyncio.new_event_loop()
-        asyncio.set_event_loop(loop)
-        try:
-            bridge = _LocalBridge(zmq_url=zmq_url, host=_HOST, port=web_port)
-        except (OSError, zmq.ZMQError) as e:
-            self._error = e
-            loop.close()
-            ready.set()
-            return
-        self._bridge = bridge
-        self.zmq_url, self.web_url = bridge.zmq_url, bridge.web_url
-        ready.set()
-        bridge.ioloop.start()
-        bridge.ioloop.close(all_fds=True)
-
-    def _shutdown(self) -> None:
-        bridge = self._bridge
-        assert bridge is not None
-        for ws in list(bridge.websocket_pool):
-            ws.close()
-        bridge.app.http_server.stop()
-        bridge.zmq_stream.close()
-        bridge.ioloop.stop()
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        if self._bridge is None or self._thread is None:
-            return
-        self._bridge.ioloop.add_callback(self._shutdown)
-        self._thread.join(timeout_s)
-        if self._thread.is_alive():
-            logger.warning("the meshcat server thread did not stop within %s s", timeout_s)
-        # libzmq closes its listener in its own I/O thread, a few ms after the socket is closed:
-        # wait for that, so that a closed viewer really listens nowhere.
-        deadline = time.monotonic() + timeout_s
-        while not all(map(_port_released, self._ports)) and time.monotonic() < deadline:
-            time.sleep(0.002)
-        self._bridge = None
-        self._thread = None
 
 
 # --------------------------------------------------------------------------- geometry helpers
@@ -514,8 +263,8 @@ class Viewer:
         self.world = world
         self.zmq_url = zmq_url
         self.fov_margin_px = float(fov_margin_px)
-        self._window = _SceneWindow()
-        self._server: _LocalServer | None = None
+        self._window = SceneWindow()
+        self._server: LocalServer | None = None
         self._url: str | None = None
         self._layout: _Layout | None = None
         self._meta: dict[str, Any] = {}
@@ -543,7 +292,7 @@ class Viewer:
             return self._url
         zmq_url = self.zmq_url
         if zmq_url is None:
-            self._server = _LocalServer()
+            self._server = LocalServer()
             self._server.start()
             zmq_url = self._server.zmq_url
             assert zmq_url is not None
@@ -663,7 +412,7 @@ class Viewer:
                 f"{type(log[0]).__name__} lacks {missing}"
             )
         n, M = self.world.n_joints, self.world.n_features
-        self._record_arrays(
+        self.record_arrays(
             q=as_array([r.q for r in log], "log[].q", (None, n)),
             s=as_array([r.s for r in log], "log[].s", (None, M), allow_nan=True),
             s_true=as_array([r.s_true for r in log], "log[].s_true", (None, M), allow_nan=True),
@@ -721,11 +470,13 @@ class Viewer:
             for k, (so, v) in enumerate(zip(s_obstacles, sizes, strict=True))
         )
 
-    def _record_arrays(
+    def record_arrays(
         self, *, q: Array, s: Array, s_true: Array, camera_pose: Array, s_goal: Any,
         q_goal: Any, paths: Mapping[str, Any] | None, trees: Mapping[str, Any] | None,
         replaced: Any, fps: float, max_frames: int,
     ) -> None:
+        """:meth:`record` from recorded arrays (q (T, N), s and s_true (T, M), camera_pose
+        (T, 4, 4)) instead of a run's log: what a replay of a saved run draws."""
         n_steps, M = len(q), self.world.n_features
         if not (len(s) == len(s_true) == len(camera_pose) == n_steps):
             raise InputError(
@@ -1154,111 +905,13 @@ var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
 # --------------------------------------------------------------------------- one-call helpers
 
 
-def record_scene(
-    path: str | os.PathLike[str],
-    world: World,
-    log: Sequence[Any],
-    *,
-    s_goal: Any,
-    q_goal: Any = None,
-    paths: Mapping[str, Any] | None = None,
-    trees: Mapping[str, Any] | None = None,
-    replaced: Any = None,
-    fps: float = 30.0,
-    max_frames: int = 300,
-) -> Path:
-    """Write a run's recorded scene as one self-contained page (``DIR/scene.html``).
+def __getattr__(name: str) -> Any:
+    # Deprecated aliases: record_scene and replay live in uvsopt.viz.replay, which imports this
+    # module (a module-level import here would be a cycle).
+    if name in ("record_scene", "replay"):
+        warnings.warn(f"uvsopt.viz.meshcat.{name} moved to uvsopt.viz.replay.{name}",
+                      DeprecationWarning, stacklevel=2)
+        from uvsopt.viz import replay as module
 
-    What every runner calls; no server is started. Arguments are those of
-    :meth:`Viewer.record`.
-
-    Returns
-    -------
-    Path
-        The page written.
-    """
-    viewer = Viewer(world)
-    viewer.record(log, s_goal=s_goal, q_goal=q_goal, paths=paths, trees=trees,
-                  replaced=replaced, fps=fps, max_frames=max_frames)
-    return viewer.save_html(path)
-
-
-def _load_run(run_dir: Path) -> tuple[World, dict[str, Array]]:
-    """The world and the recorded arrays of a finished run's folder."""
-    from uvsopt.scenario import build_world
-
-    run_dir = Path(run_dir)
-    need = [run_dir / "scenario.json", run_dir / "trajectory.npz"]
-    missing = [p.name for p in need if not p.is_file()]
-    if missing:
-        raise InputError(
-            f"run_dir must be the folder of a finished run (with scenario.json and "
-            f"trajectory.npz, written by `uvsopt run`); {run_dir} lacks {missing}"
-        )
-    try:
-        cfg = json.loads(need[0].read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"run_dir: {need[0]} is not valid JSON ({e})") from e
-    world, _ = build_world(cfg)
-    with np.load(need[1]) as npz:
-        arrays = {k: np.asarray(npz[k]) for k in npz.files}
-    for key in ("q", "s", "s_true", "camera_pose", "s_goal"):
-        if key not in arrays:
-            raise InputError(f"run_dir: {need[1]} has no {key!r} array (has {sorted(arrays)})")
-    return world, arrays
-
-
-def replay(
-    run_dir: str | os.PathLike[str],
-    *,
-    zmq_url: str | None = None,
-    block: bool = True,
-    fps: float = 30.0,
-    max_frames: int = 300,
-) -> Viewer:
-    """Replay a finished run (``uvsopt view DIR``) as an animation in the live viewer.
-
-    The world is rebuilt from ``run_dir/scenario.json`` and the run read from
-    ``run_dir/trajectory.npz``; the recording is sent to the server, so a browser that connects
-    at any time can play and scrub it.
-
-    Parameters
-    ----------
-    run_dir : path-like
-        A run's output folder.
-    zmq_url : str, optional
-        A running meshcat server; default: start one on 127.0.0.1.
-    block : bool
-        Serve until interrupted (Ctrl-C), then stop the server. With False, return at once
-        with the viewer open; the caller closes it.
-    fps, max_frames
-        As in :meth:`Viewer.record`.
-
-    Returns
-    -------
-    Viewer
-        The viewer (closed when ``block`` is True).
-    """
-    world, arrays = _load_run(Path(run_dir))
-    viewer = Viewer(world, zmq_url=zmq_url)
-    viewer._record_arrays(
-        q=as_array(arrays["q"], "q", (None, world.n_joints)),
-        s=as_array(arrays["s"], "s", (None, world.n_features), allow_nan=True),
-        s_true=as_array(arrays["s_true"], "s_true", (None, world.n_features), allow_nan=True),
-        camera_pose=as_array(arrays["camera_pose"], "camera_pose", (None, 4, 4)),
-        s_goal=arrays["s_goal"], q_goal=arrays.get("q_goal"), paths=None, trees=None,
-        replaced=arrays.get("replaced"), fps=fps, max_frames=max_frames,
-    )
-    url = viewer.open()
-    if not block:
-        return viewer
-    # The one message a user of `uvsopt view` must see, whatever the log level.
-    logger.warning("replaying %s at %s (Ctrl-C to stop)", run_dir, url)
-    try:
-        while True:
-            time.sleep(0.5)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.close()
-    return viewer
+        return getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
