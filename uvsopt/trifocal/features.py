@@ -34,22 +34,21 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError, InputTypeError
-from uvsopt.trifocal.tensor import (
-    _CANONICAL,
+from uvsopt.trifocal.geometry import (
+    CANONICAL_CAMERA,
     MIN_TRIPLETS,
     SAMPLE_SIZE,
-    _algebraic_fit,
-    _as_vector,
-    _Fit,
-    _gauss_newton_step,
-    _gold_standard,
-    _homogeneous,
-    _positive,
-    _six_point,
-    _skew,
-    _tensor_canonical,
-    _triangulate,
+    as_vector,
+    gauss_newton_step,
+    homogeneous,
+    positive_sign,
+    skew,
+    tensor_canonical,
+    triangulate,
 )
+from uvsopt.trifocal.gold_standard import gold_standard
+from uvsopt.trifocal.linear_fit import CandidateFit, algebraic_fit
+from uvsopt.trifocal.six_point import six_point_batch
 
 __all__ = ["TensorNormalization", "fixed_normalization", "nonzero_mask", "tensor_features"]
 
@@ -141,19 +140,19 @@ def fixed_normalization(x_start: Any, x_goal: Any) -> TensorNormalization:
     T2 = _isotropic(np.vstack([xs, xg]), "x_start and x_goal")
     if len(xs) < 8:
         return TensorNormalization(T1, T2, T3)
-    y1, y3 = _homogeneous(xs) @ T1.T, _homogeneous(xg) @ T3.T
+    y1, y3 = homogeneous(xs) @ T1.T, homogeneous(xg) @ T3.T
     F = _fundamental_8point(y1, y3)
     if F is None:
         return TensorNormalization(T1, T2, T3)
     U, _, _ = np.linalg.svd(F)
-    e3 = _positive(U[:, 2])
-    P3 = np.column_stack([_skew(e3) @ F, e3])
-    P = np.stack([_CANONICAL, P3 / np.linalg.norm(P3)])
+    e3 = positive_sign(U[:, 2])
+    P3 = np.column_stack([skew(e3) @ F, e3])
+    P = np.stack([CANONICAL_CAMERA, P3 / np.linalg.norm(P3)])
     ys = np.stack([y1, y3])
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        X_both = _triangulate(P, ys)
+        X_both = triangulate(P, ys)
         for _ in range(2):
-            X_both = _gauss_newton_step(P, X_both, ys, np.ones(2))
+            X_both = gauss_newton_step(P, X_both, ys, np.ones(2))
     X = np.full((n, 4), np.nan)
     X[both] = X_both
     return TensorNormalization(T1, T2, T3, e3, P3, X)
@@ -260,7 +259,7 @@ def tensor_features(
         usable &= np.isfinite(X).all(axis=1)
     ys = np.stack(
         [
-            _homogeneous(x[usable]) @ T.T
+            homogeneous(x[usable]) @ T.T
             for x, T in ((x1, norm.T1), (x2, norm.T2), (x3, norm.T3))
         ]
     )
@@ -272,7 +271,7 @@ def tensor_features(
         if refine and ys.shape[1] >= MIN_TRIPLETS and fits:
             similarities = (norm.T1, norm.T2, norm.T3)
             scales = np.sqrt(np.abs([np.linalg.det(T[:2, :2]) for T in similarities]))
-            fits = [_gold_standard(fits[0], ys, scales)]
+            fits = [gold_standard(fits[0], ys, scales)]
     taus = [_oriented(fit, ys, norm.e3_ref)[keep] for fit in fits]
     if not taus:
         logger.debug("tensor_features: no tensor from %d usable points", int(usable.sum()))
@@ -285,7 +284,7 @@ def tensor_features(
     return min(taus, key=lambda tau: float(np.sum((tau - reference) ** 2)))
 
 
-def _resected(P3: Array, X: Array, y2: Array, refine: bool) -> _Fit | None:
+def _resected(P3: Array, X: Array, y2: Array, refine: bool) -> CandidateFit | None:
     """The tensor of ([I | 0], P2, P3) with P2 resected from X ↔ y2 (DLT, 6 or more points)."""
     m = len(X)
     if m < SAMPLE_SIZE:
@@ -305,7 +304,7 @@ def _resected(P3: Array, X: Array, y2: Array, refine: bool) -> _Fit | None:
     if refine:
         P2 = _refine_camera(P2, X, y2)
     e2, e3 = P2[:, 3], P3[:, 3]
-    return _Fit(_tensor_canonical(P2, P3), e2 / np.linalg.norm(e2), e3 / np.linalg.norm(e3))
+    return CandidateFit(tensor_canonical(P2, P3), e2 / np.linalg.norm(e2), e3 / np.linalg.norm(e3))
 
 
 def _refine_camera(P: Array, X: Array, y: Array, iterations: int = 5) -> Array:
@@ -339,25 +338,25 @@ def _check_mask(mask: Any) -> NDArray[np.bool_]:
     return arr
 
 
-def _candidates(ys: Array) -> list[_Fit]:
+def _candidates(ys: Array) -> list[CandidateFit]:
     m = ys.shape[1]
     if m >= MIN_TRIPLETS:
-        fit = _algebraic_fit(ys)
+        fit = algebraic_fit(ys)
         return [] if fit is None else [fit]
     if m == SAMPLE_SIZE:
-        sol = _six_point(ys[:, None])
-        return [_Fit(T, e2, e3) for T, e2, e3 in zip(sol.T, sol.e2, sol.e3, strict=True)]
+        sol = six_point_batch(ys[:, None])
+        return [CandidateFit(T, e2, e3) for T, e2, e3 in zip(sol.T, sol.e2, sol.e3, strict=True)]
     return []
 
 
-def _oriented(fit: _Fit, ys: Array, e3_ref: Array | None) -> Array:
+def _oriented(fit: CandidateFit, ys: Array, e3_ref: Array | None) -> Array:
     """tau with unit norm and the sign that makes the cheirality sum g negative."""
-    e3 = _positive(fit.e3) if e3_ref is None else fit.e3 * np.sign(fit.e3 @ e3_ref)
+    e3 = positive_sign(fit.e3) if e3_ref is None else fit.e3 * np.sign(fit.e3 @ e3_ref)
     y1, y2, y3 = ys
     M = (y1 @ fit.T.reshape(3, 9)).reshape(-1, 3, 3)  # sum_i x1^i T_i per triplet
     v = y3 * (y3 @ e3)[:, None] - np.sum(y3 * y3, axis=1)[:, None] * e3  # [x3]x² e3
     g = float(np.einsum("nq,nqr,nr->", y2, M, v))
-    tau = _as_vector(fit.T) / np.linalg.norm(fit.T)
+    tau = as_vector(fit.T) / np.linalg.norm(fit.T)
     return -tau if g > 0 else tau
 
 
