@@ -304,7 +304,7 @@ def test_qp_law_leaves_out_an_obstacle_with_unknown_vertices():
                            replaced=np.zeros(1, bool), s_obstacles=(np.full(6, np.nan),),
                            J_obstacles=(np.full((6, 2), np.nan),))
     dq, info = qp_law(servo)(np.zeros(2), est.s, np.array([330.0, 240.0]), est)
-    assert info["obstacles_unknown"] == [0] and np.isnan(info["min_occlusion_margin_px"])
+    assert info.obstacles_unknown == (0,) and np.isnan(info.min_occlusion_margin_px)
     np.testing.assert_allclose(dq, 0.3 * np.array([0.1, 0.0]), atol=1e-3)
 
 
@@ -395,11 +395,11 @@ def test_qp_law_reports_a_point_lost_across_the_border_as_a_constraint_event(u0,
     s_goal = np.array([320.0, 240.0, 360.0, 240.0, 400.0, 260.0])
     s = np.array([u0, 240.0, 360.0, 240.0, 400.0, 260.0])
     _, first = law(np.zeros(2), s, s_goal, _est(s))
-    assert "constraint_events" not in first  # nothing lost yet
+    assert first.constraint_events == ()  # nothing lost yet
     moved = s + np.tile([du, 0.0], 3)
     moved[0:2] = np.nan  # the tracker lost point 0
     _, info = law(np.zeros(2), moved, s_goal, _est(np.where(np.isnan(moved), s, moved)))
-    events = info.get("constraint_events", [])
+    events = [ev.as_dict() for ev in info.constraint_events]
     assert [e["constraint"] for e in events] == expected
     if expected:
         assert events[0]["margin_px"] == pytest.approx(u0)
@@ -485,14 +485,14 @@ def test_qp_law_tightens_the_dampers_of_a_point_whose_prediction_missed(wrong):
         return JacobianEstimate(J=J, s=s, replaced=np.zeros(2, bool))
 
     dq, first = law(np.zeros(2), s0, s_goal, est(s0))
-    assert first["max_tightening_px"] == 0.0  # no evidence yet
+    assert first.max_tightening_px == 0.0  # no evidence yet
     s1 = s0 + A @ dq  # what the arm really did
     _, second = law(dq, s1, s_goal, est(s1))
     miss = np.linalg.norm(((A - J) @ dq)[0:2])  # point 0's prediction error (px)
     if wrong:
-        assert miss > 3.0 and second["max_tightening_px"] > 0.0
+        assert miss > 3.0 and second.max_tightening_px > 0.0
     else:
-        assert second["max_tightening_px"] == 0.0
+        assert second.max_tightening_px == 0.0
 
 
 def test_two_disagreeing_points_do_not_outvote_the_memory():
@@ -527,7 +527,7 @@ def test_mis_tracked_points_neither_move_nor_follow_a_lost_point():
     now[0:4] = np.nan  # point 0 dropped mid-image, point 1 lost after its (0, 0) reading
     _, info = law(np.zeros(2), now, s_goal,
                   JacobianEstimate(J=J, s=s_goal, replaced=np.array([True, True, False, False])))
-    assert "constraint_events" not in info
+    assert info.constraint_events == ()
 
 
 class _OffPredictions:

@@ -319,6 +319,20 @@ class QPServo:
     settings : QPSettings, optional
         Gains, margins and the solver; ``QPSettings()`` when omitted.
 
+    Attributes
+    ----------
+    constraint_names : tuple of str, length c
+        ``"fov:p<i>:<side>"`` for the 4 FOV margins of each target point, then
+        ``"vov:o<k>:p<i>"`` for each obstacle ``k`` and target point ``i``.
+    constraint_is_fov : ndarray of bool, shape (c,)
+        Whether each row is a FOV margin (else an occlusion margin).
+    constraint_point : ndarray of int, shape (c,)
+        The target point of each row.
+    constraint_side : ndarray of int, shape (c,)
+        FOV rows: 0 left, 1 right, 2 top, 3 bottom; -1 for occlusion rows.
+    constraint_obstacle : ndarray of int, shape (c,)
+        Occlusion rows: the obstacle; -1 for FOV rows.
+
     Raises
     ------
     SolverError
@@ -402,6 +416,21 @@ class QPServo:
         ).names + tuple(
             f"vov:o{k}:p{i}" for k in range(len(self.obstacle_sizes)) for i in range(m)
         )
+        # What each constraint row is, as arrays (nothing needs to parse the names): FOV rows
+        # are point i's four sides in the order of fov_margins, occlusion rows obstacle k's
+        # distance to point i.
+        n_obs = len(self.obstacle_sizes)
+        self.constraint_is_fov: NDArray[np.bool_] = np.r_[np.ones(4 * m, bool),
+                                                          np.zeros(n_obs * m, bool)]
+        self.constraint_point: NDArray[np.intp] = np.r_[np.repeat(np.arange(m), 4),
+                                                        np.tile(np.arange(m), n_obs)]
+        self.constraint_side: NDArray[np.intp] = np.r_[np.tile(np.arange(4), m),
+                                                       np.full(n_obs * m, -1)]
+        self.constraint_obstacle: NDArray[np.intp] = np.r_[np.full(4 * m, -1),
+                                                           np.repeat(np.arange(n_obs), m)]
+        for a in (self.constraint_is_fov, self.constraint_point, self.constraint_side,
+                  self.constraint_obstacle):
+            a.flags.writeable = False
         st = self.settings
         self._zeta = np.r_[np.full(4 * m, st.zeta_fov), np.full(c - 4 * m, st.zeta_vov)]
         self._influence = np.r_[
