@@ -324,3 +324,13 @@ def test_violations_joint_limits_and_untracked_points() -> None:
 def test_bad_input_names_the_argument(call, error, match) -> None:  # noqa: ANN001
     with pytest.raises(error, match=match):
         call()
+
+
+def test_smallest_margin_leaves_out_only_untracked_points():
+    from uvsopt.constraints import smallest_margin
+
+    assert smallest_margin(np.array([3.0, np.nan, 1.5])) == 1.5
+    # A point projected to infinity is off the image: its margin counts.
+    assert smallest_margin(np.array([3.0, -np.inf, np.nan])) == -np.inf
+    assert np.isnan(smallest_margin(np.array([np.nan, np.nan])))
+    assert smallest_margin(np.array([]), empty=np.inf) == np.inf

@@ -156,12 +156,13 @@ def border_distances(u: Array, v: Array, width: float, height: float) -> Array:
 
 
 def smallest_margin(x: Array, *, empty: float = float("nan")) -> float:
-    """The smallest finite value of the margins ``x`` (any shape); ``empty`` when there is none.
+    """The smallest of the margins ``x`` (any shape) that are not NaN; ``empty`` if none is.
 
-    Untracked points have NaN margins and are left out; with no margin left there is nothing
-    to report (``empty``, NaN by default; :func:`violations` uses infinity, "nothing near").
+    Untracked points have NaN margins and are left out (an infinite margin is a real one: a
+    point at infinity is off the image); with no margin left there is nothing to report
+    (``empty``, NaN by default; :func:`violations` uses infinity, "nothing near").
     """
-    x = x[np.isfinite(x)]
+    x = x[~np.isnan(x)]
     return float(np.min(x)) if x.size else float(empty)
 
 
