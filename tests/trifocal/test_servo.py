@@ -122,7 +122,7 @@ def test_pixel_metric_is_the_first_order_image_motion():
 @settings(max_examples=20, deadline=None)
 @given(st.lists(st.floats(-0.05, 0.05), min_size=6, max_size=6))
 def test_the_depth_normalised_camera_has_mean_depth_ratio_one(dq):
-    from uvsopt.trifocal.servo import _depth_ratio
+    from uvsopt.trifocal.task import _depth_ratio
 
     rng = np.random.default_rng(3)
     X = scene(rng)
@@ -273,7 +273,8 @@ def test_desired_jacobian_counts_only_once_the_memory_holds_a_sample_near_the_go
         memory.add(q, task.features(project(camera(q), X)))
     near = servo.step(cam.read_joints(), cam.read_features())
     assert near.beta == pytest.approx(0.9)
-    np.testing.assert_allclose(near.J, 0.9 * servo._J_d + 0.1 * servo._last_J, atol=1e-12)
+    blend = 0.9 * servo.source.J_desired + 0.1 * servo.source.last_J
+    np.testing.assert_allclose(near.J, blend, atol=1e-12)
 
 
 def test_probe_walks_in_its_box_in_bounded_moves_and_returns():

@@ -17,13 +17,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array
-from uvsopt.control.law import image_error_rms
+from uvsopt.control.features import FeatureModel, ImagePoints
 from uvsopt.control.protocols import Arm, Camera, ObstacleCamera
 from uvsopt.control.qp_law import QPLaw, qp_law
 from uvsopt.control.sources import (
@@ -31,7 +31,6 @@ from uvsopt.control.sources import (
     JacobianEstimate,
     JacobianSource,
     MemorySource,
-    measured_points,
     orthogonal_motions,
 )
 from uvsopt.control.step import ConstraintEvent, StepLaw, StepReport, pinv_law
@@ -45,6 +44,8 @@ __all__ = [
     "BroydenSource",
     "Camera",
     "ConstraintEvent",
+    "FeatureModel",
+    "ImagePoints",
     "JacobianEstimate",
     "JacobianSource",
     "LoopResult",
@@ -55,6 +56,7 @@ __all__ = [
     "StepLaw",
     "StepRecord",
     "StepReport",
+    "Supervisor",
     "orthogonal_motions",
     "pinv_law",
     "qp_law",
@@ -63,6 +65,15 @@ __all__ = [
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
+
+
+@runtime_checkable
+class Supervisor(Protocol):
+    """Watches a run and may replace the law's step (after the stopping rules passed)."""
+
+    def adjust(self, t: int, q: Array, dq: Array, summary: ReadingSummary) -> Array:
+        """The step (N,) to command at reading ``t`` instead of the law's ``dq``."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -183,6 +194,8 @@ def run_servo(
     *,
     q_limits: tuple[Any, Any] | None = None,
     callbacks: Sequence[Callable[[int, Array, Array], None]] = (),
+    features: FeatureModel | None = None,
+    supervisor: Supervisor | None = None,
 ) -> LoopResult:
     """Servo from the current reading to the goal image ``s_goal`` (M,), readings only.
 
@@ -205,6 +218,13 @@ def run_servo(
         joint already outside is only allowed to move back. Clipped steps are marked in the log.
     callbacks : sequence of callables ``(t, q, s)``
         Called after every step with the new reading.
+    features : FeatureModel, optional
+        What is servoed on: the camera's readings are mapped to features, and ``s_goal``,
+        the source, the law and the stopping rules are in those features. Default:
+        :class:`~uvsopt.control.features.ImagePoints` (the readings themselves).
+    supervisor : Supervisor, optional
+        May replace the law's step after the stopping rules passed (e.g. the trifocal servo's
+        probing motions when it is stuck).
 
     Returns
     -------
@@ -224,8 +244,9 @@ def run_servo(
     events: list[dict[str, Any]] = []
     rules = StopRules(settings)
     status, reason = "max_steps", f"the budget of {settings.max_steps} steps ran out"
+    model = features if features is not None else ImagePoints()
     q = arm.read_joints()
-    s = camera.read_features()
+    s = model.features(camera.read_features())
     if s.shape != s_goal.shape:
         raise InputError(
             f"s_goal must have shape {s.shape} like the features, got {s_goal.shape}"
@@ -242,14 +263,9 @@ def run_servo(
     for t in range(settings.max_steps + 1):
         t0 = time.perf_counter()
         est = source.estimate(q, s, so)
-        err = image_error_rms(est.s, s_goal)
-        tracked = bool(np.isfinite(est.s).any())
-        measured = measured_points(s, est.replaced)
-        sel = np.repeat(measured, 2)
-        at_goal = bool(measured.any()
-                       and image_error_rms(s[sel], s_goal[sel]) < settings.tol_px)
-        stop = rules.check(t, ReadingSummary(err, tracked, int(measured.sum()), measured.size,
-                                             at_goal))
+        summary = model.summarize(s, est, s_goal, settings.tol_px)
+        err, tracked = summary.error_px, summary.tracked
+        stop = rules.check(t, summary)
         qs.append(q)
         ss.append(s)
         used.append(est.s)
@@ -265,6 +281,8 @@ def run_servo(
             report = StepReport.from_info(out)
         else:
             dq, report = np.zeros(len(q)), StepReport("hold")
+        if supervisor is not None:
+            dq = supervisor.adjust(t, q, np.asarray(dq, dtype=float), summary)
         dq, notes = _guard(np.asarray(dq, dtype=float), q, limits)
         events += [{"step": t, **ev.as_dict()} for ev in report.constraint_events]
         rules.stepped(report)
@@ -272,7 +290,7 @@ def run_servo(
         records.append(StepRecord(est.status, report, bool(notes), "; ".join(notes)))
         arm.command(dq)
         q = arm.read_joints()
-        s = camera.read_features()
+        s = model.features(camera.read_features())
         so = read_obstacles()
         source.observe(q, s)
         for cb in callbacks:

@@ -103,6 +103,9 @@ class ReadingSummary:
         Units (image points) measured (tracked, not replaced), and units in all.
     at_goal : bool
         The measured units alone are within the tolerance of the goal.
+    settled_on_average : bool
+        The mean of the last readings is within a tolerance of the goal (a feature model's
+        rule for noisy features; see :class:`uvsopt.trifocal.servo.TensorFeatures`).
     """
 
     error_px: float
@@ -110,6 +113,7 @@ class ReadingSummary:
     n_measured: int
     n_units: int
     at_goal: bool
+    settled_on_average: bool = False
 
 
 @dataclass
@@ -145,6 +149,8 @@ class StopRules:
         if self.settled >= st.settle_steps:
             return ("converged", f"error {err:.3g} px below {st.tol_px:g} px for "
                                  f"{st.settle_steps} steps")
+        if r.settled_on_average:
+            return ("converged", "the mean of the last readings is within tolerance of the goal")
         if self.lost_for >= st.lost_patience:
             return ("lost_features", f"no target point tracked for {self.lost_for} steps")
         if st.stall_steps and t - self.best_t >= st.stall_steps:

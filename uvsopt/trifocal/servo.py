@@ -94,8 +94,7 @@ The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md s
 from __future__ import annotations
 
 import logging
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -103,26 +102,24 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, as_rng, check_choice, check_positive
 from uvsopt.control.law import uvs_step
-from uvsopt.control.loop import Arm, Camera
+from uvsopt.control.loop import LoopSettings, run_servo
+from uvsopt.control.protocols import Arm, Camera
+from uvsopt.control.sources import JacobianEstimate
+from uvsopt.control.step import StepReport
+from uvsopt.control.stopping import ReadingSummary
 from uvsopt.errors import InputError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import local_estimate
 from uvsopt.memory import VisualMotorDatabase
-from uvsopt.trifocal.features import (
-    TensorNormalization,
-    fixed_normalization,
-    tensor_features,
-)
-from uvsopt.trifocal.tensor import (
-    SAMPLE_SIZE,
-    cameras_from_tensor,
-    six_point_tensors,
-    tensor_from_cameras,
-    tensor_to_vector,
-)
+from uvsopt.trifocal.exploration import ExplorationReadings, explore_start
+from uvsopt.trifocal.task import TensorTask, tensor_task
 
 __all__ = [
     "ExplorationReadings",
+    "ProbingSupervisor",
+    "TensorFeatures",
+    "TensorLaw",
+    "TensorSource",
     "TensorTask",
     "TrifocalResult",
     "TrifocalServo",
@@ -135,377 +132,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
-
-#: Fewest points seen in both images for which two views fix the start-goal structure.
-STRUCTURE_POINTS = 8
-
-_CANONICAL = np.column_stack([np.eye(3), np.zeros(3)])
-
-
-# --------------------------------------------------------------------------- the task
-
-
-@dataclass(frozen=True)
-class TensorTask:
-    """The fixed part of a three-view servo task: start and goal images and the feature map.
-
-    Build it with :func:`tensor_task`. The features of a current image (:meth:`features`) are
-    the kept elements of :meth:`tensor`, then the scale feature (the module docstring says
-    why each step):
-
-    - :meth:`tensor`: the tensor of (start, current, goal) from
-      :func:`~uvsopt.trifocal.features.tensor_features` (fixed normalisation and structure,
-      current camera resected), divided by the depth ratio ``w = mean_k (P2 X_k)_3 /
-      (P3 X_k)_3`` of the structure's points X_k in the current and goal cameras (P2 is
-      recovered exactly from the tensor, which is linear in it): a fixed linear function of
-      the depth-normalised current camera, the tensor of (I, P3, P3) at the goal;
-    - the scale feature ``scale_weight * log(||tensor||)``.
-
-    Attributes
-    ----------
-    x_start, x_goal : ndarray, shape (n, 2)
-        Pixels of the n points in the start and goal images (NaN rows: left out).
-    norm : TensorNormalization
-        Image normalisations and the start-goal structure, fixed for the task.
-    mask : ndarray of bool, shape (27,)
-        Tensor elements kept.
-    metric : ndarray, shape (2 m, n_features)
-        The goal image's metric: ``metric @ (tau - tau_goal)`` is, to first order, the image
-        motion in pixels of the m structure points between the goal camera and the camera
-        that tau encodes (the scale feature's column is zero).
-    tau_goal : ndarray, shape (n_features,)
-        tau_d, the features of the goal image.
-    scale_weight : float
-        Weight of the scale feature (the norm of the goal's kept tensor elements).
-    structure : str
-        ``"two_view"`` (8 or more points) or ``"six_point"`` (fixed with an explored view).
-    """
-
-    x_start: Array
-    x_goal: Array
-    norm: TensorNormalization
-    mask: NDArray[np.bool_]
-    metric: Array
-    tau_goal: Array
-    scale_weight: float
-    structure: str
-    _camera_from_tensor: Array = field(repr=False)
-
-    @property
-    def n_features(self) -> int:
-        """Number of features: the kept tensor elements and the scale feature."""
-        return int(self.mask.sum()) + 1
-
-    def tensor(self, s: Any) -> Array:
-        """The depth-normalised tensor (27,) of a current image ``s`` (2n,); NaN if none."""
-        x = as_array(s, "s", shape=(2 * len(self.x_start),), allow_nan=True).reshape(-1, 2)
-        tau = tensor_features(self.x_start, x, self.x_goal, self.norm, method="resection")
-        if not np.isfinite(tau).all():
-            return tau
-        return tau / _depth_ratio(self._camera_from_tensor @ tau, self.norm)
-
-    def features(self, s: Any) -> Array:
-        """The features (n_features,) of a current image ``s`` (2n,) in pixels; NaN if none."""
-        T = self.tensor(s)
-        if not np.isfinite(T).all():
-            return np.full(self.n_features, np.nan)
-        return np.append(T[self.mask], self.scale_weight * np.log(np.linalg.norm(T)))
-
-    def features_batch(self, S: Any) -> Array:
-        """The features (P, n_features) of P images ``S`` (P, 2n)."""
-        S = as_array(S, "S", shape=(None, 2 * len(self.x_start)), allow_nan=True)
-        return np.array([self.features(s) for s in S]).reshape(len(S), self.n_features)
-
-    def pixel_error(self, tau: Any) -> Array:
-        """``metric @ (tau - tau_goal)`` (2 m,): the first-order image error in pixels."""
-        return self.metric @ (as_array(tau, "tau", shape=(self.n_features,)) - self.tau_goal)
-
-    def with_mask(self, mask: Any) -> TensorTask:
-        """The same task keeping only the tensor elements in ``mask`` (bool (27,)).
-
-        The kept elements must determine the current camera (the kept rows of the linear map
-        camera -> tensor must have rank 12), e.g. ``nonzero_mask`` of the memory's tensors.
-        """
-        keep = np.asarray(mask)
-        if keep.dtype != bool or keep.shape != (27,):
-            raise InputError(
-                f"mask must be a bool array of shape (27,), got dtype {keep.dtype}, "
-                f"shape {keep.shape}"
-            )
-        return _build(self.x_start, self.x_goal, self.norm, keep.copy(), self.structure)
-
-
-def _tensor_map(P3: Array) -> Array:
-    """The (27, 12) matrix of the linear map P2 -> tau of ([I | 0], P2, P3)."""
-    L = np.empty((27, 12))
-    for j in range(12):
-        E = np.zeros(12)
-        E[j] = 1.0
-        L[:, j] = tensor_to_vector(tensor_from_cameras(_CANONICAL, E.reshape(3, 4), P3))
-    return L
-
-
-def _depth_ratio(p2: Array, norm: TensorNormalization) -> float:
-    """mean_k (P2 X_k)_3 / (P3 X_k)_3 over the structure's points (P2 from its 12 entries)."""
-    assert norm.X is not None and norm.P3 is not None
-    X = norm.X[np.isfinite(norm.X).all(axis=1)]
-    return float(np.mean((X @ p2[8:12]) / (X @ norm.P3[2])))
-
-
-def _reprojection_map(P: Array, norm: TensorNormalization) -> Array:
-    """(2 m, 12): d(pixels of the m structure points in the current view) / d(camera), at P.
-
-    ``P`` (3, 4) is a current camera in the current view's normalised coordinates (those of
-    ``norm.T2``), whose similarity is undone so that the rows are pixels.
-    """
-    assert norm.X is not None
-    X = norm.X[np.isfinite(norm.X).all(axis=1)]
-    z = X @ P.T
-    u, v = z[:, 0] / z[:, 2], z[:, 1] / z[:, 2]
-    A = np.zeros((len(X), 2, 12))
-    A[:, 0, 0:4] = X / z[:, 2:]
-    A[:, 0, 8:12] = -u[:, None] * X / z[:, 2:]
-    A[:, 1, 4:8] = X / z[:, 2:]
-    A[:, 1, 8:12] = -v[:, None] * X / z[:, 2:]
-    return A.reshape(-1, 12) / norm.T2[0, 0]
-
-
-def _build(
-    x1: Array, x3: Array, norm: TensorNormalization, mask: NDArray[np.bool_], structure: str
-) -> TensorTask:
-    assert norm.P3 is not None
-    L = _tensor_map(norm.P3)
-    Lk = L[mask]
-    sv = np.linalg.svd(Lk, compute_uv=False)
-    if len(sv) < 12 or not sv[-1] > 1e-9 * sv[0]:
-        rank = int(np.sum(sv > 1e-9 * sv[0])) if len(sv) else 0
-        raise InputError(
-            f"mask must keep tensor elements that determine the current camera; the "
-            f"{int(mask.sum())} kept ones do not (rank {rank} < 12)"
-        )
-    pinv_L = np.asarray(np.linalg.pinv(L), float)
-    task = TensorTask(x1, x3, norm, mask, np.zeros((0, int(mask.sum()) + 1)),
-                      np.zeros(int(mask.sum()) + 1), 1.0, structure, pinv_L)
-    T_goal = task.tensor(x3.ravel())
-    if not np.isfinite(T_goal).all():
-        raise InputError("the goal image determines no tensor (degenerate point configuration)")
-    # The goal camera in the current view's coordinates, depth-normalised like every frame's.
-    P_goal = (pinv_L @ T_goal).reshape(3, 4)
-    metric = _reprojection_map(P_goal, norm) @ np.linalg.pinv(Lk)
-    object.__setattr__(task, "metric", np.column_stack([metric, np.zeros(len(metric))]))
-    object.__setattr__(task, "scale_weight", float(np.linalg.norm(T_goal[mask])))
-    object.__setattr__(task, "tau_goal", task.features(x3.ravel()))
-    return task
-
-
-def tensor_task(s_start: Any, s_goal: Any, *, explored: Any = None) -> TensorTask:
-    """The three-view task of a start image and a goal image (pixels only).
-
-    Parameters
-    ----------
-    s_start, s_goal : array_like, shape (2n,)
-        Start and goal images ``[u1, v1, u2, v2, ...]`` of the same n points (NaN: not seen;
-        such points are left out of the task).
-    explored : array_like, shape (P, 2n), optional
-        Images of explored views near the start. Needed when fewer than 8 points are seen in
-        both images: the six-point structure is fixed from them (see the module docstring).
-
-    Returns
-    -------
-    TensorTask
-        All 27 elements kept; restrict them with :meth:`TensorTask.with_mask`.
-
-    Raises
-    ------
-    InputError
-        Fewer than 6 points seen in both images, fewer than 8 and no usable explored views,
-        or a configuration that determines no tensor.
-
-    Examples
-    --------
-    See ``tests/trifocal/test_servo.py``: a task from projected points, whose features at the
-    goal image are ``task.tau_goal``.
-    """
-    s_start = as_array(s_start, "s_start", shape=(None,), allow_nan=True)
-    if len(s_start) % 2:
-        raise InputError(f"s_start must have an even length (u, v pairs), got {len(s_start)}")
-    s_goal = as_array(s_goal, "s_goal", shape=(len(s_start),), allow_nan=True)
-    x1, x3 = s_start.reshape(-1, 2), s_goal.reshape(-1, 2)
-    seen = np.isfinite(x1).all(axis=1) & np.isfinite(x3).all(axis=1)
-    if seen.sum() < SAMPLE_SIZE:
-        raise InputError(
-            f"s_start and s_goal must share at least {SAMPLE_SIZE} points, got {int(seen.sum())}"
-        )
-    x1 = np.where(seen[:, None], x1, np.nan)
-    x3 = np.where(seen[:, None], x3, np.nan)
-    norm = fixed_normalization(x1, x3)
-    structure = "two_view"
-    if norm.P3 is None:
-        if explored is None:
-            raise InputError(
-                f"with {int(seen.sum())} points seen in both images (fewer than "
-                f"{STRUCTURE_POINTS}) tensor_task needs explored views to fix the structure"
-            )
-        S = as_array(explored, "explored", shape=(None, len(s_start)), allow_nan=True)
-        norm = _six_point_structure(x1, x3, S.reshape(len(S), len(x1), 2), norm)
-        structure = "six_point"
-    return _build(x1, x3, norm, np.ones(27, bool), structure)
-
-
-def _normalised(x: Array, T: Array) -> Array:
-    y = np.column_stack([x, np.ones(len(x))]) @ T.T
-    return y[:, :2] / y[:, 2:]
-
-
-def _triangulate(Ps: list[Array], ys: list[Array]) -> Array:
-    """Linear triangulation (n, 4) of n points seen by every camera (3, 4) at ys (n, 2) each."""
-    n = len(ys[0])
-    X = np.empty((n, 4))
-    for i in range(n):
-        rows = []
-        for P, y in zip(Ps, ys, strict=True):
-            rows.append(y[i, 0] * P[2] - P[0])
-            rows.append(y[i, 1] * P[2] - P[1])
-        A = np.array(rows)
-        A /= np.linalg.norm(A, axis=1, keepdims=True)
-        X[i] = np.linalg.svd(A)[2][-1]
-    return X
-
-
-def _resect(X: Array, y: Array) -> Array | None:
-    """DLT camera (3, 4), unit norm, from points X (m, 4) and their images y (m, 2)."""
-    m = len(X)
-    A = np.zeros((2 * m, 12))
-    A[0::2, 0:4] = X
-    A[0::2, 8:12] = -y[:, :1] * X
-    A[1::2, 4:8] = X
-    A[1::2, 8:12] = -y[:, 1:2] * X
-    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
-    if len(sv) < 12 or sv[-2] <= 1e-9 * sv[0]:
-        return None
-    return Vt[-1].reshape(3, 4)
-
-
-def _resection_residual(X: Array, y: Array) -> float:
-    """RMS reprojection error (normalised units) of the DLT camera resected from X <-> y."""
-    P = _resect(X, y)
-    if P is None:
-        return np.inf
-    z = X @ P.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = z[:, :2] / z[:, 2:] - y
-    return float(np.sqrt(np.mean(r**2))) if np.isfinite(r).all() else np.inf
-
-
-def _six_point_structure(
-    x1: Array, x3: Array, views: Array, norm: TensorNormalization
-) -> TensorNormalization:
-    """Start-goal structure (P3, X) of 6 or 7 points from the six-point solver on a third view.
-
-    The third view is the explored view farthest (in the image) from the start, the baseline
-    that conditions the solver best; the solutions are ranked by the resection residual of
-    the other explored views (a wrong structure explains them worse).
-    """
-    seen = np.isfinite(x1).all(axis=1)
-    full = np.all(np.isfinite(views), axis=(1, 2))
-    usable = views[full]
-    if len(usable) < 2:
-        raise InputError(
-            "explored must hold at least 2 views seeing every point of the task, got "
-            f"{len(usable)}"
-        )
-    idx = np.flatnonzero(seen)[:SAMPLE_SIZE]
-    y1 = _normalised(x1[idx], norm.T1)
-    y3 = _normalised(x3[idx], norm.T3)
-    ys2 = [_normalised(v[idx], norm.T2) for v in usable]
-    order = np.argsort([-np.linalg.norm(y - y1) for y in ys2])
-    third, checks = order[0], order[1 : 1 + 20]
-    candidates = six_point_tensors(y1, ys2[third], y3)
-    best: tuple[float, Array, Array] | None = None
-    for T in candidates:
-        P2, P3 = cameras_from_tensor(T)
-        Ps = [_CANONICAL, P2, P3]
-        X6 = _triangulate(Ps, [y1, ys2[third], y3])
-        score = float(np.median([_resection_residual(X6, ys2[c]) for c in checks]))
-        if best is None or score < best[0]:
-            best = (score, P3, X6)
-    if best is None:
-        raise InputError("the six-point solver found no structure for the start, explored "
-                         "and goal views (degenerate configuration)")
-    X = np.full((len(x1), 4), np.nan)
-    X[idx] = best[2]
-    e3 = best[1][:, 3] / np.linalg.norm(best[1][:, 3])
-    logger.debug("six-point structure: %d solutions, best resection residual %.3g",
-                 len(candidates), best[0])
-    return TensorNormalization(norm.T1, norm.T2, norm.T3, e3, best[1], X)
-
-
-# --------------------------------------------------------------------------- exploration
-
-
-@dataclass(frozen=True)
-class ExplorationReadings:
-    """Readings of small motions around the start: joints (P, N) and images (P, M)."""
-
-    q: Array
-    s: Array
-
-
-def explore_start(
-    arm: Arm,
-    camera: Camera,
-    n_samples: int,
-    radius: float,
-    *,
-    max_step: float = 0.02,
-    rng: Any = None,
-) -> ExplorationReadings:
-    """Record ``n_samples`` readings of a random walk in ``q0 +- radius``, then return to q0.
-
-    Controller side: the arm and the camera are driven through their protocols only.
-
-    Parameters
-    ----------
-    arm, camera : Arm, Camera
-    n_samples : int
-        Readings to record (the start reading is the first).
-    radius : float
-        Half-width (rad) of the joint box around the start that the walk stays in.
-    max_step : float
-        Largest joint change per move (rad).
-    rng : numpy.random.Generator, int or None
-
-    Returns
-    -------
-    ExplorationReadings
-    """
-    check_positive(n_samples, "n_samples", integer=True)
-    check_positive(radius, "radius")
-    check_positive(max_step, "max_step")
-    gen = as_rng(rng)
-    q0 = np.asarray(arm.read_joints(), float)
-    Q, S = [q0.copy()], [np.asarray(camera.read_features(), float)]
-    target = q0 + gen.uniform(-radius, radius, q0.shape)
-    while len(Q) < n_samples:
-        q = Q[-1]
-        d = target - q
-        peak = float(np.max(np.abs(d)))
-        if peak <= max_step:
-            step = d
-            target = q0 + gen.uniform(-radius, radius, q0.shape)
-        else:
-            step = d * (max_step / peak)
-        arm.command(step)
-        Q.append(np.asarray(arm.read_joints(), float))
-        S.append(np.asarray(camera.read_features(), float))
-    back = q0 - np.asarray(arm.read_joints(), float)
-    while np.max(np.abs(back)) > 1e-12:
-        peak = float(np.max(np.abs(back)))
-        arm.command(back * min(1.0, max_step / peak))
-        back = q0 - np.asarray(arm.read_joints(), float)
-        if peak <= max_step:
-            break
-    return ExplorationReadings(np.array(Q), np.array(S))
 
 
 # --------------------------------------------------------------------------- the servo
@@ -707,6 +333,194 @@ class TrifocalResult:
         return self.error / e0
 
 
+class TensorFeatures:
+    """The trifocal servo's feature model for :func:`~uvsopt.control.loop.run_servo`.
+
+    A camera reading (image points) becomes the task's tensor features; a unit is one tensor
+    element (the features of a frame without a tensor are all NaN). The error is the RMS
+    image-metric error (:attr:`TensorTask.metric`); besides the per-reading tolerance, the
+    features have settled when the mean of the last ``average_steps`` readings is within
+    ``average_tol_px`` of the goal: tracker noise keeps every single reading off the goal by
+    about its own level, their mean does not.
+    """
+
+    unit_size = 1
+
+    def __init__(self, task: TensorTask, average_steps: int = 0,
+                 average_tol_px: float = 0.1) -> None:
+        self.task = task
+        self.average_steps = int(average_steps)
+        self.average_tol_px = float(average_tol_px)
+        self.history: list[Array] = []
+        self.readings: list[Array] = []
+
+    def features(self, reading: Array) -> Array:
+        """The task's features (F,) of an image (2n,); the image is kept in :attr:`readings`."""
+        reading = np.asarray(reading, float)
+        self.readings.append(reading.copy())
+        return self.task.features(reading)
+
+    def error_px(self, tau: Array) -> float:
+        """RMS image-metric error (px) of features ``tau``; NaN without a tensor."""
+        if not np.isfinite(tau).all():
+            return float("nan")
+        return float(_rms_px(self.task.metric @ (tau - self.task.tau_goal)))
+
+    def summarize(self, f: Array, est: JacobianEstimate, f_goal: Array,
+                  tol_px: float) -> ReadingSummary:
+        """The reading as the stopping rules see it (see the class notes)."""
+        self.history.append(f)
+        err = self.error_px(f)
+        n = self.average_steps
+        average = False
+        if n and len(self.history) >= n:
+            taus = np.array(self.history[-n:])
+            if np.isfinite(taus).all():
+                average = bool(_rms_px(self.task.pixel_error(taus.mean(axis=0)))
+                               < self.average_tol_px)
+        known = int(np.isfinite(f).sum())
+        return ReadingSummary(err, bool(known), known, f.size, bool(err < tol_px), average)
+
+
+class TensorSource:
+    """Jacobians of the tensor features from the tensor-joint memory (the source of the loop).
+
+    At each reading with a tensor: ``J_tau(q)`` from the robust fit of the neighbours within
+    ``settings.radius`` (at least ``k``, at most ``k_max``; the last good one is kept where a
+    fit fails), ``J_d`` at the stored sample nearest the goal in the goal image's metric with
+    its weight (the module notes), the blend ``J_beta`` returned; the reading is then appended
+    to the memory. The weight of J_d at each reading is kept in :attr:`betas`.
+    """
+
+    def __init__(self, task: TensorTask, memory: VisualMotorDatabase,
+                 settings: TrifocalSettings) -> None:
+        self.task = task
+        self.memory = memory
+        self.settings = settings
+        self.last_J: Array | None = None
+        self.J_desired: Array | None = None
+        self.J_desired_index = -1
+        self.beta = 0.0
+        self.betas: list[float] = []
+
+    def _fit(self, q: Array, tau: Array | None) -> Any:
+        st = self.settings
+        idx, dist = self.memory.neighbours(q, st.k_max)
+        idx = idx[: max(st.k, int(np.sum(dist <= st.radius)))]
+        return local_estimate(q, tau, self.memory.q[idx], self.memory.s[idx],
+                              estimator=st.estimator, pointwise=False)
+
+    def _jacobian_current(self, q: Array, tau: Array) -> tuple[Array, str]:
+        est = self._fit(q, tau)
+        if est.ok and np.isfinite(est.J).all():
+            self.last_J = est.J
+            return est.J, "ok"
+        if self.last_J is None:
+            return np.zeros((len(tau), len(q))), est.status
+        return self.last_J, f"{est.status}; last good Jacobian kept"
+
+    def _jacobian_desired(self, J_current: Array) -> tuple[Array, float]:
+        """J_d and its weight c in [0, 1]: ``beta c`` is the weight of J_d in (6.45)."""
+        db = self.memory
+        rms = _rms_px(self.task.metric @ (db.s - self.task.tau_goal).T)
+        p = int(np.argmin(rms))
+        if p != self.J_desired_index:
+            est = self._fit(db.q[p], db.s[p])
+            if est.ok and np.isfinite(est.J).all():
+                self.J_desired, self.J_desired_index = est.J, p
+        if self.J_desired is None:
+            return J_current, 0.0
+        # J_d stands for the Jacobian at the goal only once a stored sample is near it, well
+        # inside the goal image's metric regime: full weight from switch_px / 2 down, none
+        # from switch_px up (with switch_px .. 2 switch_px, T3 with beta 0.9 failed 1 in 10).
+        return self.J_desired, _fine_weight(float(rms[self.J_desired_index]),
+                                            0.5 * self.settings.switch_px)
+
+    def estimate(self, q: Array, tau: Array,
+                 s_obstacles: tuple[Array, ...] = ()) -> JacobianEstimate:
+        """``J_beta`` at the reading (features ``tau``); the reading joins the memory."""
+        N, F = len(q), self.task.n_features
+        if not np.isfinite(tau).all():
+            self.beta = 0.0
+            self.betas.append(0.0)
+            return JacobianEstimate(J=np.full((F, N), np.nan), s=tau,
+                                    replaced=np.zeros(F, bool), ok=False, status="no_tensor")
+        st = self.settings
+        J, status = self._jacobian_current(q, tau)
+        J_beta, beta = J, 0.0
+        if st.beta > 0 and len(self.memory):
+            J_d, c = self._jacobian_desired(J)
+            beta = st.beta * c
+            J_beta = beta * J_d + (1 - beta) * J
+        self.memory.add(q, tau)
+        self.beta = beta
+        self.betas.append(beta)
+        return JacobianEstimate(J=J_beta, s=tau, replaced=np.zeros(F, bool), status=status)
+
+    def observe(self, q: Array, s: Array) -> None:
+        """Nothing to do: the memory learns in :meth:`estimate`."""
+
+
+class TensorLaw:
+    """The beta-weighted law (6.46) in the blended metric, with joint-limit clamping and dither."""
+
+    def __init__(self, task: TensorTask, settings: TrifocalSettings,
+                 limits: tuple[Array, Array] | None, rng: np.random.Generator) -> None:
+        self.task = task
+        self.settings = settings
+        self.limits = limits
+        self.rng = rng
+        # Scales the features' metric to pixels, so that the two metrics blend comparably.
+        sv = np.linalg.svd(task.metric, compute_uv=False)
+        self.feature_weight = float(np.median(sv[sv > 1e-12 * sv[0]]))
+
+    def __call__(self, q: Array, tau: Array, tau_goal: Array,
+                 est: JacobianEstimate) -> tuple[Array, StepReport]:
+        """The command (N,) at a reading with features ``tau`` and the estimate's J_beta."""
+        st = self.settings
+        N, F = len(q), self.task.n_features
+        e = tau - tau_goal
+        rms_px = float(_rms_px(self.task.metric @ e))
+        n_points = len(self.task.metric) // 2  # image points of the metric
+        # The goal image's metric is first order: away from the goal it can miss a large
+        # feature error (T4 drifted for hundreds of steps at ~10 px of it with the features
+        # far off), so it rules only once the features' own error, in the same pixel scale,
+        # is within twice the switch too.
+        feature_px = 0.5 * self.feature_weight * float(np.linalg.norm(e)) / np.sqrt(n_points)
+        gamma = _fine_weight(max(rms_px, feature_px), st.switch_px)
+        W = np.vstack([(1.0 - gamma) * self.feature_weight * np.eye(F),
+                       gamma * self.task.metric])
+        gain = (1.0 - gamma) * st.gain + gamma * st.fine_gain
+        WJ, We = W @ est.J, W @ e
+        free = np.ones(N, bool)
+        for _ in range(N):
+            dq = uvs_step(WJ * free, We, np.zeros(len(W)), gain, max_step=st.max_step)
+            blocked = free & self.pushed_out(q, dq)
+            if not blocked.any():
+                break
+            free &= ~blocked
+        if st.dither > 0:
+            u = self.rng.normal(size=N)
+            dq = dq + st.dither * float(np.linalg.norm(dq)) * u / np.linalg.norm(u)
+        return self.clip(q, dq), StepReport("ok")
+
+    def pushed_out(self, q: Array, dq: Array) -> NDArray[np.bool_]:
+        """Joints at (within the margin of) a limit that ``dq`` moves further out."""
+        if self.limits is None:
+            return np.zeros(len(q), bool)
+        lo, hi = self.limits
+        return ((q >= hi) & (dq > 0)) | ((q <= lo) & (dq < 0))
+
+    def clip(self, q: Any, dq: Any) -> Array:
+        """``dq`` (N,) limited so that ``q + dq`` stays inside the margin-shrunk limits (a
+        joint already outside them may only move back); unchanged without limits."""
+        q, dq = np.asarray(q, float), np.asarray(dq, float)
+        if self.limits is None:
+            return dq
+        lo, hi = self.limits
+        return np.clip(q + dq, np.minimum(lo, q), np.maximum(hi, q)) - q
+
+
 class _Probe:
     """A random walk in a joint box around ``centre``, ``samples`` moves, then back to it."""
 
@@ -732,6 +546,49 @@ class _Probe:
             return d
         self.left -= 1
         return d * (max_step / peak)
+
+
+class ProbingSupervisor:
+    """Probes where the servo is stuck (the loop's supervisor; see the module notes).
+
+    Stuck, not searching: the law's steps have shrunk below a quarter of ``max_step`` on
+    average while the image-metric error, above ``2 switch_px``, has not fallen below 0.95 of
+    its best for ``stall_steps`` steps; the memory then stops growing (repeats) and its
+    Jacobian can no longer improve. A probe walks ``probe_samples`` moves in
+    ``q +- probe_radius`` and back, recorded like the exploration, in place of the law's steps.
+    """
+
+    def __init__(self, law: TensorLaw, settings: TrifocalSettings,
+                 rng: np.random.Generator) -> None:
+        self.law = law
+        self.settings = settings
+        self.rng = rng
+        self.best, self.progress_t = np.inf, 0
+        self.moved: list[float] = []
+        self.probe: _Probe | None = None
+        self.n_probes = 0
+
+    def adjust(self, t: int, q: Array, dq: Array, summary: ReadingSummary) -> Array:
+        """The probe's move while probing, else the law's step."""
+        st = self.settings
+        err = summary.error_px
+        if self.probe is None and err < 0.95 * self.best:
+            self.best, self.progress_t = err, t
+        self.moved.append(float(np.max(np.abs(dq))))
+        stalled = (st.stall_steps > 0 and t - self.progress_t >= st.stall_steps
+                   and err > st.switch_px
+                   and float(np.mean(self.moved[-st.stall_steps:])) < 0.25 * st.max_step)
+        if self.probe is None and stalled:
+            self.probe = _Probe(q, st.probe_samples)
+            self.n_probes += 1
+            logger.debug("trifocal servo: no progress for %d steps at %.3g px; probing",
+                         st.stall_steps, err)
+        if self.probe is None:
+            return dq
+        move = self.law.clip(q, self.probe.move(q, st.probe_radius, st.max_step, self.rng))
+        if self.probe.done:
+            self.probe, self.best, self.progress_t = None, err, t
+        return move
 
 
 class TrifocalServo:
@@ -783,13 +640,7 @@ class TrifocalServo:
         self.memory = memory
         self.settings = settings or TrifocalSettings()
         self._rng = as_rng(rng)
-        self._last_J: Array | None = None
-        # Scales the features' metric to pixels, so that the two metrics blend comparably.
-        sv = np.linalg.svd(task.metric, compute_uv=False)
-        self._feature_weight = float(np.median(sv[sv > 1e-12 * sv[0]]))
-        self._J_d: Array | None = None
-        self._J_d_index = -1
-        self._limits: tuple[Array, Array] | None = None
+        limits: tuple[Array, Array] | None = None
         if q_limits is not None:
             N = memory.n_joints
             lo = as_array(q_limits[0], "q_limits[0]", shape=(N,), copy=True)
@@ -801,7 +652,9 @@ class TrifocalServo:
                     f"({2 * self.settings.joint_margin:g}) between lower and upper, got "
                     f"{lo[j]!r} and {hi[j]!r} for joint {j}"
                 )
-            self._limits = (lo + self.settings.joint_margin, hi - self.settings.joint_margin)
+            limits = (lo + self.settings.joint_margin, hi - self.settings.joint_margin)
+        self.source = TensorSource(task, memory, self.settings)
+        self.law = TensorLaw(task, self.settings, limits, self._rng)
 
     @staticmethod
     def memory_from_readings(
@@ -825,182 +678,69 @@ class TrifocalServo:
 
     # ------------------------------------------------------------------ Jacobians
 
-    def _fit(self, q: Array, tau: Array | None) -> Any:
-        st = self.settings
-        idx, dist = self.memory.neighbours(q, st.k_max)
-        idx = idx[: max(st.k, int(np.sum(dist <= st.radius)))]
-        return local_estimate(q, tau, self.memory.q[idx], self.memory.s[idx],
-                              estimator=st.estimator, pointwise=False)
-
-    def _jacobian_current(self, q: Array, tau: Array) -> tuple[Array, str]:
-        est = self._fit(q, tau)
-        if est.ok and np.isfinite(est.J).all():
-            self._last_J = est.J
-            return est.J, "ok"
-        if self._last_J is None:
-            return np.zeros((len(tau), len(q))), est.status
-        return self._last_J, f"{est.status}; last good Jacobian kept"
-
-    def _jacobian_desired(self, J_current: Array) -> tuple[Array, float]:
-        """J_d and its weight c in [0, 1]: ``beta c`` is the weight of J_d in (6.45)."""
-        db = self.memory
-        rms = _rms_px(self.task.metric @ (db.s - self.task.tau_goal).T)
-        p = int(np.argmin(rms))
-        if p != self._J_d_index:
-            est = self._fit(db.q[p], db.s[p])
-            if est.ok and np.isfinite(est.J).all():
-                self._J_d, self._J_d_index = est.J, p
-        if self._J_d is None:
-            return J_current, 0.0
-        # J_d stands for the Jacobian at the goal only once a stored sample is near it, well
-        # inside the goal image's metric regime: full weight from switch_px / 2 down, none
-        # from switch_px up (with switch_px .. 2 switch_px, T3 with beta 0.9 failed 1 in 10).
-        return self._J_d, _fine_weight(float(rms[self._J_d_index]), 0.5 * self.settings.switch_px)
-
-    # ------------------------------------------------------------------ the law
-
     def step(self, q: Any, s: Any) -> TrifocalStep:
         """The command at a reading: joints ``q`` (N,), image ``s`` (M,) in pixels.
 
-        The reading is appended to the memory.
+        The reading is appended to the memory (when it has a tensor).
         """
         q = as_array(q, "q", shape=(self.memory.n_joints,))
         tau = self.task.features(s)
         N, F = len(q), self.task.n_features
         if not np.isfinite(tau).all():
+            self.source.estimate(q, tau)
             return TrifocalStep(np.zeros(N), tau, np.nan, np.nan, np.full((F, N), np.nan),
                                 0.0, "no_tensor")
-        st = self.settings
-        J, status = self._jacobian_current(q, tau)
-        J_beta, beta = J, 0.0
-        if st.beta > 0 and len(self.memory):
-            J_d, c = self._jacobian_desired(J)
-            beta = st.beta * c
-            J_beta = beta * J_d + (1 - beta) * J
-        self.memory.add(q, tau)
-        e = tau - self.task.tau_goal
-        rms_px = float(_rms_px(self.task.metric @ e))
-        n_points = len(self.task.metric) // 2  # image points of the metric
-        # The goal image's metric is first order: away from the goal it can miss a large
-        # feature error (T4 drifted for hundreds of steps at ~10 px of it with the features
-        # far off), so it rules only once the features' own error, in the same pixel scale,
-        # is within twice the switch too.
-        feature_px = 0.5 * self._feature_weight * float(np.linalg.norm(e)) / np.sqrt(n_points)
-        gamma = _fine_weight(max(rms_px, feature_px), st.switch_px)
-        W = np.vstack([(1.0 - gamma) * self._feature_weight * np.eye(F),
-                       gamma * self.task.metric])
-        gain = (1.0 - gamma) * st.gain + gamma * st.fine_gain
-        WJ, We = W @ J_beta, W @ e
-        free = np.ones(N, bool)
-        for _ in range(N):
-            dq = uvs_step(WJ * free, We, np.zeros(len(W)), gain, max_step=st.max_step)
-            blocked = free & self._pushed_out(q, dq)
-            if not blocked.any():
-                break
-            free &= ~blocked
-        if st.dither > 0:
-            u = self._rng.normal(size=N)
-            dq = dq + st.dither * float(np.linalg.norm(dq)) * u / np.linalg.norm(u)
-        return TrifocalStep(self.clip(q, dq), tau, float(np.linalg.norm(e)), rms_px, J_beta,
-                            beta, status)
-
-    def _pushed_out(self, q: Array, dq: Array) -> NDArray[np.bool_]:
-        """Joints at (within the margin of) a limit that ``dq`` moves further out."""
-        if self._limits is None:
-            return np.zeros(len(q), bool)
-        lo, hi = self._limits
-        return ((q >= hi) & (dq > 0)) | ((q <= lo) & (dq < 0))
+        est = self.source.estimate(q, tau)
+        dq, _ = self.law(q, tau, self.task.tau_goal, est)
+        rms_px = float(_rms_px(self.task.metric @ (tau - self.task.tau_goal)))
+        return TrifocalStep(dq, tau, float(np.linalg.norm(tau - self.task.tau_goal)), rms_px,
+                            est.J, self.source.beta, est.status)
 
     def clip(self, q: Any, dq: Any) -> Array:
         """``dq`` (N,) limited so that ``q + dq`` stays inside the margin-shrunk limits (a
         joint already outside them may only move back); unchanged without limits."""
-        q, dq = np.asarray(q, float), np.asarray(dq, float)
-        if self._limits is None:
-            return dq
-        lo, hi = self._limits
-        return np.clip(q + dq, np.minimum(lo, q), np.maximum(hi, q)) - q
-
-    def _settled_on_average(self, log: list[tuple[Array, Array, TrifocalStep, float]]) -> bool:
-        """Whether the mean features of the last ``average_steps`` readings are within
-        ``average_tol_px`` of the goal (image metric): tracker noise keeps every single
-        reading off the goal by about its own level, their mean does not."""
-        n = self.settings.average_steps
-        if n == 0 or len(log) < n:
-            return False
-        taus = np.array([x[2].tau for x in log[-n:]])
-        if not np.isfinite(taus).all():
-            return False
-        return bool(_rms_px(self.task.pixel_error(taus.mean(axis=0)))
-                    < self.settings.average_tol_px)
+        return self.law.clip(q, dq)
 
     def run(self, arm: Arm, camera: Camera) -> TrifocalResult:
         """Servo from the current reading until the features reach tau_d or the budget ends.
 
+        The loop is :func:`~uvsopt.control.loop.run_servo` with the trifocal parts plugged in:
+        :class:`TensorFeatures`, :class:`TensorSource`, :class:`TensorLaw` and the
+        :class:`ProbingSupervisor`.
+
         Parameters
         ----------
         arm, camera : Arm, Camera
-            The protocols of :mod:`uvsopt.control.loop`.
+            The protocols of :mod:`uvsopt.control.protocols`.
 
         Returns
         -------
         TrifocalResult
         """
         st = self.settings
-        log: list[tuple[Array, Array, TrifocalStep, float]] = []
-        status, settled, lost = "max_steps", 0, 0
-        best, progress_t = np.inf, 0
-        moved: list[float] = []
-        probe: _Probe | None = None
-        n_probes = 0
-        for t in range(st.max_steps + 1):
-            q = np.asarray(arm.read_joints(), float)
-            s = np.asarray(camera.read_features(), float)
-            t0 = time.perf_counter()
-            stp = self.step(q, s)
-            log.append((q, s, stp, time.perf_counter() - t0))
-            lost = lost + 1 if stp.jacobian_status == "no_tensor" else 0
-            settled = settled + 1 if stp.error_px < st.tol_px else 0
-            if settled >= st.settle_steps or self._settled_on_average(log):
-                status = "converged"
-                break
-            if lost >= st.lost_patience:
-                status = "lost_features"
-                break
-            if t == st.max_steps:
-                break
-            if probe is None and stp.error_px < 0.95 * best:
-                best, progress_t = stp.error_px, t
-            moved.append(float(np.max(np.abs(stp.dq))))
-            # Stuck, not searching: the law's steps have shrunk while the error stays, so the
-            # memory stops growing (repeats) and its Jacobian can no longer improve.
-            stalled = (st.stall_steps > 0 and t - progress_t >= st.stall_steps
-                       and stp.error_px > st.switch_px
-                       and float(np.mean(moved[-st.stall_steps:])) < 0.25 * st.max_step)
-            if probe is None and stalled:
-                probe = _Probe(q, st.probe_samples)
-                n_probes += 1
-                logger.debug("trifocal servo: no progress for %d steps at %.3g px; probing",
-                             st.stall_steps, stp.error_px)
-            if probe is not None:
-                dq = self.clip(q, probe.move(q, st.probe_radius, st.max_step, self._rng))
-                if probe.done:
-                    probe, best, progress_t = None, stp.error_px, t
-                arm.command(dq)
-            else:
-                arm.command(stp.dq)
-        logger.info("trifocal servo: %s after %d steps, image-metric error %.3g px", status,
-                    len(log) - 1, log[-1][2].error_px)
+        model = TensorFeatures(self.task, st.average_steps, st.average_tol_px)
+        supervisor = ProbingSupervisor(self.law, st, self._rng)
+        start_beta = len(self.source.betas)
+        loop = LoopSettings(max_steps=st.max_steps, tol_px=st.tol_px,
+                            settle_steps=st.settle_steps, lost_patience=st.lost_patience,
+                            stall_steps=0, infeasible_patience=0)
+        res = run_servo(arm, camera, self.task.tau_goal, self.source, self.law, loop,
+                        features=model, supervisor=supervisor)
+        tau = res.s
+        logger.info("trifocal servo: %s after %d steps, image-metric error %.3g px",
+                    res.status, res.steps, res.error_px[-1])
         return TrifocalResult(
-            status=status,
-            steps=len(log) - 1,
-            q=np.array([x[0] for x in log]),
-            s=np.array([x[1] for x in log]),
-            tau=np.array([x[2].tau for x in log]),
-            error=np.array([x[2].error for x in log]),
-            error_px=np.array([x[2].error_px for x in log]),
-            beta=np.array([x[2].beta for x in log]),
-            jacobian_status=[x[2].jacobian_status for x in log],
-            step_time=np.array([x[3] for x in log]),
+            status=res.status,
+            steps=res.steps,
+            q=res.q,
+            s=np.array(model.readings),
+            tau=tau,
+            error=np.array([float(np.linalg.norm(x - self.task.tau_goal))
+                            if np.isfinite(x).all() else np.nan for x in tau]),
+            error_px=res.error_px,
+            beta=np.array(self.source.betas[start_beta:]),
+            jacobian_status=[r.estimate_status for r in res.records],
+            step_time=res.step_time,
             memory_size=len(self.memory),
-            probes=n_probes,
+            probes=supervisor.n_probes,
         )
