@@ -78,6 +78,7 @@ _LAZY = {
     "GoalEstimate": "uvsopt.planning.goal",
     "GoalSettings": "uvsopt.planning.goal",
     "FeaturePredictor": "uvsopt.planning.predictor",
+    "VisualMotorProblem": "uvsopt.problem",
     "VisualMotorSpace": "uvsopt.planning.space",
     "map_trials": "uvsopt.sweep",
     "seeded_items": "uvsopt.sweep",

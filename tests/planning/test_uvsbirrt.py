@@ -533,3 +533,43 @@ def test_a_goal_that_is_not_a_goal_state_is_reported_by_status(world, spaces, ca
     assert planner.result is None
     assert "needs a GoalState" in caplog.text
     del ss, si, planner, state_space, goals
+
+
+def test_a_problem_object_plans_as_the_earlier_signature_does(world):
+    from uvsopt.problem import VisualMotorProblem
+
+    dt, do = world.clean
+    s_goal = world.target_features(world.q_goal)
+    problem = VisualMotorProblem(dt, [do], world.lower, world.upper, world.image,
+                                 zeta_fov=FAST.zeta_fov, zeta_vov=FAST.zeta_vov,
+                                 joint_margin=FAST.joint_margin)
+    new = plan(problem, world.q_start, s_goal, FAST, rng=0)
+    with pytest.warns(DeprecationWarning, match="VisualMotorProblem"):
+        old = plan(dt, [do], world.q_start, s_goal, world.lower, world.upper, world.image, FAST,
+                   rng=0)
+    assert new.status == old.status == "exact_solution"
+    np.testing.assert_array_equal(new.q, old.q)
+    np.testing.assert_array_equal(new.s, old.s)
+    # The problem's margins are the ones checked: a wider one changes what is free.
+    wide = VisualMotorProblem(dt, [do], world.lower, world.upper, world.image, zeta_fov=1e4)
+    assert not VisualMotorSpace.from_problem(wide, FAST).check(world.q_start).valid
+    assert VisualMotorSpace.from_problem(problem, FAST).check(world.q_start).valid
+
+
+@pytest.mark.parametrize("change, name", [
+    ({"target_db": "not a database"}, "target_db"),
+    ({"obstacle_dbs": "x"}, "obstacle_dbs"),
+    ({"q_lower": [0.0, 0.0, 0.0], "q_upper": [0.0, 0.0, 0.0]}, "q_lower"),
+    ({"image_size": (640, -1)}, "image_size"),
+    ({"zeta_vov": -1.0}, "zeta_vov"),
+    ({"q_upper": [1.0, 1.0]}, "q_upper"),
+])
+def test_a_problem_refuses_bad_input_naming_it(world, change, name):
+    from uvsopt.problem import VisualMotorProblem
+
+    dt, do = world.clean
+    args = {"target_db": dt, "obstacle_dbs": [do], "q_lower": world.lower,
+            "q_upper": world.upper, "image_size": world.image}
+    args.update(change)
+    with pytest.raises((ValueError, TypeError), match=name):
+        VisualMotorProblem(**args)

@@ -87,6 +87,7 @@ stop (``dq = 0``) with status ``"solver_failed"``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import logging
 import time
@@ -101,6 +102,7 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.constraints import border_distances, fov_margins, signed_distance_unchecked
 from uvsopt.errors import InputError, InputTypeError, SolverError
+from uvsopt.problem import VisualMotorProblem
 
 __all__ = ["SOLVERS", "QPServo", "QPSettings", "QPStepResult"]
 
@@ -443,6 +445,25 @@ class QPServo:
 
         self._build(N, c)
         self.build_time = time.perf_counter() - t0
+
+    @classmethod
+    def from_problem(cls, problem: VisualMotorProblem,
+                     settings: QPSettings | None = None) -> QPServo:
+        """The QP for a problem: its sizes, limits and image, and its margins (``zeta_fov``,
+        ``zeta_vov``, ``joint_margin`` replace those of ``settings``)."""
+        if not isinstance(problem, VisualMotorProblem):
+            raise InputTypeError(
+                f"problem must be a VisualMotorProblem, got {type(problem).__name__}"
+            )
+        settings = QPSettings() if settings is None else settings
+        if not isinstance(settings, QPSettings):
+            raise InputTypeError(f"settings must be a QPSettings, got {type(settings).__name__}")
+        settings = dataclasses.replace(settings, zeta_fov=problem.zeta_fov,
+                                       zeta_vov=problem.zeta_vov,
+                                       joint_margin=problem.joint_margin)
+        return cls(problem.n_joints, problem.n_features, problem.q_lower, problem.q_upper,
+                   problem.image_size, obstacle_sizes=list(problem.obstacle_sizes),
+                   settings=settings)
 
     def _build(self, N: int, c: int) -> None:
         # Variables x = [dq (N), a (n_a), sl (c)]; a_j >= |dq_j| exists only for the robust

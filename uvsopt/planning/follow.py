@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,6 +54,7 @@ from uvsopt.planning.result import Plan
 from uvsopt.planning.settings import UVSPlannerSettings
 from uvsopt.planning.space import VisualMotorSpace
 from uvsopt.planning.uvsbirrt import plan
+from uvsopt.problem import VisualMotorProblem
 
 __all__ = [
     "FOLLOW_STATUSES",
@@ -333,13 +335,9 @@ def follow_plan(
 def plan_and_servo(
     arm: Arm,
     camera: Camera,
-    target_db: VisualMotorDatabase,
-    obstacle_dbs: Sequence[VisualMotorDatabase],
+    problem: VisualMotorProblem,
     s_goal: Any,
-    q_lower: Any,
-    q_upper: Any,
-    image_size: Any,
-    *,
+    *legacy: Any,
     planner: UVSPlannerSettings | None = None,
     qp: QPSettings | None = None,
     follow: FollowSettings | None = None,
@@ -360,21 +358,15 @@ def plan_and_servo(
     camera : Camera
         Reads the target features (M,); when it also implements ``read_obstacle_features``
         the QP keeps the measured occlusion margins.
-    target_db : VisualMotorDatabase
-        D_T, the target's memory.
-    obstacle_dbs : sequence of VisualMotorDatabase
-        One memory per obstacle, aligned on q with ``target_db``.
+    problem : VisualMotorProblem
+        The memories (the target's and one per obstacle), the arm's joint limits, the image
+        size and the margins that both the planner and the servo keep.
     s_goal : array_like, shape (M,)
         The goal image (pixels; NaN for an untracked point).
-    q_lower, q_upper : array_like, shape (N,)
-        The arm's joint limits (radians).
-    image_size : array_like, shape (2,)
-        ``(width, height)`` in pixels.
     planner : UVSPlannerSettings, optional
-        The planner's settings; its ``zeta_fov``, ``zeta_vov`` and ``joint_margin`` are also the
-        servo's.
+        The planner's settings (the margins are the problem's).
     qp : QPSettings, optional
-        The servo step's settings; its margins are replaced by the planner's.
+        The servo step's settings (the margins are the problem's).
     follow : FollowSettings, optional
     q_goal : array_like, shape (N,), optional
         Goal joints when known; otherwise estimated from ``s_goal`` by virtual servoing.
@@ -382,8 +374,8 @@ def plan_and_servo(
     time_limit : float
         Seconds the planner may search.
     grow : bool
-        Append every reading of the execution to the memories (``target_db`` and
-        ``obstacle_dbs`` are changed in place), as the source's memory grows in operation.
+        Append every reading of the execution to the memories (the problem's databases are
+        changed in place), as the source's memory grows in operation.
     space : VisualMotorSpace, optional
         A planning space built before on the same memories (its cached estimates are reused).
     rng : Generator, int or None
@@ -397,6 +389,12 @@ def plan_and_servo(
         Never raises for a failure of the method: no plan (the arm is not moved), a lost
         target, a blocked or infeasible servo end with their status.
 
+    Notes
+    -----
+    The earlier form ``plan_and_servo(arm, camera, target_db, obstacle_dbs, s_goal, q_lower,
+    q_upper, image_size, ...)``, with the margins taken from ``planner``, still works and
+    warns that it is deprecated.
+
     Examples
     --------
     See docs/api.md ("Planning plus control").
@@ -409,15 +407,30 @@ def plan_and_servo(
                              (follow, "follow", FollowSettings)):
         if not isinstance(value, cls):
             raise InputTypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
-    qp = dataclasses.replace(qp, zeta_fov=planner.zeta_fov, zeta_vov=planner.zeta_vov,
-                             joint_margin=planner.joint_margin)
-    N, M = target_db.n_joints, target_db.n_features
-    q_lower = as_array(q_lower, "q_lower", shape=(N,))
-    q_upper = as_array(q_upper, "q_upper", shape=(N,))
+    if isinstance(problem, VisualMotorDatabase):
+        if len(legacy) != 4:
+            raise InputTypeError(
+                "plan_and_servo(arm, camera, target_db, obstacle_dbs, s_goal, q_lower, q_upper, "
+                f"image_size, ...) takes 8 positional arguments, got {4 + len(legacy)}; or "
+                "pass a VisualMotorProblem"
+            )
+        warnings.warn("plan_and_servo(arm, camera, target_db, obstacle_dbs, ...) is "
+                      "deprecated: pass a uvsopt.VisualMotorProblem", DeprecationWarning,
+                      stacklevel=2)
+        problem = VisualMotorProblem(problem, list(s_goal), *legacy[1:],
+                                     zeta_fov=planner.zeta_fov, zeta_vov=planner.zeta_vov,
+                                     joint_margin=planner.joint_margin)
+        s_goal = legacy[0]
+    elif legacy:
+        raise InputTypeError(f"plan_and_servo takes 4 positional arguments with a "
+                             f"VisualMotorProblem, got {4 + len(legacy)}")
+    elif not isinstance(problem, VisualMotorProblem):
+        raise InputTypeError(f"problem must be a VisualMotorProblem, got "
+                             f"{type(problem).__name__}")
+    N, M = problem.n_joints, problem.n_features
     q_start = as_array(arm.read_joints(), "arm.read_joints()", shape=(N,))
-    the_plan = plan(target_db, obstacle_dbs, q_start, s_goal, q_lower, q_upper, image_size,
-                    planner, q_goal, algorithm=algorithm, time_limit=time_limit, rng=rng,
-                    space=space)
+    the_plan = plan(problem, q_start, s_goal, planner, q_goal=q_goal, algorithm=algorithm,
+                    time_limit=time_limit, rng=rng, space=space)
     planning_time = the_plan.total_time
     s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
     if not the_plan.solved:
@@ -432,12 +445,11 @@ def plan_and_servo(
             planning_time=planning_time, follow_time=0.0,
             total_time=time.perf_counter() - t0,
         )
-    servo = QPServo(N, M, q_lower, q_upper, image_size,
-                    obstacle_sizes=[db.n_features // 2 for db in obstacle_dbs], settings=qp)
-    source = MemorySource(target_db, obstacle_dbs, k=planner.k, estimator=planner.estimator,
-                          grow=grow)
+    servo = QPServo.from_problem(problem, qp)
+    source = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
+                          estimator=planner.estimator, grow=grow)
     result = follow_plan(arm, camera, the_plan, s_goal, source, servo, follow,
-                         q_limits=(q_lower, q_upper), callbacks=callbacks)
+                         q_limits=problem.limits, callbacks=callbacks)
     return dataclasses.replace(result, total_time=time.perf_counter() - t0)
 
 

@@ -15,6 +15,7 @@ from uvsopt.errors import InputError, InputTypeError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning.predictor import FeaturePredictor, Prediction
 from uvsopt.planning.settings import UVSPlannerSettings, check_settings
+from uvsopt.problem import VisualMotorProblem
 
 __all__ = ["State", "StateCheck", "VisualMotorSpace"]
 
@@ -132,6 +133,27 @@ class VisualMotorSpace:
         return cls(
             predictor, q_lower, q_upper, image_size, zeta_fov=settings.zeta_fov,
             zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin,
+        )
+
+    @classmethod
+    def from_problem(
+        cls, problem: VisualMotorProblem, settings: UVSPlannerSettings | None = None
+    ) -> VisualMotorSpace:
+        """Build the predictor and the space for a problem: its memories, limits, image and
+        margins, with the settings' k, estimator, transfer and exploration radius."""
+        if not isinstance(problem, VisualMotorProblem):
+            raise InputTypeError(
+                f"problem must be a VisualMotorProblem, got {type(problem).__name__}"
+            )
+        settings = check_settings(settings)
+        predictor = FeaturePredictor(
+            problem.target_db, problem.obstacle_dbs, k=settings.k, estimator=settings.estimator,
+            n_transfer=settings.n_transfer, exploration_radius=settings.exploration_radius,
+        )
+        return cls(
+            predictor, problem.q_lower, problem.q_upper, problem.image_size,
+            zeta_fov=problem.zeta_fov, zeta_vov=problem.zeta_vov,
+            joint_margin=problem.joint_margin,
         )
 
     @property

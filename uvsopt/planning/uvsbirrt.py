@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
+import warnings
 from typing import Any
 
 import numpy as np
@@ -49,7 +49,7 @@ import ompl.geometric as og
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, as_rng, check_choice, check_positive
-from uvsopt.errors import InputError, SolverError
+from uvsopt.errors import InputError, InputTypeError, SolverError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning import ompl_adapter as oa
 from uvsopt.planning.goal import virtual_servo_goal
@@ -59,6 +59,7 @@ from uvsopt.planning.result import Plan, make_plan
 from uvsopt.planning.search import SearchOutcome
 from uvsopt.planning.settings import ALGORITHMS, PLAN_STATUSES, UVSPlannerSettings, check_settings
 from uvsopt.planning.space import StateCheck, VisualMotorSpace
+from uvsopt.problem import VisualMotorProblem
 
 __all__ = [
     "FeaturePredictor",
@@ -77,16 +78,12 @@ Array = NDArray[np.float64]
 
 
 def plan(
-    target_db: VisualMotorDatabase,
-    obstacle_dbs: Sequence[VisualMotorDatabase],
+    problem: VisualMotorProblem,
     q_start: Any,
     s_goal: Any,
-    q_lower: Any,
-    q_upper: Any,
-    image_size: Any,
     settings: UVSPlannerSettings | None = None,
+    *legacy: Any,
     q_goal: Any = None,
-    *,
     algorithm: str = "uvsbirrt",
     time_limit: float = 10.0,
     rng: np.random.Generator | int | None = None,
@@ -100,19 +97,14 @@ def plan(
 
     Parameters
     ----------
-    target_db : VisualMotorDatabase
-        D_T.
-    obstacle_dbs : sequence of VisualMotorDatabase
-        One per obstacle, aligned on q with ``target_db``.
+    problem : VisualMotorProblem
+        The memories, joint limits, image size and margins.
     q_start : array_like, shape (N,)
         Current joints.
     s_goal : array_like, shape (M,)
         Goal image of the target (pixels; NaN for an untracked point).
-    q_lower, q_upper : array_like, shape (N,)
-        Joint limits.
-    image_size : array_like, shape (2,)
-        ``(width, height)`` in pixels.
     settings : UVSPlannerSettings, optional
+        The search's settings (the margins checked are the problem's).
     q_goal : array_like, shape (N,), optional
         Goal joints, when known; otherwise estimated from ``s_goal``.
     algorithm : {"uvsbirrt", "uvsrrt"}
@@ -122,20 +114,35 @@ def plan(
     rng : Generator, int or None
     space : VisualMotorSpace, optional
         A space built before (it caches the per-sample estimates, so repeated plans on the
-        same databases are faster); built from the databases and settings otherwise.
+        same databases are faster); built from the problem and settings otherwise.
 
     Returns
     -------
     Plan
         ``plan.goal`` holds the goal estimate when ``q_goal`` was not given.
+
+    Notes
+    -----
+    The earlier form ``plan(target_db, obstacle_dbs, q_start, s_goal, q_lower, q_upper,
+    image_size, settings=None, q_goal=None, ...)``, with the margins taken from
+    ``settings``, still works and warns that it is deprecated.
     """
+    if isinstance(problem, VisualMotorDatabase):
+        problem, q_start, s_goal, settings, legacy_goal = _legacy_plan_arguments(
+            problem, q_start, s_goal, settings, legacy)
+        q_goal = legacy_goal if legacy_goal is not None else q_goal
+    elif legacy:
+        raise InputTypeError(f"plan takes 4 positional arguments with a VisualMotorProblem "
+                             f"(q_goal is a keyword), got {4 + len(legacy)}")
+    elif not isinstance(problem, VisualMotorProblem):
+        raise InputTypeError(f"problem must be a VisualMotorProblem, got "
+                             f"{type(problem).__name__}")
     t0 = time.perf_counter()
     settings = check_settings(settings)
     check_choice(algorithm, "algorithm", ALGORITHMS)
     check_positive(time_limit, "time_limit")
     if space is None:
-        space = VisualMotorSpace.from_databases(target_db, obstacle_dbs, q_lower, q_upper,
-                                                image_size, settings)
+        space = VisualMotorSpace.from_problem(problem, settings)
     N, M = space.n_joints, space.predictor.n_features
     q_start = as_array(q_start, "q_start", shape=(N,))
     s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
@@ -159,6 +166,28 @@ def plan(
 
     result = _solve_in_simple_setup(space, cls, settings, q_start, q_goal_arr, time_limit, rng)
     return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
+
+
+def _legacy_plan_arguments(
+    target_db: VisualMotorDatabase, obstacle_dbs: Any, q_start: Any, s_goal: Any,
+    legacy: tuple[Any, ...],
+) -> tuple[VisualMotorProblem, Any, Any, UVSPlannerSettings, Any]:
+    """The problem and arguments of the earlier ``plan`` signature (margins from settings)."""
+    if not 3 <= len(legacy) <= 5:
+        raise InputTypeError(
+            "plan(target_db, obstacle_dbs, q_start, s_goal, q_lower, q_upper, image_size, "
+            f"settings=None, q_goal=None) takes 7 to 9 positional arguments, got "
+            f"{4 + len(legacy)}; or pass a VisualMotorProblem"
+        )
+    warnings.warn("plan(target_db, obstacle_dbs, ...) is deprecated: pass a "
+                  "uvsopt.VisualMotorProblem", DeprecationWarning, stacklevel=3)
+    q_lower, q_upper, image_size, *rest = legacy
+    settings = check_settings(rest[0] if rest else None)
+    q_goal = rest[1] if len(rest) > 1 else None
+    problem = VisualMotorProblem(target_db, list(obstacle_dbs), q_lower, q_upper, image_size,
+                                 zeta_fov=settings.zeta_fov, zeta_vov=settings.zeta_vov,
+                                 joint_margin=settings.joint_margin)
+    return problem, q_start, s_goal, settings, q_goal
 
 
 def _solve_in_simple_setup(
