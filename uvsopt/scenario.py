@@ -205,7 +205,8 @@ def _merge(key: str, base: Any, override: Any, schema: Any) -> Any:
     return _check_value(key, override, schema)
 
 
-def _defaults() -> dict[str, Any]:
+def scenario_defaults() -> dict[str, Any]:
+    """Every scenario key's default value, as a fresh nested mapping."""
     d = copy.deepcopy(SCHEMA)
     d["robot"]["locked_joints"] = {}
     d["robot"]["start"] = []
@@ -305,7 +306,7 @@ def load_scenario(
         raise ScenarioError(f"{path}: not valid TOML ({e})") from e
     except (UnicodeDecodeError, OSError) as e:
         raise ScenarioError(f"{path}: cannot be read as UTF-8 TOML text ({e})") from e
-    cfg = _merge("", _defaults(), raw, SCHEMA)
+    cfg = _merge("", scenario_defaults(), raw, SCHEMA)
     for key, value in _override_items(overrides):
         cfg = _merge("", cfg, _nest(key.split("."), value), SCHEMA)
     if not cfg["name"]:

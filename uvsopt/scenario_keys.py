@@ -116,9 +116,9 @@ def schema_keys() -> list[str]:
 
 def scenarios_markdown() -> str:
     """docs/scenarios.md: every key with type, default, unit and meaning."""
-    from uvsopt.scenario import SCHEMA, _defaults
+    from uvsopt.scenario import SCHEMA, scenario_defaults
 
-    defaults = _defaults()
+    defaults = scenario_defaults()
 
     def default_of(key: str) -> Any:
         node: Any = defaults

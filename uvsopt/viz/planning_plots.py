@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt.viz.plots import COLOURS, STYLE, _image_axes, save
+from uvsopt.viz.plots import COLOURS, STYLE, image_axes, save
 
 __all__ = ["error_figure", "image_figure", "pick_axes", "tree_figure"]
 
@@ -87,7 +87,7 @@ def image_figure(
         n = 2 if direct else 1
         fig, axes = plt.subplots(1, n, figsize=(6.0 * n, 4.8), squeeze=False)
         a = axes[0, 0]
-        _image_axes(a, image_size, zeta_fov)
+        image_axes(a, image_size, zeta_fov)
         for k, traj in enumerate(obstacles):
             traj = np.asarray(traj, float)
             # Start, end and the step where the obstacle came closest to the target centroid.
@@ -116,7 +116,7 @@ def image_figure(
         a.legend(loc="best", fontsize=7)
         if direct:
             b = axes[0, 1]
-            _image_axes(b, image_size, zeta_fov)
+            image_axes(b, image_size, zeta_fov)
             for k, traj in enumerate(obstacles):
                 _polygon(b, np.asarray(traj)[0], 0.12, "obstacle (start)" if k == 0 else None)
             for k, (name, traj) in enumerate(direct.items()):

@@ -51,7 +51,8 @@ def save(fig: plt.Figure, path: Path) -> list[Path]:
     return out
 
 
-def _image_axes(ax: plt.Axes, image_size: Sequence[int], margin: float | None) -> None:
+def image_axes(ax: plt.Axes, image_size: Sequence[int], margin: float | None) -> None:
+    """Axes in image pixels (v down), the image border drawn, and the FOV margin band."""
     w, h = image_size
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
@@ -79,7 +80,7 @@ def image_trajectories(
     colour: str | None = None,
 ) -> None:
     """Draw target point trajectories (T, M) with start, goal and obstacle polygons."""
-    _image_axes(ax, image_size, fov_margin)
+    image_axes(ax, image_size, fov_margin)
     colour = colour or COLOURS["target"]
     m = s_traj.shape[1] // 2
     for i in range(m):
