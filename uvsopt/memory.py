@@ -22,8 +22,9 @@ import bisect
 import logging
 import math
 import os
+import time
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,9 +33,12 @@ from scipy.spatial import cKDTree
 from uvsopt._validation import as_array, check_positive
 from uvsopt.archive import as_path, read_npz, write_npz_atomic
 from uvsopt.errors import DatabaseFileError, InputError, InputTypeError
-
-if TYPE_CHECKING:
-    from uvsopt.estimation.outliers import BatchEstimate, LocalEstimate
+from uvsopt.estimation.outliers import (
+    BatchEstimate,
+    LocalEstimate,
+    estimate_in_chunks,
+    local_estimate,
+)
 
 __all__ = ["VisualMotorDatabase", "FORMAT_VERSION"]
 
@@ -713,8 +717,6 @@ class VisualMotorDatabase:
         -------
         LocalEstimate
         """
-        from uvsopt.estimation.outliers import local_estimate
-
         q = as_array(q, "q", shape=(self._n_joints,))
         check_positive(k, "k", integer=True)
         idx, _ = self._knn(q, int(k))
@@ -745,10 +747,6 @@ class VisualMotorDatabase:
         ``pointwise`` and the fit's settings) are passed on unchanged. The neighbours are
         searched and gathered chunk by chunk, so they are still in cache when estimated.
         """
-        import time
-
-        from uvsopt.estimation.outliers import estimate_in_chunks
-
         t0 = time.perf_counter()
         Q = as_array(Q, "Q", shape=(None, self._n_joints))
         if S is not None:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, as_rng
+from uvsopt.constraints import polygon_signed_distance
 from uvsopt.sim.camera import CameraMount, PinholeCamera
 from uvsopt.sim.robot import Robot
 from uvsopt.sim.scene import Scene
@@ -116,8 +117,6 @@ class World:
 
     def ground_truth(self, q: Array) -> GroundTruth:
         """Camera pose, true features, FOV margins and occlusion at ``q``."""
-        from uvsopt.constraints import polygon_signed_distance
-
         T = self.camera_pose(q)
         R, C = T[:3, :3], T[:3, 3]
         target_cam = (self.scene.target - C) @ R
