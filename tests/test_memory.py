@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import sys
-import types
 import zipfile
 
 import numpy as np
@@ -524,9 +522,10 @@ def test_load_never_unpickles(tmp_path):
 
 @pytest.fixture
 def stub_outliers(monkeypatch):
-    """A stand-in uvsopt.estimation.outliers that records what the database passes it."""
+    """Stand-ins for the estimators the database calls, recording what it passes them."""
+    import uvsopt.memory
+
     calls: dict[str, tuple] = {}
-    stub = types.ModuleType("uvsopt.estimation.outliers")
 
     def local_estimate(q, s, q_nb, s_nb, **kwargs):
         calls["single"] = (q, s, q_nb, s_nb, kwargs)
@@ -537,9 +536,8 @@ def stub_outliers(monkeypatch):
         calls["batch"] = (Q, S, Q_nb, S_nb, kwargs)
         return "batch-result"
 
-    stub.local_estimate = local_estimate
-    stub.estimate_in_chunks = estimate_in_chunks
-    monkeypatch.setitem(sys.modules, "uvsopt.estimation.outliers", stub)
+    monkeypatch.setattr(uvsopt.memory, "local_estimate", local_estimate)
+    monkeypatch.setattr(uvsopt.memory, "estimate_in_chunks", estimate_in_chunks)
     return calls
 
 
