@@ -82,7 +82,7 @@ class UVSPlannerSettings:
     shortcut: bool = True
     shortcut_attempts: int = 20
     goal_bias: float = 0.1
-    goal: GoalSettings = field(default_factory=GoalSettings)
+    goal: GoalSettings = field(default=None)  # type: ignore[assignment]  # set below
 
     def __post_init__(self) -> None:
         for name in ("max_iterations", "extend_steps", "k", "n_transfer"):
