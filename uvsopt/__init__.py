@@ -35,7 +35,7 @@ from uvsopt.estimation import (
 )
 from uvsopt.memory import VisualMotorDatabase
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 #: name -> module, imported on first access
 _LAZY = {

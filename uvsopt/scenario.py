@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 
 from uvsopt.errors import ScenarioError
+from uvsopt.resources import shipped_dir
 
 log = logging.getLogger(__name__)
 
-SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+SCENARIOS_DIR = shipped_dir("scenarios")
 
 _OBJECT = {
     "shape": "square",

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_positive
 from uvsopt.errors import InputError, InputTypeError, UvsoptError
+from uvsopt.resources import shipped_dir
 
 __all__ = [
     "CAMERA_FRAME",
@@ -38,8 +39,9 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "models"
-"""The repository's ``models/`` folder (URDFs written from published kinematics)."""
+MODELS_DIR: Path = shipped_dir("models")
+"""The shipped ``models/`` folder (URDFs written from published kinematics), in the wheel or
+the checkout (see :mod:`uvsopt.resources`)."""
 
 CAMERA_FRAME: str = "camera_link"
 """Name of the eye-in-hand camera frame of every shipped model (+z optical axis)."""
