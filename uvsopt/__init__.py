@@ -3,8 +3,9 @@
 The public API. The controller and the planner see joint readings ``q`` and image features
 ``s`` only; the simulator under :mod:`uvsopt.sim` generates readings and judges results.
 
-Names backed by heavy back ends (CasADi for the QP servo, OMPL for the planner) load on first
-use, so ``import uvsopt`` stays quick.
+Every name but the exceptions and ``__version__`` loads on first use (numpy and SciPy for the
+estimators, CasADi for the QP servo, OMPL for the planner), so ``import uvsopt`` and the
+``uvsopt`` command start quickly.
 """
 
 from __future__ import annotations
@@ -20,25 +21,24 @@ from uvsopt.errors import (
     SolverError,
     UvsoptError,
 )
-from uvsopt.estimation import (
-    ESTIMATORS,
-    BatchEstimate,
-    JacobianFit,
-    LocalEstimate,
-    broyden_update,
-    jacobian_error,
-    local_estimate,
-    local_estimate_batch,
-    mad_scale,
-    orthogonal_jacobian,
-    robust_jacobian,
-)
-from uvsopt.memory import VisualMotorDatabase
 
 __version__ = "0.2.0"
 
-#: name -> module, imported on first access
+#: name -> module, imported on first access (so that ``import uvsopt`` and the command line
+#: pay for numpy, SciPy, CasADi or OMPL only when a name that needs them is used)
 _LAZY = {
+    "ESTIMATORS": "uvsopt.estimation",
+    "BatchEstimate": "uvsopt.estimation",
+    "JacobianFit": "uvsopt.estimation",
+    "LocalEstimate": "uvsopt.estimation",
+    "broyden_update": "uvsopt.estimation",
+    "jacobian_error": "uvsopt.estimation",
+    "local_estimate": "uvsopt.estimation",
+    "local_estimate_batch": "uvsopt.estimation",
+    "mad_scale": "uvsopt.estimation",
+    "orthogonal_jacobian": "uvsopt.estimation",
+    "robust_jacobian": "uvsopt.estimation",
+    "VisualMotorDatabase": "uvsopt.memory",
     "plan_and_servo": "uvsopt.planning.follow",
     "follow_plan": "uvsopt.planning.follow",
     "FollowSettings": "uvsopt.planning.follow",
@@ -87,25 +87,13 @@ _LAZY = {
 }
 
 __all__ = [
-    "ESTIMATORS",
-    "BatchEstimate",
     "DatabaseFileError",
     "InputError",
     "InputTypeError",
-    "JacobianFit",
-    "LocalEstimate",
     "ScenarioError",
     "SolverError",
     "UvsoptError",
-    "VisualMotorDatabase",
     "__version__",
-    "broyden_update",
-    "jacobian_error",
-    "local_estimate",
-    "local_estimate_batch",
-    "mad_scale",
-    "orthogonal_jacobian",
-    "robust_jacobian",
     *sorted(_LAZY),
 ]
 

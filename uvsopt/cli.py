@@ -1,14 +1,21 @@
-"""The ``uvsopt`` command: list, run, bench, view."""
+"""The ``uvsopt`` command: list, run, bench, view.
+
+It starts without numpy: ``--help``, ``--version`` and ``list`` import nothing numerical, and
+each command imports what it needs when it runs. Output into a closed pipe
+(``uvsopt list | head -3``) ends quietly.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from uvsopt import __version__
 from uvsopt.errors import UvsoptError
 
 #: The metrics a one-screen summary shows first, when a scenario has them (the rest are in
@@ -20,6 +27,14 @@ _HEADLINE = (
     "constraint_events", "planning_status", "planning_time_s", "waypoints",
     "goal_estimate_error_deg", "direct_servo_status", "median_step_time_ms", "wall_time_s",
 )
+
+#: Scenario kinds whose runs record a trajectory (``trajectory.npz``) that ``--replay`` shows;
+#: the jacobian experiments and the fault campaign record none, nor does a trifocal scenario
+#: with ``experiment.orb`` (a static three-view estimate).
+_REPLAYABLE_KINDS = ("servo", "planning", "trifocal")
+
+#: Exit status of a process whose standard output was closed under it (128 + SIGPIPE).
+_EXIT_BROKEN_PIPE = 141
 
 
 def _shown(v: object) -> str:
@@ -62,26 +77,75 @@ def _summary(metrics: dict, out_dir: Path) -> str:
 def _cmd_list(args: argparse.Namespace) -> int:
     import tomllib
 
-    from uvsopt.scenario import list_scenarios, resolve_scenario_path
+    from uvsopt.resources import shipped_dir
 
-    for name in list_scenarios():
-        desc = tomllib.loads(resolve_scenario_path(name).read_text()).get("description", "")
-        print(f"{name:<28} {desc}")
+    # The shipped folder directly, not uvsopt.scenario (which loads numpy): listing is instant.
+    for path in sorted(shipped_dir("scenarios").glob("*.toml")):
+        desc = tomllib.loads(path.read_text(encoding="utf-8")).get("description", "")
+        print(f"{path.stem:<28} {desc}")
     return 0
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from uvsopt.scenario import run_scenario
+def _refusal(cfg: dict, args: argparse.Namespace) -> str | None:
+    """Why ``run`` cannot honour its options for this scenario, before anything runs."""
+    import inspect
 
-    out = run_scenario(args.scenario, seed=args.seed, out=args.out, overrides=args.set or (),
-                       view=args.view, progress=True, workers=args.workers, dask=args.dask)
+    from uvsopt.runners import RUNNERS
+
+    kind = cfg["kind"]
+    if args.replay:
+        orb = False
+        if kind == "trifocal":
+            from uvsopt.runners.trifocal import EXPERIMENT_KEYS
+
+            orb = bool((cfg.get("experiment") or {}).get("orb", EXPERIMENT_KEYS["orb"]))
+        if kind not in _REPLAYABLE_KINDS or orb:
+            what = "a static ORB estimate (experiment.orb)" if orb else f"kind {kind!r}"
+            return (f"--replay: scenario {cfg['name']!r} is {what} and records no trajectory "
+                    f"to replay; --replay works for the kinds {list(_REPLAYABLE_KINDS)}")
+    if args.workers not in (None, 1) or args.dask is not None:
+        runner = RUNNERS[kind]
+        if "sweep" not in inspect.signature(runner).parameters:
+            return (f"--workers/--dask: the {kind} runner ({runner.__module__}) runs a single "
+                    f"trial and has no trials to spread; drop --workers/--dask for "
+                    f"scenario {cfg['name']!r}")
+    return None
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from uvsopt.scenario import load_scenario, run_scenario
+
+    if args.view:
+        print("uvsopt: warning: --view is deprecated and will be removed; use --replay (it "
+              "replays the finished run)", file=sys.stderr)
+        args.replay = True
+    overrides = args.set or ()
+    refusal = _refusal(load_scenario(args.scenario, overrides), args)
+    if refusal is not None:
+        print(f"uvsopt: error: {refusal}", file=sys.stderr)
+        return 2
+    out = run_scenario(args.scenario, seed=args.seed, out=args.out, overrides=overrides,
+                       progress=True, workers=args.workers, dask=args.dask)
     if args.summary:
         print(_summary(out.metrics, out.out_dir))
     else:
         print(json.dumps({k: out.metrics[k] for k in ("scenario", "seed", "success")
                           if k in out.metrics}))
         print(f"written to {out.out_dir}")
+    if args.replay:
+        sys.stdout.flush()
+        _replay(out.out_dir)
     return 0
+
+
+def _replay(run_dir: Path) -> None:
+    """Replay a finished run in the meshcat viewer; wait for Ctrl-C only at a terminal."""
+    from uvsopt.viz.meshcat import replay
+
+    interactive = sys.stdin.isatty()
+    viewer = replay(run_dir, block=interactive)
+    if not interactive:
+        viewer.close()
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -99,9 +163,11 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``uvsopt`` command (no heavy imports)."""
     p = argparse.ArgumentParser(
         prog="uvsopt", description="Uncalibrated visual servoing and planning for robot arms."
     )
+    p.add_argument("--version", action="version", version=f"uvsopt {__version__}")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=_cmd_list)
@@ -111,10 +177,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key with a TOML value, e.g. camera.fx=480")
-    r.add_argument("--view", action="store_true", help="show the run in a live meshcat viewer")
+    r.add_argument("--replay", action="store_true",
+                   help="after the run, replay it in a meshcat viewer (kinds servo, planning, "
+                        "trifocal; refused up front for the others)")
+    r.add_argument("--view", action="store_true",
+                   help="deprecated alias of --replay")
     r.add_argument("--summary", action="store_true", help="print a one-screen summary")
     r.add_argument("--workers", type=int, default=None,
-                   help="run a sweep's trials on a local process pool of N workers")
+                   help="run a sweep's trials on a local process pool of N workers (kinds "
+                        "with trials: jacobian, fault_campaign)")
     r.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="run a sweep's trials on Dask: 'local' or a scheduler address")
     r.set_defaults(func=_cmd_run)
@@ -129,14 +200,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``uvsopt`` command; returns its exit status."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args))
+        status = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler below
+        return status
     except UvsoptError as e:
         print(f"uvsopt: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (``uvsopt list | head -3``): stop quietly, as Unix tools do.
+        # Python flushes stdout again at exit; point it at /dev/null so that flush is silent.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return _EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -355,7 +355,6 @@ def run_scenario(
     seed: int = 0,
     out: str | Path | None = None,
     overrides: Sequence[str] | Mapping[str, Any] = (),
-    view: bool = False,
     progress: bool = False,
     workers: int | None = None,
     dask: str | None = None,
@@ -364,7 +363,8 @@ def run_scenario(
 
     ``workers`` (a local process pool) and ``dask`` (``"local"`` or a scheduler address) run a
     sweep's trials in parallel where the runner has trials (see :mod:`uvsopt.sweep`); the
-    numbers do not depend on them.
+    numbers do not depend on them. To watch a finished run, pass ``out_dir`` of the result to
+    :func:`uvsopt.viz.meshcat.replay` (``uvsopt run --replay`` does).
     """
     import inspect
     import time
@@ -382,23 +382,12 @@ def run_scenario(
     elif workers not in (None, 1) or dask is not None:
         log.warning("scenario kind %r has no parallel trials; --workers/--dask ignored",
                     cfg["kind"])
-    metrics = runner(cfg, seed=seed, out_dir=out_dir, view=view, progress=progress, **extra)
+    metrics = runner(cfg, seed=seed, out_dir=out_dir, progress=progress, **extra)
     wall = time.perf_counter() - t0
     ordered = {"scenario": cfg["name"], "seed": seed, **metrics, "wall_time_s": wall}
     write_metrics(out_dir / "metrics.json", ordered)
     (out_dir / "scenario.json").write_text(json.dumps(_jsonable(cfg), indent=2) + "\n")
     files = sorted(p for p in out_dir.iterdir() if p.is_file())
-    if view:
-        import sys
-
-        from uvsopt.viz.meshcat import replay
-
-        # The live viewer replays the run just recorded; it blocks (until Ctrl-C) only when
-        # someone is at a terminal to look at it.
-        interactive = sys.stdin.isatty()
-        viewer = replay(out_dir, block=interactive)
-        if not interactive:
-            viewer.close()
     return RunOutput(metrics=ordered, out_dir=out_dir, files=files)
 
 
