@@ -1,11 +1,12 @@
 # Quick start: `make demo` and `make test`; both create .venv when it is missing.
+# `make docs` builds the site into site/ (warnings are errors); `make dist` the sdist and wheel.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 DEMO   ?= occlusion_demo
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test docs dist lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,13 +17,24 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/uvsopt run $(DEMO) --out runs/$(DEMO) --summary
 
+# The test suite builds the site (tests/test_docs_site.py) and the wheel
+# (tests/test_packaging.py) itself.
 test: $(STAMP)
-	$(VENV)/bin/ruff check uvsopt tests benchmarks
+	$(VENV)/bin/ruff check uvsopt tests benchmarks docs/examples
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q
+
+# Never -q: it hides the warnings that --strict turns into errors.
+docs: $(STAMP)
+	$(VENV)/bin/mkdocs build --strict
+
+dist: $(STAMP)
+	rm -rf dist
+	$(PY) -m build --no-isolation --outdir dist .
+	$(VENV)/bin/twine check --strict dist/*
 
 bench: $(STAMP)
 	$(VENV)/bin/uvsopt bench
 
 clean:
-	rm -rf runs .pytest_cache .ruff_cache .mypy_cache
+	rm -rf runs site dist build .pytest_cache .ruff_cache .mypy_cache

@@ -29,10 +29,16 @@ from PIL import Image
 
 CHROMIUM = Path("/usr/bin/chromium")
 
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(),
-    reason="needs Chromium at /usr/bin/chromium: install it with `apt-get install chromium`",
-)
+
+def require_chromium(path: Path, env: dict[str, str]) -> None:
+    """Skip when Chromium is missing on a developer's machine; fail under CI (``CI=true``),
+    where .ci/run installs it, so that a broken install cannot pass as a skip."""
+    if path.exists():
+        return
+    why = f"needs Chromium at {path}: install it with `apt-get install chromium`"
+    if env.get("CI", "").strip().lower() in ("1", "true", "yes"):
+        pytest.fail(f"CI=true and Chromium is missing: {why}", pytrace=False)
+    pytest.skip(why)
 
 FLAGS = [
     "--headless",
@@ -177,6 +183,7 @@ class Chromium:
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Chromium]:
+    require_chromium(CHROMIUM, dict(os.environ))
     chromium = Chromium(tmp_path_factory.mktemp("chromium-profile"))
     yield chromium
     chromium.close()
@@ -292,3 +299,14 @@ def test_live_viewer_serves_on_localhost(browser: Chromium, run_dir: Path) -> No
                          " > 1e-3")
     with pytest.raises(urllib.error.URLError):
         urllib.request.urlopen(url, timeout=5)
+
+
+@pytest.mark.parametrize(("ci", "outcome"), [
+    ("true", pytest.fail.Exception), ("1", pytest.fail.Exception),
+    ("", pytest.skip.Exception), ("false", pytest.skip.Exception),
+])
+def test_a_missing_chromium_fails_under_ci_and_skips_elsewhere(
+        ci: str, outcome: type[BaseException], tmp_path: Path) -> None:
+    with pytest.raises(outcome, match="Chromium"):
+        require_chromium(tmp_path / "no-chromium", {"CI": ci})
+    require_chromium(Path(__file__), {"CI": ci})  # present: neither
