@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -124,7 +125,7 @@ def test_replay_shows_the_finished_run(tmp_path: Path, monkeypatch: pytest.Monke
 
     real_replay, shown = viz.replay, []
 
-    def recording_replay(run_dir: Path, **kwargs: object) -> viz.Viewer:
+    def recording_replay(run_dir: Path, **kwargs: Any) -> viz.Viewer:
         viewer = real_replay(run_dir, **kwargs)
         shown.append((Path(run_dir), kwargs, viewer.static_html()))
         return viewer

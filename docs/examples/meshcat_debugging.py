@@ -36,7 +36,7 @@ def main() -> None:
     world, q0 = build_world(load_scenario("broyden_wam4"))
     q_goal = q0 + np.array([0.05, -0.04, 0.06, 0.05])
     s_goal = world.true_features(q_goal)  # the goal image (teach by showing)
-    arm = SimulatedSystem(world, q0, rng=0)
+    arm = SimulatedSystem(world, q0, rng=np.random.default_rng(0))
 
     viewer = Viewer(world)
     print(f"meshcat viewer at {viewer.open()}")  # open this address in a browser

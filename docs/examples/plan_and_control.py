@@ -50,7 +50,7 @@ def main() -> None:
         obstacle_dbs.append(db)
 
     # 3. Plan and servo: readings in, joint steps out.
-    arm = SimulatedSystem(world, q0, rng=2)  # the Arm and Camera protocols
+    arm = SimulatedSystem(world, q0, rng=np.random.default_rng(2))  # the Arm and Camera protocols
     result = uvsopt.plan_and_servo(
         arm, arm, target_db, obstacle_dbs, s_goal,
         world.robot.lower, world.robot.upper, world.camera.image_size,
