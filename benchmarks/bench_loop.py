@@ -38,7 +38,8 @@ from scipy.spatial import cKDTree
 from uvsopt.control.loop import LoopSettings, MemorySource, qp_law, run_servo
 from uvsopt.control.qp import QPServo
 from uvsopt.runners.servo import _qp_settings, build_memory
-from uvsopt.scenario import build_world, load_scenario, task_goal
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.setup import build_world, task_goal
 from uvsopt.sim.world import SimulatedSystem
 
 SCENARIO = "servo_occlusion_local"

@@ -35,7 +35,8 @@ import numpy as np
 from uvsopt.planning.uvsbirrt import VisualMotorSpace, plan
 from uvsopt.runners import planning as runner
 from uvsopt.runners.servo import build_memory
-from uvsopt.scenario import build_world, load_scenario
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.setup import build_world
 
 
 def problem(cfg: dict[str, Any], exp: dict[str, Any], seed: int) -> dict[str, Any]:

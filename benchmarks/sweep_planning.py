@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from uvsopt.scenario import _jsonable, load_scenario
+from uvsopt.run import jsonable
+from uvsopt.scenario import load_scenario
 from uvsopt.sweep import one_blas_thread
 
 
@@ -206,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         report["conditions"][label] = {"overrides": overrides, "wall_time_s": wall,
                                        "summary": s, "per_seed": per_seed}
     if args.out is not None:
-        args.out.write_text(json.dumps(_jsonable(report), indent=2) + "\n")
+        args.out.write_text(json.dumps(jsonable(report), indent=2) + "\n")
     return 0
 
 

@@ -36,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from uvsopt.scenario import _jsonable, load_scenario
+from uvsopt.run import jsonable
+from uvsopt.scenario import load_scenario
 from uvsopt.sweep import one_blas_thread
 
 
@@ -134,7 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"({m['occluded_steps']})" for v, m in res.items()]
             print(f"  seed {s:3d}  " + " | ".join(cells))
     if args.out is not None:
-        args.out.write_text(json.dumps(_jsonable({
+        args.out.write_text(json.dumps(jsonable({
             "scenario": cfg["name"], "overrides": args.set, "seeds": seeds, "wall_time_s": wall,
             "table": rows, "per_seed": per_seed,
         }), indent=2) + "\n")

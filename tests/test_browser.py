@@ -191,7 +191,7 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Chromium]:
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from uvsopt.scenario import run_scenario
+    from uvsopt.run import run_scenario
 
     out = tmp_path_factory.mktemp("run")
     run_scenario("broyden_wam4", out=out, overrides=["controller.max_steps=20"])
@@ -265,7 +265,7 @@ def test_scene_html_renders_robot_frustum_and_image_plane(
 
 
 def test_live_viewer_serves_on_localhost(browser: Chromium, run_dir: Path) -> None:
-    from uvsopt.scenario import build_world
+    from uvsopt.sim.setup import build_world
     from uvsopt.viz.meshcat import Viewer
 
     cfg = json.loads((run_dir / "scenario.json").read_text())

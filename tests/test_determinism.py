@@ -21,8 +21,9 @@ from pathlib import Path
 
 import pytest
 
+from uvsopt.run import run_scenario
 from uvsopt.runners import RUNNERS
-from uvsopt.scenario import list_scenarios, load_scenario, run_scenario
+from uvsopt.scenario import list_scenarios, load_scenario
 from uvsopt.sweep import map_trials
 
 #: ``--set`` overrides that make one run of each scenario kind take a few seconds: few trials,

@@ -78,3 +78,23 @@ def test_obstacle_list_gets_defaults(tmp_path):
     assert cfg["obstacles"][0]["size"] == pytest.approx(0.1)
     assert cfg["obstacles"][0]["tracked"] == [0, 1, 2]
     assert np.isclose(cfg["obstacles"][0]["center"], [0.0, 0.0, 0.3]).all()
+
+
+def test_the_scenario_kinds_are_the_runners():
+    from uvsopt.runners import RUNNERS
+    from uvsopt.scenario import KINDS
+
+    assert sorted(KINDS) == sorted(RUNNERS)
+
+
+def test_moved_names_still_load_from_scenario_with_a_warning():
+    import pytest
+
+    import uvsopt.run
+    import uvsopt.scenario
+    import uvsopt.sim.setup
+
+    with pytest.warns(DeprecationWarning, match="uvsopt.sim.setup.build_world"):
+        assert uvsopt.scenario.build_world is uvsopt.sim.setup.build_world
+    with pytest.warns(DeprecationWarning, match="uvsopt.run.run_scenario"):
+        assert uvsopt.scenario.run_scenario is uvsopt.run.run_scenario

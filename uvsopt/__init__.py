@@ -83,7 +83,7 @@ _LAZY = {
     "map_trials": "uvsopt.sweep",
     "seeded_items": "uvsopt.sweep",
     "load_scenario": "uvsopt.scenario",
-    "run_scenario": "uvsopt.scenario",
+    "run_scenario": "uvsopt.run",
     "list_scenarios": "uvsopt.scenario",
 }
 

@@ -113,7 +113,8 @@ def _refusal(cfg: dict, args: argparse.Namespace) -> str | None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from uvsopt.scenario import load_scenario, run_scenario
+    from uvsopt.run import run_scenario
+    from uvsopt.scenario import load_scenario
 
     if args.view:
         print("uvsopt: warning: --view is deprecated and will be removed; use --replay (it "

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 import uvsopt
-from uvsopt.scenario import build_world, load_scenario
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.world import SimulatedSystem
 from uvsopt.viz.meshcat import Viewer
 

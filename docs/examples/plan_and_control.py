@@ -19,8 +19,9 @@ import argparse
 import numpy as np
 
 import uvsopt
-from uvsopt.scenario import build_world, load_scenario
+from uvsopt.scenario import load_scenario
 from uvsopt.sim.explore import explore
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.world import SimulatedSystem
 
 

@@ -24,7 +24,8 @@ from uvsopt.control.loop import (
 )
 from uvsopt.control.qp import QPServo
 from uvsopt.runners.servo import _qp_settings, build_memory
-from uvsopt.scenario import build_world, load_scenario, random_goal
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.setup import build_world, random_goal
 from uvsopt.sim.world import SimulatedSystem
 
 

@@ -871,7 +871,7 @@ def test_scenario_name_of_the_wrong_type(name):
 
 
 def test_build_world_refuses_bad_values_naming_them():
-    from uvsopt.scenario import build_world
+    from uvsopt.sim.setup import build_world
 
     for item, name in [("camera.fx=nan", "camera.fx"), ("camera.fx=-600.0", "camera.fx"),
                        ("camera.width=0", "camera.width"), ("tracker.noise_px=-1.0", "noise_px"),

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from uvsopt.scenario import run_scenario
+from uvsopt.run import run_scenario
 
 QUICK = ["experiment.trials=8", "experiment.samples=3000"]
 

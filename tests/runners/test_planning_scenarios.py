@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from uvsopt.errors import ScenarioError
+from uvsopt.run import run_scenario
 from uvsopt.runners.planning import experiment_settings, run
-from uvsopt.scenario import load_scenario, run_scenario
+from uvsopt.scenario import load_scenario
 
 #: The issue's bar on the executed trajectory's true FOV margin: zeta_fov - 2 px.
 FOV_TOL = 10.0 - 2.0

@@ -20,10 +20,11 @@ from hypothesis import strategies as st
 
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.runners.judge import save_trajectory
-from uvsopt.scenario import build_world, load_scenario
+from uvsopt.scenario import load_scenario
 from uvsopt.sim.camera import PinholeCamera
 from uvsopt.sim.robot import Robot
 from uvsopt.sim.scene import Obstacle, Scene, planar_points
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.world import SimulatedSystem, World
 from uvsopt.viz.meshcat import Viewer, _frame_indices
 from uvsopt.viz.replay import record_scene, replay

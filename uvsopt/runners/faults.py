@@ -63,7 +63,8 @@ from uvsopt.control.loop import (
 from uvsopt.errors import InputError, ScenarioError
 from uvsopt.runners.judge import judge
 from uvsopt.runners.servo import build_memory, controller_for, parse_variant
-from uvsopt.scenario import build_world, goal_image, load_scenario, task_goal
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
 from uvsopt.sim.world import SimulatedSystem, World
 

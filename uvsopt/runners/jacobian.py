@@ -31,8 +31,8 @@ from uvsopt.errors import ScenarioError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
 from uvsopt.runners._settings import merge_experiment
-from uvsopt.scenario import build_world
 from uvsopt.sim.explore import explore
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.tracker import OUTLIER_TYPES, inject_outliers
 from uvsopt.viz import plots
 

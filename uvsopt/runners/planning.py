@@ -41,7 +41,7 @@ from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace,
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge, save_trajectory
 from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant, run_variant
-from uvsopt.scenario import build_world, goal_image, task_goal
+from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
 
 log = logging.getLogger(__name__)
@@ -138,7 +138,7 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
               rng: np.random.Generator) -> tuple[np.ndarray, int]:
     """The task's goal configuration and how many drawn goals were refused as unsolvable.
 
-    Given by ``task.goal``, or drawn by :func:`uvsopt.scenario.random_goal`. With
+    Given by ``task.goal``, or drawn by :func:`uvsopt.sim.setup.random_goal`. With
     ``experiment.goal_obstacle_in_view`` a drawn goal is kept only when every tracked obstacle
     vertex is in the image there (E9's setting: the obstacle is tracked throughout; where the
     memory saw a vertex leave the image, its position is extrapolated, tens of pixels off).

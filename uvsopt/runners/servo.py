@@ -26,8 +26,8 @@ from uvsopt.control.loop import (
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.runners.judge import judge, save_trajectory
-from uvsopt.scenario import build_world, goal_image, task_goal
 from uvsopt.sim.explore import explore
+from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.sim.tracker import inject_outliers
 from uvsopt.sim.world import SimulatedSystem, World
 from uvsopt.viz import plots

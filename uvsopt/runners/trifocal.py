@@ -61,7 +61,7 @@ from uvsopt.control.loop import LoopSettings, MemorySource, pinv_law, run_servo
 from uvsopt.errors import ScenarioError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.runners.judge import save_trajectory
-from uvsopt.scenario import build_world
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.world import SimulatedSystem, World
 from uvsopt.trifocal.features import nonzero_mask
 from uvsopt.trifocal.servo import (

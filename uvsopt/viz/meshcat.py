@@ -239,7 +239,8 @@ class Viewer:
 
     Examples
     --------
-    >>> from uvsopt.scenario import build_world, load_scenario
+    >>> from uvsopt.scenario import load_scenario
+    >>> from uvsopt.sim.setup import build_world
     >>> world, q0 = build_world(load_scenario("broyden_wam4"))
     >>> viewer = Viewer(world)
     >>> viewer.show(q0, s=world.true_features(q0))

@@ -60,7 +60,7 @@ def record_scene(
 
 def _load_run(run_dir: Path) -> tuple[World, dict[str, Array]]:
     """The world and the recorded arrays of a finished run's folder."""
-    from uvsopt.scenario import build_world
+    from uvsopt.sim.setup import build_world
 
     run_dir = Path(run_dir)
     need = [run_dir / "scenario.json", run_dir / "trajectory.npz"]
