@@ -54,8 +54,8 @@ class Recorder:
     def __call__(self, q: np.ndarray, s: np.ndarray, s_goal: np.ndarray, est: Any) -> Any:
         dq, info = self.law(q, s, s_goal, est)
         self.steps.append((q.copy(), s.copy(), s_goal, est))
-        if "qp_solve_time" in info:
-            self.solve.append(info["qp_solve_time"])
+        if info.qp_solve_time is not None:
+            self.solve.append(info.qp_solve_time)
         return dq, info
 
 
