@@ -33,6 +33,8 @@ __all__ = [
     "render_image",
     "make_texture",
     "render_textured",
+    "draw_textured_quad",
+    "draw_obstacles",
     "BlobTrackerSettings",
     "detect_blobs",
     "BlobTracker",
@@ -275,13 +277,14 @@ def _check_depth_order(depth_order: Any, n: int) -> list[int]:
     return order.tolist()
 
 
-def _draw_obstacles(
+def draw_obstacles(
     img: Image,
     obstacles_px: Any,
     style: RenderStyle,
-    obstacle_colours: Sequence[Colour] | None,
-    depth_order: Sequence[int] | None,
+    obstacle_colours: Sequence[Colour] | None = None,
+    depth_order: Sequence[int] | None = None,
 ) -> None:
+    """Paint projected obstacles (each (V, 2) pixels) into ``img`` in place (see render_image)."""
     polygons = _check_obstacles(obstacles_px)
     n = len(polygons)
     if obstacle_colours is None:
@@ -369,7 +372,7 @@ def render_image(
                 img, np.array([u, v]) + r * _UNIT_CIRCLE, style.target_colour, style.antialias,
                 width, height,
             )
-    _draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
+    draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
     return img
 
 
@@ -455,31 +458,75 @@ def render_textured(
         texture = _check_image(texture, "texture")
     img = np.empty((height, width, 3), np.uint8)
     img[:] = style.background
-    # signed area of the quad: an edge-on (degenerate) target shows nothing, and a homography
+    img = draw_textured_quad(img, C, texture, antialias=style.antialias)
+    draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
+    return img
+
+
+def draw_textured_quad(
+    image: Image, corners_px: Any, texture: Any, *, antialias: bool = True
+) -> Image:
+    """Paint a texture onto the image quadrilateral of its corners, by the plane's homography.
+
+    Exact for a planar patch under a pinhole camera: texel ``(i, j)`` of the texture has its
+    centre at ``(j, i)`` and the texture covers ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``, as an image
+    does in OpenCV's convention; edges are blended by the covered fraction of each pixel.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+        The image painted on (not modified; a new image is returned).
+    corners_px : array_like, shape (4, 2)
+        Image positions of the texture's top-left, top-right, bottom-right and bottom-left
+        corners, all in front of the camera.
+    texture : ndarray, shape (h, w, 3) or (h, w), uint8
+        The patch's appearance (grey is painted as grey BGR).
+    antialias : bool
+        Bilinear sampling and partial-coverage edges; False: nearest texel, hard edges.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+    """
+    img = _check_image(image)
+    C = as_array(corners_px, "corners_px", (4, 2))
+    if isinstance(texture, np.ndarray) and texture.ndim == 2:
+        texture = cv2.cvtColor(texture, cv2.COLOR_GRAY2BGR)
+    texture = _check_image(texture, "texture")
+    height, width = img.shape[:2]
+    # signed area of the quad: an edge-on (degenerate) patch shows nothing, and a homography
     # through it would be singular
     x, y = C[:, 0], C[:, 1]
     area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-    if abs(area) >= 1.0:
-        th, tw = texture.shape[:2]
-        src = np.array(
-            [[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32
-        )
-        H = cv2.getPerspectiveTransform(src, C.astype(np.float32))
-        interp = cv2.INTER_LINEAR if style.antialias else cv2.INTER_NEAREST
-        warped = cv2.warpPerspective(
-            texture, H, (width, height), flags=interp, borderMode=cv2.BORDER_REPLICATE
-        )
-        # bilinear sampling of an all-ones texture with a zero border is 0.5 exactly on the
-        # texture's outline, which makes it the coverage of each image pixel
-        a = cv2.warpPerspective(
-            np.ones((th, tw), np.float32), H, (width, height), flags=cv2.INTER_LINEAR
-        )
-        if not style.antialias:
-            a = (a >= 0.5).astype(np.float32)
-        blended = img * (1.0 - a[..., None]) + warped * a[..., None]
-        img = np.clip(np.rint(blended), 0, 255).astype(np.uint8)
-    _draw_obstacles(img, obstacles_px, style, obstacle_colours, depth_order)
-    return img
+    if abs(area) < 1.0:
+        return img.copy()
+    th, tw = texture.shape[:2]
+    src = np.array(
+        [[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32
+    )
+    H = cv2.getPerspectiveTransform(src, C.astype(np.float32))
+    # only the quad's bounding box is warped: a small tag costs what its pixels cost
+    x0 = max(int(np.floor(x.min())) - 1, 0)
+    y0 = max(int(np.floor(y.min())) - 1, 0)
+    x1 = min(int(np.ceil(x.max())) + 2, width)
+    y1 = min(int(np.ceil(y.max())) + 2, height)
+    if x1 <= x0 or y1 <= y0:
+        return img.copy()
+    shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    Hb = shift @ H
+    size = (x1 - x0, y1 - y0)
+    interp = cv2.INTER_LINEAR if antialias else cv2.INTER_NEAREST
+    warped = cv2.warpPerspective(texture, Hb, size, flags=interp, borderMode=cv2.BORDER_REPLICATE)
+    # bilinear sampling of an all-ones texture with a zero border is 0.5 exactly on the
+    # texture's outline, which makes it the coverage of each image pixel
+    a = cv2.warpPerspective(np.ones((th, tw), np.float32), Hb, size, flags=cv2.INTER_LINEAR)
+    if not antialias:
+        a = (a >= 0.5).astype(np.float32)
+    out = img.copy()
+    region = out[y0:y1, x0:x1]
+    blended = region * (1.0 - a[..., None]) + warped * a[..., None]
+    out[y0:y1, x0:x1] = np.clip(np.rint(blended), 0, 255).astype(np.uint8)
+    return out
 
 
 # --------------------------------------------------------------------------- tracking
