@@ -25,6 +25,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -390,20 +391,31 @@ class MujocoRenderer:
 # --------------------------------------------------------------------------- OpenCV
 
 
-def _project_quad(camera: PinholeCamera, corners: Array, T: Array) -> Array | None:
-    """Pixels (4, 2) of a world quad, or None when a corner is not in front of the camera."""
-    R, t = T[:3, :3], T[:3, 3]
-    Pc = (corners - t) @ R
-    if np.any(Pc[:, 2] <= 1e-3):
-        return None
-    return camera.project(Pc)
+_NEAR = 1e-3  # metres: the fallback's near plane
+
+
+def _clip_near(P: Array, near: float = _NEAR) -> Array:
+    """The part (V', 3) of a camera-frame polygon (V, 3) with z >= near (Sutherland-Hodgman)."""
+    inside = P[:, 2] >= near
+    if inside.all():
+        return P
+    out: list[Array] = []
+    for i in range(len(P)):
+        cur, prev = P[i], P[i - 1]
+        if inside[i] != inside[i - 1]:
+            t = (near - prev[2]) / (cur[2] - prev[2])
+            out.append(prev + t * (cur - prev))
+        if inside[i]:
+            out.append(cur)
+    return np.array(out).reshape(-1, 3)
 
 
 class OpenCVRenderer:
     """The scene painted by plane homographies with OpenCV: unlit, no depth, no GL needed.
 
     Draws, far to near: the wall, the plate, the tags, then the obstacles (closer than the
-    target in every scenario). A quad with a corner behind the camera is left out.
+    target in every scenario). Each plane is clipped at the camera's near plane first, so a
+    quad partly behind the camera still shows its front part.
     """
 
     backend = "opencv"
@@ -414,29 +426,48 @@ class OpenCVRenderer:
         self._tag_images = [tag_bitmap(t.tag_id, _CELL_TEXELS) for t in scene.tags]
         self._wall = np.tile(scene.background_texture, (4, 4, 1))
 
+    def _polygon(self, img: Image, Pc: Array, colour: tuple[int, int, int]) -> bool:
+        """Paint a flat camera-frame polygon (V, 3); False when nothing of it is in front."""
+        front = _clip_near(Pc)
+        if len(front) < 2 or (len(front) < 3 and len(Pc) >= 3):
+            return False
+        draw_obstacles(img, [self.camera.project(front)], RenderStyle(obstacle_colour=colour))
+        return True
+
+    def _textured(self, img: Image, Pc: Array, texture: Image) -> Image:
+        """Paint a textured camera-frame quad (4, 3), corners in texture order."""
+        if (Pc[:, 2] >= _NEAR).all():
+            return draw_textured_quad(img, self.camera.project(Pc), texture)
+        # part of the quad is behind the camera: warp by the plane's homography, then keep
+        # what lies inside the projection of its front part
+        mask = np.zeros_like(img)
+        if not self._polygon(mask, Pc, (255, 255, 255)):
+            return img
+        th, tw = texture.shape[:2]
+        E1, E3 = Pc[1] - Pc[0], Pc[3] - Pc[0]
+        S = np.array([[1.0 / tw, 0.0, 0.5 / tw], [0.0, 1.0 / th, 0.5 / th], [0.0, 0.0, 1.0]])
+        H = self.camera.K @ np.stack([E1, E3, Pc[0]], axis=1) @ S
+        h, w = img.shape[:2]
+        warped = cv2.warpPerspective(texture, H, (w, h), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE)
+        a = mask[..., :1].astype(np.float64) / 255.0
+        return np.rint(img * (1.0 - a) + warped * a).astype(np.uint8)
+
     def render(self, world_from_camera: Array, *, depth: bool = False) -> Frame:
         """The frame seen from ``world_from_camera`` (4, 4); ``depth`` is not available (None)."""
         T = as_array(world_from_camera, "world_from_camera", (4, 4))
+        R, t = T[:3, :3], T[:3, 3]
         cam = self.camera
         img = np.full((cam.height, cam.width, 3), 90, np.uint8)
-        px = _project_quad(cam, self.scene.background, T)
-        if px is not None:
-            img = draw_textured_quad(img, px, self._wall)
-        px = _project_quad(cam, self.scene.plate, T)
-        if px is not None:
-            # a flat polygon's edges are exact at any magnification; a warped texture's are not
-            draw_obstacles(img, [px], RenderStyle(obstacle_colour=(255, 255, 255)))
+        img = self._textured(img, (self.scene.background - t) @ R, self._wall)
+        # a flat polygon's edges are exact at any magnification; a warped texture's are not
+        self._polygon(img, (self.scene.plate - t) @ R, (255, 255, 255))
         for tag, bitmap in zip(self.scene.tags, self._tag_images, strict=True):
-            px = _project_quad(cam, tag.corners, T)
-            if px is not None:
-                img = draw_textured_quad(img, px, bitmap)
-        polygons = []
+            Pc = (tag.corners - t) @ R
+            if (Pc[:, 2] >= _NEAR).all():
+                img = draw_textured_quad(img, cam.project(Pc), bitmap)
         for P in self.scene.obstacles:
-            px = _project_quad(cam, P, T) if len(P) else None
-            if px is not None:
-                polygons.append(px)
-        if polygons:
-            draw_obstacles(img, polygons, RenderStyle(obstacle_colour=self.scene.obstacle_colour))
+            self._polygon(img, (P - t) @ R, self.scene.obstacle_colour)
         return Frame(image=img, depth=None, backend=self.backend)
 
     def close(self) -> None:
