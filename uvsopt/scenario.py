@@ -127,6 +127,16 @@ SCHEMA: dict[str, Any] = {
         "slack_weight": 1e4,
         "solver": "qpoases",
     },
+    "pixels": {
+        "enabled": False,
+        "renderer": "auto",
+        "tag_size": 0.0,
+        "detect_every": 5,
+        "gate_px": 30.0,
+        "outlier_px": 3.0,
+        "distractors": [[0.0]],
+        "distractor_ids": [0],
+    },
     "experiment": {"": 0.0},
 }
 
@@ -215,6 +225,8 @@ def _defaults() -> dict[str, Any]:
     d["target"].pop("points")
     d["obstacles"] = []
     d["experiment"] = {}
+    d["pixels"]["distractors"] = []
+    d["pixels"]["distractor_ids"] = []
     return d
 
 
@@ -470,7 +482,12 @@ def build_world(cfg: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
             border_px=tr["border_px"],
         )
     )
-    world = World(robot, camera, Scene(target, tuple(obstacles)), mount=mount, tracker=tracker)
+    scene = Scene(target, tuple(obstacles))
+    if cfg["pixels"]["enabled"]:
+        from uvsopt.sim.pixels import pixel_world
+
+        return pixel_world(cfg["pixels"], robot, camera, scene, mount, tracker, start_camera), q0
+    world = World(robot, camera, scene, mount=mount, tracker=tracker)
     return world, q0
 
 

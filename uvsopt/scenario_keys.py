@@ -88,6 +88,20 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
                                      "(0: nominal dampers)"),
     "controller.slack_weight": ("", "weight of the soft image constraints' slack"),
     "controller.solver": ("", "CasADi conic plugin: `qpoases`, `osqp`, `proxqp`, `daqp`"),
+    "pixels.enabled": ("", "readings through pixels: render each frame and track its tags "
+                       "(target noise and outliers then come from the image only)"),
+    "pixels.renderer": ("", "`auto` (MuJoCo when GL is available, else OpenCV), `mujoco`, "
+                        "`opencv`"),
+    "pixels.tag_size": ("m", "side of the tag36h11 tag on each target point (0: half the "
+                        "smallest point spacing)"),
+    "pixels.detect_every": ("frames", "tag detection every this many frames, optical flow "
+                            "in between"),
+    "pixels.gate_px": ("px", "a detection farther than this from a tag's track is refused"),
+    "pixels.outlier_px": ("px", "a tracked point this far from its true projection counts as "
+                          "an image-born outlier"),
+    "pixels.distractors": ("m", "centres of look-alike tags in the target's plane "
+                           "(start-camera frame)"),
+    "pixels.distractor_ids": ("", "tag36h11 codes of the distractors (point i's tag is code i)"),
     "experiment": ("", "the runner's own settings (see the runner's `DEFAULTS`)"),
 }
 

@@ -390,6 +390,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         baselines["uvsrrt"] = {**plan_metrics(single, q_goal), **true_path_margins(world,
                                                                                    single.q)}
     metrics["baselines"] = baselines
+    if hasattr(world, "report"):  # a PixelWorld: errors of the tracked points, contact sheet
+        metrics.update(world.report(system.log, out_dir if figures else None, s_goal=s_goal))
 
     save_trajectory(
         out_dir / "trajectory.npz", world, system.log, s_goal=s_goal, q_goal=q_goal,

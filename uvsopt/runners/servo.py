@@ -198,6 +198,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     metrics: dict[str, Any] = {"variant": main.name, **main.metrics, **mem_info}
     if len(runs) > 1:
         metrics["baselines"] = {r.name: r.metrics for r in runs[1:]}
+    if hasattr(world, "report"):  # a PixelWorld: errors of the tracked points, contact sheet
+        metrics.update(world.report(main.log, out_dir if figures else None, s_goal=s_goal))
     # The controller's own per-step log (what it saw and decided) beside the ground truth.
     loop_log = {f"loop_{k}": v for k, v in main.result.log_arrays().items()}
     save_trajectory(out_dir / "trajectory.npz", world, main.log, s_goal=s_goal, q_goal=q_goal,

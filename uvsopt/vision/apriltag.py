@@ -3,10 +3,11 @@
 Every ``detect_every``-th frame (and every frame while a tag is lost) the tags are detected
 (:func:`uvsopt.vision.tags.detect_tag_list`); in between, the last corners are carried to the
 new frame by pyramidal Lucas-Kanade optical flow with a forward-backward check. A detection is
-taken for a tag when its code matches and its centre lies within ``gate_px`` of where the tag
-was predicted (or last seen); two detections of one code with nothing to tell them apart are
-ambiguous and give no reading. A corner the flow cannot follow (covered, blurred away) or that
-leaves the image is NaN, and so is the centre of a tag with such a corner.
+taken for a tag when its code matches and its centre lies within ``gate_px`` of where the flow
+predicts it; a lost tag is taken back by its code wherever it reappears, unless several tags
+carry that code and none is within the gate of where it was last seen (ambiguous: no reading).
+A corner the flow cannot follow (covered, blurred away) or that leaves the image is NaN, and so
+is the centre of a tag with such a corner.
 
 Outliers therefore come from the image: a corner the flow drags along an obstacle's edge, a
 look-alike tag inside the gate, a jump beyond the gate.
@@ -170,16 +171,20 @@ class AprilTagTracker:
             cands = [d.corners for d in found if d.tag_id == tag_id]
             if not cands:
                 continue
-            ref = np.nanmean(predicted[k], axis=0) if np.isfinite(predicted[k]).any() else (
-                self._last_centre[k])
             centres = np.array([c.mean(axis=0) for c in cands])
-            if np.isfinite(ref).all():
-                dist = np.linalg.norm(centres - ref, axis=1)
-                j = int(np.argmin(dist))
-                if dist[j] <= self.settings.gate_px:
-                    out[k] = cands[j]
+            gate = self.settings.gate_px
+            if np.isfinite(predicted[k]).any():
+                # tracked: only a detection inside the gate may replace the flow's corners
+                dist = np.linalg.norm(centres - np.nanmean(predicted[k], axis=0), axis=1)
+                if dist.min() <= gate:
+                    out[k] = cands[int(np.argmin(dist))]
             elif len(cands) == 1:
+                # lost: the code alone identifies the tag again, wherever it reappears
                 out[k] = cands[0]
+            elif np.isfinite(self._last_centre[k]).all():
+                dist = np.linalg.norm(centres - self._last_centre[k], axis=1)
+                if dist.min() <= gate:
+                    out[k] = cands[int(np.argmin(dist))]
             # several look-alikes and no track to tell them apart: no reading
         return out
 

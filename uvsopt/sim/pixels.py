@@ -1,0 +1,282 @@
+"""The world through pixels: every reading is a rendered frame run through the vision tracker.
+
+:class:`PixelWorld` is a :class:`~uvsopt.sim.world.World` whose ``read`` renders the camera
+image at q (:mod:`uvsopt.sim.renderer`) and tracks it with the robot's own front end
+(:class:`uvsopt.vision.AprilTagTracker`, one tag per target point, its centre as the point).
+Everything that reads the camera -- the servo, the exploration that builds memories, the
+planner's execution, the taught goal image -- then sees features born in the image; nothing is
+injected (the ``[tracker]`` table's noise and outliers do not apply to the target). A reading's
+``outlier`` flags a tracked point farther than ``outlier_px`` from its true projection: outliers
+are counted from the image.
+
+The obstacles' tracked vertices are still read from their projection with the tracker's noise
+(they carry no markers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_rng, check_choice, check_positive
+from uvsopt.sim.camera import CameraMount, PinholeCamera
+from uvsopt.sim.renderer import RENDERERS, PixelScene, Renderer, make_renderer, pixel_scene
+from uvsopt.sim.robot import Robot
+from uvsopt.sim.scene import Scene
+from uvsopt.sim.tracker import Tracker
+from uvsopt.sim.world import Reading, StepRecord, World
+from uvsopt.vision import AprilTagTracker, AprilTagTrackerSettings
+
+__all__ = ["PixelSettings", "PixelWorld", "pixel_world", "pixel_errors", "contact_sheet"]
+
+Array = NDArray[np.float64]
+
+@dataclass(frozen=True)
+class PixelSettings:
+    """How the simulated camera renders and tracks (a scenario's ``[pixels]`` table).
+
+    Attributes
+    ----------
+    renderer : str
+        "auto" (MuJoCo if a GL context can be had, else OpenCV), "mujoco" or "opencv".
+    tag_size : float
+        Tag side in metres; 0: half the smallest distance between two target points.
+    detect_every : int
+        The tracker detects every this many frames, optical flow in between.
+    gate_px : float
+        The tracker's association gate.
+    outlier_px : float
+        A tracked point farther than this from its true projection is an image-born outlier.
+    distractors : tuple of (3,) arrays
+        World centres of look-alike tags in the target's plane.
+    distractor_ids : tuple of int
+        Their codes (a target point's code makes a true look-alike).
+    seed : int
+        Seed of the background texture.
+    """
+
+    renderer: str = "auto"
+    tag_size: float = 0.0
+    detect_every: int = 5
+    gate_px: float = 30.0
+    outlier_px: float = 3.0
+    distractors: tuple[Array, ...] = ()
+    distractor_ids: tuple[int, ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_choice(self.renderer, "pixels.renderer", RENDERERS)
+        check_positive(self.tag_size, "pixels.tag_size", allow_zero=True)
+        check_positive(self.detect_every, "pixels.detect_every", integer=True)
+        check_positive(self.gate_px, "pixels.gate_px")
+        check_positive(self.outlier_px, "pixels.outlier_px")
+
+
+@dataclass
+class _Kept:
+    index: int
+    image: NDArray[np.uint8]
+    s: Array
+    s_true: Array
+
+
+class PixelWorld(World):
+    """A world whose camera readings come from rendered frames and the vision tracker.
+
+    Parameters
+    ----------
+    robot, camera, scene, mount, tracker
+        As for :class:`~uvsopt.sim.world.World` (the tracker's noise applies to obstacles only).
+    pixels : PixelSettings
+    viewpoint : array (3,)
+        A camera centre the target is seen from (the start camera's): which side tags face.
+
+    Attributes
+    ----------
+    renderer : Renderer
+        The renderer that runs (``renderer.backend`` says which).
+    vision : AprilTagTracker
+        The front end turning frames into s.
+    n_reads : int
+        Frames rendered so far.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        camera: PinholeCamera,
+        scene: Scene,
+        *,
+        pixels: PixelSettings,
+        viewpoint: Array,
+        mount: CameraMount | None = None,
+        tracker: Tracker | None = None,
+    ) -> None:
+        super().__init__(robot, camera, scene, mount=mount, tracker=tracker)
+        self.pixels = pixels
+        self.pixel_scene: PixelScene = pixel_scene(
+            scene.target, tuple(o.polygon for o in scene.obstacles), viewpoint,
+            tag_size=pixels.tag_size, distractors=pixels.distractors,
+            distractor_ids=pixels.distractor_ids, seed=pixels.seed,
+        )
+        self.renderer: Renderer = make_renderer(camera, self.pixel_scene, pixels.renderer)
+        self.vision = AprilTagTracker(
+            [t.tag_id for t in self.pixel_scene.tags[: scene.n_points]],
+            AprilTagTrackerSettings(detect_every=pixels.detect_every, gate_px=pixels.gate_px),
+        )
+        self.n_reads = 0
+
+    def frame(self, q: Array) -> NDArray[np.uint8]:
+        """The rendered camera image (H, W, 3) BGR at ``q`` (no tracking)."""
+        return self.renderer.render(self.camera_pose(q)).image
+
+    def read(
+        self, q: Array, rng: np.random.Generator | int | None = None, *, outliers: bool = True
+    ) -> Reading:
+        """Render the frame at ``q`` and track it; ``outliers`` is ignored (none injected)."""
+        rng = as_rng(rng)
+        gt = self.ground_truth(q)
+        image = self.renderer.render(gt.camera_pose).image
+        s = np.asarray(self.vision.track(image), float)
+        err = np.linalg.norm((s - gt.s_true).reshape(-1, 2), axis=1)
+        with np.errstate(invalid="ignore"):
+            outlier = err > self.pixels.outlier_px
+        noise = self.tracker.settings.noise_px
+        obstacles = []
+        for so in self.true_obstacle_features(q):
+            so = so + (rng.normal(0.0, noise, so.shape) if noise > 0 else 0.0)
+            seen = self.camera.in_image(so.reshape(-1, 2))
+            so[np.repeat(~seen, 2)] = np.nan
+            obstacles.append(so)
+        self.n_reads += 1
+        return Reading(s=s, s_obstacles=tuple(obstacles), s_true=gt.s_true, outlier=outlier)
+
+    def report(
+        self, log: list[StepRecord], out_dir: Path | None = None, *,
+        s_goal: Array | None = None, n_frames: int = 12,
+    ) -> dict[str, Any]:
+        """Image-born error metrics of a run's log; writes ``frames.png`` into ``out_dir``.
+
+        Parameters
+        ----------
+        log : list of StepRecord
+            The run's steps (a :class:`~uvsopt.sim.world.SimulatedSystem` log).
+        out_dir : Path, optional
+            Where the contact sheet goes; None: no picture.
+        s_goal : array (M,), optional
+            The goal image, drawn on the sheet.
+        n_frames : int
+            Frames on the sheet, evenly spaced over the run.
+        """
+        err, lost = pixel_errors(log, self.camera)
+        tracked = np.isfinite(err)
+        metrics: dict[str, Any] = {
+            "pixel_renderer": self.renderer.backend,
+            "pixel_frames": int(self.n_reads),
+            "pixel_error_median_px": float(np.median(err[tracked])) if tracked.any() else None,
+            "pixel_error_p95_px": float(np.percentile(err[tracked], 95)) if tracked.any()
+            else None,
+            "pixel_error_max_px": float(err[tracked].max()) if tracked.any() else None,
+            "image_outliers": int((err[tracked] > self.pixels.outlier_px).sum()),
+            "image_outlier_steps": int(((err > self.pixels.outlier_px) & tracked).any(1).sum()),
+            "image_lost_points": int(lost.sum()),
+        }
+        if out_dir is not None:
+            if log:
+                picks = np.unique(np.linspace(0, len(log) - 1, min(n_frames, len(log)))
+                                  .round().astype(int))
+                # the frames are rendered again from the logged poses: rendering is exact and
+                # deterministic, so nothing needs keeping while the run goes
+                kept = [_Kept(int(i), cv2.resize(
+                    self.renderer.render(log[i].camera_pose).image, None, fx=0.5, fy=0.5,
+                    interpolation=cv2.INTER_AREA), log[i].s, log[i].s_true) for i in picks]
+                sheet = contact_sheet(kept, s_goal)
+                path = Path(out_dir) / "frames.png"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                cv2.imwrite(str(path), sheet)
+                metrics["contact_sheet"] = path.name
+        return metrics
+
+
+def pixel_world(
+    table: Mapping[str, Any], robot: Robot, camera: PinholeCamera, scene: Scene,
+    mount: CameraMount, tracker: Tracker, start_camera: Array,
+) -> PixelWorld:
+    """The :class:`PixelWorld` of a scenario's ``[pixels]`` table.
+
+    ``distractors`` are centres in the start camera's frame, like the target's ``center``.
+    """
+    from uvsopt.errors import ScenarioError
+
+    R, t = start_camera[:3, :3], start_camera[:3, 3]
+    centres = []
+    for i, c in enumerate(table["distractors"]):
+        if len(c) != 3:
+            raise ScenarioError(f"pixels.distractors[{i}] must have 3 numbers, got {c}")
+        centres.append(R @ np.asarray(c, float) + t)
+    if len(table["distractor_ids"]) != len(centres):
+        raise ScenarioError(
+            f"pixels.distractor_ids must give one code per distractor ({len(centres)}), got "
+            f"{table['distractor_ids']}"
+        )
+    settings = PixelSettings(
+        renderer=table["renderer"], tag_size=table["tag_size"],
+        detect_every=table["detect_every"], gate_px=table["gate_px"],
+        outlier_px=table["outlier_px"], distractors=tuple(centres),
+        distractor_ids=tuple(int(i) for i in table["distractor_ids"]),
+    )
+    return PixelWorld(robot, camera, scene, pixels=settings, viewpoint=start_camera[:3, 3],
+                      mount=mount, tracker=tracker)
+
+
+def pixel_errors(log: list[StepRecord], camera: PinholeCamera) -> tuple[Array, NDArray[np.bool_]]:
+    """Per step and point: distance of the tracked point to its true projection, and lost flags.
+
+    Returns
+    -------
+    err : ndarray (steps, m)
+        Pixels; NaN where the point was not tracked.
+    lost : ndarray (steps, m) bool
+        Not tracked although truly in the image and not hidden.
+    """
+    s = np.array([r.s for r in log]).reshape(len(log), -1, 2)
+    st = np.array([r.s_true for r in log]).reshape(len(log), -1, 2)
+    err = np.linalg.norm(s - st, axis=2)
+    occluded = np.array([r.occluded for r in log])
+    inside = np.array([camera.in_image(x) for x in st])
+    lost = ~np.isfinite(err) & inside & ~occluded
+    return err, lost
+
+
+def contact_sheet(frames: list[Any], s_goal: Array | None = None, columns: int = 4) -> Any:
+    """A grid of half-size frames with tracked (green), true (red) and goal (blue) points."""
+    tiles = []
+    for f in frames:
+        img = f.image.copy()
+        for colour, pts, cross in (((255, 120, 0), s_goal, False), ((0, 0, 255), f.s_true, True),
+                                   ((0, 220, 0), f.s, False)):
+            if pts is None:
+                continue
+            for u, v in np.asarray(pts, float).reshape(-1, 2) * 0.5:
+                if not (np.isfinite(u) and np.isfinite(v)) or abs(u) > 1e4 or abs(v) > 1e4:
+                    continue
+                c = (int(round(u)), int(round(v)))
+                if cross:
+                    cv2.drawMarker(img, c, colour, cv2.MARKER_CROSS, 9, 1)
+                else:
+                    cv2.circle(img, c, 5, colour, 1)
+        cv2.putText(img, f"step {f.index}", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1)
+        tiles.append(img)
+    h, w = tiles[0].shape[:2]
+    while len(tiles) % columns:
+        tiles.append(np.zeros((h, w, 3), np.uint8))
+    rows = [np.hstack(tiles[i:i + columns]) for i in range(0, len(tiles), columns)]
+    return np.vstack(rows)
+
