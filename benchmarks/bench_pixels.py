@@ -1,0 +1,209 @@
+"""Speed and exactness of the loop through pixels: render, track, and a whole servo step.
+
+    python benchmarks/bench_pixels.py [--quick] [--out bench_pixels.json]
+
+The world is ``occlusion_demo_pixels``'s (4-DOF WAM, four tag36h11 tags 2.4 cm wide, a textured
+wall and the triangle obstacle), 640 x 480. One core (BLAS limited to one thread; the tag
+detector runs single-threaded). Measurements, medians in seconds, each as a ratio against the
+projection-only reading timed in the same run on the same poses (``World.read`` of the
+simulator without pixels: projection, noise, ground truth):
+
+- ``render``: one frame by the renderer that runs (MuJoCo offscreen, or the OpenCV fallback);
+- ``track_flow``: the AprilTag tracker on a frame between detections (optical flow only);
+- ``track_detect``: the tracker on a frame that runs the detector (and the flow);
+- ``loop_step_pixels``: a whole step of ``run_servo`` through pixels (render, track, the
+  Broyden estimate and the pinv law, the arm's command), against ``loop_step_projection``, the
+  same servo on the projection-only world.
+
+Then the exactness check: one tag at 100 random poses under asymmetric intrinsics (fx 612,
+fy 598, cx 318.3, cy 243.7), rendered by MuJoCo and by the OpenCV fallback and detected; the
+corner errors against the projection of the true corners (median and max, pixels).
+
+The bars: render <= 25 ms, track_flow <= 3 ms, track_detect <= 8 ms, loop_step_pixels
+<= 35 ms; corner error median <= 0.15 px, max <= 0.5 px.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from typing import Any
+
+import numpy as np
+
+from uvsopt.control.loop import BroydenSource, LoopSettings, orthogonal_motions, run_servo
+from uvsopt.scenario import build_world, load_scenario
+from uvsopt.sim.camera import PinholeCamera, rpy_matrix
+from uvsopt.sim.markers import place_tags
+from uvsopt.sim.renderer import OpenCVRenderer, make_renderer, pixel_scene
+from uvsopt.sim.world import SimulatedSystem
+from uvsopt.sweep import one_blas_thread
+from uvsopt.vision import AprilTagTracker, AprilTagTrackerSettings, detect_tag_list
+
+SCENARIO = "occlusion_demo_pixels"
+EXACT_CAMERA = PinholeCamera(fx=612.0, fy=598.0, cx=318.3, cy=243.7, width=640, height=480)
+EXACT_TAG = 0.06
+
+
+def episode_poses(world: Any, q0: np.ndarray, n: int, rng: np.random.Generator) -> list[Any]:
+    """Joint configurations along a smooth random walk from q0 (the tags stay in view)."""
+    qs = [q0]
+    direction = rng.normal(size=q0.shape)
+    for _ in range(n - 1):
+        direction = 0.9 * direction + 0.1 * rng.normal(size=q0.shape)
+        q = qs[-1] + 0.004 * direction / np.linalg.norm(direction)
+        if not np.isfinite(world.true_features(q)).all():
+            q = qs[-1]
+        qs.append(q)
+    return qs
+
+
+def time_reads(world: Any, plain: Any, qs: list[Any]) -> dict[str, list[float]]:
+    """Per pose: render, track (flow or detection) and the projection-only reading."""
+    out: dict[str, list[float]] = {"render": [], "track_flow": [], "track_detect": [],
+                                   "projection": []}
+    tracker = AprilTagTracker(range(world.scene.n_points), AprilTagTrackerSettings(
+        detect_every=world.pixels.detect_every, gate_px=world.pixels.gate_px))
+    rng = np.random.default_rng(0)
+    for q in qs:
+        T = world.camera_pose(q)
+        t0 = time.perf_counter()
+        image = world.renderer.render(T).image
+        t1 = time.perf_counter()
+        tracker.track(image)
+        t2 = time.perf_counter()
+        plain.read(q, rng)
+        t3 = time.perf_counter()
+        out["render"].append(t1 - t0)
+        out["track_detect" if tracker.detected_ else "track_flow"].append(t2 - t1)
+        out["projection"].append(t3 - t2)
+    return out
+
+
+def time_loop(world: Any, q0: np.ndarray, q_goal: np.ndarray, steps: int) -> list[float]:
+    """Wall time of each step of a Broyden + pinv servo (reading and command included)."""
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng(1))
+    J0 = orthogonal_motions(system, system)
+    s_goal = world.true_features(q_goal)
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng(1))
+    times: list[float] = []
+
+    class Timed:
+        """The arm/camera with the wall time between two commands recorded."""
+
+        def __init__(self) -> None:
+            self.t = time.perf_counter()
+
+        def read_joints(self) -> np.ndarray:
+            return system.read_joints()
+
+        def command(self, dq: np.ndarray) -> None:
+            system.command(dq)
+            now = time.perf_counter()
+            times.append(now - self.t)
+            self.t = now
+
+        def read_features(self) -> np.ndarray:
+            return system.read_features()
+
+    timed = Timed()
+    run_servo(timed, timed, s_goal, BroydenSource(J0),
+              settings=LoopSettings(max_steps=steps, tol_px=1e-9, settle_steps=steps + 1))
+    return times[1:]
+
+
+def exact_poses(n: int, seed: int) -> list[np.ndarray]:
+    """Camera poses seeing a tag at the origin whole: 0.3-0.9 m away, tilted <= 40 deg."""
+    rng = np.random.default_rng(seed)
+    corners = place_tags(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([0, 0, 1.0]),
+                         EXACT_TAG)[0].corners
+    poses: list[np.ndarray] = []
+    while len(poses) < n:
+        dist, tilt, az = rng.uniform(0.3, 0.9), np.deg2rad(rng.uniform(0, 40)), rng.uniform(-3, 3)
+        c = dist * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+        z = -c / dist
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        T = np.eye(4)
+        T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1) @ rpy_matrix(
+            np.array([*rng.uniform(-0.1, 0.1, 2), rng.uniform(-3, 3)]))
+        T[:3, 3] = c
+        if EXACT_CAMERA.in_image(EXACT_CAMERA.project_world(corners, T), margin=10.0).all():
+            poses.append(T)
+    return poses
+
+
+def exactness(n: int) -> dict[str, dict[str, float]]:
+    """Corner errors (px) of one tag rendered at n random poses and detected, per renderer."""
+    scene = pixel_scene(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), (), np.array([0, 0, 1.0]),
+                        tag_size=EXACT_TAG)
+    poses = exact_poses(n, seed=2026)
+    out = {}
+    for renderer in (make_renderer(EXACT_CAMERA, scene), OpenCVRenderer(EXACT_CAMERA, scene)):
+        errors, missed = [], 0
+        for T in poses:
+            found = [d for d in detect_tag_list(renderer.render(T).image) if d.tag_id == 0]
+            if len(found) != 1:
+                missed += 1
+                continue
+            true = EXACT_CAMERA.project_world(scene.tags[0].corners, T)
+            errors.append(np.linalg.norm(found[0].corners - true, axis=1))
+        e = np.concatenate(errors)
+        out[renderer.backend] = {"median_px": float(np.median(e)), "max_px": float(e.max()),
+                                 "poses": n, "missed": missed}
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer frames and steps")
+    parser.add_argument("--out", default="", help="write the results as JSON here")
+    args = parser.parse_args()
+    n_frames, n_steps, n_exact = (60, 30, 30) if args.quick else (300, 150, 100)
+    with one_blas_thread():
+        cfg = load_scenario(SCENARIO)
+        world, q0 = build_world(cfg)
+        plain_cfg = load_scenario(SCENARIO, ["pixels.enabled=false"])
+        plain, _ = build_world(plain_cfg)
+        rng = np.random.default_rng(14)
+        qs = episode_poses(world, q0, n_frames, rng)
+        reads = time_reads(world, plain, qs)
+        q_goal = qs[-1]
+        loop_px = time_loop(world, q0, q_goal, n_steps)
+        loop_plain = time_loop(plain, q0, q_goal, n_steps)
+        exact = exactness(n_exact)
+    proj = float(np.median(reads["projection"]))
+    base_loop = float(np.median(loop_plain))
+
+    def row(name: str, values: list[float], baseline: str, base: float) -> dict[str, Any]:
+        v = float(np.median(values))
+        return {"name": name, "value": v, "unit": "s", "baseline": baseline,
+                "baseline_value": base, "ratio": v / base, "n": len(values)}
+
+    results = [
+        row("render", reads["render"], "projection_read", proj),
+        row("track_flow", reads["track_flow"], "projection_read", proj),
+        row("track_detect", reads["track_detect"], "projection_read", proj),
+        row("loop_step_pixels", loop_px, "loop_step_projection", base_loop),
+    ]
+    print(f"renderer: {world.renderer.backend}; {n_frames} frames, {n_steps} loop steps, "
+          f"640 x 480, one core")
+    print(f"{'measurement':<20} {'median':>10} {'baseline':>22} {'ratio':>7} {'n':>5}")
+    for r in results:
+        print(f"{r['name']:<20} {r['value'] * 1e3:>7.2f} ms {r['baseline']:>20} "
+              f"{r['baseline_value'] * 1e3:.3f} ms {r['ratio']:>6.0f} {r['n']:>5}")
+    for backend, e in exact.items():
+        print(f"exactness {backend:<7}: corner error median {e['median_px']:.3f} px, max "
+              f"{e['max_px']:.3f} px over {e['poses']} poses ({e['missed']} missed)")
+    if args.out:
+        meta = {"machine": platform.platform(), "python": platform.python_version(),
+                "renderer": world.renderer.backend, "exactness": exact}
+        with open(args.out, "w") as fh:
+            json.dump({"results": results, "meta": meta}, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
