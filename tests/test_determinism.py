@@ -49,6 +49,12 @@ QUICK: dict[str, list[str]] = {
     ],
     "fault_campaign": ["experiment.seeds=1", "experiment.quick=true"],
     "planning": ["experiment.baselines=[]", "task.goal_frames=2"],
+    "video": ["controller.max_steps=15", "task.goal_frames=2", 'experiment.codecs=["FFV1"]'],
+}
+#: Added for scenarios through pixels (per kind), where every reading renders a frame.
+QUICK_PIXELS: dict[str, list[str]] = {
+    "planning": ["database.samples=100", "controller.max_steps=20",
+                 "experiment.solvable_goals=false", "experiment.time_limit=2.0"],
 }
 
 #: Keys that hold wall-clock measurements, which no seed can fix.
@@ -73,7 +79,9 @@ def _run(args: tuple[str, int, int | None, Path]) -> dict:
     with that PYTHONHASHSEED.
     """
     name, seed, hash_seed, out = args
-    quick = QUICK[load_scenario(name)["kind"]]
+    cfg = load_scenario(name)
+    quick = QUICK[cfg["kind"]] + (
+        QUICK_PIXELS.get(cfg["kind"], []) if cfg["pixels"]["enabled"] else [])
     if hash_seed is None:
         run_scenario(name, seed=seed, out=out, overrides=quick)
     else:

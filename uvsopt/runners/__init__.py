@@ -21,6 +21,7 @@ _REGISTRY: dict[str, str] = {
     "planning": "planning:run",
     "trifocal": "trifocal:run",
     "fault_campaign": "faults:run",
+    "video": "video:run",
 }
 
 

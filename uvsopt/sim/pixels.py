@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_rng, check_choice, check_positive
+from uvsopt.errors import InputError
 from uvsopt.sim.camera import CameraMount, PinholeCamera
 from uvsopt.sim.renderer import RENDERERS, PixelScene, Renderer, make_renderer, pixel_scene
 from uvsopt.sim.robot import Robot
@@ -131,6 +132,8 @@ class PixelWorld(World):
             AprilTagTrackerSettings(detect_every=pixels.detect_every, gate_px=pixels.gate_px),
         )
         self.n_reads = 0
+        self._writers: list[Any] = []
+        self._recorded: list[Array] = []
 
     def frame(self, q: Array) -> NDArray[np.uint8]:
         """The rendered camera image (H, W, 3) BGR at ``q`` (no tracking)."""
@@ -155,7 +158,38 @@ class PixelWorld(World):
             so[np.repeat(~seen, 2)] = np.nan
             obstacles.append(so)
         self.n_reads += 1
+        for writer in self._writers:
+            writer.write(image)
+        if self._writers:
+            self._recorded.append(s.copy())
         return Reading(s=s, s_obstacles=tuple(obstacles), s_true=gt.s_true, outlier=outlier)
+
+    def start_recording(self, videos: Mapping[Path, str], fps: float = 30.0) -> None:
+        """Write every frame read from now on to each video file (path -> fourcc, e.g. "FFV1").
+
+        The tracker starts afresh, so a replay of the file by a new tracker sees what it saw.
+        """
+        self.stop_recording()
+        size = self.camera.image_size
+        for path, fourcc in videos.items():
+            if not (isinstance(fourcc, str) and len(fourcc) == 4):
+                raise InputError(f"fourcc must be a 4-character code such as 'FFV1', got "
+                                 f"{fourcc!r}")
+            writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
+            if not writer.isOpened():
+                raise InputError(f"cv2.VideoWriter cannot write {fourcc!r} to {path}; try FFV1 "
+                                 f"(lossless) in an .avi file")
+            self._writers.append(writer)
+        self._recorded = []
+        self.vision.reset()
+
+    def stop_recording(self) -> Array:
+        """Close the videos; the features (frames, M) tracked live from the recorded frames."""
+        for writer in self._writers:
+            writer.release()
+        self._writers = []
+        m = self.n_features
+        return np.array(self._recorded).reshape(-1, m)
 
     def report(
         self, log: list[StepRecord], out_dir: Path | None = None, *,

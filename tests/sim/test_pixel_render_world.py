@@ -1,0 +1,87 @@
+"""Tests of the world through pixels (uvsopt.sim.pixels): readings born in rendered frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uvsopt.errors import InputError, ScenarioError
+from uvsopt.scenario import build_world, load_scenario
+from uvsopt.sim.pixels import PixelWorld
+from uvsopt.sim.world import SimulatedSystem
+from uvsopt.vision import AprilTagTracker, VideoCamera
+
+
+@pytest.fixture(scope="module")
+def world_q0():
+    world, q0 = build_world(load_scenario("video_replay"))
+    print(f"renderer: {world.renderer.backend}")
+    return world, q0
+
+
+def test_pixels_enabled_builds_a_pixel_world_and_off_does_not():
+    plain, _ = build_world(load_scenario("video_replay", ["pixels.enabled=false"]))
+    assert not isinstance(plain, PixelWorld)
+
+
+def test_a_reading_is_the_tracked_frame_within_a_third_of_a_pixel(world_q0):
+    world, q0 = world_q0
+    reading = world.read(q0)
+    assert np.isfinite(reading.s).all()
+    np.testing.assert_allclose(reading.s, world.true_features(q0), atol=0.35)
+    assert not reading.outlier.any()
+
+
+def test_outliers_are_counted_from_the_image_not_injected(world_q0):
+    world, q0 = world_q0
+    system = SimulatedSystem(world, q0, rng=0)
+    for _ in range(5):
+        system.command(np.array([0.004, -0.003, 0.002, 0.003]))
+    m = world.report(system.log)
+    assert m["image_outliers"] == 0 and m["image_lost_points"] == 0
+    assert m["pixel_error_max_px"] < 0.5
+    # a point that reads 10 px off is an image-born outlier of the report
+    system.log[-1].s[0] += 10.0
+    assert world.report(system.log)["image_outliers"] == 1
+
+
+def test_recorded_frames_replay_to_the_live_features(world_q0, tmp_path):
+    world, q0 = world_q0
+    path = tmp_path / "run.avi"
+    world.start_recording({path: "FFV1"})
+    system = SimulatedSystem(world, q0, rng=0)
+    for _ in range(4):
+        system.command(np.array([0.003, 0.002, -0.002, 0.001]))
+    live = world.stop_recording()
+    assert live.shape == (5, world.n_features)
+    with VideoCamera(path, AprilTagTracker(world.vision.tag_ids, world.vision.settings)) as cam:
+        replay = np.array([cam.read_features() for _ in range(5)])
+    np.testing.assert_allclose(replay, live, atol=0.01)
+
+
+def test_contact_sheet_is_written(world_q0, tmp_path):
+    world, q0 = world_q0
+    system = SimulatedSystem(world, q0, rng=0)
+    system.command(np.zeros(4))
+    m = world.report(system.log, tmp_path, s_goal=world.true_features(q0))
+    assert (tmp_path / m["contact_sheet"]).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("override", "error", "match"),
+    [
+        (["pixels.renderer=\"vulkan\""], InputError, "pixels.renderer"),
+        (["pixels.distractors=[[0.0, 0.0]]", "pixels.distractor_ids=[0]"], ScenarioError,
+         "distractors"),
+        (["pixels.distractors=[[0.0, 0.0, 0.5]]"], ScenarioError, "distractor_ids"),
+    ],
+)
+def test_bad_pixel_settings_name_the_key(override, error, match):
+    with pytest.raises(error, match=match):
+        build_world(load_scenario("video_replay", override))
+
+
+def test_an_unknown_fourcc_names_the_codec(world_q0, tmp_path):
+    world, _ = world_q0
+    with pytest.raises(InputError, match="fourcc"):
+        world.start_recording({tmp_path / "x.avi": "FFV"})
