@@ -136,6 +136,7 @@ SCHEMA: dict[str, Any] = {
         "outlier_px": 3.0,
         "distractors": [[0.0]],
         "distractor_ids": [0],
+        "cover": [[0.0]],
     },
     "experiment": {"": 0.0},
 }
@@ -227,6 +228,7 @@ def _defaults() -> dict[str, Any]:
     d["experiment"] = {}
     d["pixels"]["distractors"] = []
     d["pixels"]["distractor_ids"] = []
+    d["pixels"]["cover"] = []
     return d
 
 

@@ -102,6 +102,8 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "pixels.distractors": ("m", "centres of look-alike tags in the target's plane "
                            "(start-camera frame)"),
     "pixels.distractor_ids": ("", "tag36h11 codes of the distractors (point i's tag is code i)"),
+    "pixels.cover": ("m", "vertices of a polygon drawn in front of the target that no model "
+                     "knows of (start-camera frame; empty: none): partial covering"),
     "experiment": ("", "the runner's own settings (see the runner's `DEFAULTS`)"),
 }
 

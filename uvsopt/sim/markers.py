@@ -38,7 +38,7 @@ def tag_bitmap(tag_id: int, cell_px: int = 8) -> NDArray[np.uint8]:
     check_positive(cell_px, "cell_px", integer=True)
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     cells = cv2.aruco.generateImageMarker(dictionary, int(tag_id), TAG_CELLS, borderBits=1)
-    return np.kron(cells, np.ones((cell_px, cell_px), np.uint8))
+    return np.asarray(np.kron(cells, np.ones((cell_px, cell_px), np.uint8)), np.uint8)
 
 
 @dataclass(frozen=True)

@@ -58,6 +58,9 @@ class PixelSettings:
         World centres of look-alike tags in the target's plane.
     distractor_ids : tuple of int
         Their codes (a target point's code makes a true look-alike).
+    cover : array (V, 3) or None
+        A world polygon drawn in front of the target that neither the scene's obstacles nor the
+        controller know of (a cable, a hand): it covers tags, and the judge does not count it.
     seed : int
         Seed of the background texture.
     """
@@ -69,6 +72,7 @@ class PixelSettings:
     outlier_px: float = 3.0
     distractors: tuple[Array, ...] = ()
     distractor_ids: tuple[int, ...] = ()
+    cover: Array | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -122,7 +126,10 @@ class PixelWorld(World):
         super().__init__(robot, camera, scene, mount=mount, tracker=tracker)
         self.pixels = pixels
         self.pixel_scene: PixelScene = pixel_scene(
-            scene.target, tuple(o.polygon for o in scene.obstacles), viewpoint,
+            scene.target,
+            tuple(o.polygon for o in scene.obstacles) + (
+                () if pixels.cover is None else (pixels.cover,)),
+            viewpoint,
             tag_size=pixels.tag_size, distractors=pixels.distractors,
             distractor_ids=pixels.distractor_ids, seed=pixels.seed,
         )
@@ -175,7 +182,7 @@ class PixelWorld(World):
             if not (isinstance(fourcc, str) and len(fourcc) == 4):
                 raise InputError(f"fourcc must be a 4-character code such as 'FFV1', got "
                                  f"{fourcc!r}")
-            writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
+            writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc), fps, size)
             if not writer.isOpened():
                 raise InputError(f"cv2.VideoWriter cannot write {fourcc!r} to {path}; try FFV1 "
                                  f"(lossless) in an .avi file")
@@ -227,9 +234,10 @@ class PixelWorld(World):
                                   .round().astype(int))
                 # the frames are rendered again from the logged poses: rendering is exact and
                 # deterministic, so nothing needs keeping while the run goes
-                kept = [_Kept(int(i), cv2.resize(
+                kept = [_Kept(int(i), np.asarray(cv2.resize(
                     self.renderer.render(log[i].camera_pose).image, None, fx=0.5, fy=0.5,
-                    interpolation=cv2.INTER_AREA), log[i].s, log[i].s_true) for i in picks]
+                    interpolation=cv2.INTER_AREA), np.uint8), log[i].s, log[i].s_true)
+                    for i in picks]
                 sheet = contact_sheet(kept, s_goal)
                 path = Path(out_dir) / "frames.png"
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -259,11 +267,17 @@ def pixel_world(
             f"pixels.distractor_ids must give one code per distractor ({len(centres)}), got "
             f"{table['distractor_ids']}"
         )
+    cover = None
+    if table["cover"]:
+        P = np.asarray(table["cover"], float)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2:
+            raise ScenarioError(f"pixels.cover must be >= 2 points [x, y, z], got {table['cover']}")
+        cover = P @ R.T + t
     settings = PixelSettings(
         renderer=table["renderer"], tag_size=table["tag_size"],
         detect_every=table["detect_every"], gate_px=table["gate_px"],
         outlier_px=table["outlier_px"], distractors=tuple(centres),
-        distractor_ids=tuple(int(i) for i in table["distractor_ids"]),
+        distractor_ids=tuple(int(i) for i in table["distractor_ids"]), cover=cover,
     )
     return PixelWorld(robot, camera, scene, pixels=settings, viewpoint=start_camera[:3, 3],
                       mount=mount, tracker=tracker)

@@ -152,10 +152,12 @@ class AprilTagTracker:
             return out
         st = self.settings
         p0 = self.corners_[known].astype(np.float32).reshape(-1, 1, 2)
-        kw = {"winSize": (st.lk_window, st.lk_window), "maxLevel": st.lk_levels,
-              "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
-        p1, ok1, _ = cv2.calcOpticalFlowPyrLK(self._prev, grey, p0, None, **kw)
-        back, ok2, _ = cv2.calcOpticalFlowPyrLK(grey, self._prev, p1, None, **kw)
+        win = (st.lk_window, st.lk_window)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        p1, ok1, _ = cv2.calcOpticalFlowPyrLK(self._prev, grey, p0, None, winSize=win,
+                                              maxLevel=st.lk_levels, criteria=crit)
+        back, ok2, _ = cv2.calcOpticalFlowPyrLK(grey, self._prev, p1, None, winSize=win,
+                                                maxLevel=st.lk_levels, criteria=crit)
         fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
         good = ok1.ravel().astype(bool) & ok2.ravel().astype(bool) & (fb <= st.fb_max_px)
         moved = p1.reshape(-1, 2).astype(float)
@@ -215,7 +217,7 @@ class AprilTagTracker:
                        | (corners[..., 1] < -0.5) | (corners[..., 1] > h - 0.5))
         corners[outside] = np.nan
         self.corners_ = corners
-        seen = np.isfinite(corners).all(axis=2).any(axis=1)
+        seen = np.asarray(np.isfinite(corners).all(axis=2), bool).any(axis=1)
         self._last_centre[seen] = np.nanmean(corners[seen], axis=1)
         self._prev = grey
         self.n_frames_ += 1
