@@ -85,3 +85,14 @@ def test_an_unknown_fourcc_names_the_codec(world_q0, tmp_path):
     world, _ = world_q0
     with pytest.raises(InputError, match="fourcc"):
         world.start_recording({tmp_path / "x.avi": "FFV"})
+
+
+def test_a_cover_known_to_no_model_hides_a_tag_but_is_not_an_occlusion():
+    # a 4 cm board 0.3 m from the start camera, in front of the first target point's tag
+    world, q0 = build_world(load_scenario("video_replay", [
+        "pixels.cover=[[-0.056, 0.016, 0.3], [-0.016, 0.016, 0.3], [-0.016, 0.056, 0.3], "
+        "[-0.056, 0.056, 0.3]]",
+    ]))
+    reading = world.read(q0)
+    assert np.isnan(reading.s[:2]).all() and np.isfinite(reading.s[2:]).all()
+    assert not world.ground_truth(q0).occluded.any()
