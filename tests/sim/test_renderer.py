@@ -29,11 +29,11 @@ TAG = 0.06  # side of the test tag, metres
 
 
 def single_tag_scene():
-    """One tag centred on the world origin in the z = 0 plane, seen from +z."""
-    target = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    scene = pixel_scene(target, (), np.array([0.0, 0.0, 1.0]), tag_size=TAG)
-    # only the first tag is kept: the others are 1 m away and never in view
-    return scene
+    """A tag centred on the world origin in the z = 0 plane, seen from +z.
+
+    The plate needs three points; the other two tags are 1 m away, out of every view here.
+    """
+    return pixel_scene(*_tag_args()[:2], tag_size=TAG)
 
 
 def random_poses(n: int, seed: int) -> list[np.ndarray]:
