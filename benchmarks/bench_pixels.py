@@ -3,10 +3,12 @@
     python benchmarks/bench_pixels.py [--quick] [--out bench_pixels.json]
 
 The world is ``occlusion_demo_pixels``'s (4-DOF WAM, four tag36h11 tags 2.4 cm wide, a textured
-wall and the triangle obstacle), 640 x 480. One core (BLAS limited to one thread; the tag
-detector runs single-threaded). Measurements, medians in seconds, each as a ratio against the
-projection-only reading timed in the same run on the same poses (``World.read`` of the
-simulator without pixels: projection, noise, ground truth):
+wall and the triangle obstacle), 640 x 480. One core (BLAS and Mesa's llvmpipe limited to one
+thread; the tag detector runs single-threaded). Measurements, medians in seconds of this
+process's CPU time (other jobs on a shared machine do not count; wall-clock medians are printed
+beside them and kept in the JSON's meta), each as a ratio against the projection-only reading
+timed in the same run on the same poses (``World.read`` of the simulator without pixels:
+projection, noise, ground truth):
 
 - ``render``: one frame by the renderer that runs (MuJoCo offscreen, or the OpenCV fallback);
 - ``track_flow``: the AprilTag tracker on a frame between detections (optical flow only);
@@ -27,9 +29,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from typing import Any
+
+# one core: Mesa's llvmpipe rasterises on one thread (it starts one per core otherwise)
+os.environ.setdefault("LP_NUM_THREADS", "1")
 
 import numpy as np
 
@@ -47,20 +53,31 @@ EXACT_CAMERA = PinholeCamera(fx=612.0, fy=598.0, cx=318.3, cy=243.7, width=640, 
 EXACT_TAG = 0.06
 
 
+#: The clock of every measurement: CPU time of this process (all its threads), so that other
+#: jobs on a shared machine do not inflate it; wall-clock medians go to the JSON's meta.
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+
+
 def episode_poses(world: Any, q0: np.ndarray, n: int, rng: np.random.Generator) -> list[Any]:
-    """Joint configurations along a smooth random walk from q0 (the tags stay in view)."""
+    """Joint configurations along a smooth random walk from q0, every tag clear in view.
+
+    A step that would bring a target point within 40 px of the border or of the obstacle is
+    turned back (the walk then measures tracking, not losing tags).
+    """
     qs = [q0]
     direction = rng.normal(size=q0.shape)
     for _ in range(n - 1):
         direction = 0.9 * direction + 0.1 * rng.normal(size=q0.shape)
         q = qs[-1] + 0.004 * direction / np.linalg.norm(direction)
-        if not np.isfinite(world.true_features(q)).all():
+        gt = world.ground_truth(q)
+        if gt.fov_margin_px.min() < 40.0 or gt.occlusion_margin_px < 40.0:
+            direction = -direction
             q = qs[-1]
         qs.append(q)
     return qs
 
 
-def time_reads(world: Any, plain: Any, qs: list[Any]) -> dict[str, list[float]]:
+def time_reads(world: Any, plain: Any, qs: list[Any], clock: Any) -> dict[str, list[float]]:
     """Per pose: render, track (flow or detection) and the projection-only reading."""
     out: dict[str, list[float]] = {"render": [], "track_flow": [], "track_detect": [],
                                    "projection": []}
@@ -69,20 +86,21 @@ def time_reads(world: Any, plain: Any, qs: list[Any]) -> dict[str, list[float]]:
     rng = np.random.default_rng(0)
     for q in qs:
         T = world.camera_pose(q)
-        t0 = time.perf_counter()
+        t0 = clock()
         image = world.renderer.render(T).image
-        t1 = time.perf_counter()
+        t1 = clock()
         tracker.track(image)
-        t2 = time.perf_counter()
+        t2 = clock()
         plain.read(q, rng)
-        t3 = time.perf_counter()
+        t3 = clock()
         out["render"].append(t1 - t0)
         out["track_detect" if tracker.detected_ else "track_flow"].append(t2 - t1)
         out["projection"].append(t3 - t2)
     return out
 
 
-def time_loop(world: Any, q0: np.ndarray, q_goal: np.ndarray, steps: int) -> list[float]:
+def time_loop(world: Any, q0: np.ndarray, q_goal: np.ndarray, steps: int,
+              clock: Any) -> list[float]:
     """Wall time of each step of a Broyden + pinv servo (reading and command included)."""
     system = SimulatedSystem(world, q0, rng=np.random.default_rng(1))
     J0 = orthogonal_motions(system, system)
@@ -94,14 +112,14 @@ def time_loop(world: Any, q0: np.ndarray, q_goal: np.ndarray, steps: int) -> lis
         """The arm/camera with the wall time between two commands recorded."""
 
         def __init__(self) -> None:
-            self.t = time.perf_counter()
+            self.t = clock()
 
         def read_joints(self) -> np.ndarray:
             return system.read_joints()
 
         def command(self, dq: np.ndarray) -> None:
             system.command(dq)
-            now = time.perf_counter()
+            now = clock()
             times.append(now - self.t)
             self.t = now
 
@@ -169,11 +187,15 @@ def main() -> int:
         plain, _ = build_world(plain_cfg)
         rng = np.random.default_rng(14)
         qs = episode_poses(world, q0, n_frames, rng)
-        reads = time_reads(world, plain, qs)
         q_goal = qs[-1]
-        loop_px = time_loop(world, q0, q_goal, n_steps)
-        loop_plain = time_loop(plain, q0, q_goal, n_steps)
+        timed: dict[str, Any] = {}
+        for name, clock in CLOCKS.items():
+            timed[name] = {**time_reads(world, plain, qs, clock),
+                           "loop_px": time_loop(world, q0, q_goal, n_steps, clock),
+                           "loop_plain": time_loop(plain, q0, q_goal, n_steps, clock)}
         exact = exactness(n_exact)
+    reads = timed["cpu"]
+    loop_px, loop_plain = reads["loop_px"], reads["loop_plain"]
     proj = float(np.median(reads["projection"]))
     base_loop = float(np.median(loop_plain))
 
@@ -189,17 +211,23 @@ def main() -> int:
         row("loop_step_pixels", loop_px, "loop_step_projection", base_loop),
     ]
     print(f"renderer: {world.renderer.backend}; {n_frames} frames, {n_steps} loop steps, "
-          f"640 x 480, one core")
+          f"640 x 480, one core; CPU-time medians (wall-clock in brackets)")
     print(f"{'measurement':<20} {'median':>10} {'baseline':>22} {'ratio':>7} {'n':>5}")
+    keys = {"render": "render", "track_flow": "track_flow", "track_detect": "track_detect",
+            "loop_step_pixels": "loop_px"}
+    wall = {name: float(np.median(timed["wall"][k])) for name, k in keys.items()}
     for r in results:
-        print(f"{r['name']:<20} {r['value'] * 1e3:>7.2f} ms {r['baseline']:>20} "
-              f"{r['baseline_value'] * 1e3:.3f} ms {r['ratio']:>6.0f} {r['n']:>5}")
+        print(f"{r['name']:<20} {r['value'] * 1e3:>7.2f} ms ({wall[r['name']] * 1e3:6.2f}) "
+              f"{r['baseline']:>20} {r['baseline_value'] * 1e3:.3f} ms {r['ratio']:>6.0f} "
+              f"{r['n']:>5}")
     for backend, e in exact.items():
         print(f"exactness {backend:<7}: corner error median {e['median_px']:.3f} px, max "
               f"{e['max_px']:.3f} px over {e['poses']} poses ({e['missed']} missed)")
     if args.out:
         meta = {"machine": platform.platform(), "python": platform.python_version(),
-                "renderer": world.renderer.backend, "exactness": exact}
+                "renderer": world.renderer.backend, "exactness": exact,
+                "clock": "process CPU time", "wall_clock_medians_s": wall,
+                "load_average": os.getloadavg()}
         with open(args.out, "w") as fh:
             json.dump({"results": results, "meta": meta}, fh, indent=2)
     return 0
