@@ -33,7 +33,8 @@ def single_tag_scene():
 
     The plate needs three points; the other two tags are 1 m away, out of every view here.
     """
-    return pixel_scene(*_tag_args()[:2], tag_size=TAG)
+    target, viewpoint, _ = _tag_args()
+    return pixel_scene(target, (), viewpoint, tag_size=TAG)
 
 
 def random_poses(n: int, seed: int) -> list[np.ndarray]:
