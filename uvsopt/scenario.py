@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 SCENARIOS_DIR = shipped_dir("scenarios")
 
 #: Scenario kinds, one runner each (:data:`uvsopt.runners.RUNNERS`, which a test compares).
-KINDS = ("servo", "jacobian", "planning", "trifocal", "fault_campaign")
+KINDS = ("servo", "jacobian", "planning", "trifocal", "fault_campaign", "video")
 
 _OBJECT = {
     "shape": "square",
@@ -127,6 +127,17 @@ SCHEMA: dict[str, Any] = {
         "slack_weight": 1e4,
         "solver": "qpoases",
     },
+    "pixels": {
+        "enabled": False,
+        "renderer": "auto",
+        "tag_size": 0.0,
+        "detect_every": 5,
+        "gate_px": 30.0,
+        "outlier_px": 3.0,
+        "distractors": [[0.0]],
+        "distractor_ids": [0],
+        "cover": [[0.0]],
+    },
     "experiment": {"": 0.0},
 }
 
@@ -216,6 +227,9 @@ def scenario_defaults() -> dict[str, Any]:
     d["target"].pop("points")
     d["obstacles"] = []
     d["experiment"] = {}
+    d["pixels"]["distractors"] = []
+    d["pixels"]["distractor_ids"] = []
+    d["pixels"]["cover"] = []
     return d
 
 

@@ -82,7 +82,13 @@ def build_world(cfg: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
             border_px=tr["border_px"],
         )
     )
-    world = World(robot, camera, Scene(target, tuple(obstacles)), mount=mount, tracker=tracker)
+    scene = Scene(target, tuple(obstacles))
+    if cfg["pixels"]["enabled"]:
+        # Rendering (MuJoCo, OpenCV) and tracking load only for scenarios that see pixels.
+        from uvsopt.sim.pixels import pixel_world
+
+        return pixel_world(cfg["pixels"], robot, camera, scene, mount, tracker, start_camera), q0
+    world = World(robot, camera, scene, mount=mount, tracker=tracker)
     return world, q0
 
 
