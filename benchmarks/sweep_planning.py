@@ -1,4 +1,4 @@
-"""Acceptance sweep of a planning scenario over N seeds (issue 5): UVSBiRRT + QP and its peers.
+"""Acceptance sweep of a planning scenario over N seeds: UVSBiRRT + QP and its peers.
 
     python benchmarks/sweep_planning.py SCENARIO [--seeds 50] [--first-seed 0] [--jobs 2]
         [--outliers 0.2] [--set key=value ...] [--out sweep.json] [--per-seed]
@@ -13,9 +13,15 @@ The table (one block per database condition):
 
 - ``planning``: seeds whose plan was found; ``time`` the median planning time (s: goal
   estimation, robust estimates of the samples the search touched, search and shortcuts);
-- ``success``: plan found, goal image reached (< 1 px RMS, truth) with no occluded step, the
-  true FOV margin >= zeta_fov - 2 px throughout, no joint-limit violation;
-- ``occluded``, ``fov_below``, ``jlim``, ``rms>=1``: seeds failing each criterion;
+- ``success``: plan found, the servo's own status ``converged``, goal image reached (< 1 px
+  RMS, truth) with no occluded step, no step whose true FOV or occlusion margin is below
+  10 px - 3 tracker sigma (``margin_violation_steps``), no joint-limit violation;
+- ``occluded``, ``margin_violation``, ``jlim``, ``rms>=1``: seeds failing each criterion
+  (``fov_below``: seeds whose true FOV margin went below zeta_fov - 2 px);
+- ``goals_drawn`` and the refusals per goal filter (``refused_goals_obstacle_view``,
+  ``refused_goals_oracle``): ``--set experiment.solvable_goals=false`` turns the oracle filter
+  off (every drawn goal with the obstacle in view is run and counted);
+- ``guard_clipped_steps``: steps whose requested step the loop's guard clipped to the limits;
 - ``goal_err``: median over seeds of the goal-state estimate error, per joint (deg);
 - the direct servo baselines: seeds where they occluded the target, and where they succeeded;
 - the planner comparisons: solved seeds and median planning time.
@@ -66,6 +72,12 @@ def summary(per_seed: dict[int, dict[str, Any]], zeta_fov: float) -> dict[str, A
         "success": sum(bool(m["success"]) for m in ms),
         "occluded": sum(m["occluded_steps"] > 0 for m in ms),
         "fov_below": sum(m["min_fov_margin_px"] < zeta_fov - 2.0 for m in ms),
+        "margin_violation": sum(m["margin_violation_steps"] > 0 for m in ms),
+        "margin_violation_steps": sum(m["margin_violation_steps"] for m in ms),
+        "guard_clipped_steps": sum(m["guard_clipped_steps"] for m in ms),
+        "goals_drawn": sum(1 + m["refused_goals"] for m in ms),
+        "refused_goals_obstacle_view": sum(m["refused_goals_obstacle_view"] for m in ms),
+        "refused_goals_oracle": sum(m["refused_goals_oracle"] for m in ms),
         "jlim": sum(m["joint_limit_violations"] > 0 for m in ms),
         "rms_ge_1": sum(not m["final_image_error_px"] < 1.0 for m in ms),
         "min_fov_margin_px": float(min(m["min_fov_margin_px"] for m in ms)),
@@ -128,7 +140,10 @@ def format_summary(label: str, s: dict[str, Any]) -> str:
         f"{f(s['median_planning_time_s'])} s (max {f(s['max_planning_time_s'])} s), "
         f"tree nodes {f(s['median_tree_nodes'], 0)}, waypoints {f(s['median_waypoints'], 0)}",
         f"                 success {s['success']}/{n}; failing: occluded {s['occluded']}, "
-        f"fov < zeta-2 {s['fov_below']}, jlim {s['jlim']}, rms >= 1 px {s['rms_ge_1']}; "
+        f"margin < bound {s['margin_violation']}, jlim {s['jlim']}, rms >= 1 px "
+        f"{s['rms_ge_1']}; guard-clipped steps {s['guard_clipped_steps']}; goals drawn "
+        f"{s['goals_drawn']}, refused (obstacle view / oracle) "
+        f"{s['refused_goals_obstacle_view']} / {s['refused_goals_oracle']}; "
         f"min fov {f(s['min_fov_margin_px'], 1)} px, min occlusion "
         f"{f(s['min_occlusion_margin_px'], 1)} px, median final rms "
         f"{f(s['median_final_rms_px'], 2)} px, median steps {f(s['median_steps'], 0)}",

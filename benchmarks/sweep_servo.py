@@ -1,4 +1,4 @@
-"""Acceptance sweep of a servo scenario: every controller variant over N seeds (issue 4).
+"""Acceptance sweep of a servo scenario: every controller variant over N seeds.
 
     python benchmarks/sweep_servo.py SCENARIO [--seeds 20] [--first-seed 0] [--jobs 2]
                                      [--set key=value ...] [--out sweep.json]
@@ -6,11 +6,17 @@
 Each seed runs the scenario's runner once (every variant on the same world, goal, memory and
 noise, judged by ground truth) without figures. The table gives, per variant:
 
-- ``success``: converged with final true RMS image error < 1 px and no safety violation;
+- ``success``: the loop's own status ``converged``, final true RMS image error < 1 px, no
+  contact (occlusion, FOV exit, joint limit) and, for a QP variant, no step whose true margin
+  is below 10 px - 3 tracker sigma (:func:`uvsopt.runners.judge.judge_servo`);
+- ``margin_viol``: seeds with a step whose true FOV or occlusion margin is below that bound;
+- ``guard_clip``: steps (summed over seeds) whose requested step the loop's guard clipped to
+  the joint limits;
 - ``reached``: final true RMS image error < 1 px (whatever happened on the way);
 - ``fov_viol``: seeds where a true point left the image (min FOV margin < 0);
 - ``below_zeta``: seeds where the true FOV margin went below ``zeta - 3 noise`` (``--zeta``,
-  10 px by default: SPEC.md's safety distance, whatever the controller's own setting);
+  10 px by default: the source's safety distance, docs/method.md, whatever the controller's
+  own setting);
 - ``occluded``: seeds with a truly occluded target point (occluded_steps > 0);
 - ``occ_below``: seeds whose true occlusion margin went below ``zeta - 3 noise``;
 - ``min_fov`` / ``min_occ``: the smallest true margins over all seeds (px);
@@ -72,6 +78,9 @@ def table(per_seed: dict[int, dict[str, dict[str, Any]]], zeta_fov: float, zeta_
             "min_occ": float(min(occ)) if occ else None,
             "soft": int(sum(m["qp_infeasible_steps"] for m in ms)),
             "events": sum(m.get("constraint_events", 0) > 0 for m in ms),
+            "margin_viol": sum(m["margin_violation_steps"] > 0 for m in ms),
+            "margin_violation_steps": int(sum(m["margin_violation_steps"] for m in ms)),
+            "guard_clip": int(sum(m["guard_clipped_steps"] for m in ms)),
             "median_steps": float(np.median([m["steps"] for m in ms])),
             "median_step_ms": float(np.median([m["median_step_time_ms"] for m in ms])),
             "statuses": {s: sum(m["status"] == s for m in ms)
@@ -82,7 +91,8 @@ def table(per_seed: dict[int, dict[str, dict[str, Any]]], zeta_fov: float, zeta_
 
 def format_table(rows: dict[str, dict[str, Any]]) -> str:
     cols = ["seeds", "success", "reached", "fov_viol", "below_zeta", "occluded", "occ_below",
-            "min_fov", "min_occ", "soft", "events", "median_steps", "median_step_ms"]
+            "margin_viol", "guard_clip", "min_fov", "min_occ", "soft", "events", "median_steps",
+            "median_step_ms"]
     width = max(len(v) for v in rows) + 2
     w = {c: max(8, len(c) + 1) for c in cols}
     lines = ["variant".ljust(width) + "".join(f"{c:>{w[c]}}" for c in cols) + "  statuses"]
@@ -107,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--per-seed", action="store_true", help="also print one line per seed")
     p.add_argument("--zeta", type=float, default=10.0,
-                   help="the safety distance the judge checks (px; SPEC.md: 10)")
+                   help="the safety distance the judge checks (px; the source: 10)")
     args = p.parse_args(argv)
     cfg = load_scenario(args.scenario, args.set)  # fail fast on a bad scenario or override
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))

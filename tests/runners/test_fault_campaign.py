@@ -240,7 +240,8 @@ def test_corrupt_memory_changes_exactly_the_fraction_of_samples_and_keeps_q():
 def _row(**kw: Any) -> dict[str, Any]:
     base = {"scenario": "sc", "fault": "none", "variant": "gm+qp", "seed_index": 0,
             "status": "converged", "joint_limit_violations": 0, "occluded_steps": 0,
-            "fov_exit_steps": 0, "final_image_error_px": 0.5, "measured_points_at_the_end": 40}
+            "fov_exit_steps": 0, "final_image_error_px": 0.5, "measured_points_at_the_end": 40,
+            "margin_violation_steps": 0, "margin_bound_px": 8.5}
     return base | kw
 
 
@@ -255,14 +256,18 @@ def test_verdict_flags_exactly_the_broken_goals():
         _row(status="stalled", joint_limit_violations=2),          # commanded outside the limits
         _row(status="crash", crash="ValueError: boom"),
         _row(status="wandering"),
+        _row(margin_violation_steps=2, seed_index=7),              # QP success inside the margin
+        _row(variant="gm+pinv", margin_violation_steps=5),         # baseline: promised no margin
     ]
     bad = verdict(rows, honest_tol_px=3.0)
     flagged = [(b["variant"], b["seed_index"], b["status"]) for b in bad]
     assert flagged == [("gm+qp", 0, "converged"), ("gm+qp", 4, "converged"),
                        ("gm+qp", 0, "converged"), ("gm+qp", 0, "stalled"),
-                       ("gm+qp", 0, "crash"), ("gm+qp", 0, "wandering")]
+                       ("gm+qp", 0, "crash"), ("gm+qp", 0, "wandering"),
+                       ("gm+qp", 7, "converged")]
     assert "occluded" in bad[0]["violations"][0] and "9.0 px" in bad[2]["violations"][0]
     assert "boom" in bad[4]["violations"][0]
+    assert "below 8.5 px" in bad[6]["violations"][0]
 
 
 # --- the runs -----------------------------------------------------------------------------

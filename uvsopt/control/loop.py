@@ -651,7 +651,8 @@ class LoopResult:
     ``status`` is one of :data:`STATUSES`; ``reason`` says in words why the loop stopped.
     ``info[t]`` holds step t's estimate status and the law's info (for the QP law: status,
     solve time, slack, binding constraints and measured margins), and ``"clipped"`` when the
-    loop's joint-limit guard shortened the step. ``constraint_events`` lists every probable
+    loop's guard changed the step (``"guard_clipped"`` when the law asked for a step out of
+    the joint limits). ``constraint_events`` lists every probable
     margin violation the law reported (``{"step", "constraint", "margin_px",
     "estimated_margin_px"}``, see
     :func:`qp_law`); with any, a converged run ends ``"converged_after_violation"``.
@@ -691,6 +692,7 @@ class LoopResult:
             "min_fov_margin_px": column("min_fov_margin_px"),
             "min_occlusion_margin_px": column("min_occlusion_margin_px"),
             "clipped": np.array([bool(i.get("clipped", False)) for i in self.info]),
+            "guard_clipped": np.array([bool(i.get("guard_clipped", False)) for i in self.info]),
             "constraint_events": np.array([len(i.get("constraint_events", ()))
                                            for i in self.info]),
         }
@@ -703,6 +705,9 @@ def _measured_points(s: Array, replaced: Any) -> NDArray[np.bool_]:
     return seen & ~rep if rep.shape == seen.shape else seen
 
 
+_LIMIT_CLIP = "step clipped to the joint limits"
+
+
 def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Array, list[str]]:
     """The command actually sent: finite, and with q + dq inside the joint limits."""
     notes = []
@@ -713,7 +718,7 @@ def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Arr
         lo, hi = limits
         clipped = np.clip(dq, np.minimum(lo - q, 0.0), np.maximum(hi - q, 0.0))
         if not np.array_equal(clipped, dq):
-            notes.append("step clipped to the joint limits")
+            notes.append(_LIMIT_CLIP)
             dq = clipped
     return dq, notes
 
@@ -840,7 +845,10 @@ def run_servo(
             dq, info = np.zeros(len(q)), {"law_status": "hold"}
         dq, notes = _guard(np.asarray(dq, dtype=float), q, limits)
         if notes:
-            info = {**info, "clipped": True, "guard": "; ".join(notes)}
+            # guard_clipped: the law asked for a step out of the limits (a law's failure the
+            # guard hides, so the judge counts it).
+            info = {**info, "clipped": True, "guard": "; ".join(notes),
+                    "guard_clipped": _LIMIT_CLIP in notes}
         events += [{"step": t, **ev} for ev in info.get("constraint_events", ())]
         soft_for = soft_for + 1 if info.get("law_status") in _SOFT else 0
         active_steps.append(bool(info.get("n_active", 0)))

@@ -61,7 +61,7 @@ from uvsopt.control.loop import (
     run_servo,
 )
 from uvsopt.errors import InputError, ScenarioError
-from uvsopt.runners.judge import judge
+from uvsopt.runners.judge import judge_servo
 from uvsopt.runners.servo import build_memory, controller_for, parse_variant
 from uvsopt.scenario import build_world, goal_image, load_scenario, task_goal
 from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
@@ -437,9 +437,8 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     result = run_servo(faulty, faulty, s_goal, source, law, settings,
                        q_limits=(world.robot.lower, world.robot.upper))
     steps_log = system.log[n_skip:]
-    m = judge(world, steps_log, world.true_features(q_goal), q_goal)
-    safe = m["occluded_steps"] == 0 and m["fov_exit_steps"] == 0 and (
-        m["joint_limit_violations"] == 0)
+    m = judge_servo(world, steps_log, result.status, result.info, q_goal,
+                    constrained=law_name == "qp", noise_px=cfg["tracker"]["noise_px"])
     # Target points measured (tracked and not replaced) in the last settle_steps frames: a
     # success claimed on memory predictions alone has none.
     window = slice(max(len(result.s) - ctl["settle_steps"], 0), None)
@@ -447,7 +446,7 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     return {
         "status": result.status,
         "stop_reason": result.reason,
-        "success": bool(result.converged and m["final_image_error_px"] < 1.0 and safe),
+        "success": m.pop("success"),
         "steps": result.steps,
         **m,
         "fault_start": start if fault.on_readings and fault.kind != "dropout" else None,
@@ -456,7 +455,6 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         "replaced_points": int(result.replaced.sum()),
         "qp_soft_steps": int(sum(1 for i in result.info
                                  if i.get("law_status") in ("soft", "solver_failed"))),
-        "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
         "constraint_events": len(result.constraint_events),
         "constraint_event_margins_px": [round(e["margin_px"], 2)
                                         for e in result.constraint_events],
@@ -538,8 +536,10 @@ def verdict(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, 
     """Every run that breaks one of the campaign's goals, with what it broke.
 
     Crashes; commanded steps outside the joint limits; a status outside :data:`STATUSES`; a
-    reported success (``converged``) of a constrained variant with ground-truth occluded steps
-    or FOV exits; a reported success whose true final image error exceeds ``honest_tol_px``.
+    reported success (``converged``) of a constrained variant with ground-truth occluded steps,
+    FOV exits or steps whose true margin is below the judged bound (``margin_violation_steps``,
+    :func:`uvsopt.runners.judge.margin_metrics`); a reported success whose true final image
+    error exceeds ``honest_tol_px``.
     """
     out = []
     for r in rows:
@@ -555,6 +555,9 @@ def verdict(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, 
                 if _constrained(r["variant"]) and (r["occluded_steps"] or r["fov_exit_steps"]):
                     what.append(f"reported success with {r['occluded_steps']} occluded steps "
                                 f"and {r['fov_exit_steps']} FOV exits (ground truth)")
+                if _constrained(r["variant"]) and r["margin_violation_steps"]:
+                    what.append(f"reported success with {r['margin_violation_steps']} steps "
+                                f"whose true margin is below {r['margin_bound_px']:g} px")
                 if r["measured_points_at_the_end"] == 0:
                     what.append("reported success without measuring any target point in its "
                                 "last settle_steps frames (memory predictions only)")
@@ -589,6 +592,10 @@ def table(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, An
             "joint_limit_steps": sum(r["joint_limit_violations"] for r in ran),
             "occluded_steps_in_reported_successes": sum(r["occluded_steps"] for r in reported),
             "fov_exit_steps_in_reported_successes": sum(r["fov_exit_steps"] for r in reported),
+            "margin_violation_steps_in_reported_successes": sum(
+                r["margin_violation_steps"] for r in reported),
+            "runs_with_margin_violation": sum(r["margin_violation_steps"] > 0 for r in ran),
+            "guard_clipped_steps": sum(r["guard_clipped_steps"] for r in ran),
             "false_successes": sum(r["final_image_error_px"] > honest_tol_px
                                    or r["measured_points_at_the_end"] == 0 for r in reported),
             "runs_with_occlusion": sum(r["occluded_steps"] > 0 for r in ran),
@@ -605,15 +612,20 @@ def table(rows: list[dict[str, Any]], honest_tol_px: float) -> list[dict[str, An
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """The campaign table as Markdown (what docs/fault_campaign.md shows)."""
     head = ("| scenario | fault | variant | runs | success | reported | crashes | JLIM steps "
-            "| occl./FOV steps in reported | false success | occluded runs | statuses |")
-    lines = [head, "|" + " --- |" * 12]
+            "| guard-clipped steps | occl./FOV steps in reported | margin-violation steps in "
+            "reported | runs with a margin violation | false success | occluded runs "
+            "| statuses |")
+    lines = [head, "|" + " --- |" * 15]
     for r in rows:
         statuses = ", ".join(f"{k} {v}" for k, v in r["statuses"].items())
         lines.append(
             f"| {r['scenario']} | {r['fault']} | {r['variant']} | {r['runs']} "
             f"| {r['successes']} | {r['reported_successes']} | {r['crashes']} "
-            f"| {r['joint_limit_steps']} | {r['occluded_steps_in_reported_successes']}/"
-            f"{r['fov_exit_steps_in_reported_successes']} | {r['false_successes']} "
+            f"| {r['joint_limit_steps']} | {r['guard_clipped_steps']} "
+            f"| {r['occluded_steps_in_reported_successes']}/"
+            f"{r['fov_exit_steps_in_reported_successes']} "
+            f"| {r['margin_violation_steps_in_reported_successes']} "
+            f"| {r['runs_with_margin_violation']} | {r['false_successes']} "
             f"| {r['runs_with_occlusion']} | {statuses} |"
         )
     return "\n".join(lines) + "\n"
@@ -636,7 +648,8 @@ def _figure(path: Path, rows: Sequence[dict[str, Any]], faults: Sequence[str],
         text[i][j] = f"{r['successes']}/{r['runs']}"
         flag[i, j] = bool(r["crashes"] or r["joint_limit_steps"] or r["false_successes"] or (
             r["constrained"] and (r["occluded_steps_in_reported_successes"]
-                                  or r["fov_exit_steps_in_reported_successes"])))
+                                  or r["fov_exit_steps_in_reported_successes"]
+                                  or r["margin_violation_steps_in_reported_successes"])))
     with plt.rc_context(plots.STYLE | {"axes.grid": False}):
         fig, ax = plt.subplots(figsize=(1.2 * len(cols) + 3.0, 0.38 * len(faults) + 2.2))
         im = ax.imshow(np.ma.masked_invalid(rate), cmap="RdYlGn", vmin=0.0, vmax=1.0,
@@ -701,6 +714,11 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         "violations_in_reported_successes": sum(
             r["occluded_steps_in_reported_successes"] + r["fov_exit_steps_in_reported_successes"]
             for r in tab if r["constrained"]),
+        "margin_violation_steps_in_reported_successes": sum(
+            r["margin_violation_steps_in_reported_successes"] for r in tab if r["constrained"]),
+        "guard_clipped_steps": sum(r["guard_clipped_steps"] for r in tab),
+        "guard_clipped_steps_qp": sum(r["guard_clipped_steps"] for r in tab
+                                      if r["constrained"]),
         "false_successes": sum(r["false_successes"] for r in tab),
         "unreported_violations": len(bad),
         # Not a goal of the campaign (a failed run may pass close), but worth knowing.

@@ -15,6 +15,15 @@ corrupts a fraction of them (SPEC.md section 4), and compares the estimate with 
 orthogonal-motion reference J_R (2.14)-(2.15), as the source does, and with the simulator's
 true Jacobian. The normalized error is nu / median nu of the same estimator, same K, on the
 clean version of the same neighbourhoods.
+
+``success`` is judged against the experiment's stated bars (:func:`judge_bars`), for the
+reported estimator (the first of ``experiment.estimators``), from the source's claims: a
+median normalized error (vs J_R) of at most ``bar_normalized_error`` for every outlier type and
+fraction up to ``bar_fraction`` (and every K from ``bar_k_min`` on); for the replacement modes
+also a mean detection rate of at least ``bar_detection_rate`` and a median replacement error of
+at most ``bar_replacement_error_px``; for the timing mode a median online estimate within
+``bar_time_ms`` (the source's 10 ms at K = 100). ``bar_failures`` lists every condition that
+missed its bar.
 """
 
 from __future__ import annotations
@@ -58,6 +67,13 @@ DEFAULTS: dict[str, Any] = {
     "batch_queries": 5000,
     "query_inside": 0.8,
     "lost_value": "zero",
+    # The bars of ``success`` (see judge_bars), for the reported (first) estimator.
+    "bar_normalized_error": 1.5,
+    "bar_fraction": 0.4,
+    "bar_k_min": 40,
+    "bar_detection_rate": 0.9,
+    "bar_replacement_error_px": 5.0,
+    "bar_time_ms": 10.0,
 }
 
 
@@ -323,6 +339,58 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
     return out
 
 
+def judge_bars(mode: str, exp: dict[str, Any], metrics: dict[str, Any]) -> list[str]:
+    """Every condition of a finished experiment that misses its bar (empty: success).
+
+    Parameters
+    ----------
+    mode : str
+        The experiment mode (:data:`MODES`).
+    exp : dict
+        The experiment settings (the ``bar_*`` keys of :data:`DEFAULTS`).
+    metrics : dict
+        The run's metrics (``grid``, ``replacement`` or ``timing``).
+    """
+    est = exp["estimators"][0]
+    bar, f_max = exp["bar_normalized_error"], exp["bar_fraction"] + 1e-9
+    fails: list[str] = []
+
+    def check(name: str, value: float | None, limit: float, above: bool = False) -> None:
+        if value is None or not np.isfinite(value) or (value < limit if above else value > limit):
+            fails.append(f"{name}: {value} {'<' if above else '>'} bar {limit:g}")
+
+    if mode == "timing":
+        check(f"{est} db.estimate median time (ms)",
+              metrics["timing"]["db_estimate_gm"]["time_ms"]["median"], exp["bar_time_ms"])
+    elif mode == "replacement":
+        repl = exp["replacements"][0]
+        for r in metrics["replacement"].values():
+            if r["estimator"] != est or r["replacement"] != repl or r["fraction"] > f_max:
+                continue
+            tag = f"{est}/{repl} {r['type']} {r['fraction']:g}"
+            check(f"{tag} normalized error", r["normalized_error_orth"]["median"], bar)
+            check(f"{tag} detection rate", r["detection_rate"]["mean"],
+                  exp["bar_detection_rate"], above=True)
+            check(f"{tag} replacement error (px)", r["replacement_error_px"]["median"],
+                  exp["bar_replacement_error_px"])
+    else:
+        for g in metrics["grid"].values():
+            if (g["estimator"] != est or g["type"] == "clean" or g["fraction"] > f_max
+                    or (mode == "vs_k" and g["k"] < exp["bar_k_min"])):
+                continue
+            check(f"{est} K={g['k']} {g['type']} {g['fraction']:g} normalized error",
+                  g["normalized_error_orth"]["median"], bar)
+    return fails
+
+
+def _judged(mode: str, exp: dict[str, Any], metrics: dict[str, Any]) -> dict[str, Any]:
+    fails = judge_bars(mode, exp, metrics)
+    metrics["success"] = not fails
+    metrics["bar_failures"] = fails
+    metrics["bars"] = {k: v for k, v in exp.items() if k.startswith("bar_")}
+    return metrics
+
+
 def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         progress: bool = False, sweep: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run one Jacobian experiment; write its figure; return metrics.
@@ -336,6 +404,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                             f"{exp['lost_value']!r}")
     world, q0 = build_world(cfg)
     exploration = explore(world, q0, exp["radius"], exp["samples"],
+                          joint_noise=cfg["robot"]["joint_noise"],
                           rng=np.random.default_rng([seed, 7]), progress=progress)
     db, _ = exploration.databases()
     mode = exp["mode"]
@@ -349,8 +418,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                                     exp["batch_queries"])
         plots.timing_figure(out_dir / "jacobian_timing", metrics["timing"], ks,
                             exp["estimators"], title=f"{cfg['name']}: time per estimate vs K")
-        metrics["success"] = True
-        return metrics
+        return _judged(mode, exp, metrics)
     if mode == "replacement":
         clean = _accuracy_grid(trials, [exp["k"]], [0.0], [], exp["estimators"], seed)
         clean_nu = {e: clean[f"{e}|{exp['k']}|clean|0"]["nu_orth"]["median"]
@@ -362,8 +430,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         plots.replacement_figure(out_dir / "outlier_replacement", metrics["replacement"],
                                  exp["types"], fr, exp["estimators"][0], exp["replacements"],
                                  title=f"{cfg['name']}: outlier detection and replacement")
-        metrics["success"] = True
-        return metrics
+        return _judged(mode, exp, metrics)
     fractions = [exp["fraction"]] if mode == "vs_k" else exp["fractions"]
     grid = _accuracy_grid(trials, ks, fractions, exp["types"], exp["estimators"], seed,
                           exp["lost_value"], sweep)
@@ -393,5 +460,4 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                                   exp["types"], fr, exp["estimators"], exp["k"],
                                   title=f"{cfg['name']}: M-estimators compared",
                                   peers=metrics.get("peers"), metric=metric)
-    metrics["success"] = True
-    return metrics
+    return _judged(mode, exp, metrics)

@@ -57,3 +57,118 @@ def save_trajectory(path: Path, world: Any, log: list[Any], **extra: np.ndarray)
         obstacle_points=obs,
         **extra,
     )
+
+
+#: The source's safety distance zeta (px). Margins are judged against it whatever safety
+#: distance a controller keeps itself (the shipped QP scenarios keep 14 px, docs/method.md).
+ZETA_PX = 10.0
+
+#: The controller statuses that claim the goal was reached cleanly (see
+#: :data:`uvsopt.control.loop.STATUSES` and the trifocal servo's statuses).
+CONVERGED = ("converged",)
+
+#: Every status with which a method claims it did its job: a servo's ``converged``, an
+#: estimator's ``ok`` (the three-view tensor fit).
+CLAIMS = (*CONVERGED, "ok")
+
+
+def margin_metrics(log: list[Any], noise_px: float, zeta_px: float = ZETA_PX) -> dict[str, Any]:
+    """Steps whose true FOV or occlusion margin fell below ``zeta_px - 3 noise_px``.
+
+    Parameters
+    ----------
+    log : list of StepRecord
+        The simulated system's step log; row 0 is the start (no command yet) and is not
+        counted.
+    noise_px : float
+        Standard deviation of the tracker noise: a margin within three of it of ``zeta_px`` is
+        within what the controller could see.
+    zeta_px : float
+        The safety distance the margins are judged against.
+
+    Returns
+    -------
+    dict
+        ``margin_bound_px`` (the bound), ``fov_margin_violation_steps``,
+        ``occlusion_margin_violation_steps`` and ``margin_violation_steps`` (steps with either).
+    """
+    bound = float(zeta_px - 3.0 * noise_px)
+    steps = log[1:]
+    fov = np.array([np.min(r.fov_margin_px) for r in steps], dtype=float)
+    occ = np.array([r.occlusion_margin_px for r in steps], dtype=float)
+    fov_bad = fov < bound
+    occ_bad = occ < bound  # inf (no obstacle in front of the target) is never below
+    return {
+        "margin_bound_px": bound,
+        "fov_margin_violation_steps": int(np.count_nonzero(fov_bad)),
+        "occlusion_margin_violation_steps": int(np.count_nonzero(occ_bad)),
+        "margin_violation_steps": int(np.count_nonzero(fov_bad | occ_bad)),
+    }
+
+
+def guard_clipped_steps(info: list[dict[str, Any]]) -> int:
+    """Steps whose requested step the loop's guard had to clip to the joint limits."""
+    return int(sum(bool(i.get("guard_clipped")) for i in info))
+
+
+def judge_servo(world: Any, log: list[Any], status: str, info: list[dict[str, Any]],
+                q_goal: np.ndarray, *, constrained: bool, noise_px: float,
+                final_tol_px: float = 1.0) -> dict[str, Any]:
+    """Ground-truth metrics of a closed-loop run and its ``success``.
+
+    ``success`` needs the controller's own claim (its status is ``converged``) and the ground
+    truth to agree: final true RMS image error below ``final_tol_px``, no occluded step, no
+    point outside the image, no commanded step outside the joint limits, and for a
+    ``constrained`` controller (one that promises margins: the QP step) no step with a true
+    margin below :data:`ZETA_PX` less three tracker-noise deviations.
+
+    Parameters
+    ----------
+    world : World
+        The simulated world (ground truth).
+    log : list of StepRecord
+        The run's step log.
+    status : str
+        The controller's terminal status.
+    info : list of dict
+        The loop's per-step info (for the guard's clips).
+    q_goal : array (N,)
+        The true goal configuration.
+    constrained : bool
+        Whether the controller promised margins.
+    noise_px : float
+        Tracker noise (px, standard deviation).
+    final_tol_px : float
+        Bar on the final true RMS image error.
+    """
+    m = judge(world, log, world.true_features(q_goal), q_goal)
+    m.update(margin_metrics(log, noise_px))
+    m["guard_clipped_steps"] = guard_clipped_steps(info)
+    contacts = m["occluded_steps"] == 0 and m["fov_exit_steps"] == 0 and (
+        m["joint_limit_violations"] == 0)
+    margins = m["margin_violation_steps"] == 0 or not constrained
+    m["success"] = bool(status in CONVERGED and m["final_image_error_px"] < final_tol_px
+                        and contacts and margins)
+    return m
+
+
+def claim_problems(metrics: Any, where: str = "metrics") -> list[str]:
+    """Every place in a metrics tree where ``success`` is not an honest claim.
+
+    A ``success`` must be a bool; where the same table has a ``status``, a true ``success``
+    needs a status that claims it (:data:`CLAIMS`). Returns one message per problem (empty: none).
+    """
+    out: list[str] = []
+    if isinstance(metrics, dict):
+        if "success" in metrics:
+            ok = metrics["success"]
+            if not isinstance(ok, bool):
+                out.append(f"{where}.success is {ok!r}, not a bool")
+            elif ok and "status" in metrics and metrics["status"] not in CLAIMS:
+                out.append(f"{where}.success is true with status {metrics['status']!r}")
+        for k, v in metrics.items():
+            out += claim_problems(v, f"{where}.{k}")
+    elif isinstance(metrics, list):
+        for i, v in enumerate(metrics):
+            out += claim_problems(v, f"{where}[{i}]")
+    return out

@@ -39,7 +39,7 @@ from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, plan_and_
 from uvsopt.planning.goal import GoalSettings
 from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace, plan
 from uvsopt.runners._settings import merge_experiment
-from uvsopt.runners.judge import judge, save_trajectory
+from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.runners.servo import _qp_settings, build_memory, parse_variant, run_variant
 from uvsopt.scenario import build_world, goal_image, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
@@ -135,8 +135,8 @@ def explored_box(cfg: dict[str, Any], world: World, q0: np.ndarray,
 
 
 def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.ndarray,
-              rng: np.random.Generator) -> tuple[np.ndarray, int]:
-    """The task's goal configuration and how many drawn goals were refused as unsolvable.
+              rng: np.random.Generator) -> tuple[np.ndarray, dict[str, int]]:
+    """The task's goal configuration, and how many drawn goals each filter refused.
 
     Given by ``task.goal``, or drawn by :func:`uvsopt.scenario.random_goal`. With
     ``experiment.goal_obstacle_in_view`` a drawn goal is kept only when every tracked obstacle
@@ -145,25 +145,33 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
     With ``experiment.solvable_goals`` it is kept only when the oracle (RRTConnect on ground
     truth, sim side) finds a free path to it *inside the explored box*: the planner knows
     nothing beyond its memory (the source's stated limit), so a problem with no free path
-    there says nothing about the planner. Refused goals are counted.
+    there says nothing about the planner. Both filters look at the simulator's ground truth,
+    so their refusals are counted and reported (``refused_goals_obstacle_view``,
+    ``refused_goals_oracle``; ``refused_goals`` is their sum): a sweep with the oracle filter
+    off (``solvable_goals = false``) shows what the filter hides.
     """
     task = cfg["task"]
+    refused = {"refused_goals": 0, "refused_goals_obstacle_view": 0, "refused_goals_oracle": 0}
     if task["goal"]:
-        return task_goal(world, q0, task, rng), 0
+        return task_goal(world, q0, task, rng), refused
     ctl = cfg["controller"]
     lo, hi = explored_box(cfg, world, q0)
-    for refused in range(_GOAL_ATTEMPTS):
+    for attempt in range(_GOAL_ATTEMPTS):
         q_goal = task_goal(world, q0, task, rng)
         if exp["goal_obstacle_in_view"] and not _obstacles_in_view(world, q_goal):
+            refused["refused_goals_obstacle_view"] += 1
+            refused["refused_goals"] += 1
             continue
         if not exp["solvable_goals"]:
             return q_goal, refused
         check = _rrtconnect(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["solvable_time_limit"],
                             exp["oracle_resolution"], simplify=False,
-                            seed=1000 + refused)
+                            seed=1000 + attempt)
         if check["solved"]:
             return q_goal, refused
+        refused["refused_goals_oracle"] += 1
+        refused["refused_goals"] += 1
     raise ScenarioError(
         f"no goal of {_GOAL_ATTEMPTS} drawn has the obstacles in view and a free path inside "
         f"the explored box (experiment.goal_obstacle_in_view, solvable_goals); widen "
@@ -317,7 +325,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     ctl = cfg["controller"]
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
-    q_goal, refused_goals = draw_goal(cfg, exp, world, q0, rng)
+    q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
     s_goal_true = world.true_features(q_goal)
@@ -346,12 +354,11 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         space=space, rng=np.random.default_rng([seed, 2]),
     )
     p = result.plan
-    m = judge(world, system.log, s_goal_true, q_goal)
-    safe = (m["occluded_steps"] == 0 and m["min_fov_margin_px"] >= ctl["zeta_fov"] - 2.0
-            and m["joint_limit_violations"] == 0)
+    m = judge_servo(world, system.log, result.status, result.info, q_goal, constrained=True,
+                    noise_px=cfg["tracker"]["noise_px"])
+    servo_success = m.pop("success")
     metrics: dict[str, Any] = {
-        "success": bool(p.solved and result.converged and m["final_image_error_px"] < 1.0
-                        and safe),
+        "success": bool(p.solved and servo_success),
         "status": result.status,
         "stop_reason": result.reason,
         **plan_metrics(p, q_goal),
@@ -369,7 +376,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                                        if i.get("law_status") in ("soft", "solver_failed"))),
         **true_path_margins(world, p.q),
         **mem_info,
-        "refused_goals": refused_goals,
+        **refused,
     }
 
     # 3. The planner comparisons on the same problem.

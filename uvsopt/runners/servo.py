@@ -25,7 +25,7 @@ from uvsopt.control.loop import (
 )
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.mestimators import ESTIMATORS
-from uvsopt.runners.judge import judge, save_trajectory
+from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.scenario import build_world, goal_image, task_goal
 from uvsopt.sim.explore import explore
 from uvsopt.sim.tracker import inject_outliers
@@ -72,7 +72,8 @@ def build_memory(cfg: dict[str, Any], world: World, q0: np.ndarray,
                                 f"{len(d['joint_radius'])}")
         radius = np.asarray(d["joint_radius"], float)
     exp = explore(world, center, radius, d["samples"], rate_hz=d["rate_hz"],
-                  speed=d["speed"], rng=rng, progress=progress)
+                  speed=d["speed"], joint_noise=cfg["robot"]["joint_noise"], rng=rng,
+                  progress=progress)
     info = {"database_samples": len(exp.q)}
     S = exp.s
     if d["outlier_fraction"] > 0:
@@ -152,14 +153,13 @@ def run_variant(
     result = run_servo(system, system, s_goal, source, law, settings,
                        q_limits=(world.robot.lower, world.robot.upper))
     log = system.log[n_skip:] if n_skip else system.log
-    s_goal_true = world.true_features(q_goal)
-    m = judge(world, log, s_goal_true, q_goal)
+    m = judge_servo(world, log, result.status, result.info, q_goal,
+                    constrained=parse_variant(variant)[1] == "qp",
+                    noise_px=cfg["tracker"]["noise_px"])
     infeasible = sum(1 for i in result.info if i.get("law_status") in ("soft", "solver_failed"))
     qp_times = [i["qp_solve_time"] for i in result.info if "qp_solve_time" in i]
-    safe = m["occluded_steps"] == 0 and m["fov_exit_steps"] == 0 and (
-        m["joint_limit_violations"] == 0)
     metrics = {
-        "success": bool(result.converged and m["final_image_error_px"] < 1.0 and safe),
+        "success": m.pop("success"),
         "status": result.status,
         "stop_reason": result.reason,
         "steps": result.steps,
@@ -169,7 +169,6 @@ def run_variant(
         "qp_infeasible_steps": int(infeasible),
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
         "median_qp_solve_time_ms": float(np.median(qp_times) * 1e3) if qp_times else None,
-        "clipped_steps": int(sum(bool(i.get("clipped")) for i in result.info)),
         "constraint_events": len(result.constraint_events),
     }
     return VariantRun(variant, result, log, metrics)

@@ -38,7 +38,10 @@ the runner's own ``[experiment]`` table:
 - ``success_position_mm``, ``success_rotation_deg``: the bars of ``success`` (default: 5 mm and
   0.5 degrees with tracker noise, 1 mm and 0.1 degrees without).
 
-Metrics per controller: ``success`` (final camera pose within the bars), ``status``,
+Metrics per controller: ``success`` (the controller's status ``converged``, the final camera
+pose within the bars and no target point out of the image on the way; see :func:`judge_run`),
+``status``, ``within_bars``, ``within_bars_at_budget`` (step budget spent, pose within the
+bars: not a success), ``fov_exit_steps``, ``margin_violation_steps``,
 ``steps``, ``final_position_error_m``, ``final_rotation_error_deg``, ``final_image_error_px``,
 ``min_camera_target_distance_m``, ``max_camera_target_distance_m``, ``retreat_m`` (how far the
 camera got beyond the farther of its start and goal distances to the target's centroid),
@@ -60,7 +63,7 @@ from uvsopt.control.law import image_error_rms
 from uvsopt.control.loop import LoopSettings, MemorySource, pinv_law, run_servo
 from uvsopt.errors import ScenarioError
 from uvsopt.memory import VisualMotorDatabase
-from uvsopt.runners.judge import save_trajectory
+from uvsopt.runners.judge import CONVERGED, margin_metrics, save_trajectory
 from uvsopt.scenario import build_world
 from uvsopt.sim.world import SimulatedSystem, World
 from uvsopt.trifocal.features import nonzero_mask
@@ -253,9 +256,16 @@ def _distance_to_target(world: World, poses: Array) -> Array:
 
 def judge_run(
     world: World, records: list[Any], q_goal: Array, s_goal_true: Array,
-    bars: tuple[float, float], status: str,
+    bars: tuple[float, float], status: str, noise_px: float,
 ) -> dict[str, Any]:
-    """Ground-truth metrics of a run from the simulated system's step log."""
+    """Ground-truth metrics of a run from the simulated system's step log.
+
+    ``success`` needs the controller's own claim (status ``converged``), the final pose within
+    ``bars`` (position m, rotation degrees) and every target point inside the image at every
+    step (none lost on the way). A run that used up its step budget with the pose within the
+    bars is counted apart (``within_bars_at_budget``), never as a success. The controllers
+    here keep no image margin, so ``margin_violation_steps`` is reported, not required.
+    """
     poses = np.array([r.camera_pose for r in records])
     T_goal = world.camera_pose(q_goal)
     last = poses[-1]
@@ -265,9 +275,13 @@ def judge_run(
     d_goal = float(_distance_to_target(world, T_goal[None])[0])
     fov = np.array([np.min(r.fov_margin_px) for r in records])
     finite = np.isfinite(fov)
+    within = bool(pos <= bars[0] and rot <= bars[1])
+    fov_exits = int(np.count_nonzero(fov[1:] < 0))
     return {
-        "success": bool(pos <= bars[0] and rot <= bars[1]),
+        "success": bool(status in CONVERGED and within and fov_exits == 0),
         "status": status,
+        "within_bars": within,
+        "within_bars_at_budget": bool(status == "max_steps" and within),
         "steps": len(records) - 1,
         "final_position_error_m": pos,
         "final_rotation_error_deg": rot,
@@ -278,6 +292,8 @@ def judge_run(
         "camera_path_length_m": float(np.sum(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0),
                                                             axis=1))),
         "min_fov_margin_px": float(np.min(fov[finite])) if finite.any() else None,
+        "fov_exit_steps": fov_exits,
+        **margin_metrics(records, noise_px),
     }
 
 
@@ -511,10 +527,11 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     world, q0, q_goal = _world_and_goal(cfg, exp)
     setup = _prepare(cfg, world, q0, q_goal, seed)
     s_goal_true = world.true_features(q_goal)
+    noise = float(cfg["tracker"]["noise_px"])
     result, records, task = run_trifocal(cfg, setup, exp, seed)
     metrics: dict[str, Any] = {
         "controller": "trifocal",
-        **judge_run(world, records, q_goal, s_goal_true, bars, result.status),
+        **judge_run(world, records, q_goal, s_goal_true, bars, result.status, noise),
         "beta": exp["beta"],
         "n_points": world.scene.n_points,
         "n_tensor_features": int(task.mask.sum()),
@@ -533,15 +550,15 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         setup_q = _prepare(quiet, world_q, q0, q_goal, seed)
         res_q, rec_q, _ = run_trifocal(quiet, setup_q, exp, seed)
         metrics["noise_free"] = judge_run(world_q, rec_q, q_goal, s_goal_true,
-                                          _bars(quiet, exp), res_q.status)
+                                          _bars(quiet, exp), res_q.status, 0.0)
     runs: dict[str, list[Any]] = {"trifocal": records}
     if baselines:
         base: dict[str, Any] = {}
         status, rec = run_ibvs(cfg, setup, exp, seed)
-        base["ibvs"] = judge_run(world, rec, q_goal, s_goal_true, bars, status)
+        base["ibvs"] = judge_run(world, rec, q_goal, s_goal_true, bars, status, noise)
         runs["IBVS (true depth)"] = rec
         status, rec, replaced = run_uvs_points(cfg, setup, seed, exp["dither"])
-        base["uvs_points"] = {**judge_run(world, rec, q_goal, s_goal_true, bars, status),
+        base["uvs_points"] = {**judge_run(world, rec, q_goal, s_goal_true, bars, status, noise),
                               "replaced_steps": replaced}
         runs["UVS points"] = rec
         if exp["six_point"]:
@@ -549,7 +566,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                 raise ScenarioError("experiment.six_point needs a target of at least 6 points")
             res6, rec6, task6 = run_trifocal(cfg, setup, exp, seed, points=6)
             base["trifocal_six_point"] = {
-                **judge_run(world, rec6, q_goal, s_goal_true, bars, res6.status),
+                **judge_run(world, rec6, q_goal, s_goal_true, bars, res6.status, noise),
                 "structure": task6.structure,
             }
             runs["trifocal, 6 points"] = rec6

@@ -1,7 +1,8 @@
 """Random exploration: the simulated robot moves through random joint targets and records.
 
 The source fills its visual-motor memory this way (10 Hz, about 3,000 samples in 5 minutes).
-Readings go through the tracker (noise, losses, outliers), as a real exploration's would.
+Readings go through the tracker (noise, losses, outliers), and the joints are stored as read
+(with the joint-reading noise, when there is any), as a real exploration's would.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ Array = NDArray[np.float64]
 class Exploration:
     """The readings of one exploration, aligned on q."""
 
-    q: Array                         # (P, N)
+    q: Array                         # (P, N) joints as read (with the joint-reading noise)
     s: Array                         # (P, M) target readings
     s_obstacles: tuple[Array, ...]   # each (P, 2 V_tracked)
     s_true: Array                    # (P, M) ground truth
@@ -53,6 +54,7 @@ def explore(
     rate_hz: float = 10.0,
     speed: float = 0.3,
     joint_margin: float = 0.05,
+    joint_noise: float = 0.0,
     rng: np.random.Generator | int | None = None,
     progress: bool = False,
 ) -> Exploration:
@@ -71,6 +73,11 @@ def explore(
     rate_hz, speed : float
         Recording rate and joint speed (rad/s, infinity norm): one reading every
         ``speed / rate_hz`` radians of motion.
+    joint_margin : float
+        Distance (rad) kept from the joint limits.
+    joint_noise : float
+        Standard deviation (rad) of the noise on each recorded joint reading: the memory
+        stores the joints as read, not the true ones.
     rng : Generator, int or None
     progress : bool
         Show a progress bar.
@@ -84,6 +91,7 @@ def explore(
     check_positive(n_samples, "n_samples", integer=True)
     check_positive(rate_hz, "rate_hz")
     check_positive(speed, "speed")
+    check_positive(joint_noise, "joint_noise", allow_zero=True)
     lo = np.maximum(qc - r, world.robot.lower + joint_margin)
     hi = np.minimum(qc + r, world.robot.upper - joint_margin)
     if np.any(lo >= hi):
@@ -107,7 +115,7 @@ def explore(
         else:
             q = q + d * (step / dist)
         reading = world.read(q, rng)
-        Q.append(q.copy())
+        Q.append(q + rng.normal(0.0, joint_noise, N) if joint_noise > 0 else q.copy())
         S.append(reading.s)
         ST.append(reading.s_true)
         OUT.append(reading.outlier)

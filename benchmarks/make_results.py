@@ -1,0 +1,227 @@
+"""Re-run the sweeps and benchmarks behind docs/results.md and rewrite its tables.
+
+    python benchmarks/make_results.py                 # every section: run, then rewrite
+    python benchmarks/make_results.py --only servo    # re-run one section, rewrite all tables
+    python benchmarks/make_results.py --render        # rewrite the tables from the data only
+    python benchmarks/make_results.py --check         # exit 1 if a table differs from its data
+    python benchmarks/make_results.py --list          # the sections and their commands
+
+Every section runs shipped commands (``uvsopt run``, the ``benchmarks/sweep_*.py`` scripts,
+``uvsopt bench``) and keeps their JSON output in ``docs/generated/``; the tables of
+docs/results.md (and the campaign table of docs/fault_campaign.md) sit between
+``<!-- table:NAME -->`` and ``<!-- /table:NAME -->`` markers and are rendered from those files
+only, so every number in a table has a producer and a file. The text around the tables is
+written by hand and says what the tables show.
+
+Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios, 1000-1049 for the
+planning sweeps, 1000-1009 for the three-view scenarios, campaign seed 1000 for the fault
+campaign and seed 1000 for the Jacobian experiments. The servo tables show beside them seeds
+0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "docs" / "generated"
+RESULTS = ROOT / "docs" / "results.md"
+FAULTS = ROOT / "docs" / "fault_campaign.md"
+
+PY = sys.executable
+FRESH = 1000
+SERVO = ("servo_small_memory", "servo_outliers", "servo_fov", "servo_occlusion_local")
+TRIFOCAL = ("trifocal_t1", "trifocal_t2", "trifocal_t3_b01", "trifocal_t3_b05",
+            "trifocal_t3_b09", "trifocal_t4", "trifocal_t5")
+JACOBIAN = {
+    "jacobian_vs_k": ("jacobian_vs_k", []),
+    "jacobian_vs_outliers": ("jacobian_vs_outliers", []),
+    "jacobian_vs_outliers_r03": ("jacobian_vs_outliers", ["experiment.radius=0.3"]),
+    "estimator_comparison": ("estimator_comparison", []),
+    "jacobian_timing": ("jacobian_timing", []),
+    "outlier_replacement": ("outlier_replacement", []),
+    "outlier_replacement_r03": ("outlier_replacement", ["experiment.radius=0.3"]),
+    "outlier_replacement_robot": ("outlier_replacement_robot", []),
+}
+
+
+def _bench(name: str) -> str:
+    return str(ROOT / "benchmarks" / f"{name}.py")
+
+
+RUNS = ROOT / "runs" / "make_results"
+
+
+def _uvsopt_run(scenario: str, data: str, overrides: Sequence[str] = (),
+                seed: int = FRESH, extra: Sequence[str] = ()) -> list[str]:
+    """``uvsopt run`` into ``runs/make_results/<data>``; :func:`run_section` keeps its
+    metrics.json as ``docs/generated/<data>.json`` and its figures in docs/figures."""
+    sets = [a for o in overrides for a in ("--set", o)]
+    return [PY, "-m", "uvsopt.cli", "run", scenario, "--seed", str(seed), "--out",
+            str(RUNS / data), *sets, *extra]
+
+
+#: Figures of a run that docs/results.md shows: run folder -> [(file, docs/figures name)].
+FIGURES: dict[str, list[tuple[str, str]]] = {
+    "jacobian_vs_k": [("jacobian_vs_k.png", "jacobian_vs_k.png")],
+    "jacobian_vs_outliers": [("jacobian_vs_outliers.png", "jacobian_vs_outliers.png")],
+    "estimator_comparison": [("estimator_comparison_true_jacobian.png",
+                              "estimator_comparison_true_jacobian.png")],
+    "jacobian_timing": [("jacobian_timing.png", "jacobian_timing.png")],
+    "outlier_replacement": [("outlier_replacement.png", "outlier_replacement.png")],
+}
+
+
+def commands() -> dict[str, list[tuple[list[str], str]]]:
+    """Section -> [(argv, the JSON file it leaves in docs/generated)]."""
+    out: dict[str, list[tuple[list[str], str]]] = {}
+    out["jacobian"] = [(_uvsopt_run(sc, key, ov), f"{key}.json")
+                       for key, (sc, ov) in JACOBIAN.items()]
+    servo = []
+    for sc in SERVO:
+        for first, tag in ((FRESH, ""), (0, "_tuning")):
+            f = f"{sc}{tag}.json"
+            servo.append(([PY, _bench("sweep_servo"), sc, "--seeds", "20", "--first-seed",
+                           str(first), "--jobs", "1", "--out", str(DATA / f)], f))
+    out["servo"] = servo
+    out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
+                         "--first-seed", str(FRESH), "--jobs", "1", "--out",
+                         str(DATA / "trifocal.json")], "trifocal.json")]
+    plan = [
+        ([PY, _bench("sweep_planning"), "planning_wam4", "--seeds", "50", "--first-seed",
+          str(FRESH), "--jobs", "1", "--outliers", "0.2", "--out",
+          str(DATA / "planning_wam4.json")], "planning_wam4.json"),
+        ([PY, _bench("sweep_planning"), "planning_wam4", "--seeds", "50", "--first-seed",
+          str(FRESH), "--jobs", "1", "--set", "experiment.solvable_goals=false", "--out",
+          str(DATA / "planning_wam4_unfiltered.json")], "planning_wam4_unfiltered.json"),
+    ]
+    for sc in ("planning_wam3", "planning_line_obstacle"):
+        plan.append(([PY, _bench("sweep_planning"), sc, "--seeds", "20", "--first-seed",
+                      str(FRESH), "--jobs", "1", "--out", str(DATA / f"{sc}.json")],
+                     f"{sc}.json"))
+    for sc in ("occlusion_demo", "occlusion_demo_ur5"):
+        plan.append(([PY, _bench("sweep_planning"), sc, "--seeds", "1", "--first-seed",
+                      str(FRESH), "--jobs", "1", "--out", str(DATA / f"{sc}.json")],
+                     f"{sc}.json"))
+    out["planning"] = plan
+    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", extra=["--workers", "1"]),
+                      "fault_campaign.json")]
+    out["bench"] = [([PY, "-m", "uvsopt.cli", "bench", "--out", str(DATA / "benchmarks.json")],
+                     "benchmarks.json")]
+    return out
+
+
+def run_section(name: str) -> None:
+    """Run one section's commands (nice'd: the machine may be shared)."""
+    DATA.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    for argv, produced in commands()[name]:
+        t0 = time.perf_counter()
+        print(f"[{name}] {' '.join(argv)}", flush=True)
+        subprocess.run(["nice", "-n", "10", *argv], check=True, env=env, cwd=ROOT)
+        if "run" in argv[:5]:  # a scenario run: keep its metrics and the figures the docs show
+            run_dir = Path(argv[argv.index("--out") + 1])
+            shutil.copyfile(run_dir / "metrics.json", DATA / produced)
+            for src, dst in FIGURES.get(run_dir.name, []):
+                if (run_dir / src).exists():
+                    shutil.copyfile(run_dir / src, ROOT / "docs" / "figures" / dst)
+        print(f"[{name}] -> docs/generated/{produced} ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def load(name: str) -> Any:
+    """A generated JSON file (``docs/generated/<name>``), or None if it is not there yet."""
+    p = DATA / name
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+RENDERERS: dict[str, Callable[[], str]] = {}
+
+
+def renderer(name: str) -> Callable[[Callable[[], str]], Callable[[], str]]:
+    def deco(fn: Callable[[], str]) -> Callable[[], str]:
+        RENDERERS[name] = fn
+        return fn
+    return deco
+
+
+def replace_tables(text: str, tables: dict[str, str]) -> str:
+    """``text`` with every marked table replaced by its rendering (missing data: left as is)."""
+    for name, body in tables.items():
+        start, end = f"<!-- table:{name} -->", f"<!-- /table:{name} -->"
+        i, j = text.find(start), text.find(end)
+        if i < 0 or j < i:
+            continue
+        text = text[: i + len(start)] + "\n" + body.rstrip("\n") + "\n" + text[j:]
+    return text
+
+
+def render_all() -> dict[str, str]:
+    out = {}
+    for name, fn in RENDERERS.items():
+        try:
+            out[name] = fn()
+        except (TypeError, KeyError) as e:  # data not produced yet, or partial
+            out[name] = f"(not generated: {type(e).__name__} {e})\n"
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", action="append", default=[], metavar="SECTION",
+                   help="re-run only this section (repeatable)")
+    p.add_argument("--render", action="store_true", help="only rewrite the tables")
+    p.add_argument("--no-render", action="store_true", help="only run the commands")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 if a table in the docs differs from its data")
+    p.add_argument("--list", action="store_true")
+    args = p.parse_args(argv)
+    sections = commands()
+    if args.list:
+        for name, cmds in sections.items():
+            for argv_, produced in cmds:
+                print(f"{name}: {' '.join(argv_)}  -> docs/generated/{produced}")
+        return 0
+    for name in args.only:
+        if name not in sections:
+            p.error(f"--only must be one of {sorted(sections)}, got {name!r}")
+    if not (args.render or args.check):
+        for name in args.only or list(sections):
+            run_section(name)
+    if args.no_render:
+        return 0
+    import importlib
+
+    importlib.import_module("results_tables")  # registers the renderers
+    tables = render_all()
+    stale = []
+    for doc in (RESULTS, FAULTS):
+        old = doc.read_text()
+        new = replace_tables(old, tables)
+        if new != old:
+            stale.append(doc.name)
+            if not args.check:
+                doc.write_text(new)
+    if args.check:
+        if stale:
+            print(f"tables out of date with docs/generated: {stale}; run "
+                  f"`python benchmarks/make_results.py --render`")
+            return 1
+        print("every table matches its data")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
