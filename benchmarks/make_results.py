@@ -13,7 +13,7 @@ docs/results.md (and the campaign table of docs/fault_campaign.md) sit between
 only, so every number in a table has a producer and a file. The text around the tables is
 written by hand and says what the tables show.
 
-Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios, 1000-1049 for the
+Seeds. The reported seeds are fresh: 1000-1049 for the servo scenarios, 1000-1049 for the
 planning sweeps, 1000-1009 for the three-view scenarios, campaign seed 1000 for the fault
 campaign and seed 1000 for the Jacobian experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
@@ -88,9 +88,9 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                        for key, (sc, ov) in JACOBIAN.items()]
     servo = []
     for sc in SERVO:
-        for first, tag in ((FRESH, ""), (0, "_tuning")):
+        for first, n, tag in ((FRESH, 50, ""), (0, 20, "_tuning")):
             f = f"{sc}{tag}.json"
-            servo.append(([PY, _bench("sweep_servo"), sc, "--seeds", "20", "--first-seed",
+            servo.append(([PY, _bench("sweep_servo"), sc, "--seeds", str(n), "--first-seed",
                            str(first), "--jobs", "1", "--out", str(DATA / f)], f))
     out["servo"] = servo
     out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from uvsopt.runners import RUNNERS
+from uvsopt.runners.judge import claim_problems
 from uvsopt.scenario import list_scenarios, load_scenario, run_scenario
 from uvsopt.sweep import map_trials
 
@@ -147,6 +148,11 @@ def test_same_seed_gives_identical_metrics(name, tmp_path):
         a, b = map_trials(_run, jobs, executor=ex)
     assert _numbers(a) >= 5, f"{name}: metrics.json holds almost nothing to compare: {a}"
     assert a == b, f"{name}: same seed, different metrics: {_first_difference(a, b)}"
+    # The same quick runs judge the claims: every success a bool, never true unless the
+    # method's own status claims it (tests/runners/test_success_claims.py has the why).
+    assert "success" in json.dumps(a), f"{name}: metrics.json has no success to judge"
+    problems = claim_problems(a)
+    assert not problems, f"{name}: {problems}"
 
 
 def test_another_seed_gives_other_metrics(tmp_path):

@@ -27,6 +27,18 @@ def test_e2_robust_holds_at_30_percent_where_lls_does_not(tmp_path):
     rel_ls = g["ls|100|clean|0"]["relative_error_true"]["median"]
     assert rel_gm <= 1.15 * rel_ls
     assert (out / "jacobian_vs_outliers.png").exists()
+    # success is judged on the reported (first) estimator against the stated bars.
+    assert m["success"] is True and m["bar_failures"] == []
+
+
+def test_e2_success_is_false_for_a_non_robust_estimator(tmp_path):
+    # The same experiment reported for least squares: 30 % outliers break it, and success
+    # says so, naming every condition that missed the bar.
+    m, _ = _run("jacobian_vs_outliers", tmp_path, "experiment.fractions=[0.0, 0.3]",
+                "experiment.estimators=['ls']")
+    assert m["success"] is False
+    assert len(m["bar_failures"]) == 3  # lost, offset and swap at 30 %
+    assert all("ls K=100" in f and "normalized error" in f for f in m["bar_failures"])
 
 
 def test_e5_detection_and_replacement_at_30_percent(tmp_path):
@@ -43,6 +55,7 @@ def test_e5_detection_and_replacement_at_30_percent(tmp_path):
         assert gm["replacement_error_px"]["median"] < (
             r[f"gm|median|{kind}|0.3"]["replacement_error_px"]["median"])
     assert (out / "outlier_replacement.png").exists()
+    assert m["success"] is True
 
 
 def test_e1_and_e4_quick(tmp_path):

@@ -30,6 +30,7 @@ class Exploration:
     s_obstacles: tuple[Array, ...]   # each (P, 2 V_tracked)
     s_true: Array                    # (P, M) ground truth
     outlier: NDArray[np.bool_]       # (P, m) injected tracker outliers (ground truth)
+    q_true: Array                    # (P, N) true joints (ground truth, for judging only)
 
     def databases(self, repeat_tol: float = 1e-6) -> tuple[VisualMotorDatabase,
                                                            list[VisualMotorDatabase]]:
@@ -102,7 +103,7 @@ def explore(
         from tqdm import tqdm
 
         bar = tqdm(total=n_samples, desc="exploring", unit="sample", leave=False)
-    Q, S, ST, OUT = [], [], [], []
+    Q, QT, S, ST, OUT = [], [], [], [], []
     SO: list[list[Array]] = [[] for _ in world.scene.obstacles]
     q = np.clip(qc, lo, hi)
     goal = rng.uniform(lo, hi)
@@ -116,6 +117,7 @@ def explore(
             q = q + d * (step / dist)
         reading = world.read(q, rng)
         Q.append(q + rng.normal(0.0, joint_noise, N) if joint_noise > 0 else q.copy())
+        QT.append(q.copy())
         S.append(reading.s)
         ST.append(reading.s_true)
         OUT.append(reading.outlier)
@@ -127,5 +129,5 @@ def explore(
         bar.close()
     return Exploration(
         q=np.array(Q), s=np.array(S), s_obstacles=tuple(np.array(x) for x in SO),
-        s_true=np.array(ST), outlier=np.array(OUT),
+        s_true=np.array(ST), outlier=np.array(OUT), q_true=np.array(QT),
     )
