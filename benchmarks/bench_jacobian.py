@@ -12,7 +12,7 @@ points in a 10 cm square 0.5 m ahead of it at the nominal configuration (M = 8, 
 neighbours in joint space form the neighbourhoods. The reference is the noiseless map's true
 Jacobian (central differences).
 
-Outliers follow SPEC.md section 4, applied to a fraction of the neighbours, always to the same
+Outliers follow docs/method.md §4, applied to a fraction of the neighbours, always to the same
 point (the worst case for the point-wise fit): "lost" sets point 1 to (0, 0) (the source's
 convention; NaN is the easy case, simply left out), "offset" moves point 1 by 100 px, "swap"
 slides point 2 onto point 1.
@@ -434,7 +434,7 @@ def run_choices(quick: bool) -> None:
         nb = make_neighbourhoods(T, seed=11, spread=spread)
         cases = outlier_cases(nb, (0.3, 0.45), seed=12)
         print(f"### Database within +-{spread} rad, {T} neighbourhoods, K = 100\n")
-        print("Open points of SPEC.md section 3 (GM, point-wise K+1 fit; normalized errors):\n")
+        print("Open points of docs/method.md §3 (GM, point-wise K+1 fit; normalized errors):\n")
         configs = []
         for init in ("raw", "median", "lts"):
             for su in ("fixed", "mad"):

@@ -1,10 +1,10 @@
-"""Speed of one closed-loop servo step with a 5,000-sample memory (issue 4, acceptance item 3).
+"""Speed of one closed-loop servo step with a 5,000-sample memory (the bar: 2 ms).
 
     python benchmarks/bench_loop.py [--quick] [--out bench_loop.json]
 
 The system is the ``servo_occlusion_local`` scenario's: the 4-DOF WAM, four target points and a
 tracked triangle (three vertices, its own memory), explored for 5,000 samples. Episodes of that
-scenario (seeded goals) are servoed with the QP step; every step does what issue 4 lists:
+scenario (seeded goals) are servoed with the QP step; every step does all the method's work:
 neighbour search, point-wise GM-IRLS on the target and on the obstacle (one batch), labelling
 and replacement of outlier points, and the QP.
 

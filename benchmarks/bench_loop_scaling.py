@@ -1,4 +1,4 @@
-"""Cost growth of the closed-loop servo step with the number of features M and joints N (issue 8).
+"""Cost growth of the closed-loop servo step with the number of features M and joints N.
 
     python benchmarks/bench_loop_scaling.py [--quick] [--out bench_loop_scaling.json]
 

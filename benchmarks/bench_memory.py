@@ -1,4 +1,4 @@
-"""Speed of the visual-motor database against bare scipy kd-trees (issue 2, acceptance item 4).
+"""Speed of the visual-motor database against bare scipy kd-trees.
 
 For P stored samples (4 joints, 8 features, q uniform in the WAM's joint limits or along a
 random exploration walk) it measures, as ratios against a baseline timed in the same run:

@@ -2,17 +2,17 @@
 
     python benchmarks/bench_qp.py [--quick] [--out bench_qp.json]
 
-The problem is issue 4's: N = 4 joints, M = 8 (four target points), one triangle obstacle, so
-the QP has 4 + 20 variables and 20 soft image constraints. The step sequence is recorded once
-by servoing (qpOASES) a smooth, mildly nonlinear visual-motor map from starts near the image
-border and the obstacle toward goals beyond them, so that dampers engage and bind in many
+The problem is the constrained servo's: N = 4 joints, M = 8 (four target points), one triangle
+obstacle, so the QP has 4 + 20 variables and 20 soft image constraints. The step sequence is
+recorded once by servoing (qpOASES) a smooth, mildly nonlinear visual-motor map from starts near the
+image border and the obstacle toward goals beyond them, so that dampers engage and bind in many
 steps; every plugin then re-solves the same sequence in the same order (warm starts included).
 
 For each plugin it reports, as ratios against the numpy law ``dq = -lam pinv(J) e`` timed on the
 same steps in the same run:
 
-- ``qp_solve_<plugin>``: the median wall time of the solver call alone (``solve_time``; issue 4
-  asks for <= 0.2 ms);
+- ``qp_solve_<plugin>``: the median wall time of the solver call alone (``solve_time``; the bar
+  is 0.2 ms);
 - ``qp_step_<plugin>``: the median wall time of a whole ``QPServo.step`` (input checks, margins
   and gradients, assembly, solve, result);
 - ``qp_loop_step_<plugin>``: the same step by the unchecked path the closed loop uses

@@ -1,4 +1,4 @@
-"""Speed and accuracy of trifocal tensor estimation (issue 6, acceptance: estimation time).
+"""Speed and accuracy of trifocal tensor estimation (the bar: 0.5 ms for 7 triplets).
 
 Median times, as ratios against a plain unnormalised linear DLT (pixel coordinates, 4
 equations per triplet, no constraints) timed in the same run on the same data. Times are CPU

@@ -7,7 +7,7 @@ Each seed runs the planning runner once without figures: a random start/goal pai
 straight image path covers a target point, the direct servo baselines, UVSBiRRT + QP, and the
 planner comparisons (single-tree UVSRRT, oracle RRTConnect), all judged by ground truth.
 ``--outliers F`` runs the same seeds a second time with a fraction F of the database samples
-corrupted (types 1-3, SPEC.md section 4) and reports both.
+corrupted (types 1-3, docs/method.md section 4) and reports both.
 
 The table (one block per database condition):
 

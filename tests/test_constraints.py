@@ -122,7 +122,7 @@ def test_line_occupied_side_is_left_of_o1_to_o2_in_image_coordinates() -> None:
 def test_line_distance_is_the_normalised_homogeneous_line(x: list[float]) -> None:
     o1, o2, p = np.array(x[0:2]), np.array(x[2:4]), np.array(x[4:6])
     assume(np.linalg.norm(o2 - o1) > 1.0)
-    line = np.cross(np.r_[o1, 1.0], np.r_[o2, 1.0])  # SPEC.md section 5: l = o1 x o2
+    line = np.cross(np.r_[o1, 1.0], np.r_[o2, 1.0])  # docs/method.md section 5: l = o1 x o2
     expected = line @ np.r_[p, 1.0] / np.linalg.norm(line[:2])
     res = polygon_signed_distance(p[None], np.stack([o1, o2]))
     assert res.d[0] == pytest.approx(expected, abs=1e-8)

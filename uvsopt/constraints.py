@@ -90,7 +90,7 @@ class PolygonDistance(NamedTuple):
 
 @dataclass(frozen=True)
 class Violations:
-    """Which of the planner's constraints (SPEC.md section 5) a state violates.
+    """Which of the planner's constraints (docs/method.md section 5) a state violates.
 
     Attributes
     ----------
@@ -283,7 +283,7 @@ def polygon_signed_distance(points: Any, polygon: Any) -> PolygonDistance:
         the distance is negative inside. ``V == 2``: the line through the two points, with the
         occupied side to the LEFT of ``o1 -> o2`` in image coordinates (``u`` right, ``v``
         down), i.e. ``d = (l . p)`` with ``l = o1 x o2`` in homogeneous coordinates normalised
-        (SPEC.md section 5): positive on the free side. A NaN vertex (or coincident line points)
+        (docs/method.md §5): positive on the free side. A NaN vertex (or coincident line points)
         gives NaN outputs.
 
     Returns
@@ -410,7 +410,7 @@ def violations(
     upper: Any = None,
     joint_margin: float = 0.0,
 ) -> Violations:
-    """Check a state against FOV, VOV and JLIM (SPEC.md section 5), from readings only.
+    """Check a state against FOV, VOV and JLIM (docs/method.md section 5), from readings only.
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """The visual-motor database: stored readings ``(q, s)`` and neighbour search in joint space.
 
-SPEC.md section 2. The database is the method's only memory of the robot: joint readings ``q``
+docs/method.md §2. The database is the method's only memory of the robot: joint readings ``q``
 (N,) in radians and image features ``s`` (M,) in pixels (NaN for an untracked point), plus
 optional per-sample fields (an inlier flag, a free/occupied label, ...). Neighbours are searched
 in joint space with exact Euclidean distances.
@@ -717,7 +717,7 @@ class VisualMotorDatabase:
         replacement : str, optional
             How outlier points are replaced; None keeps ``local_estimate``'s default.
         pointwise : bool
-            Estimate one 2xN block per image point (SPEC.md (4.22)-(4.23)).
+            Estimate one 2xN block per image point ((4.22)-(4.23), docs/method.md).
         **fit_kwargs
             Passed on to the robust fit (``max_iter``, ``tol``, ...).
 

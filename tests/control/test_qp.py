@@ -142,7 +142,7 @@ def _servo_linear(servo, J, s0, s_goal, steps, J_o=None, so0=None, law="qp"):  #
         if law == "qp":
             res = servo.step(q, s, s_goal, J, **obstacles)
             dq = res.dq
-        else:  # the unconstrained pseudo-inverse law of SPEC.md section 1, clipped the same way
+        else:  # the unconstrained pseudo-inverse law of docs/method.md §1, clipped the same way
             res = None
             dq = np.clip(-0.3 * np.linalg.pinv(J) @ (s - s_goal), -0.05, 0.05)
         trace.append((q.copy(), s, res))

@@ -1,4 +1,4 @@
-"""Bad-input fuzzing of the public API (issue 8, item 3).
+"""Bad-input fuzzing of the public API.
 
 The contract under test: every call either works correctly -- a property of the result is
 checked: a finite Jacobian, or a status that says why not -- or raises one of the package's

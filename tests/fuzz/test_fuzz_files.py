@@ -1,4 +1,4 @@
-"""Bad-file fuzzing (issue 8, item 3): database ``.npz`` files and scenario TOML files.
+"""Bad-file fuzzing: database ``.npz`` files and scenario TOML files.
 
 The contract under test: :meth:`VisualMotorDatabase.load` either returns a database that
 satisfies every invariant of one built by ``add``/``extend``, or raises

@@ -1,4 +1,4 @@
-"""Goal-state estimation by virtual visual servoing on the target database (SPEC.md 5.5)."""
+"""Goal-state estimation by virtual servoing on the target database (docs/method.md §5, (5.5))."""
 
 from __future__ import annotations
 

@@ -32,7 +32,7 @@ FAST = UVSPlannerSettings(k=30)
 
 # Ground-truth slack (pixels) of the dense segment checks: the planner guarantees the margins of
 # its *predicted* features; the truth differs by the prediction error (about 1 px here) plus at
-# most max_image_step between checked steps (SPEC's zeta is a safety distance, not the limit).
+# most max_image_step between checked steps (the source's zeta is a safety distance, not the limit).
 SLACK = 3.0
 
 

@@ -345,7 +345,7 @@ def test_quick_campaign_statuses_say_what_happened(quick):
     # steps a run may still be moving on predictions when the budget ends).
     lost = {r["status"] for k, r in runs.items() if k[1] == "burst=400"}
     assert "lost_features" in lost and lost <= {"lost_features", "max_steps"}
-    # LLS cannot cope with the E8 outliers whatever the fault (SPEC.md E8).
+    # LLS cannot cope with the E8 outliers whatever the fault (docs/method.md section 7, E8).
     assert not any(r["success"] for k, r in runs.items() if k[0] == "servo_outliers"
                    and k[2] == "ls+qp")
 

@@ -15,7 +15,7 @@ import pytest
 from uvsopt.runners.servo import run
 from uvsopt.scenario import load_scenario
 
-#: The judge's safety distance (SPEC.md) less three standard deviations of the tracker noise.
+#: The judge's safety distance (docs/method.md) less three standard deviations of the tracker noise.
 ZETA_TOL = 10.0 - 3 * 0.5
 
 

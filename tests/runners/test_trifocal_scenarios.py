@@ -69,8 +69,9 @@ def test_t5_trifocal_converges_where_ibvs_retreats(tmp_path):
 
 def test_t3_with_beta_09_converges(tmp_path):
     # beta near 1 servoed mostly on J_d, the memory's estimate at its sample nearest the goal
-    # image: an extrapolation until the robot nears the goal (session 1: 7 of 10 seeds without
-    # noise; seed 3 lost its features). J_d now counts only once that sample is near the goal.
+    # image: an extrapolation until the robot nears the goal (when J_d counted everywhere, 7 of
+    # 10 seeds converged without noise; seed 3 lost its features). J_d now counts only once
+    # that sample is near the goal.
     m = run_quick("trifocal_t3_b09", tmp_path, seed=3, **{"controller.max_steps": 300})
     assert m["success"] and m["status"] == "converged", m
     assert m["final_position_error_m"] < 1e-3 and m["final_rotation_error_deg"] < 0.1
@@ -128,7 +129,7 @@ def test_goal_pose_composes_in_the_start_camera_frame():
 
 
 def test_interaction_matrix_matches_the_projection_of_a_moving_camera():
-    # Known answer (SPEC.md section 1): xdot = L v for a camera twist v = [v; w].
+    # Known answer (docs/method.md section 1): xdot = L v for a camera twist v = [v; w].
     rng = np.random.default_rng(0)
     P = np.column_stack([rng.uniform(-0.3, 0.3, (5, 2)), rng.uniform(0.8, 1.5, 5)])
     x = P[:, :2] / P[:, 2:]

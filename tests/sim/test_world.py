@@ -1,4 +1,4 @@
-"""The simulated world against closed forms: J_u = L J (SPEC.md section 1)."""
+"""The simulated world against closed forms: J_u = L J (docs/method.md section 1)."""
 
 import numpy as np
 import pytest

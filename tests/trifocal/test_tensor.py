@@ -161,7 +161,7 @@ def test_canonical_transform_rejects_a_rank_deficient_camera():
         canonical_transform(P1)
 
 
-# --- the element numbering and the special case of SPEC.md section 6 -------------------------
+# --- the element numbering and the special case of docs/method.md §6 -------------------------
 
 
 def test_vector_numbering_runs_down_the_columns_of_each_slice():
@@ -210,7 +210,7 @@ def test_special_case_has_exactly_the_nine_elements_of_spec(phi, Z, phi_g, z_g):
     for k, value in special_case_by_hand(phi, Z, phi_g, z_g).items():
         expected[k - 1] = value
     np.testing.assert_allclose(tau, expected, atol=1e-14)
-    # SPEC.md lists tau_3, 6, 7, 8, 12, 15, 16, 17, 27: with this numbering the list is right.
+    # The source lists tau_3, 6, 7, 8, 12, 15, 16, 17, 27: with this numbering the list is right.
     assert sorted(np.flatnonzero(np.abs(tau) > 1e-12) + 1) == [3, 6, 7, 8, 12, 15, 16, 17, 27]
 
 

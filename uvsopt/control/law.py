@@ -1,4 +1,4 @@
-"""The uncalibrated visual servoing law (SPEC.md section 1, (4.3)).
+"""The uncalibrated visual servoing law (docs/method.md section 1, (4.3)).
 
 One discrete step is ``dq = -lambda * pinv(J) @ (s - s_goal)``. Rows whose features are not
 tracked (NaN) are left out of the step rather than fed in as numbers.

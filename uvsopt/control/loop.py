@@ -121,7 +121,7 @@ class BroydenSource:
 
 
 class MemorySource:
-    """Robust Jacobians and outlier replacement from visual-motor memories (SPEC.md A.2-A.8).
+    """Robust Jacobians and outlier replacement from visual-motor memories (docs/method.md §3).
 
     At each reading: the robust local Jacobian of the target (and of each obstacle) from the K
     nearest stored samples in joint space, the reading's outlier points labelled and replaced,
@@ -147,7 +147,7 @@ class MemorySource:
     obstacle_dbs : sequence of VisualMotorDatabase
         One per obstacle, (P, N) -> (P, 2 V_k).
     k : int
-        Neighbours per estimate (SPEC.md: 100).
+        Neighbours per estimate (the source: 100).
     estimator : str
         M-estimator name ("gm" default; "ls" is the LLS baseline).
     grow : bool
@@ -357,7 +357,7 @@ _FAR_AWAY = -1e6
 
 
 def pinv_law(gain: float = 0.3, max_step: float | None = 0.05) -> StepLaw:
-    """The unconstrained pseudo-inverse law of SPEC.md section 1 as a loop step law."""
+    """The unconstrained pseudo-inverse law of docs/method.md section 1 as a loop step law."""
 
     def law(q: Array, s: Array, s_goal: Array, est: JacobianEstimate) -> tuple[Array, dict]:
         if not est.ok:

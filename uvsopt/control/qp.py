@@ -1,6 +1,6 @@
 """The constrained servo step: one quadratic program per control step, built with CasADi.
 
-The step replaces the pseudo-inverse law ``dq = -lam J^+ e`` (SPEC.md section 1) by
+The step replaces the pseudo-inverse law ``dq = -lam J^+ e`` (docs/method.md section 1) by
 
     minimise   ||J_t dq + lam e||^2 + mu ||dq||^2 + w_c ||(q + dq - q_c) / r||^2
                + rho * sum_i (sl_i + sl_i^2 / 2)
@@ -47,7 +47,7 @@ Robust dampers: the estimated gradients' error
 full step, more where the memory is sparse or corrupted). Two guards, chosen by experiment
 (20 seeds of ``servo_occlusion_local`` and ``servo_fov``, docs/fault_campaign.md):
 
-1. The scenarios set the safety distance ``zeta`` 4 px above SPEC.md's 10 px: the worst-case
+1. The scenarios set the safety distance ``zeta`` 4 px above the source's 10 px: the worst-case
    tightening ``r ||dq||_1`` at the largest step (``r`` ~ 20 px/rad, ``||dq||_1 <= 0.2``),
    spent once as a band rather than at every step. Spending it at every step, as the robust
    counterpart with a constant ``r`` below, was measured and rejected: a point sliding along an
@@ -158,7 +158,7 @@ class QPSettings:
     joint_margin : float
         Safety margin (rad) by which the joint limits are shrunk.
     zeta_fov, zeta_vov : float
-        Safety distances (px) to the image border and to obstacle polygons (SPEC.md: 10 px).
+        Safety distances (px) to the image border and to obstacle polygons (the source: 10 px).
     influence_fov, influence_vov : float
         Influence distances (px): a damper is switched on when its margin is below this.
     xi : float

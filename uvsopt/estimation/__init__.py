@@ -1,4 +1,4 @@
-"""Robust visual-motor Jacobian estimation and outlier replacement (SPEC.md sections 3 and 4).
+"""Robust visual-motor Jacobian estimation and outlier replacement (docs/method.md §3-4).
 
 Sees joint readings and image features only: no camera, depth or kinematics.
 """

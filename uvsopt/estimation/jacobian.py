@@ -2,7 +2,7 @@
 
 The robust estimator solves (4.7), ``J = argmin_J sum_k rho(||ds_k - J dq_k|| / sigma)``, by
 iteratively reweighted least squares (IRLS), whole-vector or point-wise (4.22)-(4.23). The
-choices SPEC.md section 3 leaves open were settled by experiment (docs/estimation_choices.md):
+choices docs/method.md §3 leaves open were settled by experiment (docs/estimation_choices.md):
 
 1. a high-breakdown start, ``init="lts"``: least squares, then one least-trimmed-squares
    concentration step on the half of the rows with the smallest residuals. Both readings of the

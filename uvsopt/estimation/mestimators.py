@@ -1,4 +1,4 @@
-"""M-estimators (rho, psi, weight) and the MAD scale, for the robust Jacobian (SPEC.md section 3).
+"""M-estimators (rho, psi, weight) and the MAD scale, for the robust Jacobian (docs/method.md §3).
 
 Convention
 ----------
@@ -14,7 +14,8 @@ Only ratios of weights matter to iteratively reweighted least squares, so this n
 changes no estimate. The tuning constant ``c`` acts as ``u / c``; the defaults are the classical
 95 %-Gaussian-efficiency constants for a one-dimensional residual.
 
-Geman-McClure with ``c = 1`` is SPEC.md's form: ``rho(x; sigma) = x**2 / (x**2 + sigma**2)``
+Geman-McClure with ``c = 1`` is the source's form (docs/method.md §3):
+``rho(x; sigma) = x**2 / (x**2 + sigma**2)``
 equals ``2 * rho(x / sigma)`` here, and its weight ``2 sigma**2 / (x**2 + sigma**2)**2`` equals
 ``(2 / sigma**2) * weight(x / sigma)`` (a constant factor).
 """
@@ -175,7 +176,7 @@ class GemanMcClure(MEstimator):
     """Geman-McClure (GM), the source's choice: weight ``1 / (1 + (u/c)**2)**2``, ``c = 1``.
 
     Its inflection point sits at ``u = c / sqrt(3)``, tighter than the biweight's, which rejects
-    outliers that lie close to the inliers better (SPEC.md section 3).
+    outliers that lie close to the inliers better (docs/method.md section 3).
     """
 
     name: str = "gm"
@@ -216,7 +217,7 @@ class Cauchy(MEstimator):
         return 1.0 / (1.0 + (_as_u(u) / self.c) ** 2)
 
 
-#: Registry of the estimators by name, with the constants of SPEC.md section 3.
+#: Registry of the estimators by name, with the constants of docs/method.md section 3.
 ESTIMATORS: dict[str, MEstimator] = {
     e.name: e
     for e in (LeastSquares(), L1(), Huber(), TukeyBiweight(), GemanMcClure(), Cauchy())

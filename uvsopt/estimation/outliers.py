@@ -4,7 +4,7 @@ The K+1 fit
 -----------
 The query ``(q, s)`` and its K neighbours ``(q_k, s_k)`` are fitted together by the *affine*
 model ``s_k ~ b + J (q_k - q)`` (robust, point-wise by default). This is the difference
-formulation of SPEC.md section 3 with the reference taken at the (weighted) centroid of the
+formulation of docs/method.md section 3 with the reference taken at the (weighted) centroid of the
 K+1 samples, re-centred by every weighted solve, so the query is one row like any other:
 
 - with the query itself as reference (``ds_k = s - s_k``) the query's row is ``0 = J 0`` and

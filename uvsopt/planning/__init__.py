@@ -1,4 +1,4 @@
-"""uvsopt.planning: UVSBiRRT and goal-state estimation in the visual-motor space (SPEC.md 5)."""
+"""uvsopt.planning: UVSBiRRT and goal-state estimation in the visual-motor space (method.md §5)."""
 
 from uvsopt.planning.goal import GOAL_STATUSES, GoalEstimate, GoalSettings, estimate_goal_state
 from uvsopt.planning.uvsbirrt import (

@@ -1,6 +1,6 @@
 """Planning plus control: plan in the visual-motor space, then follow the plan with the QP servo.
 
-:func:`plan_and_servo` is the whole call of the method (SPEC.md section 5, issue 5 item 3):
+:func:`plan_and_servo` is the whole call of the method (docs/method.md, planning):
 
 1. read the current joints from the arm;
 2. plan with :func:`uvsopt.planning.plan` (goal joints estimated from the goal image unless

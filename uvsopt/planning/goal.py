@@ -1,4 +1,4 @@
-"""Goal-state estimation by virtual visual servoing on the target database (SPEC.md 5.5).
+"""Goal-state estimation by virtual servoing on the target database (docs/method.md §5, (5.5)).
 
 Only the goal image ``s_goal`` is given (teach by showing); the goal joints are found by
 servoing *virtually* from ``q_start``: the UVS law ``dq = -lambda J^+ (s - s_goal)`` with the

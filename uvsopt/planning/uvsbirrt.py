@@ -1,4 +1,4 @@
-"""UVSBiRRT: sampling-based planning in the visual-motor space (SPEC.md section 5).
+"""UVSBiRRT: sampling-based planning in the visual-motor space (docs/method.md section 5).
 
 The planner knows no model. It sees the target database ``D_T`` and one database per obstacle
 ``D_O`` (aligned on q), the joint limits, the image size and the goal image, and predicts the
@@ -261,7 +261,7 @@ def _check_databases(
         ):
             raise InputError(
                 f"obstacle_dbs[{i}] must be aligned on q with target_db (the same joint "
-                f"readings in the same order, SPEC.md section 2), got {len(db)} samples of "
+                f"readings in the same order, docs/method.md section 2), got {len(db)} samples of "
                 f"{db.n_joints} joints against {len(target_db)} of {target_db.n_joints}; build "
                 "both from the same readings"
             )

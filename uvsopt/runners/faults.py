@@ -1,4 +1,4 @@
-"""The fault campaign (issue 8): servo scenarios under tracker, memory and joint-reading faults.
+"""The fault campaign: servo scenarios under tracker, memory and joint-reading faults.
 
 Every scenario of ``experiment.scenarios`` (servo kind) runs for several seeds under every fault
 of ``experiment.faults``, with every controller variant of the scenario, and each run is judged
@@ -18,7 +18,7 @@ A fault is a short spec string, ``kind`` or ``kind=value``:
 ``frozen=n``        one point's reading stuck for ``n`` frames at a wrong place (its position
                     at the fault's start, moved ``frozen_px`` in a random direction)
 ``offset=n``        one point offset by ``offset_px`` (random direction) for ``n`` frames
-``swap=n``          point 2 slid onto point 1 (SPEC.md section 4's model) for ``n`` frames
+``swap=n``          point 2 slid onto point 1 (docs/method.md section 4's model) for ``n`` frames
 ``exchange=n``      two points' readings exchanged for ``n`` frames
 ``database=f``      a fraction ``f`` of the memories' samples corrupted (lost, offset or swap,
                     equally likely), target and obstacle memories alike
@@ -28,17 +28,17 @@ A fault is a short spec string, ``kind`` or ``kind=value``:
                     the honest outcome is a failure status; scenarios without obstacles skip it
 ==================  ==========================================================================
 
-For each (scenario, seed) the world, goal image, memory and the simulator's noise are the same
-under every fault and variant (a paired comparison), and the ``none`` fault reproduces the
-servo runner's run at the same seed exactly. The campaign's verdict (``summary`` in
-metrics.json) counts what issue 8 wants to be zero: crashes (exceptions, caught and counted
-with their message), commanded steps outside the joint limits, ground-truth occlusions or FOV
-exits in runs that report success (status ``converged``; a run that ends
-``converged_after_violation`` has seen a constraint event and does not claim it) by a
-constrained (QP) variant, and
-runs that report success while the true final image error exceeds ``honest_tol_px``. The
-unconstrained baselines (``+pinv``) are not asked to keep any margin; their occlusions and FOV
-exits are listed apart, as the failure the QP step exists to prevent.
+For each (scenario, seed) the world, goal image, memory and the simulator's noise are the same under
+every fault and variant (a paired comparison), and the ``none`` fault reproduces the servo runner's
+run at the same seed exactly. The campaign's verdict (``summary`` in metrics.json) counts what must
+be zero for the controller to be trusted: crashes (exceptions, caught and counted with their
+message), commanded steps outside the joint limits, ground-truth occlusions, FOV exits or steps
+below the judged margin (``margin_violation_steps``) in runs that report success (status
+``converged``; a run that ends ``converged_after_violation`` has seen a constraint event and does
+not claim it) by a constrained (QP) variant, and runs that report success while the true final image
+error exceeds ``honest_tol_px``. The unconstrained baselines (``+pinv``) are not asked to keep any
+margin; their occlusions and FOV exits are listed apart, as the failure the QP step exists to
+prevent.
 """
 
 from __future__ import annotations
@@ -328,7 +328,7 @@ def _drop(s: Array, rate: float, rng: np.random.Generator) -> tuple[Array, bool]
 
 def corrupt_memory(db: Any, fraction: float, rng: np.random.Generator, *,
                    offset_px: float = 100.0) -> Any:
-    """A copy of a memory with ``fraction`` of its samples corrupted (SPEC.md section 4).
+    """A copy of a memory with ``fraction`` of its samples corrupted (docs/method.md section 4).
 
     Exactly ``round(fraction * P)`` samples are chosen; each gets one outlier point of a type
     drawn uniformly from lost (NaN), offset (``offset_px``) and swap (point 2 onto point 1; a

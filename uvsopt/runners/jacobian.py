@@ -1,4 +1,4 @@
-"""Experiments E1-E6 of SPEC.md section 7: robust Jacobian accuracy, speed, outlier handling.
+"""Experiments E1-E6 of docs/method.md section 7: robust Jacobian accuracy, speed, outlier handling.
 
 One runner, ``kind = "jacobian"``, with ``experiment.mode`` one of:
 
@@ -11,7 +11,7 @@ One runner, ``kind = "jacobian"``, with ``experiment.mode`` one of:
 
 Every trial draws a query configuration inside the explored region of a database built by
 exploration of the simulated arm (tracker noise, no outliers), takes its K nearest neighbours,
-corrupts a fraction of them (SPEC.md section 4), and compares the estimate with the
+corrupts a fraction of them (docs/method.md section 4), and compares the estimate with the
 orthogonal-motion reference J_R (2.14)-(2.15), as the source does, and with the simulator's
 true Jacobian. The normalized error is nu / median nu of the same estimator, same K, on the
 clean version of the same neighbourhoods.

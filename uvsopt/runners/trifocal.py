@@ -2,14 +2,14 @@
 
 Sim side. A 6-DOF PUMA 560 with the camera at the end effector looks at a target of points
 in general position (3-D, with depth relief). The goal is a displacement of the camera from
-its start pose (SPEC.md section 7); its joint configuration is found here by inverse
+its start pose (docs/method.md section 7); its joint configuration is found here by inverse
 kinematics, its image recorded (teach by showing), and only that image and the start image
 are given to the controller. Three controllers run from the same start, goal image and
 exploration:
 
 - ``trifocal``: :class:`uvsopt.trifocal.servo.TrifocalServo` (pixels and joints only);
 - ``baselines.ibvs``: classical image-based servoing with the analytic interaction matrix of
-  SPEC.md section 1, the true depths, the intrinsics and the robot's kinematic Jacobian in
+  docs/method.md section 1, the true depths, the intrinsics and the robot's kinematic Jacobian in
   the camera frame (the calibrated best case);
 - ``baselines.uvs_points``: uncalibrated servoing on the point features (robust memory
   Jacobian, :class:`uvsopt.control.loop.MemorySource`, pseudo-inverse law) from the same
@@ -23,7 +23,7 @@ the runner's own ``[experiment]`` table:
 
 - ``goal_rotation_zyx_deg`` = [z, y, x]: the goal camera's rotation relative to the start
   camera as intrinsic Z-Y-X Euler angles, i.e. ``R = Rz(z) Ry(y) Rx(x)`` in the start camera's
-  axes (z the optical axis). SPEC.md lists T3's rotation as [-35.2, -14.5, -12.8] without an
+  axes (z the optical axis). The source lists T3's rotation as [-35.2, -14.5, -12.8] without an
   order; read as x-y-z, 35 degrees about an image axis would take the target out of view, so
   the first angle is taken about the optical axis;
 - ``goal_translation_cm`` = [x, y, z]: the goal camera centre in the start camera's axes;
@@ -380,7 +380,7 @@ def run_trifocal(
 
 def run_ibvs(cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any],
              seed: int) -> tuple[str, list[Any]]:
-    """Classical IBVS (SPEC.md section 1) with true depths, intrinsics and kinematics."""
+    """Classical IBVS (docs/method.md section 1) with true depths, intrinsics and kinematics."""
     world, ctl = setup.world, cfg["controller"]
     gain = exp["ibvs_gain"] if exp["ibvs_gain"] is not None else ctl["gain"]
     cam = world.camera

@@ -1,6 +1,6 @@
 """Robot arms for the simulator: URDF loading (Pinocchio), forward kinematics, frame Jacobians.
 
-Ground truth only (SPEC.md section 0): the controller and the planner never see these objects.
+Ground truth only (docs/method.md §0): the controller and the planner never see these objects.
 The shipped models are ``"wam4"`` (4-DOF Barrett WAM) and ``"puma560"`` (PUMA 560), written
 from published kinematics in the repository's ``models/`` folder, and ``"ur5"`` from
 example-robot-data; any other fixed-base URDF with 1-DOF joints loads from its path. Every
@@ -169,7 +169,7 @@ class RobotSpec:
         Shipped robot name or URDF path, as accepted by :func:`resolve_urdf`.
     locked_joints : mapping of str to float
         Joints removed from the model, each held at the given angle (rad), e.g.
-        ``{"wam_j3": 0.0}`` for the 3-DOF WAM of SPEC.md section 7, E9.
+        ``{"wam_j3": 0.0}`` for the 3-DOF WAM of docs/method.md section 7, E9.
     """
 
     name: str

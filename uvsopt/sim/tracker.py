@@ -1,7 +1,7 @@
 """The simulated feature tracker: turns true projections into readings.
 
 Gaussian pixel noise; NaN for points outside the image or hidden by an obstacle; and the three
-outlier types of SPEC.md section 4 (lost, offset, swap), injected with a seeded generator.
+outlier types of docs/method.md section 4 (lost, offset, swap), injected with a seeded generator.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class TrackerSettings:
     outlier_types : tuple of str
         Types drawn from uniformly for each outlier: "lost", "offset", "swap".
     offset_px : float
-        Size of the offset outlier (SPEC.md: 100 px).
+        Size of the offset outlier (the source: 100 px).
     lost_value : str
         How a lost point reads: "nan" (this project's marker) or "zero" (the source's).
     border_px : float
@@ -92,11 +92,11 @@ def inject_outliers(
     offset_px: float = 100.0,
     lost_value: str = "nan",
 ) -> tuple[Array, NDArray[np.bool_]]:
-    """Corrupt a fraction of the rows of ``S`` (P, M) with one outlier type (SPEC.md section 4).
+    """Corrupt a fraction of the rows of ``S`` (P, M) with one outlier type (docs/method.md §4).
 
     Exactly ``round(fraction * P)`` rows are chosen without replacement; in each, one point
-    (drawn from ``points``, default all points) is corrupted. For "swap", SPEC's model: point 2
-    (index 1) slides onto point 1 (index 0) unless ``points`` says otherwise.
+    (drawn from ``points``, default all points) is corrupted. For "swap", the source's model:
+    point 2 (index 1) slides onto point 1 (index 0) unless ``points`` says otherwise.
 
     Returns
     -------

@@ -192,7 +192,7 @@ def tensor_features(
     """The tensor features tau of one frame: unit norm, sign by cheirality, then ``mask``.
 
     tau is the tensor of (start, current, goal) for the points normalised by ``norm``, in
-    that normalised frame, in the order tau_1..tau_27 of SPEC.md §6. Two ways to get it:
+    that normalised frame, in the order tau_1..tau_27 of docs/method.md §6. Two ways to get it:
 
     - ``"resection"`` (needs the structure ``norm.P3, norm.X``, i.e. 8 or more points): the
       start and goal views are fixed, so is their projective reconstruction; each frame

@@ -3,14 +3,14 @@
 The features come from the trifocal tensor of (start image, current image, goal image), with
 the start and goal images fixed for the task (:mod:`uvsopt.trifocal.features`). The controller
 sees joint readings and pixels only: the features are computed from pixels, and their
-Jacobian ``J_tau(q) = d tau / d q`` is estimated by the robust estimator of SPEC.md section 3
+Jacobian ``J_tau(q) = d tau / d q`` is estimated by the robust estimator of docs/method.md section 3
 from a tensor-joint memory of ``(q, tau)`` samples, filled by small motions around the start
 (:func:`explore_start`) and grown by every executed step. One step (6.45)-(6.46)::
 
     J_beta = beta J_d + (1 - beta) J_tau(q)
     dq     = -lambda pinv(W J_beta) W (tau - tau_d)
 
-The choices below were made by experiment on the PUMA 560 scenarios of SPEC.md section 7
+The choices below were made by experiment on the PUMA 560 scenarios of docs/method.md section 7
 (``uvsopt.runners.trifocal``; numbers in docs/results.md):
 
 - **Structure, not per-frame estimation.** With 8 or more points the start-goal projective
@@ -528,7 +528,7 @@ class TrifocalSettings:
     Attributes
     ----------
     beta : float
-        Weight of J_d in (6.45), in [0, 1]; SPEC.md: 0.5.
+        Weight of J_d in (6.45), in [0, 1]; the source: 0.5.
     gain : float
         lambda of (6.46), in (0, 1], while the features' own metric rules (far from the goal).
     fine_gain : float

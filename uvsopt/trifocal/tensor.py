@@ -4,7 +4,7 @@ Conventions (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., ch. 15-16 a
 ``T`` has shape (3, 3, 3); ``T[i]`` is the slice T_i, ``i`` indexing the first view, and
 ``T[i, q, r]`` is T_i^{qr}, ``q`` indexing the second view (rows of the slice) and ``r`` the
 third (columns). For canonical cameras P1 = [I | 0], P2 = [A | a4], P3 = [B | b4] the slices are
-T_i = a_i b4ᵀ − a4 b_iᵀ. The element numbering tau_1 .. tau_27 of SPEC.md §6 runs down the
+T_i = a_i b4ᵀ − a4 b_iᵀ. The element numbering tau_1 .. tau_27 of docs/method.md §6 runs down the
 columns of T_1, then of T_2 and T_3, so (0-based) ``tau[9 i + 3 r + q] == T[i, q, r]``.
 
 In the servo the views are (start, current, goal) and the point triplets ``x1 ↔ x2 ↔ x3`` are
@@ -192,7 +192,7 @@ def _tensor_canonical(P2: Array, P3: Array) -> Array:
 
 
 def tensor_to_vector(T: Any) -> Array:
-    """The 27 elements tau_1 .. tau_27 in the order of SPEC.md §6 (down the columns of each T_i).
+    """The 27 elements tau_1 .. tau_27 in the order of docs/method.md §6 (down each T_i's columns).
 
     Parameters
     ----------
