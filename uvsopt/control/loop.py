@@ -387,6 +387,9 @@ def qp_law(servo: Any) -> StepLaw:
     (a tracker loses a point only once it is out). A dropout elsewhere, and a loss of the whole
     frame (nothing to estimate the motion from), are not events. Each event is
     ``{"constraint": name, "margin_px": margin at the last reading, "estimated_margin_px"}``.
+    The detector (its half-safety-distance threshold, the similarity fit) was developed on the
+    failures of the fault campaign at campaign seed 0; docs/fault_campaign.md reports it on
+    campaign seed 1000, whose seeds it never saw.
 
     With robust dampers (``servo.settings.prediction_tol_px > 0``) the law measures, for every
     target point and obstacle vertex seen at two consecutive steps, how far its displacement

@@ -45,7 +45,9 @@ Robust dampers: the estimated gradients' error
 ``G_i`` comes from estimated Jacobians, so the true one-step change of a margin misses
 ``G_i dq`` (measured on the servo scenarios: 10-25 px per rad of ``||dq||_1``, about 3 px at a
 full step, more where the memory is sparse or corrupted). Two guards, chosen by experiment
-(20 seeds of ``servo_occlusion_local`` and ``servo_fov``, docs/fault_campaign.md):
+on tuning seeds 0-19 of ``servo_occlusion_local`` and ``servo_fov`` and the fault campaign at
+campaign seed 0 (the figures below are from those seeds; docs/results.md reports fresh seeds,
+1000 on, beside them):
 
 1. The scenarios set the safety distance ``zeta`` 4 px above the source's 10 px: the worst-case
    tightening ``r ||dq||_1`` at the largest step (``r`` ~ 20 px/rad, ``||dq||_1 <= 0.2``),
@@ -159,6 +161,8 @@ class QPSettings:
         Safety margin (rad) by which the joint limits are shrunk.
     zeta_fov, zeta_vov : float
         Safety distances (px) to the image border and to obstacle polygons (the source: 10 px).
+        The shipped QP scenarios use 14 px, tuned on seeds 0-19 of ``servo_occlusion_local``
+        and ``servo_fov`` (the reported numbers use seeds 1000 on, docs/results.md).
     influence_fov, influence_vov : float
         Influence distances (px): a damper is switched on when its margin is below this.
     xi : float
@@ -184,7 +188,9 @@ class QPSettings:
         ``r_i`` (px/rad) a bound on the error of each entry of ``G_i`` given to
         :meth:`QPServo.step` as ``gradient_error``; :func:`uvsopt.control.loop.qp_law` sets
         it from each point's observed one-step prediction error beyond this tolerance (px:
-        the tracker noise of a displacement between two readings).
+        the tracker noise of a displacement between two readings). The shipped 3 px was tuned
+        on seeds 0-19 of ``servo_occlusion_local`` and ``servo_fov`` (and checked against the
+        fault campaign at campaign seed 0); docs/results.md reports seeds 1000 on.
     """
 
     lam: float = 0.3
