@@ -21,7 +21,7 @@ baseline timed in the same run on the same readings:
 - ``qp_solve``: the CasADi solver call alone, and ``qp_step``: the whole ``QPServo.step``,
   against numpy's pinv law on the same step (``numpy_pinv_law``).
 
-The issue's bars: ``loop_step`` <= 2 ms, ``qp_solve`` <= 0.2 ms.
+The bars: ``loop_step`` <= 2 ms, ``qp_solve`` <= 0.2 ms.
 """
 
 from __future__ import annotations

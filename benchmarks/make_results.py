@@ -204,8 +204,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     import importlib
 
-    importlib.import_module("results_tables")  # registers the renderers
-    tables = render_all()
+    # Run as a script this file is __main__; the renderers register on the importable module.
+    module = importlib.import_module("make_results")
+    importlib.import_module("results_tables")
+    tables = module.render_all()
     stale = []
     for doc in (RESULTS, FAULTS):
         old = doc.read_text()

@@ -18,7 +18,7 @@ from uvsopt.errors import ScenarioError
 from uvsopt.runners.planning import experiment_settings, run
 from uvsopt.scenario import load_scenario, run_scenario
 
-#: The issue's bar on the executed trajectory's true FOV margin: zeta_fov - 2 px.
+#: A bar on the executed trajectory's true FOV margin: zeta_fov - 2 px.
 FOV_TOL = 10.0 - 2.0
 
 PLANNING_KEYS = ("planning_status", "planning_time_s", "tree_nodes", "waypoints",

@@ -1,0 +1,525 @@
+"""The tables of docs/results.md and docs/fault_campaign.md, rendered from docs/generated/.
+
+Used by ``benchmarks/make_results.py`` (which registers nothing else): each function reads the
+JSON files that the section's commands left in ``docs/generated`` and returns the Markdown that
+goes between the ``<!-- table:NAME -->`` markers. Nothing here runs an experiment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from make_results import load, renderer
+
+# --------------------------------------------------------------------------- helpers
+
+
+def fmt(x: Any, nd: int = 2) -> str:
+    """A number for a table: ``-`` for None/NaN, else ``nd`` decimals (3 significant if small)."""
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "-"
+    if isinstance(x, (bool, np.bool_)):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return f"{x:,}" if abs(x) >= 10000 else str(x)
+    if abs(x) >= 100:
+        return f"{x:.0f}"
+    if 0 < abs(x) < 0.1:
+        return f"{x:.2g}"
+    return f"{x:.{nd}f}"
+
+
+def table(head: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def statuses(d: dict[str, int]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(d.items(), key=lambda kv: -kv[1]))
+
+
+def seeds_label(seeds: Sequence[int]) -> str:
+    return f"{seeds[0]}–{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
+
+
+def med(xs: Iterable[Any]) -> float | None:
+    a = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.median(a)) if a else None
+
+
+def grid_value(m: dict[str, Any], est: str, k: int, kind: str, f: float, key: str,
+               stat: str = "median") -> float | None:
+    g = m["grid"].get(f"{est}|{k}|{kind}|{f:g}")
+    return None if g is None else g[key][stat]
+
+
+# --------------------------------------------------------------------------- E1-E6
+
+
+@renderer("e1")
+def e1() -> str:
+    m = load("jacobian_vs_k.json")
+    ks = sorted({g["k"] for g in m["grid"].values()})
+    f = 0.3
+    rows = []
+    for k in ks:
+        row = [k, f"{fmt(grid_value(m, 'gm', k, 'clean', 0, 'relative_error_true'), 3)} / "
+                  f"{fmt(grid_value(m, 'ls', k, 'clean', 0, 'relative_error_true'), 3)}"]
+        for kind in ("lost", "offset", "swap"):
+            row.append(f"{fmt(grid_value(m, 'gm', k, kind, f, 'normalized_error_orth'))} / "
+                       f"{fmt(grid_value(m, 'ls', k, kind, f, 'normalized_error_orth'))}")
+        rows.append(row)
+    return (f"Seed {m['seed']}, {m['trials']} trials; success (the bars: GM's median "
+            f"normalized error <= {m['bars']['bar_normalized_error']:g} for K >= "
+            f"{m['bars']['bar_k_min']}): **{fmt(m['success'])}**.\n\n"
+            + table(["K", "clean: relative error vs true J, GM / LLS",
+                     "lost 30 %: GM / LLS (vs J_R)", "offset 30 %: GM / LLS (vs J_R)",
+                     "swap 30 %: GM / LLS (vs J_R)"], rows))
+
+
+@renderer("e2")
+def e2() -> str:
+    rows = []
+    clean = []
+    for name, label in (("jacobian_vs_outliers.json", "±0.1 rad"),
+                        ("jacobian_vs_outliers_r03.json", "±0.3 rad")):
+        m = load(name)
+        k = next(iter(m["grid"].values()))["k"]
+        for f in (0.3, 0.45):
+            for key, ref in (("normalized_error_orth", "vs J_R"),
+                             ("normalized_error_true", "vs true J")):
+                row = [label, f"{f:.0%} ({ref})"]
+                for kind in ("lost", "offset", "swap"):
+                    row.append(f"{fmt(grid_value(m, 'gm', k, kind, f, key))} / "
+                               f"{fmt(grid_value(m, 'ls', k, kind, f, key))}")
+                rows.append(row)
+        clean.append([label, fmt(grid_value(m, "gm", k, "clean", 0, "relative_error_true"), 3),
+                      fmt(grid_value(m, "ls", k, "clean", 0, "relative_error_true"), 3),
+                      fmt(m["success"]), len(m["bar_failures"])])
+    return (table(["database", "outliers", "lost: GM / LLS", "offset: GM / LLS",
+                   "swap: GM / LLS"], rows)
+            + "\nClean data (efficiency) and the bars (GM's median normalized error vs J_R "
+              "<= 1.5 up to 40 %):\n\n"
+            + table(["database", "relative error vs true J, GM", "LLS", "success",
+                     "conditions missing the bar"], clean))
+
+
+@renderer("e3")
+def e3() -> str:
+    m = load("estimator_comparison.json")
+    ests = list(dict.fromkeys(g["estimator"] for g in m["grid"].values()))
+    conds = sorted({(g["type"], g["fraction"]) for g in m["grid"].values()
+                    if g["type"] != "clean"})
+    k = next(iter(m["grid"].values()))["k"]
+    rows = [[e] + [fmt(grid_value(m, e, k, t, f, "normalized_error_true")) for t, f in conds]
+            for e in ests]
+    head = ["estimator"] + [f"{t} {f:.0%}" for t, f in conds]
+    out = (f"Median normalized error against the true J, {m['trials']} trials, K = {k}:\n\n"
+           + table(head, rows))
+    peers = m.get("peers") or {}
+    names = list(dict.fromkeys(p["peer"] for p in peers.values()))
+    prow = []
+    for n in names:
+        cells = [n]
+        for t, f in conds:
+            p = peers.get(f"{n}|{k}|{t}|{f:g}")
+            cells.append("-" if p is None else fmt(p["normalized_error_true"]["median"]))
+        cells.append(fmt(med(p["time_ms"]["median"] for p in peers.values() if p["peer"] == n)))
+        prow.append(cells)
+    out += (f"\nThe peers on the first {m.get('peer_trials')} trials (same neighbourhoods, "
+            f"the same random point of each corrupted neighbour), normalized by their own clean "
+            f"error, and their median time per estimate:\n\n"
+            + table(["peer"] + [f"{t} {f:.0%}" for t, f in conds] + ["time (ms)"], prow))
+    return out
+
+
+@renderer("e4")
+def e4() -> str:
+    m = load("jacobian_timing.json")
+    t = m["timing"]
+    ests = list(dict.fromkeys(v["estimator"] for v in t.values()
+                              if isinstance(v, dict) and "estimator" in v))
+    ks = sorted({v["k"] for v in t.values() if isinstance(v, dict) and "estimator" in v})
+    rows = [[k] + [f"{fmt(t[f'{e}|{k}']['time_ms']['median'], 3)} "
+                   f"({fmt(t[f'{e}|{k}']['iterations']['median'], 0)})" for e in ests]
+            for k in ks]
+    db = t["db_estimate_gm"]
+    return (table(["K"] + [f"{e}: ms (iterations)" for e in ests], rows)
+            + f"\nOnline path `db.estimate` (kNN + fit + replacement) at K = {db['k']}: "
+              f"**{fmt(db['time_ms']['median'], 3)} ms** median; batch "
+              f"{fmt(t['batch_queries_per_s'])} queries/s (`local_estimate_batch`), "
+              f"{fmt(t['db_estimate_batch_queries_per_s'])} queries/s "
+              f"(`db.estimate_batch`), {t['batch_size']} queries; success (median online time "
+              f"<= {m['bars']['bar_time_ms']:g} ms): {fmt(m['success'])}.\n")
+
+
+def _replacement_rows(m: dict[str, Any], est: str, repl: str) -> list[list[str]]:
+    rows = []
+    for r in m["replacement"].values():
+        if r["estimator"] != est or r["replacement"] != repl:
+            continue
+        rows.append([f"{r['fraction']:.0%}", r["type"], f"{est} / {repl}",
+                     f"{r['detection_rate']['mean']:.1%}",
+                     f"{r['false_positive_rate']['mean']:.1%}",
+                     fmt(r["replacement_error_px"]["median"]),
+                     fmt(r["normalized_error_orth"]["median"])])
+    return rows
+
+
+_REPL_HEAD = ["outliers", "type", "estimator / replacement", "detection (mean)",
+              "false positives", "replacement error (median px)", "normalized J error"]
+
+
+@renderer("e5")
+def e5() -> str:
+    out = ""
+    for name, label in (("outlier_replacement.json", "±0.1 rad"),
+                        ("outlier_replacement_r03.json", "±0.3 rad")):
+        m = load(name)
+        rows = (_replacement_rows(m, "gm", "transfer") + _replacement_rows(m, "gm", "median")
+                + _replacement_rows(m, "ls", "transfer"))
+        out += (f"{label}, {m['trials']} trials, K = 100; success (GM with transfer: detection "
+                f">= {m['bars']['bar_detection_rate']:.0%}, replacement <= "
+                f"{m['bars']['bar_replacement_error_px']:g} px, normalized error <= "
+                f"{m['bars']['bar_normalized_error']:g}): **{fmt(m['success'])}**"
+                + (f" ({len(m['bar_failures'])} conditions miss a bar)"
+                   if m["bar_failures"] else "") + "\n\n" + table(_REPL_HEAD, rows) + "\n")
+    return out
+
+
+@renderer("e6")
+def e6() -> str:
+    m = load("outlier_replacement_robot.json")
+    rows = _replacement_rows(m, "gm", "transfer") + _replacement_rows(m, "gm", "median")
+    return (f"{m['database_samples']} samples, {m['trials']} trials; success: "
+            f"**{fmt(m['success'])}**\n\n" + table(_REPL_HEAD, rows))
+
+
+# --------------------------------------------------------------------------- servo
+
+
+def _servo_row(sc: str, v: str, r: dict[str, Any]) -> list[str]:
+    return [f"`{sc}`", v, f"**{r['success']}/{r['seeds']}**", statuses(r["statuses"]),
+            r["fov_viol"], r["occluded"], r["margin_viol"], r["guard_clip"],
+            fmt(r["min_fov"], 1), fmt(r["min_occ"], 1), fmt(r["median_steps"], 1)]
+
+
+_SERVO_HEAD = ["scenario", "variant", "success", "statuses", "runs with a point out of the "
+               "image", "runs occluded", "runs with a margin violation", "guard-clipped steps",
+               "smallest true FOV margin (px)", "smallest true occlusion margin (px)",
+               "median steps"]
+
+
+def _servo(scenarios: Sequence[str]) -> str:
+    fresh, tune = [], []
+    for sc in scenarios:
+        a, b = load(f"{sc}.json"), load(f"{sc}_tuning.json")
+        for v, r in a["table"].items():
+            fresh.append(_servo_row(sc, v, r))
+        if b is not None:
+            for v, r in b["table"].items():
+                tune.append(_servo_row(sc, v, r))
+    out = (f"Fresh seeds {seeds_label(a['seeds'])}:\n\n" + table(_SERVO_HEAD, fresh))
+    if tune:
+        out += (f"\nBeside them, seeds {seeds_label(b['seeds'])}, judged the same way (the "
+                f"seeds the previous tables reported, and those on which the QP scenarios' "
+                f"safety distance and damper tolerance were tuned):\n\n"
+                + table(_SERVO_HEAD, tune))
+    return out
+
+
+@renderer("e7")
+def e7() -> str:
+    out = _servo(["servo_small_memory"])
+    r = load("servo_small_memory.json")
+    fewer = more = same = 0
+    for res in r["per_seed"].values():
+        a, b = res["gm+qp"]["steps"], res["ls+qp"]["steps"]
+        fewer += a < b
+        more += a > b
+        same += a == b
+    return out + (f"\nSeeds {seeds_label(r['seeds'])}: IRLS+QP needs fewer steps than LLS+QP "
+                  f"in {fewer} seeds, as many in {same}, more in {more}.\n")
+
+
+@renderer("e8")
+def e8() -> str:
+    return _servo(["servo_outliers"])
+
+
+@renderer("constrained")
+def constrained() -> str:
+    return _servo(["servo_fov", "servo_occlusion_local"])
+
+
+# --------------------------------------------------------------------------- trifocal
+
+
+@renderer("trifocal")
+def trifocal() -> str:
+    r = load("trifocal.json")
+    rows, base = [], []
+    for name, sc in r["scenarios"].items():
+        t = sc["table"]
+        noisy, quiet = t["trifocal"], t.get("trifocal, noise-free")
+        row = [name.removeprefix("trifocal_"),
+               f"{noisy['converged']} / {noisy['at_budget']} / {noisy['failed']}",
+               f"{fmt(noisy['median_position_error_mm'])} mm / "
+               f"{fmt(noisy['median_rotation_error_deg'], 3)}°"]
+        if quiet:
+            row += [f"{quiet['converged']} / {quiet['at_budget']} / {quiet['failed']}",
+                    f"{fmt(quiet['median_position_error_mm'], 3)} mm / "
+                    f"{fmt(quiet['median_rotation_error_deg'], 3)}°",
+                    f"{fmt(noisy['median_steps'], 0)} / {fmt(quiet['median_steps'], 0)}"]
+        else:
+            row += ["-", "-", fmt(noisy["median_steps"], 0)]
+        row.append(noisy["fov_exit"])
+        rows.append(row)
+        b = [name.removeprefix("trifocal_")]
+        for ctl in ("ibvs", "uvs_points", "trifocal_six_point"):
+            x = t.get(ctl)
+            b.append("-" if x is None else f"{x['converged']} / {x['at_budget']} / "
+                                           f"{x['failed']}")
+        b.append(fmt(t["ibvs"]["max_retreat_m"]) if "ibvs" in t else "-")
+        b.append(fmt(noisy["max_retreat_m"]))
+        base.append(b)
+    n = next(iter(r["scenarios"].values()))["table"]["trifocal"]["seeds"]
+    conv = sum(sc["table"]["trifocal"]["converged"] for sc in r["scenarios"].values())
+    conv_q = sum(sc["table"].get("trifocal, noise-free", {}).get("converged", 0)
+                 for sc in r["scenarios"].values())
+    budget = sum(sc["table"]["trifocal"]["at_budget"] + sc["table"].get(
+        "trifocal, noise-free", {}).get("at_budget", 0) for sc in r["scenarios"].values())
+    total = n * len(r["scenarios"])
+    return (f"Seeds {seeds_label(r['seeds'])}; each cell counts converged (the servo's own "
+            f"`converged` and the pose within the bars) / within the bars when the step budget "
+            f"ran out (not a success) / failed:\n\n"
+            + table(["scenario", "0.5 px noise: converged / at budget / failed",
+                     "median final error", "noise-free: converged / at budget / failed",
+                     "median final error", "median steps (noisy / noise-free)",
+                     "noisy runs with a point out of the image"], rows)
+            + f"\n**{conv} of {total} noisy and {conv_q} of {total} noise-free runs converge "
+              f"within the bars**; {budget} more end within the bars at the step budget.\n\n"
+              "Baselines on the same seeds (converged / at budget / failed; the largest retreat "
+              "beyond the start and goal distances):\n\n"
+            + table(["scenario", "IBVS (true depths)", "point-feature UVS",
+                     "trifocal, six points", "IBVS largest retreat (m)",
+                     "trifocal largest retreat (m)"], base))
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def _plan_row(label: str, s: dict[str, Any], per_seed: dict[str, Any]) -> list[str]:
+    n = s["seeds"]
+    oracle = s["baselines"].get("oracle rrtconnect", {})
+    direct = s["baselines"].get("direct gm+qp", {})
+    pinv = s["baselines"].get("direct gm+pinv", {})
+    uvsrrt = s["baselines"].get("uvsrrt", {})
+    return [label, f"{s['goals_drawn']} ({s['refused_goals_obstacle_view']} / "
+                   f"{s['refused_goals_oracle']})",
+            f"{s['planning_solved']}/{n}", f"**{s['success']}/{n}**", statuses(s["statuses"]),
+            s["occluded"], s["margin_violation"], s["guard_clipped_steps"],
+            fmt(s["min_fov_margin_px"], 1), fmt(s["min_occlusion_margin_px"], 1),
+            fmt(s["median_planning_time_s"]), fmt(s["median_final_rms_px"]),
+            f"{oracle.get('solved', '-')}/{n}", f"{uvsrrt.get('solved', '-')}/{n}",
+            f"{direct.get('success', '-')}/{n} ({direct.get('occluded', '-')} occluded)",
+            f"{pinv.get('occluded', '-')}/{n}"]
+
+
+_PLAN_HEAD = ["memories", "goals drawn (refused: obstacle out of view / oracle)",
+              "planned", "success", "statuses", "occluded runs", "runs with a margin violation",
+              "guard-clipped steps", "smallest true FOV margin (px)",
+              "smallest true occlusion margin (px)", "median planning time (s)",
+              "median final RMS (px)", "oracle RRTConnect solved", "UVSRRT solved",
+              "direct QP success", "direct pinv occluded"]
+
+
+@renderer("planning_sweep")
+def planning_sweep() -> str:
+    rows = []
+    r = load("planning_wam4.json")
+    for label, c in r["conditions"].items():
+        rows.append(_plan_row(f"oracle-filtered goals, {label}", c["summary"], c["per_seed"]))
+    u = load("planning_wam4_unfiltered.json")
+    for label, c in u["conditions"].items():
+        rows.append(_plan_row(f"unfiltered goals, {label}", c["summary"], c["per_seed"]))
+    extra = []
+    for sc in ("planning_wam3", "planning_line_obstacle"):
+        x = load(f"{sc}.json")
+        if x is not None:
+            for label, c in x["conditions"].items():
+                extra.append(_plan_row(f"`{sc}`, {label}", c["summary"], c["per_seed"]))
+    # The oracle and UVSBiRRT on the same unfiltered goals, goal by goal.
+    c = next(iter(u["conditions"].values()))
+    both = ours_only = oracle_only = neither = 0
+    for m in c["per_seed"].values():
+        o = bool(m["baselines"].get("oracle rrtconnect", {}).get("solved"))
+        w = bool(m["success"])
+        both += o and w
+        ours_only += w and not o
+        oracle_only += o and not w
+        neither += not (o or w)
+    out = (f"`planning_wam4`, seeds {seeds_label(r['seeds'])}:\n\n" + table(_PLAN_HEAD, rows)
+           + f"\nOn the {c['summary']['seeds']} unfiltered goals: both UVSBiRRT + QP succeeds "
+             f"and the oracle solves {both}; only ours {ours_only}; only the oracle "
+             f"{oracle_only}; neither {neither}.\n")
+    if extra:
+        x = load("planning_wam3.json")
+        out += (f"\nThe other E9/E10 scenarios, seeds {seeds_label(x['seeds'])}:\n\n"
+                + table(_PLAN_HEAD, extra))
+    return out
+
+
+@renderer("planning_seed")
+def planning_seed() -> str:
+    rows = []
+    for sc in ("occlusion_demo", "occlusion_demo_ur5", "planning_wam4", "planning_wam3",
+               "planning_line_obstacle"):
+        x = load(f"{sc}.json")
+        if x is None:
+            continue
+        c = next(iter(x["conditions"].values()))
+        seed = x["seeds"][0]
+        m = c["per_seed"][str(seed)]
+        b = m.get("baselines", {})
+        rows.append([f"`{sc}`", seed, f"**{fmt(m['success'])}** ({m['status']})",
+                     m["planning_status"], fmt(m["planning_time_s"]), m["tree_nodes"],
+                     m["waypoints"], fmt(m.get("goal_estimate_error_deg")), m["occluded_steps"],
+                     m["margin_violation_steps"], fmt(m["min_fov_margin_px"], 1),
+                     fmt(m["min_occlusion_margin_px"], 1), fmt(m["final_image_error_px"]),
+                     b.get("direct gm+qp", {}).get("status", "-"),
+                     "occludes" if b.get("direct gm+pinv", {}).get("occluded_steps") else
+                     b.get("direct gm+pinv", {}).get("status", "-")])
+    return table(["scenario", "seed", "success (status)", "planning", "time (s)", "tree nodes",
+                  "waypoints", "goal estimate error (deg, worst joint)", "occluded steps",
+                  "margin-violation steps", "min true FOV margin (px)",
+                  "min true occlusion margin (px)", "final RMS (px)", "direct QP",
+                  "direct pinv"], rows)
+
+
+# --------------------------------------------------------------------------- faults, bench
+
+
+@renderer("faults_summary")
+def faults_summary() -> str:
+    m = load("fault_campaign.json")
+    s = m["summary"]
+    rows = [["runs", s["runs"]], ["successes", s["successes"]], ["crashes", s["crashes"]],
+            ["commanded steps outside the joint limits", s["joint_limit_steps"]],
+            ["guard-clipped steps (all variants / QP variants)",
+             f"{s['guard_clipped_steps']} / {s['guard_clipped_steps_qp']}"],
+            ["occluded or out-of-image steps in reported successes (QP variants)",
+             s["violations_in_reported_successes"]],
+            ["margin-violation steps in reported successes (QP variants)",
+             s["margin_violation_steps_in_reported_successes"]],
+            ["false successes", s["false_successes"]],
+            ["runs breaking a campaign goal", s["unreported_violations"]],
+            ["statuses", statuses(s["statuses"])]]
+    return (f"Campaign seed {m['seed']} ({m['settings']['seeds']} seeds per scenario drawn from "
+            f"it):\n\n" + table(["", "count"], rows))
+
+
+@renderer("faults_table")
+def faults_table() -> str:
+    from uvsopt.runners.faults import markdown_table
+
+    m = load("fault_campaign.json")
+    return markdown_table(m["table"])
+
+
+@renderer("faults_violations")
+def faults_violations() -> str:
+    m = load("fault_campaign.json")
+    if not m["violations"]:
+        return "None.\n"
+    return table(["scenario", "fault", "variant", "seed index", "status", "what"],
+                 [[v["scenario"], v["fault"], v["variant"], v["seed_index"], v["status"],
+                   "; ".join(v["violations"])] for v in m["violations"]])
+
+
+@renderer("bench")
+def bench() -> str:
+    b = load("benchmarks.json")
+    rows = []
+    for r in b["results"]:
+        def num(x: Any) -> str:
+            return f"{x:.4g}" if isinstance(x, (int, float)) else str(x)
+        rows.append([r["suite"].removeprefix("bench_"), r["name"],
+                     f"{num(r['value'])} {r.get('unit', '')}", r.get("baseline", ""),
+                     f"{num(r.get('baseline_value'))} {r.get('unit', '')}",
+                     num(r.get("ratio"))])
+    return table(["suite", "measurement", "value", "baseline (same run)", "baseline value",
+                  "ratio"], rows)
+
+
+# --------------------------------------------------------------------------- what changed
+
+#: Headline figures of docs/results.md before success needed the controller's own status and
+#: the margins (``git show 76f3de4:docs/results.md``; servo seeds 0-19, three-view seeds 0-9,
+#: planning seeds 0-49, campaign seed 0): quoted, not re-run.
+PREVIOUS = {
+    "e7": "IRLS+QP 20/20, LLS+QP 20/20",
+    "e8": "IRLS+QP 20/20, LLS+QP 0/20",
+    "fov": "QP 20/20 (FOV 11.4 px), pinv 6/20",
+    "occ": "QP 20/20 (occlusion 10.5 px), pinv 0/20",
+    "tri": "140 of 140 runs meet the bars (final pose only)",
+    "plan": "50/50 clean, 50/50 with 20 % outliers (smallest occlusion margin 9.1 px)",
+    "faults": "977 successes; 0 occlusions or FOV exits in reported successes",
+}
+
+
+def _servo_headline(sc: str, names: Sequence[str]) -> str:
+    r = load(f"{sc}.json")
+    if r is None:
+        return "(not run)"
+    t = r["table"]
+    parts = []
+    for v, label in zip(t, names, strict=False):
+        x = t[v]
+        parts.append(f"{label} {x['success']}/{x['seeds']}")
+    return ", ".join(parts) + f" (seeds {seeds_label(r['seeds'])})"
+
+
+@renderer("changes")
+def changes() -> str:
+    rows = [
+        ["E7 `servo_small_memory`", PREVIOUS["e7"],
+         _servo_headline("servo_small_memory", ["IRLS+QP", "LLS+QP"])],
+        ["E8 `servo_outliers`", PREVIOUS["e8"],
+         _servo_headline("servo_outliers", ["IRLS+QP", "LLS+QP"])],
+        ["`servo_fov`", PREVIOUS["fov"], _servo_headline("servo_fov", ["QP", "pinv"])],
+        ["`servo_occlusion_local`", PREVIOUS["occ"],
+         _servo_headline("servo_occlusion_local", ["QP", "pinv"])],
+    ]
+    tri = load("trifocal.json")
+    if tri is not None:
+        conv = sum(sc["table"][c]["converged"] for sc in tri["scenarios"].values()
+                   for c in ("trifocal", "trifocal, noise-free") if c in sc["table"])
+        budget = sum(sc["table"][c]["at_budget"] for sc in tri["scenarios"].values()
+                     for c in ("trifocal", "trifocal, noise-free") if c in sc["table"])
+        total = sum(sc["table"][c]["seeds"] for sc in tri["scenarios"].values()
+                    for c in ("trifocal", "trifocal, noise-free") if c in sc["table"])
+        rows.append(["T1–T5 (noisy and noise-free)", PREVIOUS["tri"],
+                     f"{conv} of {total} converge within the bars, {budget} within the bars "
+                     f"at the step budget (seeds {seeds_label(tri['seeds'])})"])
+    plan = load("planning_wam4.json")
+    if plan is not None:
+        cs = [c["summary"] for c in plan["conditions"].values()]
+        rows.append(["E9 `planning_wam4`, oracle-filtered goals", PREVIOUS["plan"],
+                     f"{cs[0]['success']}/{cs[0]['seeds']} clean, {cs[-1]['success']}/"
+                     f"{cs[-1]['seeds']} with 20 % outliers (smallest occlusion margin "
+                     f"{fmt(cs[-1]['min_occlusion_margin_px'], 1)} px; seeds "
+                     f"{seeds_label(plan['seeds'])})"])
+    f = load("fault_campaign.json")
+    if f is not None:
+        s = f["summary"]
+        rows.append(["fault campaign", PREVIOUS["faults"],
+                     f"{s['successes']} successes; "
+                     f"{s['violations_in_reported_successes']} occlusions or FOV exits and "
+                     f"{s['margin_violation_steps_in_reported_successes']} margin-violation "
+                     f"steps in reported successes (campaign seed {f['seed']})"])
+    return table(["experiment", "before (previous judgement, tuning seeds)",
+                  "now (this judgement, fresh seeds)"], rows)
