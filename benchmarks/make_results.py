@@ -2,6 +2,7 @@
 
     python benchmarks/make_results.py                 # every section: run, then rewrite
     python benchmarks/make_results.py --only servo    # re-run one section, rewrite all tables
+    python benchmarks/make_results.py --only e2 --only e5   # the Jacobian sections alone
     python benchmarks/make_results.py --render        # rewrite the tables from the data only
     python benchmarks/make_results.py --check         # exit 1 if a table differs from its data
     python benchmarks/make_results.py --list          # the sections and their commands
@@ -42,16 +43,21 @@ FRESH = 1000
 SERVO = ("servo_small_memory", "servo_outliers", "servo_fov", "servo_occlusion_local")
 TRIFOCAL = ("trifocal_t1", "trifocal_t2", "trifocal_t3_b01", "trifocal_t3_b05",
             "trifocal_t3_b09", "trifocal_t4", "trifocal_t5")
+#: The Jacobian experiments, one section each (the estimator may change on its own):
+#: section -> {data name: (scenario, overrides)}.
 JACOBIAN = {
-    "jacobian_vs_k": ("jacobian_vs_k", []),
-    "jacobian_vs_outliers": ("jacobian_vs_outliers", []),
-    "jacobian_vs_outliers_r03": ("jacobian_vs_outliers", ["experiment.radius=0.3"]),
-    "estimator_comparison": ("estimator_comparison", []),
-    "jacobian_timing": ("jacobian_timing", []),
-    "outlier_replacement": ("outlier_replacement", []),
-    "outlier_replacement_r03": ("outlier_replacement", ["experiment.radius=0.3"]),
-    "outlier_replacement_robot": ("outlier_replacement_robot", []),
+    "e1": {"jacobian_vs_k": ("jacobian_vs_k", [])},
+    "e2": {"jacobian_vs_outliers": ("jacobian_vs_outliers", []),
+           "jacobian_vs_outliers_r03": ("jacobian_vs_outliers", ["experiment.radius=0.3"])},
+    "e3": {"estimator_comparison": ("estimator_comparison", [])},
+    "e4": {"jacobian_timing": ("jacobian_timing", [])},
+    "e5": {"outlier_replacement": ("outlier_replacement", []),
+           "outlier_replacement_r03": ("outlier_replacement", ["experiment.radius=0.3"])},
+    "e6": {"outlier_replacement_robot": ("outlier_replacement_robot", [])},
 }
+
+#: Names that stand for several sections.
+ALIASES = {"jacobian": list(JACOBIAN)}
 
 
 def _bench(name: str) -> str:
@@ -84,8 +90,9 @@ FIGURES: dict[str, list[tuple[str, str]]] = {
 def commands() -> dict[str, list[tuple[list[str], str]]]:
     """Section -> [(argv, the JSON file it leaves in docs/generated)]."""
     out: dict[str, list[tuple[list[str], str]]] = {}
-    out["jacobian"] = [(_uvsopt_run(sc, key, ov), f"{key}.json")
-                       for key, (sc, ov) in JACOBIAN.items()]
+    for section, runs in JACOBIAN.items():
+        out[section] = [(_uvsopt_run(sc, key, ov), f"{key}.json")
+                        for key, (sc, ov) in runs.items()]
     servo = []
     for sc in SERVO:
         for first, n, tag in ((FRESH, 50, ""), (0, 20, "_tuning")):
@@ -194,11 +201,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             for argv_, produced in cmds:
                 print(f"{name}: {' '.join(argv_)}  -> docs/generated/{produced}")
         return 0
-    for name in args.only:
+    only = [x for name in args.only for x in ALIASES.get(name, [name])]
+    for name in only:
         if name not in sections:
-            p.error(f"--only must be one of {sorted(sections)}, got {name!r}")
+            p.error(f"--only must be one of {sorted([*sections, *ALIASES])}, got {name!r}")
     if not (args.render or args.check):
-        for name in args.only or list(sections):
+        for name in only or list(sections):
             run_section(name)
     if args.no_render:
         return 0
