@@ -84,6 +84,14 @@ FIGURES: dict[str, list[tuple[str, str]]] = {
                               "estimator_comparison_true_jacobian.png")],
     "jacobian_timing": [("jacobian_timing.png", "jacobian_timing.png")],
     "outlier_replacement": [("outlier_replacement.png", "outlier_replacement.png")],
+    **{f"figure_{sc}": [("servo.png", f"{sc}.png")] for sc in SERVO},
+    "figure_occlusion_demo": [("planning_image.png", "occlusion_demo_image.png"),
+                              ("planning_trees.png", "occlusion_demo_trees.png")],
+    "figure_planning_wam4": [("planning_image.png", "planning_wam4_image.png"),
+                             ("planning_trees.png", "planning_wam4_trees.png")],
+    "figure_trifocal_t1": [("trifocal.png", "trifocal_t1.png")],
+    "figure_trifocal_t5": [("trifocal.png", "trifocal_t5.png"),
+                           ("retreat.png", "trifocal_t5_retreat.png")],
 }
 
 
@@ -122,6 +130,10 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["planning"] = plan
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", extra=["--workers", "1"]),
                       "fault_campaign.json")]
+    # The figures the docs show: one run of each, at the first fresh seed.
+    out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")
+                      for sc in (*SERVO, "occlusion_demo", "planning_wam4",
+                                 "trifocal_t1", "trifocal_t5")]
     out["bench"] = [([PY, "-m", "uvsopt.cli", "bench", "--out", str(DATA / "benchmarks.json")],
                      "benchmarks.json")]
     return out
