@@ -101,13 +101,10 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     for section, runs in JACOBIAN.items():
         out[section] = [(_uvsopt_run(sc, key, ov), f"{key}.json")
                         for key, (sc, ov) in runs.items()]
-    servo = []
-    for sc in SERVO:
-        for first, n, tag in ((FRESH, 50, ""), (0, 20, "_tuning")):
-            f = f"{sc}{tag}.json"
-            servo.append(([PY, _bench("sweep_servo"), sc, "--seeds", str(n), "--first-seed",
-                           str(first), "--jobs", "1", "--out", str(DATA / f)], f))
-    out["servo"] = servo
+    for section, first, n, tag in (("servo", FRESH, 50, ""), ("servo_tuning", 0, 20, "_tuning")):
+        out[section] = [([PY, _bench("sweep_servo"), sc, "--seeds", str(n), "--first-seed",
+                          str(first), "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
+                         f"{sc}{tag}.json") for sc in SERVO]
     out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
                          "--first-seed", str(FRESH), "--jobs", "1", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
