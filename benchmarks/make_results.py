@@ -15,7 +15,8 @@ only, so every number in a table has a producer and a file. The text around the 
 written by hand and says what the tables show.
 
 Seeds. The reported seeds are fresh: 1000-1049 for the servo scenarios, 1000-1049 for the
-planning sweeps, 1000-1009 for the three-view scenarios, campaign seed 1000 for the fault
+planning sweeps (1000-1019 with outliers in the memories, 1000-1009 for planning_wam3 and
+planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign seed 1000 for the fault
 campaign and seed 1000 for the Jacobian experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
 """
@@ -106,26 +107,28 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                           str(first), "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
                          f"{sc}{tag}.json") for sc in SERVO]
     out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
-                         "--first-seed", str(FRESH), "--jobs", "1", "--out",
+                         "--first-seed", str(FRESH), "--jobs", "2", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
-    plan = [
-        ([PY, _bench("sweep_planning"), "planning_wam4", "--seeds", "50", "--first-seed",
-          str(FRESH), "--jobs", "1", "--outliers", "0.2", "--out",
-          str(DATA / "planning_wam4.json")], "planning_wam4.json"),
-        ([PY, _bench("sweep_planning"), "planning_wam4", "--seeds", "50", "--first-seed",
-          str(FRESH), "--jobs", "1", "--set", "experiment.solvable_goals=false", "--out",
-          str(DATA / "planning_wam4_unfiltered.json")], "planning_wam4_unfiltered.json"),
+    # The planner comparisons keep the oracle (the unfiltered sweep needs it goal by goal);
+    # the single-tree UVSRRT is left to benchmarks/bench_planner.py (time on 2 shared cores).
+    oracle_only = ["--set", 'experiment.baselines=["rrtconnect"]']
+    outliers = ["--set", "database.outlier_fraction=0.2",
+                "--set", 'database.outlier_types=["lost","offset","swap"]']
+    plan_runs = [
+        ("planning_wam4", 50, [], "planning_wam4.json"),
+        ("planning_wam4", 20, outliers, "planning_wam4_outliers.json"),
+        ("planning_wam4", 50, ["--set", "experiment.solvable_goals=false"],
+         "planning_wam4_unfiltered.json"),
+        ("planning_wam3", 10, [], "planning_wam3.json"),
+        ("planning_line_obstacle", 10, [], "planning_line_obstacle.json"),
+        ("occlusion_demo", 1, [], "occlusion_demo.json"),
+        ("occlusion_demo_ur5", 1, [], "occlusion_demo_ur5.json"),
     ]
-    for sc in ("planning_wam3", "planning_line_obstacle"):
-        plan.append(([PY, _bench("sweep_planning"), sc, "--seeds", "20", "--first-seed",
-                      str(FRESH), "--jobs", "1", "--out", str(DATA / f"{sc}.json")],
-                     f"{sc}.json"))
-    for sc in ("occlusion_demo", "occlusion_demo_ur5"):
-        plan.append(([PY, _bench("sweep_planning"), sc, "--seeds", "1", "--first-seed",
-                      str(FRESH), "--jobs", "1", "--out", str(DATA / f"{sc}.json")],
-                     f"{sc}.json"))
+    plan = [([PY, _bench("sweep_planning"), sc, "--seeds", str(n), "--first-seed", str(FRESH),
+              "--jobs", "2", *oracle_only, *extra, "--out", str(DATA / f)], f)
+            for sc, n, extra, f in plan_runs]
     out["planning"] = plan
-    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", extra=["--workers", "1"]),
+    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", extra=["--workers", "2"]),
                       "fault_campaign.json")]
     # The figures the docs show: one run of each, at the first fresh seed.
     out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")

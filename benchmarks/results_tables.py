@@ -317,14 +317,13 @@ def _plan_row(label: str, s: dict[str, Any], per_seed: dict[str, Any]) -> list[s
     oracle = s["baselines"].get("oracle rrtconnect", {})
     direct = s["baselines"].get("direct gm+qp", {})
     pinv = s["baselines"].get("direct gm+pinv", {})
-    uvsrrt = s["baselines"].get("uvsrrt", {})
     return [label, f"{s['goals_drawn']} ({s['refused_goals_obstacle_view']} / "
                    f"{s['refused_goals_oracle']})",
             f"{s['planning_solved']}/{n}", f"**{s['success']}/{n}**", statuses(s["statuses"]),
             s["occluded"], s["margin_violation"], s["guard_clipped_steps"],
             fmt(s["min_fov_margin_px"], 1), fmt(s["min_occlusion_margin_px"], 1),
             fmt(s["median_planning_time_s"]), fmt(s["median_final_rms_px"]),
-            f"{oracle.get('solved', '-')}/{n}", f"{uvsrrt.get('solved', '-')}/{n}",
+            f"{oracle.get('solved', '-')}/{n}",
             f"{direct.get('success', '-')}/{n} ({direct.get('occluded', '-')} occluded)",
             f"{pinv.get('occluded', '-')}/{n}"]
 
@@ -333,25 +332,32 @@ _PLAN_HEAD = ["memories", "goals drawn (refused: obstacle out of view / oracle)"
               "planned", "success", "statuses", "occluded runs", "runs with a margin violation",
               "guard-clipped steps", "smallest true FOV margin (px)",
               "smallest true occlusion margin (px)", "median planning time (s)",
-              "median final RMS (px)", "oracle RRTConnect solved", "UVSRRT solved",
+              "median final RMS (px)", "oracle RRTConnect solved",
               "direct QP success", "direct pinv occluded"]
 
 
 @renderer("planning_sweep")
 def planning_sweep() -> str:
     rows = []
-    r = load("planning_wam4.json")
-    for label, c in r["conditions"].items():
-        rows.append(_plan_row(f"oracle-filtered goals, {label}", c["summary"], c["per_seed"]))
+    for name, what in (("planning_wam4.json", "oracle-filtered goals"),
+                       ("planning_wam4_outliers.json", "oracle-filtered goals"),
+                       ("planning_wam4_unfiltered.json", "unfiltered goals")):
+        x = load(name)
+        if x is None:
+            continue
+        for c in x["conditions"].values():
+            mem = ("20 % outliers (lost, offset, swap)" if "outlier" in name
+                   else "clean memories")
+            rows.append(_plan_row(f"{what}, {mem}, seeds {seeds_label(x['seeds'])}",
+                                  c["summary"], c["per_seed"]))
     u = load("planning_wam4_unfiltered.json")
-    for label, c in u["conditions"].items():
-        rows.append(_plan_row(f"unfiltered goals, {label}", c["summary"], c["per_seed"]))
     extra = []
     for sc in ("planning_wam3", "planning_line_obstacle"):
         x = load(f"{sc}.json")
         if x is not None:
-            for label, c in x["conditions"].items():
-                extra.append(_plan_row(f"`{sc}`, {label}", c["summary"], c["per_seed"]))
+            for c in x["conditions"].values():
+                extra.append(_plan_row(f"`{sc}`, seeds {seeds_label(x['seeds'])}",
+                                       c["summary"], c["per_seed"]))
     # The oracle and UVSBiRRT on the same unfiltered goals, goal by goal.
     c = next(iter(u["conditions"].values()))
     both = ours_only = oracle_only = neither = 0
@@ -362,14 +368,12 @@ def planning_sweep() -> str:
         ours_only += w and not o
         oracle_only += o and not w
         neither += not (o or w)
-    out = (f"`planning_wam4`, seeds {seeds_label(r['seeds'])}:\n\n" + table(_PLAN_HEAD, rows)
+    out = ("`planning_wam4`:\n\n" + table(_PLAN_HEAD, rows)
            + f"\nOn the {c['summary']['seeds']} unfiltered goals: both UVSBiRRT + QP succeeds "
              f"and the oracle solves {both}; only ours {ours_only}; only the oracle "
              f"{oracle_only}; neither {neither}.\n")
     if extra:
-        x = load("planning_wam3.json")
-        out += (f"\nThe other E9/E10 scenarios, seeds {seeds_label(x['seeds'])}:\n\n"
-                + table(_PLAN_HEAD, extra))
+        out += "\nThe other E9/E10 scenarios:\n\n" + table(_PLAN_HEAD, extra)
     return out
 
 
@@ -505,14 +509,15 @@ def changes() -> str:
         rows.append(["T1–T5 (noisy and noise-free)", PREVIOUS["tri"],
                      f"{conv} of {total} converge within the bars, {budget} within the bars "
                      f"at the step budget (seeds {seeds_label(tri['seeds'])})"])
-    plan = load("planning_wam4.json")
-    if plan is not None:
-        cs = [c["summary"] for c in plan["conditions"].values()]
+    plan, plan_o = load("planning_wam4.json"), load("planning_wam4_outliers.json")
+    if plan is not None and plan_o is not None:
+        a = next(iter(plan["conditions"].values()))["summary"]
+        b = next(iter(plan_o["conditions"].values()))["summary"]
         rows.append(["E9 `planning_wam4`, oracle-filtered goals", PREVIOUS["plan"],
-                     f"{cs[0]['success']}/{cs[0]['seeds']} clean, {cs[-1]['success']}/"
-                     f"{cs[-1]['seeds']} with 20 % outliers (smallest occlusion margin "
-                     f"{fmt(cs[-1]['min_occlusion_margin_px'], 1)} px; seeds "
-                     f"{seeds_label(plan['seeds'])})"])
+                     f"{a['success']}/{a['seeds']} clean (seeds {seeds_label(plan['seeds'])}), "
+                     f"{b['success']}/{b['seeds']} with 20 % outliers (seeds "
+                     f"{seeds_label(plan_o['seeds'])}; smallest occlusion margin "
+                     f"{fmt(b['min_occlusion_margin_px'], 1)} px)"])
     f = load("fault_campaign.json")
     if f is not None:
         s = f["summary"]
