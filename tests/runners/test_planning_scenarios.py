@@ -114,6 +114,37 @@ def test_a_given_goal_is_used_as_is(tmp_path):
     assert m["refused_goals"] == 0
 
 
+def test_refused_goals_are_counted_per_filter():
+    # Over a few draws, each filter's refusals are counted apart and sum to the total; with
+    # the oracle filter off it refuses nothing, and the goal is the first one whose image
+    # shows the obstacle (the draws before it are the obstacle filter's refusals).
+    from uvsopt.runners.planning import _obstacles_in_view, draw_goal
+    from uvsopt.scenario import build_world, task_goal
+
+    cfg = load_scenario("planning_wam4")
+    world, q0 = build_world(cfg)
+    seen_oracle = False
+    for seed in range(2):
+        for solvable in (False, True):
+            # A short oracle budget: refusals come quickly (what is counted is the point).
+            exp = experiment_settings(load_scenario(
+                "planning_wam4", {"experiment.solvable_goals": solvable,
+                                  "experiment.solvable_time_limit": 0.05}))
+            q_goal, r = draw_goal(cfg, exp, world, q0, np.random.default_rng(seed))
+            assert r["refused_goals"] == r["refused_goals_obstacle_view"] + r[
+                "refused_goals_oracle"]
+            assert _obstacles_in_view(world, q_goal)
+            if not solvable:
+                assert r["refused_goals_oracle"] == 0
+                rng = np.random.default_rng(seed)
+                draws = [task_goal(world, q0, cfg["task"], rng)
+                         for _ in range(r["refused_goals"] + 1)]
+                assert not any(_obstacles_in_view(world, q) for q in draws[:-1])
+                np.testing.assert_array_equal(draws[-1], q_goal)
+            seen_oracle |= r["refused_goals_oracle"] > 0
+    assert seen_oracle, "no draw was refused by the oracle: the test shows nothing about it"
+
+
 @pytest.mark.parametrize(
     ("experiment", "match"),
     [
