@@ -114,35 +114,38 @@ def test_a_given_goal_is_used_as_is(tmp_path):
     assert m["refused_goals"] == 0
 
 
-def test_refused_goals_are_counted_per_filter():
-    # Over a few draws, each filter's refusals are counted apart and sum to the total; with
-    # the oracle filter off it refuses nothing, and the goal is the first one whose image
-    # shows the obstacle (the draws before it are the obstacle filter's refusals).
-    from uvsopt.runners.planning import _obstacles_in_view, draw_goal
+def test_refused_goals_are_counted_per_filter(monkeypatch):
+    # Each filter's refusals are counted apart and sum to the total. The oracle is replaced by
+    # one that refuses the first two goals it is asked about (the oracle itself is tested with
+    # the planner); the obstacle filter is the real one, so the goal returned is the third
+    # drawn goal whose image shows the obstacle, and the draws skipped before it are the
+    # obstacle filter's refusals. With the oracle filter off it refuses nothing.
+    import uvsopt.runners.planning as planning
     from uvsopt.scenario import build_world, task_goal
 
+    asked: list[int] = []
+
+    def oracle(*args, seed, **kw):
+        asked.append(seed)
+        return {"solved": len(asked) > 2}
+
+    monkeypatch.setattr(planning, "_rrtconnect", oracle)
     cfg = load_scenario("planning_wam4")
     world, q0 = build_world(cfg)
-    seen_oracle = False
-    for seed in range(2):
-        for solvable in (False, True):
-            # A short oracle budget: refusals come quickly (what is counted is the point).
-            exp = experiment_settings(load_scenario(
-                "planning_wam4", {"experiment.solvable_goals": solvable,
-                                  "experiment.solvable_time_limit": 0.05}))
-            q_goal, r = draw_goal(cfg, exp, world, q0, np.random.default_rng(seed))
-            assert r["refused_goals"] == r["refused_goals_obstacle_view"] + r[
-                "refused_goals_oracle"]
-            assert _obstacles_in_view(world, q_goal)
-            if not solvable:
-                assert r["refused_goals_oracle"] == 0
-                rng = np.random.default_rng(seed)
-                draws = [task_goal(world, q0, cfg["task"], rng)
-                         for _ in range(r["refused_goals"] + 1)]
-                assert not any(_obstacles_in_view(world, q) for q in draws[:-1])
-                np.testing.assert_array_equal(draws[-1], q_goal)
-            seen_oracle |= r["refused_goals_oracle"] > 0
-    assert seen_oracle, "no draw was refused by the oracle: the test shows nothing about it"
+    for solvable, oracle_refusals, kept in ((False, 0, 1), (True, 2, 3)):
+        asked.clear()
+        exp = experiment_settings(load_scenario("planning_wam4",
+                                                {"experiment.solvable_goals": solvable}))
+        q_goal, r = planning.draw_goal(cfg, exp, world, q0, np.random.default_rng(7))
+        assert r["refused_goals_oracle"] == oracle_refusals and len(asked) == oracle_refusals + (
+            1 if solvable else 0)
+        assert r["refused_goals"] == r["refused_goals_obstacle_view"] + oracle_refusals
+        rng = np.random.default_rng(7)
+        draws = [task_goal(world, q0, cfg["task"], rng) for _ in range(r["refused_goals"] + 1)]
+        in_view = [planning._obstacles_in_view(world, q) for q in draws]
+        assert sum(in_view) == kept and in_view[-1]
+        assert len(in_view) - sum(in_view) == r["refused_goals_obstacle_view"]
+        np.testing.assert_array_equal(draws[-1], q_goal)
 
 
 @pytest.mark.parametrize(
