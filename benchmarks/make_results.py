@@ -14,10 +14,11 @@ docs/results.md (and the campaign table of docs/fault_campaign.md) sit between
 only, so every number in a table has a producer and a file. The text around the tables is
 written by hand and says what the tables show.
 
-Seeds. The reported seeds are fresh: 1000-1049 for the servo scenarios, 1000-1049 for the
-planning sweeps (1000-1019 with outliers in the memories, 1000-1009 for planning_wam3 and
-planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign seed 1000 for the fault
-campaign and seed 1000 for the Jacobian experiments. The servo tables show beside them seeds
+Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios, 1000-1049 for the
+planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
+planning_wam3 and planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign
+seed 1000 (10 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
+experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
 """
 
@@ -102,12 +103,14 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     for section, runs in JACOBIAN.items():
         out[section] = [(_uvsopt_run(sc, key, ov), f"{key}.json")
                         for key, (sc, ov) in runs.items()]
-    for section, first, n, tag in (("servo", FRESH, 50, ""), ("servo_tuning", 0, 20, "_tuning")):
+    for section, first, n, tag in (("servo", FRESH, 20, ""), ("servo_tuning", 0, 20, "_tuning")):
         out[section] = [([PY, _bench("sweep_servo"), sc, "--seeds", str(n), "--first-seed",
                           str(first), "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
                          f"{sc}{tag}.json") for sc in SERVO]
+    # The baselines (IBVS, point UVS, six points) are left out: on 2 shared cores the noisy and
+    # noise-free servo on 10 seeds is what fits.
     out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
-                         "--first-seed", str(FRESH), "--jobs", "2", "--out",
+                         "--first-seed", str(FRESH), "--jobs", "1", "--no-baselines", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
     # The planner comparisons keep the oracle (the unfiltered sweep needs it goal by goal);
     # the single-tree UVSRRT is left to benchmarks/bench_planner.py (time on 2 shared cores).
@@ -116,19 +119,27 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                 "--set", 'database.outlier_types=["lost","offset","swap"]']
     plan_runs = [
         ("planning_wam4", 50, [], "planning_wam4.json"),
-        ("planning_wam4", 20, outliers, "planning_wam4_outliers.json"),
         ("planning_wam4", 50, ["--set", "experiment.solvable_goals=false"],
          "planning_wam4_unfiltered.json"),
-        ("planning_wam3", 10, [], "planning_wam3.json"),
-        ("planning_line_obstacle", 10, [], "planning_line_obstacle.json"),
         ("occlusion_demo", 1, [], "occlusion_demo.json"),
         ("occlusion_demo_ur5", 1, [], "occlusion_demo_ur5.json"),
     ]
-    plan = [([PY, _bench("sweep_planning"), sc, "--seeds", str(n), "--first-seed", str(FRESH),
-              "--jobs", "2", *oracle_only, *extra, "--out", str(DATA / f)], f)
-            for sc, n, extra, f in plan_runs]
+    # Not in the default run (2 shared cores); ``--only planning_more`` runs them.
+    more = [
+        ("planning_wam4", 20, outliers, "planning_wam4_outliers.json"),
+        ("planning_wam3", 10, [], "planning_wam3.json"),
+        ("planning_line_obstacle", 10, [], "planning_line_obstacle.json"),
+    ]
+    def sweep(runs: list[tuple[str, int, list[str], str]]) -> list[tuple[list[str], str]]:
+        return [([PY, _bench("sweep_planning"), sc, "--seeds", str(n), "--first-seed",
+                  str(FRESH), "--jobs", "1", *oracle_only, *extra, "--out", str(DATA / f)], f)
+                for sc, n, extra, f in runs]
+
+    plan = sweep(plan_runs)
+    out["planning_more"] = sweep(more)
     out["planning"] = plan
-    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", extra=["--workers", "2"]),
+    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", ["experiment.seeds=10"],
+                                  extra=["--workers", "1"]),
                       "fault_campaign.json")]
     # The figures the docs show: one run of each, at the first fresh seed.
     out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")

@@ -1,7 +1,7 @@
 """Sweep of the three-view (trifocal) scenarios over N seeds: the servo and its baselines.
 
     python benchmarks/sweep_trifocal.py SCENARIO [SCENARIO ...] [--seeds 10] [--first-seed 0]
-        [--jobs 2] [--set key=value ...] [--out sweep.json]
+        [--jobs 2] [--set key=value ...] [--no-baselines] [--out sweep.json]
 
 Each seed runs the trifocal runner once without figures (the trifocal servo with tracker noise
 and, where the scenario asks, noise-free, and the baselines). Per scenario and controller the
@@ -35,13 +35,14 @@ from uvsopt.scenario import _jsonable, load_scenario
 from uvsopt.sweep import one_blas_thread
 
 
-def run_seed(scenario: str, overrides: Sequence[str], seed: int) -> dict[str, Any]:
+def run_seed(scenario: str, overrides: Sequence[str], seed: int,
+             baselines: bool = True) -> dict[str, Any]:
     """The metrics of one seed: ``{controller: metrics}`` (``trifocal`` first)."""
     from uvsopt.runners.trifocal import run
 
     cfg = load_scenario(scenario, list(overrides))
     with tempfile.TemporaryDirectory() as tmp, one_blas_thread():
-        m = run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
+        m = run(cfg, seed=seed, out_dir=Path(tmp), figures=False, baselines=baselines)
     keep = {k: v for k, v in m.items() if k not in ("baselines", "noise_free")}
     out = {"trifocal": keep}
     if "noise_free" in m:
@@ -86,6 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="worker processes (1: in this process)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--no-baselines", action="store_true",
+                   help="the trifocal servo only (noisy and, where asked, noise-free)")
     args = p.parse_args(argv)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     report: dict[str, Any] = {"overrides": args.set, "seeds": seeds, "scenarios": {}}
@@ -95,10 +98,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         per_seed: dict[int, dict[str, Any]] = {}
         if args.jobs == 1:
             for s in seeds:
-                per_seed[s] = run_seed(name, args.set, s)
+                per_seed[s] = run_seed(name, args.set, s, not args.no_baselines)
         else:
             with concurrent.futures.ProcessPoolExecutor(args.jobs) as pool:
-                futures = {pool.submit(run_seed, name, args.set, s): s for s in seeds}
+                futures = {pool.submit(run_seed, name, args.set, s, not args.no_baselines): s
+                           for s in seeds}
                 for f in concurrent.futures.as_completed(futures):
                     per_seed[futures[f]] = f.result()
         per_seed = dict(sorted(per_seed.items()))
