@@ -293,6 +293,13 @@ def trifocal() -> str:
     budget = sum(sc["table"]["trifocal"]["at_budget"] + sc["table"].get(
         "trifocal, noise-free", {}).get("at_budget", 0) for sc in r["scenarios"].values())
     total = n * len(r["scenarios"])
+    has_base = any(ctl in sc["table"] for sc in r["scenarios"].values()
+                   for ctl in ("ibvs", "uvs_points", "trifocal_six_point"))
+    base_text = ("Baselines on the same seeds (converged / at budget / failed; the largest "
+                 "retreat beyond the start and goal distances):\n\n"
+                 + table(["scenario", "IBVS (true depths)", "point-feature UVS",
+                          "trifocal, six points", "IBVS largest retreat (m)",
+                          "trifocal largest retreat (m)"], base)) if has_base else ""
     return (f"Seeds {seeds_label(r['seeds'])}; each cell counts converged (the servo's own "
             f"`converged` and the pose within the bars) / within the bars when the step budget "
             f"ran out (not a success) / failed:\n\n"
@@ -302,11 +309,7 @@ def trifocal() -> str:
                      "noisy runs with a point out of the image"], rows)
             + f"\n**{conv} of {total} noisy and {conv_q} of {total} noise-free runs converge "
               f"within the bars**; {budget} more end within the bars at the step budget.\n\n"
-              "Baselines on the same seeds (converged / at budget / failed; the largest retreat "
-              "beyond the start and goal distances):\n\n"
-            + table(["scenario", "IBVS (true depths)", "point-feature UVS",
-                     "trifocal, six points", "IBVS largest retreat (m)",
-                     "trifocal largest retreat (m)"], base))
+            + base_text)
 
 
 # --------------------------------------------------------------------------- planning
