@@ -14,7 +14,8 @@ docs/results.md (and the campaign table of docs/fault_campaign.md) sit between
 only, so every number in a table has a producer and a file. The text around the tables is
 written by hand and says what the tables show.
 
-Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios, 1000-1049 for the
+Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-1049 for
+servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
 planning_wam3 and planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign
 seed 1000 (10 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
@@ -103,9 +104,12 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     for section, runs in JACOBIAN.items():
         out[section] = [(_uvsopt_run(sc, key, ov), f"{key}.json")
                         for key, (sc, ov) in runs.items()]
-    for section, first, n, tag in (("servo", FRESH, 20, ""), ("servo_tuning", 0, 20, "_tuning")):
-        out[section] = [([PY, _bench("sweep_servo"), sc, "--seeds", str(n), "--first-seed",
-                          str(first), "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
+    # Fresh seeds: 20 per scenario, 50 for the cheap small-memory one.
+    fresh = {sc: 50 if sc == "servo_small_memory" else 20 for sc in SERVO}
+    for section, first, tag in (("servo", FRESH, ""), ("servo_tuning", 0, "_tuning")):
+        out[section] = [([PY, _bench("sweep_servo"), sc, "--seeds",
+                          str(fresh[sc] if first == FRESH else 20), "--first-seed", str(first),
+                          "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
                          f"{sc}{tag}.json") for sc in SERVO]
     # The baselines (IBVS, point UVS, six points) are left out: on 2 shared cores the noisy and
     # noise-free servo on 10 seeds is what fits.
