@@ -17,8 +17,8 @@ written by hand and says what the tables show.
 Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-1049 for
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
-planning_wam3 and planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign
-seed 1000 (10 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
+planning_wam3 and planning_line_obstacle), 1000-1004 for the three-view scenarios, campaign
+seed 1000 (5 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
 """
@@ -112,8 +112,8 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                           "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
                          f"{sc}{tag}.json") for sc in SERVO]
     # The baselines (IBVS, point UVS, six points) are left out: on 2 shared cores the noisy and
-    # noise-free servo on 10 seeds is what fits.
-    out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
+    # noise-free servo on 5 seeds is what fits.
+    out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "5",
                          "--first-seed", str(FRESH), "--jobs", "1", "--no-baselines", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
     # The planner comparisons keep the oracle (the unfiltered sweep needs it goal by goal);
@@ -123,7 +123,12 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                 "--set", 'database.outlier_types=["lost","offset","swap"]']
     plan_runs = [
         ("planning_wam4", 50, [], "planning_wam4.json"),
-        ("planning_wam4", 50, ["--set", "experiment.solvable_goals=false"],
+        # Every goal run, so failures dominate the time: 5 s for the planner and the oracle,
+        # no direct-servo baselines.
+        ("planning_wam4", 50, ["--set", "experiment.solvable_goals=false",
+                               "--set", "experiment.direct_variants=[]",
+                               "--set", "experiment.time_limit=5.0",
+                               "--set", "experiment.oracle_time_limit=5.0"],
          "planning_wam4_unfiltered.json"),
         ("occlusion_demo", 1, [], "occlusion_demo.json"),
         ("occlusion_demo_ur5", 1, [], "occlusion_demo_ur5.json"),
@@ -142,7 +147,7 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     plan = sweep(plan_runs)
     out["planning_more"] = sweep(more)
     out["planning"] = plan
-    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", ["experiment.seeds=10"],
+    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", ["experiment.seeds=5"],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]
     # The figures the docs show: one run of each, at the first fresh seed.
