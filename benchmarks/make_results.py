@@ -17,7 +17,7 @@ written by hand and says what the tables show.
 Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-1049 for
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
-planning_wam3 and planning_line_obstacle), 1000-1004 for the three-view scenarios, campaign
+planning_wam3 and planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign
 seed 1000 (5 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
@@ -111,10 +111,8 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                           str(fresh[sc] if first == FRESH else 20), "--first-seed", str(first),
                           "--jobs", "1", "--out", str(DATA / f"{sc}{tag}.json")],
                          f"{sc}{tag}.json") for sc in SERVO]
-    # The baselines (IBVS, point UVS, six points) are left out: on 2 shared cores the noisy and
-    # noise-free servo on 5 seeds is what fits.
-    out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "5",
-                         "--first-seed", str(FRESH), "--jobs", "1", "--no-baselines", "--out",
+    out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
+                         "--first-seed", str(FRESH), "--jobs", "1", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
     # The planner comparisons keep the oracle (the unfiltered sweep needs it goal by goal);
     # the single-tree UVSRRT is left to benchmarks/bench_planner.py (time on 2 shared cores).
