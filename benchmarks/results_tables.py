@@ -215,16 +215,21 @@ _SERVO_HEAD = ["scenario", "variant", "success", "statuses", "runs with a point 
 
 def _servo(scenarios: Sequence[str]) -> str:
     fresh, tune = [], []
+    fresh_seeds, tune_seeds = [], []
     for sc in scenarios:
         a, b = load(f"{sc}.json"), load(f"{sc}_tuning.json")
+        fresh_seeds.append(seeds_label(a["seeds"]))
         for v, r in a["table"].items():
             fresh.append(_servo_row(sc, v, r))
         if b is not None:
+            tune_seeds.append(seeds_label(b["seeds"]))
             for v, r in b["table"].items():
                 tune.append(_servo_row(sc, v, r))
-    out = (f"Fresh seeds {seeds_label(a['seeds'])}:\n\n" + table(_SERVO_HEAD, fresh))
+    out = (f"Fresh seeds {' and '.join(dict.fromkeys(fresh_seeds))}:\n\n"
+           + table(_SERVO_HEAD, fresh))
     if tune:
-        out += (f"\nBeside them, seeds {seeds_label(b['seeds'])}, judged the same way (the "
+        out += (f"\nBeside them, seeds {' and '.join(dict.fromkeys(tune_seeds))}, judged the "
+                f"same way (the "
                 f"seeds the previous tables reported, and those on which the QP scenarios' "
                 f"safety distance and damper tolerance were tuned):\n\n"
                 + table(_SERVO_HEAD, tune))
@@ -361,7 +366,16 @@ def planning_sweep() -> str:
             for c in x["conditions"].values():
                 extra.append(_plan_row(f"`{sc}`, seeds {seeds_label(x['seeds'])}",
                                        c["summary"], c["per_seed"]))
-    # The oracle and UVSBiRRT on the same unfiltered goals, goal by goal.
+    out = "`planning_wam4`:\n\n" + table(_PLAN_HEAD, rows)
+    if u is not None:
+        out += _oracle_beside_ours(u)
+    if extra:
+        out += "\nThe other E9/E10 scenarios:\n\n" + table(_PLAN_HEAD, extra)
+    return out
+
+
+def _oracle_beside_ours(u: dict[str, Any]) -> str:
+    """UVSBiRRT + QP and the oracle on the same unfiltered goals, goal by goal."""
     c = next(iter(u["conditions"].values()))
     both = ours_only = oracle_only = neither = 0
     for m in c["per_seed"].values():
@@ -371,13 +385,9 @@ def planning_sweep() -> str:
         ours_only += w and not o
         oracle_only += o and not w
         neither += not (o or w)
-    out = ("`planning_wam4`:\n\n" + table(_PLAN_HEAD, rows)
-           + f"\nOn the {c['summary']['seeds']} unfiltered goals: both UVSBiRRT + QP succeeds "
-             f"and the oracle solves {both}; only ours {ours_only}; only the oracle "
-             f"{oracle_only}; neither {neither}.\n")
-    if extra:
-        out += "\nThe other E9/E10 scenarios:\n\n" + table(_PLAN_HEAD, extra)
-    return out
+    return (f"\nOn the {c['summary']['seeds']} unfiltered goals: UVSBiRRT + QP succeeds and the "
+            f"oracle solves {both}; only ours {ours_only}; only the oracle {oracle_only}; "
+            f"neither {neither}.\n")
 
 
 @renderer("planning_seed")
@@ -474,7 +484,7 @@ PREVIOUS = {
     "occ": "QP 20/20 (occlusion 10.5 px), pinv 0/20",
     "tri": "140 of 140 runs meet the bars (final pose only)",
     "plan": "50/50 clean, 50/50 with 20 % outliers (smallest occlusion margin 9.1 px)",
-    "faults": "977 successes; 0 occlusions or FOV exits in reported successes",
+    "faults": "977 successes of 1,960 runs; 0 occlusions or FOV exits in reported successes",
 }
 
 
@@ -525,7 +535,7 @@ def changes() -> str:
     if f is not None:
         s = f["summary"]
         rows.append(["fault campaign", PREVIOUS["faults"],
-                     f"{s['successes']} successes; "
+                     f"{s['successes']} successes of {s['runs']} runs; "
                      f"{s['violations_in_reported_successes']} occlusions or FOV exits and "
                      f"{s['margin_violation_steps_in_reported_successes']} margin-violation "
                      f"steps in reported successes (campaign seed {f['seed']})"])
