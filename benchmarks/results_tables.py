@@ -331,9 +331,9 @@ def _plan_row(label: str, s: dict[str, Any], per_seed: dict[str, Any]) -> list[s
             s["occluded"], s["margin_violation"], s["guard_clipped_steps"],
             fmt(s["min_fov_margin_px"], 1), fmt(s["min_occlusion_margin_px"], 1),
             fmt(s["median_planning_time_s"]), fmt(s["median_final_rms_px"]),
-            f"{oracle.get('solved', '-')}/{n}",
-            f"{direct.get('success', '-')}/{n} ({direct.get('occluded', '-')} occluded)",
-            f"{pinv.get('occluded', '-')}/{n}"]
+            f"{oracle['solved']}/{n}" if oracle else "not run",
+            f"{direct['success']}/{n} ({direct['occluded']} occluded)" if direct else "not run",
+            f"{pinv['occluded']}/{n}" if pinv else "not run"]
 
 
 _PLAN_HEAD = ["memories", "goals drawn (refused: obstacle out of view / oracle)",
