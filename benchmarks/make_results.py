@@ -152,8 +152,10 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")
                       for sc in (*SERVO, "occlusion_demo", "planning_wam4",
                                  "trifocal_t1", "trifocal_t5")]
-    out["bench"] = [([PY, "-m", "uvsopt.cli", "bench", "--out", str(DATA / "benchmarks.json")],
-                     "benchmarks.json")]
+    # Quick mode (smaller problems, fewer repetitions): the full suite takes longer than 2
+    # shared cores allow here; drop --quick for the full table.
+    out["bench"] = [([PY, "-m", "uvsopt.cli", "bench", "--quick", "--out",
+                      str(DATA / "benchmarks.json")], "benchmarks.json")]
     return out
 
 
