@@ -20,6 +20,8 @@ def test_every_table_matches_its_generated_data():
 
 def test_no_table_is_left_ungenerated():
     for doc in ("results.md", "fault_campaign.md"):
-        text = (ROOT / "docs" / doc).read_text()
-        assert "(not generated" not in text, doc
-        assert text.count("<!-- table:") == text.count("<!-- /table:"), doc
+        lines = (ROOT / "docs" / doc).read_text().splitlines()
+        assert not any(line.startswith("(not generated") for line in lines), doc
+        opened = [x for x in lines if x.startswith("<!-- table:") and x.endswith(" -->")]
+        closed = [x for x in lines if x.startswith("<!-- /table:") and x.endswith(" -->")]
+        assert opened and len(opened) == len(closed), doc
