@@ -523,14 +523,25 @@ def changes() -> str:
                      f"{conv} of {total} converge within the bars, {budget} within the bars "
                      f"at the step budget (seeds {seeds_label(tri['seeds'])})"])
     plan, plan_o = load("planning_wam4.json"), load("planning_wam4_outliers.json")
-    if plan is not None and plan_o is not None:
+    if plan is not None:
         a = next(iter(plan["conditions"].values()))["summary"]
-        b = next(iter(plan_o["conditions"].values()))["summary"]
-        rows.append(["E9 `planning_wam4`, oracle-filtered goals", PREVIOUS["plan"],
-                     f"{a['success']}/{a['seeds']} clean (seeds {seeds_label(plan['seeds'])}), "
-                     f"{b['success']}/{b['seeds']} with 20 % outliers (seeds "
-                     f"{seeds_label(plan_o['seeds'])}; smallest occlusion margin "
-                     f"{fmt(b['min_occlusion_margin_px'], 1)} px)"])
+        now = (f"{a['success']}/{a['seeds']} clean (seeds {seeds_label(plan['seeds'])}; "
+               f"smallest occlusion margin {fmt(a['min_occlusion_margin_px'], 1)} px)")
+        if plan_o is not None:
+            b = next(iter(plan_o["conditions"].values()))["summary"]
+            now += (f", {b['success']}/{b['seeds']} with 20 % outliers (seeds "
+                    f"{seeds_label(plan_o['seeds'])}; smallest occlusion margin "
+                    f"{fmt(b['min_occlusion_margin_px'], 1)} px)")
+        else:
+            now += "; 20 % outliers not re-run (`--only planning_more`)"
+        rows.append(["E9 `planning_wam4`, oracle-filtered goals", PREVIOUS["plan"], now])
+    u = load("planning_wam4_unfiltered.json")
+    if u is not None:
+        c = next(iter(u["conditions"].values()))["summary"]
+        o = c["baselines"].get("oracle rrtconnect", {})
+        rows.append(["E9 `planning_wam4`, unfiltered goals", "not measured",
+                     f"{c['success']}/{c['seeds']} (the oracle solves {o.get('solved', '-')}/"
+                     f"{c['seeds']} of the same goals)"])
     f = load("fault_campaign.json")
     if f is not None:
         s = f["summary"]
