@@ -1,10 +1,10 @@
-"""Speed of one closed-loop servo step with a 5,000-sample memory (issue 4, acceptance item 3).
+"""Speed of one closed-loop servo step with a 5,000-sample memory (the bar: 2 ms).
 
     python benchmarks/bench_loop.py [--quick] [--out bench_loop.json]
 
 The system is the ``servo_occlusion_local`` scenario's: the 4-DOF WAM, four target points and a
 tracked triangle (three vertices, its own memory), explored for 5,000 samples. Episodes of that
-scenario (seeded goals) are servoed with the QP step; every step does what issue 4 lists:
+scenario (seeded goals) are servoed with the QP step; every step does all the method's work:
 neighbour search, point-wise GM-IRLS on the target and on the obstacle (one batch), labelling
 and replacement of outlier points, and the QP.
 
@@ -21,7 +21,7 @@ baseline timed in the same run on the same readings:
 - ``qp_solve``: the CasADi solver call alone, and ``qp_step``: the whole ``QPServo.step``,
   against numpy's pinv law on the same step (``numpy_pinv_law``).
 
-The issue's bars: ``loop_step`` <= 2 ms, ``qp_solve`` <= 0.2 ms.
+The bars: ``loop_step`` <= 2 ms, ``qp_solve`` <= 0.2 ms.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 
 from uvsopt.control.loop import LoopSettings, MemorySource, qp_law, run_servo
 from uvsopt.control.qp import QPServo
-from uvsopt.runners.servo import _qp_settings, build_memory
+from uvsopt.runners.servo import build_memory, qp_settings
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.setup import build_world, task_goal
 from uvsopt.sim.world import SimulatedSystem
@@ -76,7 +76,7 @@ def episodes(n: int, samples: int) -> dict[str, Any]:
                               k=ctl["k"], estimator="gm", grow=True)
         servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                         world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
-                        settings=_qp_settings(ctl))
+                        settings=qp_settings(ctl))
         law = Recorder(qp_law(servo))
         res = run_servo(system, system, s_goal, source, law,
                         LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
@@ -137,7 +137,7 @@ def time_qp(data: dict[str, Any], repeat: int) -> tuple[np.ndarray, np.ndarray, 
     problems = [(q, s, sg, source.estimate(q, s, so)) for q, s, sg, so in data["readings"]]
     servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                     world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
-                    settings=_qp_settings(ctl))
+                    settings=qp_settings(ctl))
     step, solve, pinv = [], [], []
     for _ in range(repeat):
         for q, _s, sg, est in problems:

@@ -40,10 +40,11 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 import numpy as np
 
 from uvsopt.control.loop import BroydenSource, LoopSettings, orthogonal_motions, run_servo
-from uvsopt.scenario import build_world, load_scenario
+from uvsopt.scenario import load_scenario
 from uvsopt.sim.camera import PinholeCamera, rpy_matrix
 from uvsopt.sim.markers import place_tags
 from uvsopt.sim.renderer import OpenCVRenderer, make_renderer, pixel_scene
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.world import SimulatedSystem
 from uvsopt.sweep import one_blas_thread
 from uvsopt.vision import AprilTagTracker, AprilTagTrackerSettings, detect_tag_list

@@ -23,7 +23,7 @@ from uvsopt.control.loop import (
     run_servo,
 )
 from uvsopt.control.qp import QPServo
-from uvsopt.runners.servo import _qp_settings, build_memory
+from uvsopt.runners.servo import build_memory, qp_settings
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.setup import build_world, random_goal
 from uvsopt.sim.world import SimulatedSystem
@@ -75,7 +75,7 @@ def servo(setup: dict[str, Any], fault: Any = None, *, q_goal: np.ndarray | None
     if law == "qp":
         qp = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                      world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
-                     settings=_qp_settings(cfg["controller"]))
+                     settings=qp_settings(cfg["controller"]))
         step_law = qp_law(qp)
     else:
         step_law = pinv_law(0.6, max_step=0.1)

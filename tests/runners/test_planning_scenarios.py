@@ -19,7 +19,7 @@ from uvsopt.run import run_scenario
 from uvsopt.runners.planning import experiment_settings, run
 from uvsopt.scenario import load_scenario
 
-#: The issue's bar on the executed trajectory's true FOV margin: zeta_fov - 2 px.
+#: A bar on the executed trajectory's true FOV margin: zeta_fov - 2 px.
 FOV_TOL = 10.0 - 2.0
 
 PLANNING_KEYS = ("planning_status", "planning_time_s", "tree_nodes", "waypoints",
@@ -113,6 +113,40 @@ def test_a_given_goal_is_used_as_is(tmp_path):
     with np.load(tmp_path / "trajectory.npz") as z:
         np.testing.assert_allclose(z["q_goal"], cfg["task"]["goal"])
     assert m["refused_goals"] == 0
+
+
+def test_refused_goals_are_counted_per_filter(monkeypatch):
+    # Each filter's refusals are counted apart and sum to the total. The oracle is replaced by
+    # one that refuses the first two goals it is asked about (the oracle itself is tested with
+    # the planner); the obstacle filter is the real one, so the goal returned is the third
+    # drawn goal whose image shows the obstacle, and the draws skipped before it are the
+    # obstacle filter's refusals. With the oracle filter off it refuses nothing.
+    import uvsopt.runners.planning as planning
+    from uvsopt.sim.setup import build_world, task_goal
+
+    asked: list[int] = []
+
+    def oracle(*args, seed, **kw):
+        asked.append(seed)
+        return {"solved": len(asked) > 2}
+
+    monkeypatch.setattr(planning, "_rrtconnect", oracle)
+    cfg = load_scenario("planning_wam4")
+    world, q0 = build_world(cfg)
+    for solvable, oracle_refusals, kept in ((False, 0, 1), (True, 2, 3)):
+        asked.clear()
+        exp = experiment_settings(load_scenario("planning_wam4",
+                                                {"experiment.solvable_goals": solvable}))
+        q_goal, r = planning.draw_goal(cfg, exp, world, q0, np.random.default_rng(7))
+        assert r["refused_goals_oracle"] == oracle_refusals and len(asked) == oracle_refusals + (
+            1 if solvable else 0)
+        assert r["refused_goals"] == r["refused_goals_obstacle_view"] + oracle_refusals
+        rng = np.random.default_rng(7)
+        draws = [task_goal(world, q0, cfg["task"], rng) for _ in range(r["refused_goals"] + 1)]
+        in_view = [planning._obstacles_in_view(world, q) for q in draws]
+        assert sum(in_view) == kept and in_view[-1]
+        assert len(in_view) - sum(in_view) == r["refused_goals_obstacle_view"]
+        np.testing.assert_array_equal(draws[-1], q_goal)
 
 
 @pytest.mark.parametrize(

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from uvsopt.errors import InputError, ScenarioError
-from uvsopt.scenario import build_world, load_scenario
+from uvsopt.scenario import load_scenario
 from uvsopt.sim.pixels import PixelWorld
+from uvsopt.sim.setup import build_world
 from uvsopt.sim.world import SimulatedSystem
 from uvsopt.vision import AprilTagTracker, VideoCamera
 

@@ -90,12 +90,16 @@ class StepRecord:
         The loop's guard changed the law's step (joint limits, or a non-finite step).
     guard : str
         What the guard did.
+    guard_clipped : bool
+        The law asked for a step out of the joint limits, which the guard clipped (a law's
+        failure the guard hides, so the judge counts it).
     """
 
     estimate_status: str
     report: StepReport | None = None
     clipped: bool = False
     guard: str = ""
+    guard_clipped: bool = False
 
     def as_info(self) -> dict[str, Any]:
         """The record as one plain mapping: ``status``, the report's fields, the guard's."""
@@ -105,6 +109,7 @@ class StepRecord:
         if self.clipped:
             out["clipped"] = True
             out["guard"] = self.guard
+            out["guard_clipped"] = self.guard_clipped
         return out
 
 
@@ -115,7 +120,8 @@ class LoopResult:
     ``status`` is one of :data:`STATUSES`; ``reason`` says in words why the loop stopped.
     ``records[t]`` is what step t's estimate and law reported (for the QP law: status, solve
     time, slack, binding constraints and measured margins) and whether the loop's joint-limit
-    guard shortened the step; :attr:`info` gives the same as plain mappings.
+    guard changed the step (``guard_clipped`` when the law asked for a step out of the joint
+    limits); :attr:`info` gives the same as plain mappings.
     ``constraint_events`` lists every probable margin violation the law reported
     (``{"step", "constraint", "margin_px", "estimated_margin_px"}``, see
     :class:`~uvsopt.control.qp_law.QPLaw`); with any, a converged run ends
@@ -164,9 +170,13 @@ class LoopResult:
             "min_fov_margin_px": column("min_fov_margin_px"),
             "min_occlusion_margin_px": column("min_occlusion_margin_px"),
             "clipped": np.array([r.clipped for r in self.records]),
+            "guard_clipped": np.array([r.guard_clipped for r in self.records]),
             "constraint_events": np.array([0 if r is None else len(r.constraint_events)
                                            for r in reports]),
         }
+
+
+_LIMIT_CLIP = "step clipped to the joint limits"
 
 
 def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Array, list[str]]:
@@ -179,7 +189,7 @@ def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Arr
         lo, hi = limits
         clipped = np.clip(dq, np.minimum(lo - q, 0.0), np.maximum(hi - q, 0.0))
         if not np.array_equal(clipped, dq):
-            notes.append("step clipped to the joint limits")
+            notes.append(_LIMIT_CLIP)
             dq = clipped
     return dq, notes
 
@@ -287,7 +297,8 @@ def run_servo(
         events += [{"step": t, **ev.as_dict()} for ev in report.constraint_events]
         rules.stepped(report)
         times.append(time.perf_counter() - t0)
-        records.append(StepRecord(est.status, report, bool(notes), "; ".join(notes)))
+        records.append(StepRecord(est.status, report, bool(notes), "; ".join(notes),
+                                  _LIMIT_CLIP in notes))
         arm.command(dq)
         q = arm.read_joints()
         s = model.features(camera.read_features())

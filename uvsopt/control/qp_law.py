@@ -41,6 +41,9 @@ class QPLaw:
     the safety distance (``zeta_fov / 2``, ``zeta_vov / 2``) from the border or the obstacle
     (a tracker loses a point only once it is out). A dropout elsewhere, and a loss of the whole
     frame (nothing to estimate the motion from), are not events (:class:`ConstraintEvent`).
+    The detector (its half-safety-distance threshold, the similarity fit) was developed on the
+    failures of the fault campaign at campaign seed 0; docs/fault_campaign.md reports it on
+    campaign seed 1000, whose seeds it never saw.
 
     With robust dampers (``servo.settings.prediction_tol_px > 0``) the law measures, for every
     target point and obstacle vertex seen at two consecutive steps, how far its displacement

@@ -102,7 +102,7 @@ class BroydenSource:
 
 
 class MemorySource:
-    """Robust Jacobians and outlier replacement from visual-motor memories (SPEC.md A.2-A.8).
+    """Robust Jacobians and outlier replacement from visual-motor memories (docs/method.md §3).
 
     At each reading: the robust local Jacobian of the target (and of each obstacle) from the K
     nearest stored samples in joint space, the reading's outlier points labelled and replaced,
@@ -128,7 +128,7 @@ class MemorySource:
     obstacle_dbs : sequence of VisualMotorDatabase
         One per obstacle, (P, N) -> (P, 2 V_k).
     k : int
-        Neighbours per estimate (SPEC.md: 100).
+        Neighbours per estimate (the source: 100).
     estimator : str
         M-estimator name ("gm" default; "ls" is the LLS baseline).
     grow : bool

@@ -2,7 +2,7 @@
 
 The robust estimator solves (4.7), ``J = argmin_J sum_k rho(||ds_k - J dq_k|| / sigma)``, by
 iteratively reweighted least squares (IRLS), whole-vector or point-wise (4.22)-(4.23). The
-choices SPEC.md section 3 leaves open were settled by experiment (docs/estimation_choices.md):
+choices docs/method.md §3 leaves open were settled by experiment (docs/estimation_choices.md):
 
 1. a high-breakdown start, ``init="lts"``: least squares, then one least-trimmed-squares
    concentration step on the half of the rows with the smallest residuals. Both readings of the
@@ -77,8 +77,8 @@ _MAX_COND = 1e10
 # Relative Tikhonov term that keeps the normal equations solvable when weights vanish; far
 # below any statistical precision.
 _RIDGE = 1e-12
-# Problems per chunk of a batch: the working arrays then stay in cache.
-_CHUNK = 128
+#: Problems per chunk of a batch: the working arrays then stay in cache.
+CHUNK = 128
 _STATUS_ARRAY = np.asarray(STATUSES)
 
 
@@ -123,7 +123,7 @@ class JacobianFit:
 
 @dataclass(frozen=True)
 class _Solution:
-    """Batched result of :func:`_irls` (B problems, m groups, R rows, P unknowns, d outputs)."""
+    """Batched result of :func:`irls_fit` (B problems, m groups, R rows, P unknowns, d outputs)."""
 
     coef: NDArray[np.float64]  # (B, m, P, d); NaN for failed groups
     weights: NDArray[np.float64]  # (B, m, R)
@@ -154,7 +154,7 @@ except ImportError:  # pragma: no cover - a numpy without the private module
         return np.linalg.solve(A, b)
 
 
-def _masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+def masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
     """Median over the last axis of the entries where ``valid``; NaN where none is."""
     return _MaskedMedian(valid)(x)
 
@@ -257,7 +257,7 @@ class _Work:
         self.__dict__[name] = value
 
 
-def _irls(
+def irls_fit(
     X: NDArray[np.float64],
     Yt: NDArray[np.float64],
     valid: NDArray[np.bool_],
@@ -390,7 +390,7 @@ def _irls(
                 if all_valid:
                     loc = median(r, None)
                 else:
-                    loc = _masked_median(r, np.broadcast_to(valid[:, :, None, :], r.shape))
+                    loc = masked_median(r, np.broadcast_to(valid[:, :, None, :], r.shape))
                 r -= loc[..., None]
             x = _norms_over_d(r, overwrite=True)
             h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
@@ -586,7 +586,7 @@ def _ridge(P: int, R: int) -> NDArray[np.float64]:
     return eye
 
 
-def _settings(
+def fit_settings(
     estimator: str | MEstimator,
     max_iter: int = 20,
     tol: float = 1e-6,
@@ -594,7 +594,7 @@ def _settings(
     init: str = "lts",
     refine: str = "ls",
 ) -> tuple[MEstimator, dict[str, Any]]:
-    """Check the fit settings; return the estimator and the keyword arguments of :func:`_irls`."""
+    """Check the fit settings; the estimator and the keyword arguments of :func:`irls_fit`."""
     est = get_estimator(estimator)
     check_positive(max_iter, "max_iter", integer=True)
     check_positive(tol, "tol", allow_zero=True)
@@ -705,10 +705,10 @@ def robust_jacobian(
     t0 = time.perf_counter()
     dq = as_array(dq, "dq", shape=(None, None))
     ds = as_array(ds, "ds", shape=(dq.shape[0], None), allow_nan=True)
-    est, settings = _settings(estimator, max_iter, tol, sigma_update, init, refine)
+    est, settings = fit_settings(estimator, max_iter, tol, sigma_update, init, refine)
     K, N = dq.shape
     Yt, valid = group_features(ds[None], pointwise, "ds")
-    sol = _irls(dq[None], Yt, valid, est, **settings)
+    sol = irls_fit(dq[None], Yt, valid, est, **settings)
     J = coef_to_jacobian(sol.coef, N)[0]
     weights, inliers = sol.weights[0].T, sol.inliers[0].T
     sigma: float | NDArray[np.float64] = sol.sigma[0]

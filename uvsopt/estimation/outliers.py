@@ -4,7 +4,7 @@ The K+1 fit
 -----------
 The query ``(q, s)`` and its K neighbours ``(q_k, s_k)`` are fitted together by the *affine*
 model ``s_k ~ b + J (q_k - q)`` (robust, point-wise by default). This is the difference
-formulation of SPEC.md section 3 with the reference taken at the (weighted) centroid of the
+formulation of docs/method.md section 3 with the reference taken at the (weighted) centroid of the
 K+1 samples, re-centred by every weighted solve, so the query is one row like any other:
 
 - with the query itself as reference (``ds_k = s - s_k``) the query's row is ``0 = J 0`` and
@@ -31,13 +31,13 @@ from numpy.typing import ArrayLike, NDArray
 from uvsopt._validation import as_array, check_choice
 from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import (
-    _CHUNK,
+    CHUNK,
     JacobianFit,
-    _irls,
-    _masked_median,
-    _settings,
     coef_to_jacobian,
+    fit_settings,
     group_features,
+    irls_fit,
+    masked_median,
 )
 
 __all__ = ["LocalEstimate", "BatchEstimate", "local_estimate", "local_estimate_batch"]
@@ -156,7 +156,7 @@ def _affine_problem(
             srt = np.sort(Yt, axis=-1)
             centre = 0.5 * (srt[..., (R - 1) // 2] + srt[..., R // 2])
         else:
-            centre = _masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
+            centre = masked_median(Yt, np.broadcast_to(valid[:, :, None, :], Yt.shape))
             centre[np.isnan(centre)] = 0.0
         Yt -= centre[..., None]
     if not (all_finite and np.isfinite(Yt).all()):  # |s| near 1e308, or a q_k - q overflow
@@ -186,12 +186,12 @@ def _local(
             f"unknown keyword argument(s) {sorted(unknown)}; the fit takes max_iter, tol, "
             "sigma_update, init and refine"
         )
-    est, settings = _settings(estimator, **fit_kwargs)
+    est, settings = fit_settings(estimator, **fit_kwargs)
     B, K, N = Q_nb.shape
     M = S_nb.shape[-1]
     dq, X, Yt, valid = _affine_problem(Q, S, Q_nb, S_nb, pointwise)
     m, d = Yt.shape[1], Yt.shape[2]
-    sol = _irls(X, Yt, valid, est, offset_col=N, **settings)
+    sol = irls_fit(X, Yt, valid, est, offset_col=N, **settings)
     J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
     failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
 
@@ -213,7 +213,7 @@ def _local(
             cand = S_nb[redo]
         cand = cand.reshape(redo.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
         use = np.broadcast_to(sol.inliers[redo, :, None, :K], cand.shape)
-        repl = _masked_median(cand, use).reshape(redo.size, M)  # NaN: no inlier neighbour
+        repl = masked_median(cand, use).reshape(redo.size, M)  # NaN: no inlier neighbour
         coords = np.repeat(need[redo], d, axis=1)
         s_sub = s_out[redo]
         s_sub[coords] = repl[coords]
@@ -354,8 +354,8 @@ def estimate_in_chunks(
     :func:`local_estimate_batch`.
     """
     parts = []
-    for i in range(0, max(Q.shape[0], 1), _CHUNK):
-        j = min(i + _CHUNK, Q.shape[0])
+    for i in range(0, max(Q.shape[0], 1), CHUNK):
+        j = min(i + CHUNK, Q.shape[0])
         Q_nb, S_nb = neighbours(i, j)
         loc = _local(Q[i:j], None if S is None else S[i:j], Q_nb, S_nb, estimator=estimator,
                      replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs)

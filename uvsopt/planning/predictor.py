@@ -101,7 +101,7 @@ def check_databases(
         ):
             raise InputError(
                 f"obstacle_dbs[{i}] must be aligned on q with target_db (the same joint "
-                f"readings in the same order, SPEC.md section 2), got {len(db)} samples of "
+                f"readings in the same order, docs/method.md section 2), got {len(db)} samples of "
                 f"{db.n_joints} joints against {len(target_db)} of {target_db.n_joints}; build "
                 "both from the same readings"
             )

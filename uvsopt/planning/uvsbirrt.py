@@ -1,4 +1,4 @@
-"""UVSBiRRT: sampling-based planning in the visual-motor space (SPEC.md section 5).
+"""UVSBiRRT: sampling-based planning in the visual-motor space (docs/method.md section 5).
 
 The planner knows no model. It sees the target database ``D_T`` and one database per obstacle
 ``D_O`` (aligned on q), the joint limits, the image size and the goal image, and predicts the

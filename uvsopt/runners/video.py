@@ -17,7 +17,7 @@ import numpy as np
 from uvsopt.errors import ScenarioError
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.servo import run_variant
-from uvsopt.scenario import build_world, goal_image, task_goal
+from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.vision import AprilTagTracker, VideoCamera
 
 DEFAULTS: dict[str, Any] = {

@@ -159,7 +159,7 @@ def tensor_canonical(P2: Array, P3: Array) -> Array:
 
 
 def tensor_to_vector(T: Any) -> Array:
-    """The 27 elements tau_1 .. tau_27 in the order of SPEC.md §6 (down the columns of each T_i).
+    """The 27 elements tau_1 .. tau_27 in the order of docs/method.md §6 (down each T_i's columns).
 
     Parameters
     ----------
