@@ -21,6 +21,8 @@ nav:
   - Scenarios: scenarios.md
   - API by example: api.md
   - API reference: reference.md
+  - The method: method.md
+  - Through pixels: pixels.md
   - Architecture: architecture.md
   - Estimation choices: estimation_choices.md
   - Results: results.md
