@@ -18,7 +18,7 @@ Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-104
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
 planning_wam3 and planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign
-seed 1000 (5 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
+seed 1000 (20 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
 """
@@ -145,7 +145,7 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     plan = sweep(plan_runs)
     out["planning_more"] = sweep(more)
     out["planning"] = plan
-    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", ["experiment.seeds=5"],
+    out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]
     # The figures the docs show: one run of each, at the first fresh seed.
