@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 
 from uvsopt.control.loop import LoopSettings, MemorySource, qp_law, run_servo
 from uvsopt.control.qp import QPServo
-from uvsopt.runners.servo import build_memory, qp_settings
+from uvsopt.runners.variants import build_memory, qp_settings
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.setup import build_world, task_goal
 from uvsopt.sim.world import SimulatedSystem

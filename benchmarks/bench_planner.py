@@ -34,7 +34,7 @@ import numpy as np
 
 from uvsopt.planning.uvsbirrt import VisualMotorSpace, plan
 from uvsopt.runners import planning as runner
-from uvsopt.runners.servo import build_memory
+from uvsopt.runners.variants import build_memory
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.setup import build_world
 

@@ -23,7 +23,7 @@ from uvsopt.control.loop import (
     run_servo,
 )
 from uvsopt.control.qp import QPServo
-from uvsopt.runners.servo import build_memory, qp_settings
+from uvsopt.runners.variants import build_memory, qp_settings
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.setup import build_world, random_goal
 from uvsopt.sim.world import SimulatedSystem

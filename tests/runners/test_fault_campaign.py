@@ -17,18 +17,14 @@ from uvsopt.errors import ScenarioError
 from uvsopt.runners import _REGISTRY
 from uvsopt.runners.faults import (
     DEFAULTS,
-    FAULT_KINDS,
-    Fault,
-    FaultySystem,
     build_task,
-    corrupt_memory,
     experiment_settings,
-    parse_fault,
     run,
     run_faulty,
     verdict,
 )
 from uvsopt.scenario import load_scenario
+from uvsopt.sim.faults import FAULT_KINDS, Fault, FaultySystem, corrupt_memory, parse_fault
 
 
 @pytest.fixture

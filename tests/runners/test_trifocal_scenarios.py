@@ -15,8 +15,10 @@ import pytest
 
 import uvsopt.runners
 from uvsopt.errors import ScenarioError
-from uvsopt.runners.trifocal import goal_pose, interaction_matrix, rotation_zyx, run
+from uvsopt.runners.trifocal import run
 from uvsopt.scenario import load_scenario
+from uvsopt.sim.ibvs import interaction_matrix
+from uvsopt.sim.poses import goal_pose, rotation_zyx
 
 QUICK = {"tracker.noise_px": 0.0, "experiment.noise_free": False, "experiment.six_point": False}
 KEYS = ("success", "final_position_error_m", "final_rotation_error_deg", "steps",

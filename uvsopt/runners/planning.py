@@ -40,7 +40,7 @@ from uvsopt.planning.goal import GoalSettings
 from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace, plan
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
-from uvsopt.runners.servo import build_memory, parse_variant, qp_settings, run_variant
+from uvsopt.runners.variants import build_memory, parse_variant, qp_settings, run_variant
 from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
 

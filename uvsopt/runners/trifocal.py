@@ -64,7 +64,15 @@ from uvsopt.control.loop import LoopSettings, MemorySource, pinv_law, run_servo
 from uvsopt.errors import ScenarioError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.runners.judge import CONVERGED, margin_metrics, save_trajectory
+from uvsopt.sim.ibvs import interaction_matrix, normalised_points
+from uvsopt.sim.poses import (
+    camera_jacobian,
+    goal_pose,
+    inverse_kinematics,
+    log_rotation,
+)
 from uvsopt.sim.setup import build_world
+from uvsopt.sim.textured_views import front_hits, render_view, scene_quads, visible_point
 from uvsopt.sim.world import SimulatedSystem, World
 from uvsopt.trifocal.features import nonzero_mask
 from uvsopt.trifocal.servo import (
@@ -75,6 +83,7 @@ from uvsopt.trifocal.servo import (
     explore_start,
     tensor_task,
 )
+from uvsopt.vision.orb import orb_triplets
 
 log = logging.getLogger(__name__)
 
@@ -175,75 +184,14 @@ def _bars(cfg: dict[str, Any], exp: dict[str, Any]) -> tuple[float, float]:
 # --------------------------------------------------------------------------- the goal (sim side)
 
 
-def rotation_zyx(angles_deg: Any) -> Array:
-    """``Rz(z) Ry(y) Rx(x)`` (3, 3) of intrinsic Z-Y-X Euler angles [z, y, x] in degrees."""
-    z, y, x = np.radians(np.asarray(angles_deg, float))
-    cz, sz, cy, sy, cx, sx = np.cos(z), np.sin(z), np.cos(y), np.sin(y), np.cos(x), np.sin(x)
-    Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    Ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
-    return Rz @ Ry @ Rx
 
 
-def goal_pose(start_pose: Array, rotation_zyx_deg: Any, translation_cm: Any) -> Array:
-    """World-from-camera pose (4, 4) of the goal camera displaced from the start camera."""
-    D = np.eye(4)
-    D[:3, :3] = rotation_zyx(rotation_zyx_deg)
-    D[:3, 3] = 0.01 * np.asarray(translation_cm, float)
-    return start_pose @ D
 
 
-def camera_jacobian(world: World, q: Array) -> Array:
-    """The camera's body twist Jacobian (6, N), ``[v; w]`` in the camera's axes (sim side)."""
-    J_link = world.robot.frame_jacobian(q, world.mount.link)
-    T = world.mount.link_from_camera
-    R, p = T[:3, :3], T[:3, 3]
-    S = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
-    Ad = np.zeros((6, 6))
-    Ad[:3, :3] = R.T
-    Ad[:3, 3:] = -R.T @ S
-    Ad[3:, 3:] = R.T
-    return Ad @ J_link
 
 
-def _log_rotation(R: Array) -> Array:
-    """Rotation vector (3,) of a rotation matrix (angle in [0, pi])."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = float(np.arccos(c))
-    if theta < 1e-12:
-        return np.zeros(3)
-    if np.pi - theta < 1e-6:
-        B = (R + np.eye(3)) / 2.0
-        i = int(np.argmax(np.diag(B)))
-        axis = B[:, i] / np.sqrt(B[i, i])
-        return theta * axis
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return theta / (2.0 * np.sin(theta)) * w
 
 
-def inverse_kinematics(
-    world: World, pose: Array, q0: Array, *, max_iter: int = 300, tol: float = 1e-10
-) -> tuple[Array, float]:
-    """Joint angles whose camera pose is ``pose``: damped Newton from ``q0`` (sim side).
-
-    Returns the configuration and the final pose error (position m + rotation rad).
-    """
-    q = np.asarray(q0, float).copy()
-    err = np.inf
-    for _ in range(max_iter):
-        T = world.camera_pose(q)
-        R = T[:3, :3]
-        e = np.concatenate([R.T @ (pose[:3, 3] - T[:3, 3]), _log_rotation(R.T @ pose[:3, :3])])
-        err = float(np.linalg.norm(e))
-        if err < tol:
-            break
-        J = camera_jacobian(world, q)
-        dq = J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(6), e)
-        peak = float(np.max(np.abs(dq)))
-        if peak > 0.2:
-            dq *= 0.2 / peak
-        q = q + dq
-    return q, err
 
 
 # --------------------------------------------------------------------------- judging
@@ -270,7 +218,7 @@ def judge_run(
     T_goal = world.camera_pose(q_goal)
     last = poses[-1]
     pos = float(np.linalg.norm(last[:3, 3] - T_goal[:3, 3]))
-    rot = float(np.degrees(np.linalg.norm(_log_rotation(last[:3, :3].T @ T_goal[:3, :3]))))
+    rot = float(np.degrees(np.linalg.norm(log_rotation(last[:3, :3].T @ T_goal[:3, :3]))))
     d = _distance_to_target(world, poses)
     d_goal = float(_distance_to_target(world, T_goal[None])[0])
     fov = np.array([np.min(r.fov_margin_px) for r in records])
@@ -386,7 +334,7 @@ def run_ibvs(cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any],
     cam = world.camera
     system = SimulatedSystem(world, setup.q0, rng=np.random.default_rng([seed, 1]),
                              joint_noise=cfg["robot"]["joint_noise"])
-    x_goal = _normalised(setup.s_goal, cam)
+    x_goal = normalised_points(setup.s_goal, cam)
     status, settled = "max_steps", 0
     for _ in range(ctl["max_steps"]):
         s = system.read_features()
@@ -402,7 +350,7 @@ def run_ibvs(cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any],
             settled = 0
         T = world.camera_pose(system.q)
         Z = ((world.scene.target - T[:3, 3]) @ T[:3, :3])[:, 2]
-        x = _normalised(s, cam)
+        x = normalised_points(s, cam)
         L = interaction_matrix(x, Z)
         v = -gain * np.linalg.lstsq(L, (x - x_goal).ravel(), rcond=None)[0]
         Jc = camera_jacobian(world, system.q)
@@ -414,18 +362,8 @@ def run_ibvs(cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any],
     return status, system.log
 
 
-def _normalised(s: Array, cam: Any) -> Array:
-    x = np.asarray(s, float).reshape(-1, 2)
-    return np.column_stack([(x[:, 0] - cam.cx) / cam.fx, (x[:, 1] - cam.cy) / cam.fy])
 
 
-def interaction_matrix(x: Array, Z: Array) -> Array:
-    """The stacked IBVS interaction matrix (2m, 6) of normalised points (m, 2) at depths Z."""
-    u, v = x[:, 0], x[:, 1]
-    L = np.zeros((len(x), 2, 6))
-    L[:, 0] = np.column_stack([-1 / Z, 0 * u, u / Z, u * v, -(1 + u**2), v])
-    L[:, 1] = np.column_stack([0 * u, -1 / Z, v / Z, 1 + v**2, -u * v, -u])
-    return L.reshape(-1, 6)
 
 
 def run_uvs_points(cfg: dict[str, Any], setup: _Setup, seed: int,
@@ -613,107 +551,14 @@ def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: _Setup,
 # --------------------------------------------------------------------------- ORB (trifocal_orb)
 
 
-def _quads(world: World) -> list[Array]:
-    """The target's points as textured quads (4 corners each: top-left, top-right,
-    bottom-right, bottom-left of the texture)."""
-    P = world.scene.target
-    if len(P) % 4 or len(P) == 0:
-        raise ScenarioError(
-            f"with experiment.orb the target points are quad corners, four per textured "
-            f"plane; got {len(P)} points"
-        )
-    return [P[i : i + 4] for i in range(0, len(P), 4)]
 
 
-def _front_hits(C: Array, rays: Array, quads: list[Array]) -> Array:
-    """World points (n, 3) where rays (n, 3) from C first meet a quad (NaN: none)."""
-    from uvsopt.sim.scene import points_in_polygon
-
-    best = np.full(len(rays), np.inf)
-    hits = np.full((len(rays), 3), np.nan)
-    for Q in quads:
-        n = np.cross(Q[1] - Q[0], Q[3] - Q[0])
-        denom = rays @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((Q[0] - C) @ n) / denom
-        X = C + t[:, None] * rays
-        e1 = (Q[1] - Q[0]) / np.linalg.norm(Q[1] - Q[0])
-        e2 = np.cross(n / np.linalg.norm(n), e1)
-        poly = np.column_stack([(Q - Q[0]) @ e1, (Q - Q[0]) @ e2])
-        pts = np.column_stack([(X - Q[0]) @ e1, (X - Q[0]) @ e2])
-        ok = np.isfinite(t) & (t > 1e-9) & points_in_polygon(np.nan_to_num(pts), poly)
-        nearer = ok & (t < best)
-        best[nearer] = t[nearer]
-        hits[nearer] = X[nearer]
-    return hits
 
 
-def _visible_point(world: World, pose: Array, X: Array, quads: list[Array]) -> Array:
-    """Pixels (n, 2) of world points X seen from ``pose``, NaN where hidden or outside."""
-    C = pose[:3, 3]
-    px = np.full((len(X), 2), np.nan)
-    ok = np.isfinite(X).all(axis=1)
-    front = _front_hits(C, X[ok] - C, quads)
-    proj = world.camera.project_world(X[ok], pose)
-    with np.errstate(invalid="ignore"):
-        seen = (np.linalg.norm(front - X[ok], axis=1) < 1e-6) & world.camera.in_image(proj)
-    proj[~seen] = np.nan
-    px[ok] = proj
-    return px
 
 
-def _render(world: World, pose: Array, quads: list[Array], textures: list[Any]) -> Any:
-    """The camera image of the textured quads, farther quads drawn first."""
-    import cv2
-
-    from uvsopt.sim.render import RenderStyle, render_textured
-
-    style = RenderStyle()
-    size = world.camera.image_size
-    depth = [float(np.mean(((Q - pose[:3, 3]) @ pose[:3, :3])[:, 2])) for Q in quads]
-    image = None
-    for i in np.argsort(depth)[::-1]:
-        corners = world.camera.project_world(quads[i], pose)
-        layer = render_textured(corners, size, texture=textures[i], style=style)
-        if image is None:
-            image = layer
-            continue
-        mask = np.zeros(image.shape[:2], np.uint8)
-        cv2.fillConvexPoly(mask, np.round(corners).astype(np.int32), 1)
-        image[mask > 0] = layer[mask > 0]
-    return image
 
 
-def orb_triplets(images: list[Any], n_features: int, ratio: float) -> dict[str, Any]:
-    """ORB keypoints in three images, matched 1-2 and 2-3 (ratio test), chained to triplets.
-
-    Returns the triplets' pixels ``x1, x2, x3`` (n, 2) and the keypoint counts.
-    """
-    import cv2
-
-    orb = cv2.ORB_create(nfeatures=n_features)  # type: ignore[attr-defined]
-    found = [orb.detectAndCompute(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY), None) for im in images]
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-
-    def match(a: int, b: int) -> dict[int, int]:
-        da, db = found[a][1], found[b][1]
-        if da is None or db is None or len(db) < 2:
-            return {}
-        out = {}
-        for pair in matcher.knnMatch(da, db, k=2):
-            if len(pair) == 2 and pair[0].distance < ratio * pair[1].distance:
-                out[pair[0].queryIdx] = pair[0].trainIdx
-        return out
-
-    m12, m23 = match(0, 1), match(1, 2)
-    chain = [(i, j, m23[j]) for i, j in m12.items() if j in m23]
-    pts = [np.array([kp.pt for kp in f[0]]).reshape(-1, 2) for f in found]
-    idx = np.array(chain, int).reshape(-1, 3)
-    return {
-        "x1": pts[0][idx[:, 0]], "x2": pts[1][idx[:, 1]], "x3": pts[2][idx[:, 2]],
-        "keypoints": [len(f[0]) for f in found], "matches_12": len(m12),
-        "matches_23": len(m23),
-    }
 
 
 def run_orb(cfg: dict[str, Any], exp: dict[str, Any], *, seed: int, out_dir: Path,
@@ -731,20 +576,20 @@ def run_orb(cfg: dict[str, Any], exp: dict[str, Any], *, seed: int, out_dir: Pat
 
     t0 = time.perf_counter()
     world, q0, q_goal = _world_and_goal(cfg, exp)
-    quads = _quads(world)
+    quads = scene_quads(world)
     q_mid = 0.5 * (q0 + q_goal)
     poses = [world.camera_pose(q) for q in (q0, q_mid, q_goal)]
     size = int(exp["texture_px"])
     textures = [make_texture((size, size), rng=np.random.default_rng([seed, 20 + i]))
                 for i in range(len(quads))]
-    images = [_render(world, T, quads, textures) for T in poses]
+    images = [render_view(world, T, quads, textures) for T in poses]
     trip = orb_triplets(images, int(exp["orb_features"]), float(exp["orb_ratio"]))
     x1, x2, x3 = trip["x1"], trip["x2"], trip["x3"]
     # Ground truth of each triplet: the start pixel's surface point seen in views 2 and 3.
     rays = np.column_stack([x1, np.ones(len(x1))]) @ np.linalg.inv(world.camera.K).T
-    X = _front_hits(poses[0][:3, 3], rays @ poses[0][:3, :3].T, quads)
-    true2 = _visible_point(world, poses[1], X, quads)
-    true3 = _visible_point(world, poses[2], X, quads)
+    X = front_hits(poses[0][:3, 3], rays @ poses[0][:3, :3].T, quads)
+    true2 = visible_point(world, poses[1], X, quads)
+    true3 = visible_point(world, poses[2], X, quads)
     with np.errstate(invalid="ignore"):
         err = np.maximum(np.linalg.norm(true2 - x2, axis=1), np.linalg.norm(true3 - x3, axis=1))
     correct = np.nan_to_num(err, nan=np.inf) < 3.0
@@ -758,7 +603,7 @@ def run_orb(cfg: dict[str, Any], exp: dict[str, Any], *, seed: int, out_dir: Pat
         a, b = rng.uniform(0.05, 0.95, (2, 400))
         samples.append(Q[0] + np.outer(a, Q[1] - Q[0]) + np.outer(b, Q[3] - Q[0]))
     Y = np.vstack(samples)
-    gt = [_visible_point(world, T, Y, quads) for T in poses]
+    gt = [visible_point(world, T, Y, quads) for T in poses]
     both = np.isfinite(np.hstack(gt)).all(axis=1)
     gt = [g[both] for g in gt]
     K = world.camera.K

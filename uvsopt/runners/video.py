@@ -16,7 +16,7 @@ import numpy as np
 
 from uvsopt.errors import ScenarioError
 from uvsopt.runners._settings import merge_experiment
-from uvsopt.runners.servo import run_variant
+from uvsopt.runners.variants import run_variant
 from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.vision import AprilTagTracker, VideoCamera
 
