@@ -79,3 +79,11 @@ def _true_occlusion(z: Any) -> np.ndarray:
         px = (cam @ K.T)[:, :2] / cam[:, 2:3]
         out.append(np.min(polygon_signed_distance(s.reshape(-1, 2), px).d))
     return np.array(out)
+
+
+def test_an_experiment_key_the_servo_kind_would_ignore_is_refused(tmp_path):
+    from uvsopt.errors import ScenarioError
+    from uvsopt.run import run_scenario
+
+    with pytest.raises(ScenarioError, match="experiment.trials"):
+        run_scenario("broyden_wam4", out=tmp_path, overrides=["experiment.trials=3"])

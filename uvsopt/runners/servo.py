@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from uvsopt.errors import ScenarioError
 from uvsopt.runners.judge import save_trajectory
 from uvsopt.runners.variants import build_memory, parse_variant, run_variant
 from uvsopt.sim.setup import build_world, goal_image, task_goal
@@ -22,6 +23,12 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         progress: bool = False, figures: bool = True) -> dict[str, Any]:
     """Run one servo scenario (every variant); write trajectory.npz and, with ``figures``,
     servo.png and scene.html (sweeps turn them off)."""
+    if cfg["experiment"]:
+        # The servo kind has no experiment settings: a key there would be ignored.
+        raise ScenarioError(
+            f"scenario kind 'servo' takes no experiment keys, got "
+            f"{sorted('experiment.' + k for k in cfg['experiment'])}"
+        )
     rng = np.random.default_rng(seed)
     world, q0 = build_world(cfg)
     task, ctl = cfg["task"], cfg["controller"]
