@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, as_rng, check_positive
 from uvsopt.errors import InputError, InputTypeError
+from uvsopt.vision.images import check_colour
 
 __all__ = [
     "RenderStyle",
@@ -59,17 +60,6 @@ _UNIT_CIRCLE = np.stack(
 # --------------------------------------------------------------------------- checks
 
 
-def _check_colour(value: Any, name: str) -> Colour:
-    ok = (
-        isinstance(value, (tuple, list))
-        and len(value) == 3
-        and all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) for c in value)
-    )
-    if not ok:
-        raise InputTypeError(f"{name} must be a (B, G, R) tuple of three ints, got {value!r}")
-    if not all(0 <= int(c) <= 255 for c in value):
-        raise InputError(f"{name} channels must lie in [0, 255], got {tuple(value)!r}")
-    return (int(value[0]), int(value[1]), int(value[2]))
 
 
 def _check_image_size(image_size: Any) -> tuple[int, int]:
@@ -133,7 +123,7 @@ class RenderStyle:
 
     def __post_init__(self) -> None:
         for name in ("background", "target_colour", "obstacle_colour"):
-            _check_colour(getattr(self, name), f"style.{name}")
+            check_colour(getattr(self, name), f"style.{name}")
         check_positive(self.dot_radius_px, "style.dot_radius_px")
         check_positive(self.line_width_px, "style.line_width_px")
         if not isinstance(self.antialias, bool):
@@ -289,7 +279,7 @@ def draw_obstacles(
             raise InputError(
                 f"obstacle_colours must give one colour per obstacle ({n}), got {len(colours)}"
             )
-        colours = [_check_colour(c, f"obstacle_colours[{i}]") for i, c in enumerate(colours)]
+        colours = [check_colour(c, f"obstacle_colours[{i}]") for i, c in enumerate(colours)]
     height, width = img.shape[:2]
     for i in _check_depth_order(depth_order, n):
         P = polygons[i]
