@@ -38,6 +38,7 @@ from uvsopt.errors import ScenarioError
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, plan_and_servo
 from uvsopt.planning.goal import GoalSettings
 from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace, plan
+from uvsopt.problem import VisualMotorProblem
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.runners.variants import build_memory, parse_variant, qp_settings, run_variant
@@ -344,12 +345,12 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         final=LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
                            settle_steps=ctl["settle_steps"]),
     )
-    space = VisualMotorSpace.from_databases(target_db, obstacle_dbs, world.robot.lower,
-                                            world.robot.upper, world.camera.image_size, settings)
+    space = VisualMotorSpace.from_problem(_problem(target_db, obstacle_dbs, world, settings),
+                                          settings)
+    executed = _problem(target_db.copy(), [db.copy() for db in obstacle_dbs], world, settings)
     result = plan_and_servo(
-        system, system, target_db.copy(), [db.copy() for db in obstacle_dbs], s_goal,
-        world.robot.lower, world.robot.upper, world.camera.image_size, planner=settings,
-        qp=qp_settings(ctl), follow=follow, q_goal=q_goal if exp["known_goal"] else None,
+        system, system, executed, s_goal, planner=settings, qp=qp_settings(ctl), follow=follow,
+        q_goal=q_goal if exp["known_goal"] else None,
         algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
         space=space, rng=np.random.default_rng([seed, 2]),
     )
@@ -390,8 +391,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
             **true_path_margins(world, oracle["q"]),
         }
     if "uvsrrt" in exp["baselines"]:
-        single = plan(target_db, obstacle_dbs, q0, s_goal, world.robot.lower, world.robot.upper,
-                      world.camera.image_size, settings,
+        single = plan(_problem(target_db, obstacle_dbs, world, settings), q0, s_goal, settings,
                       q_goal=q_goal if exp["known_goal"] else None, algorithm="uvsrrt",
                       time_limit=exp["time_limit"], rng=np.random.default_rng([seed, 3]))
         baselines["uvsrrt"] = {**plan_metrics(single, q_goal), **true_path_margins(world,
@@ -481,3 +481,11 @@ def _true_errors(log_: list[Any], s_goal_true: np.ndarray) -> np.ndarray:
     from uvsopt.control.law import image_error_rms
 
     return np.array([image_error_rms(r.s_true, s_goal_true) for r in log_])
+
+
+def _problem(target_db: Any, obstacle_dbs: list[Any], world: World,
+             settings: UVSPlannerSettings) -> VisualMotorProblem:
+    """The planning problem of the memories, the arm's limits, the image and the margins."""
+    return VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
+                              world.camera.image_size, zeta_fov=settings.zeta_fov,
+                              zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
