@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, as_rng, check_positive
 from uvsopt.errors import InputError, InputTypeError
-from uvsopt.vision.images import check_colour
+from uvsopt.vision.images import check_colour, check_image
 
 __all__ = [
     "RenderStyle",
@@ -60,8 +60,6 @@ _UNIT_CIRCLE = np.stack(
 # --------------------------------------------------------------------------- checks
 
 
-
-
 def _check_image_size(image_size: Any) -> tuple[int, int]:
     ok = (
         isinstance(image_size, (tuple, list, np.ndarray))
@@ -76,19 +74,6 @@ def _check_image_size(image_size: Any) -> tuple[int, int]:
     if width <= 0 or height <= 0:
         raise InputError(f"image_size must be positive (width, height), got {(width, height)}")
     return width, height
-
-
-def _check_image(image: Any, name: str = "image") -> Image:
-    if not isinstance(image, np.ndarray):
-        raise InputTypeError(
-            f"{name} must be a numpy array of shape (H, W, 3), dtype uint8, got "
-            f"{type(image).__name__}"
-        )
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise InputError(f"{name} must have shape (H, W, 3) (BGR), got shape {image.shape}")
-    if image.dtype != np.uint8:
-        raise InputTypeError(f"{name} must have dtype uint8, got {image.dtype}")
-    return np.ascontiguousarray(image)
 
 
 # --------------------------------------------------------------------------- rendering
@@ -439,7 +424,7 @@ def render_textured(
     if texture is None:
         texture = make_texture(rng=rng)
     else:
-        texture = _check_image(texture, "texture")
+        texture = check_image(texture, "texture")
     img = np.empty((height, width, 3), np.uint8)
     img[:] = style.background
     img = draw_textured_quad(img, C, texture, antialias=style.antialias)
@@ -472,11 +457,11 @@ def draw_textured_quad(
     -------
     ndarray, shape (H, W, 3), uint8
     """
-    img = _check_image(image)
+    img = check_image(image)
     C = as_array(corners_px, "corners_px", (4, 2))
     if isinstance(texture, np.ndarray) and texture.ndim == 2:
         texture = cv2.cvtColor(texture, cv2.COLOR_GRAY2BGR)
-    texture = _check_image(texture, "texture")
+    texture = check_image(texture, "texture")
     height, width = img.shape[:2]
     # signed area of the quad: an edge-on (degenerate) patch shows nothing, and a homography
     # through it would be singular
