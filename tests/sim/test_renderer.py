@@ -7,6 +7,7 @@ depth must be the pose's z; the OpenCV renderer is the oracle of the 3-D one.
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
@@ -114,7 +115,10 @@ def test_principal_point_offset_has_the_sign_that_moves_the_image():
 
 def test_depth_is_the_distance_along_the_optical_axis(renderer_3d):
     if not isinstance(renderer_3d, MujocoRenderer):
-        pytest.skip("no GL context: the OpenCV fallback renders no depth")
+        why = "no GL context: the OpenCV fallback renders no depth"
+        if os.environ.get("CI") == "true":  # .ci/run installs the EGL driver: GL must be there
+            pytest.fail(why)
+        pytest.skip(why)
     T = np.eye(4)
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T[:3, 3] = [0.0, 0.0, 0.5]
