@@ -124,16 +124,13 @@ class VisualMotorSpace:
         image_size: Any,
         settings: UVSPlannerSettings | None = None,
     ) -> VisualMotorSpace:
-        """Build the predictor and the space with the settings' k, estimator, radius and margins."""
+        """Build the predictor and the space with the settings' k, estimator, radius and margins
+        (:meth:`from_problem` of the problem these make)."""
         settings = check_settings(settings)
-        predictor = FeaturePredictor(
-            target_db, obstacle_dbs, k=settings.k, estimator=settings.estimator,
-            n_transfer=settings.n_transfer, exploration_radius=settings.exploration_radius,
-        )
-        return cls(
-            predictor, q_lower, q_upper, image_size, zeta_fov=settings.zeta_fov,
-            zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin,
-        )
+        problem = VisualMotorProblem(target_db, obstacle_dbs, q_lower, q_upper, image_size,
+                                     zeta_fov=settings.zeta_fov, zeta_vov=settings.zeta_vov,
+                                     joint_margin=settings.joint_margin)
+        return cls.from_problem(problem, settings)
 
     @classmethod
     def from_problem(
