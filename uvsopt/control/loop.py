@@ -135,10 +135,13 @@ class LoopResult:
     s_used: Array                 # (T, M) features servoed on (outliers replaced)
     error_px: Array               # (T,) RMS image error of s_used
     replaced: NDArray[np.bool_]   # (T, m)
-    step_time: Array              # (T,) seconds of computation per step
+    step_time: Array              # (T,) seconds of computation per step (wall clock)
     records: list[StepRecord] = field(default_factory=list)
     reason: str = ""
     constraint_events: list[dict[str, Any]] = field(default_factory=list)
+    #: (T,) the same steps in the loop thread's CPU seconds: what the step costs, not inflated
+    #: by other processes sharing the cores (empty for a result built without it)
+    step_cpu_time: Array = field(default_factory=lambda: np.zeros(0))
 
     @property
     def converged(self) -> bool:
@@ -161,6 +164,7 @@ class LoopResult:
         return {
             "q": self.q, "s": self.s, "s_used": self.s_used, "error_px": self.error_px,
             "replaced": self.replaced, "step_time": self.step_time,
+            "step_cpu_time": self.step_cpu_time,
             "law_status": np.array(["" if r is None else r.law_status for r in reports]),
             "estimate_status": np.array([r.estimate_status for r in self.records]),
             "active": np.array([",".join(r.active or ()) if r is not None else ""
@@ -249,7 +253,7 @@ def run_servo(
     if q_limits is not None:
         limits = (as_array(q_limits[0], "q_limits[0]", (None,)),
                   as_array(q_limits[1], "q_limits[1]", (None,)))
-    qs, ss, used, errs, reps, times = [], [], [], [], [], []
+    qs, ss, used, errs, reps, times, cpu = [], [], [], [], [], [], []
     records: list[StepRecord] = []
     events: list[dict[str, Any]] = []
     rules = StopRules(settings)
@@ -271,7 +275,7 @@ def run_servo(
         lambda: ())
     so = read_obstacles()
     for t in range(settings.max_steps + 1):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         est = source.estimate(q, s, so)
         summary = model.summarize(s, est, s_goal, settings.tol_px)
         err, tracked = summary.error_px, summary.tracked
@@ -284,6 +288,7 @@ def run_servo(
         if stop is not None:
             status, reason = stop
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             records.append(StepRecord(est.status))
             break
         if tracked:
@@ -297,6 +302,7 @@ def run_servo(
         events += [{"step": t, **ev.as_dict()} for ev in report.constraint_events]
         rules.stepped(report)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         records.append(StepRecord(est.status, report, bool(notes), "; ".join(notes),
                                   _LIMIT_CLIP in notes))
         arm.command(dq)
@@ -321,6 +327,7 @@ def run_servo(
         error_px=np.array(errs),
         replaced=np.array(reps),
         step_time=np.array(times),
+        step_cpu_time=np.array(cpu),
         records=records,
         reason=reason,
         constraint_events=events,

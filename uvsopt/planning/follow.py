@@ -185,6 +185,20 @@ class PlanAndServoResult:
         return int(self.q.shape[0]) - 1
 
     @property
+    def step_time(self) -> Array:
+        """Seconds of computation of every servo step (following and final), in order."""
+        if not self.segments:
+            return np.zeros(0)
+        return np.concatenate([seg.step_time for seg in self.segments])
+
+    @property
+    def step_cpu_time(self) -> Array:
+        """The same steps in the loop thread's CPU seconds (:attr:`LoopResult.step_cpu_time`)."""
+        if not self.segments:
+            return np.zeros(0)
+        return np.concatenate([seg.step_cpu_time for seg in self.segments])
+
+    @property
     def info(self) -> list[dict[str, Any]]:
         """The per-step info of every servo run, concatenated (one entry per row of ``q``)."""
         out: list[dict[str, Any]] = []

@@ -373,6 +373,10 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         **m,
         "initial_image_error_px": float(result.error_px[0]),
         "follow_time_s": result.follow_time,
+        "median_step_time_ms": float(np.median(result.step_time) * 1e3)
+        if result.step_time.size else None,
+        "median_step_cpu_time_ms": float(np.median(result.step_cpu_time) * 1e3)
+        if result.step_cpu_time.size else None,
         "qp_infeasible_steps": int(sum(1 for i in result.info
                                        if i.get("law_status") in ("soft", "solver_failed"))),
         **true_path_margins(world, p.q),

@@ -480,6 +480,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         "probes": result.probes,
         "final_image_metric_error_px": float(result.error_px[-1]),
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
+        "median_step_cpu_time_ms": float(np.median(result.step_cpu_time) * 1e3),
         "bars": {"position_m": bars[0], "rotation_deg": bars[1]},
     }
     if exp["noise_free"] and cfg["tracker"]["noise_px"] > 0:

@@ -163,6 +163,7 @@ def run_variant(
         "replaced_points": int(result.replaced.sum()),
         "qp_infeasible_steps": int(infeasible),
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
+        "median_step_cpu_time_ms": float(np.median(result.step_cpu_time) * 1e3),
         "median_qp_solve_time_ms": float(np.median(qp_times) * 1e3) if qp_times else None,
         "constraint_events": len(result.constraint_events),
     }

@@ -94,7 +94,7 @@ The choices below were made by experiment on the PUMA 560 scenarios of docs/meth
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -302,6 +302,8 @@ class TrifocalResult:
         Per step, see :class:`TrifocalStep`.
     step_time : ndarray, shape (T,)
         Seconds of computation per step.
+    step_cpu_time : ndarray, shape (T,)
+        The same in the loop thread's CPU seconds.
     memory_size : int
         Samples in the tensor-joint memory at the end.
     probes : int
@@ -320,6 +322,7 @@ class TrifocalResult:
     step_time: Array
     memory_size: int
     probes: int = 0
+    step_cpu_time: Array = field(default_factory=lambda: np.zeros(0))
 
     @property
     def converged(self) -> bool:
@@ -743,4 +746,5 @@ class TrifocalServo:
             step_time=res.step_time,
             memory_size=len(self.memory),
             probes=supervisor.n_probes,
+            step_cpu_time=res.step_cpu_time,
         )
