@@ -1,27 +1,33 @@
-"""Speed of one closed-loop servo step with a 5,000-sample memory (the bar: 2 ms).
+"""Speed of one closed-loop servo step, measured as the scenarios run it (the bar: 2 ms).
 
-    python benchmarks/bench_loop.py [--quick] [--out bench_loop.json]
+    python benchmarks/bench_loop.py [--quick] [--seeds N] [--first-seed S] [--out bench_loop.json]
 
-The system is the ``servo_occlusion_local`` scenario's: the 4-DOF WAM, four target points and a
-tracked triangle (three vertices, its own memory), explored for 5,000 samples. Episodes of that
-scenario (seeded goals) are servoed with the QP step; every step does all the method's work:
-neighbour search, point-wise GM-IRLS on the target and on the obstacle (one batch), labelling
-and replacement of outlier points, and the QP.
+The step is timed where the scenarios time it: ``run_servo`` measures each step (estimate,
+law, guard and bookkeeping) in wall and CPU seconds, and the runners report the median of a
+run's steps as ``median_step_time_ms`` / ``median_step_cpu_time_ms``. This script runs the
+scenarios' own runners, unchanged, on ``--seeds`` seeds:
 
-Measurements (medians over all steps of all episodes, seconds), each as a ratio against a
-baseline timed in the same run on the same readings:
+- ``servo_outliers`` (E8): a 5,000-sample memory that grows, 30 % of the frames with a lost
+  point (read as zeros) from step 60 -- the labelling and replacement path --, GM-IRLS + QP;
+- ``occlusion_demo`` (the flagship): the UVSBiRRT plan followed by the QP servo with the
+  triangle's occlusion constraints, its own memory estimated in the same batch as the
+  target's (the direct-servo and planner baselines are switched off: they do not run in the
+  method's loop).
 
-- ``loop_step``: a whole step as ``run_servo`` times it (estimate, law, guard), memory
-  growing as in the scenario; baseline ``lls_pinv_step``: the bare numpy/scipy UVS step on the
-  same readings -- ``cKDTree`` query of the same K, one least-squares affine fit of the target
-  on the neighbours with every point tracked (LLS, no labelling), ``-lambda pinv(J) e``;
-- ``memory_estimate``: the source's estimate alone (target and obstacle), against the same
-  baseline; ``memory_estimate_separate``: the same with one fit per memory (what the batched
-  fit saves), against ``memory_estimate``;
-- ``qp_solve``: the CasADi solver call alone, and ``qp_step``: the whole ``QPServo.step``,
-  against numpy's pinv law on the same step (``numpy_pinv_law``).
+Measurements, each as a ratio against a baseline timed in the same run on the same readings:
 
-The bars: ``loop_step`` <= 2 ms, ``qp_solve`` <= 0.2 ms.
+- ``loop_step <scenario>``: the median over the runs of their median step (what the scenario
+  reports), wall clock, and ``loop_step_cpu <scenario>`` in the loop thread's CPU time (what a
+  loaded machine does not inflate); ``loop_step`` is the larger of the two scenarios' wall
+  medians (the bar's subject; ``benchmarks/compare_speed.py`` reads it);
+- ``loop_step_pooled servo_outliers``: the median of all steps of all runs of the same code
+  driven here step by step, with the step law recorded (a check that this script measures what
+  the runner reports), against ``loop_step servo_outliers``;
+- ``memory_estimate``: the memory source's estimate alone, ``qp_step``: the whole
+  ``QPServo.step``, on the recorded readings; the rest of the step is the loop's own work;
+- baseline ``lls_pinv_step``: the bare numpy/scipy UVS step on the same readings --
+  ``cKDTree`` query of the same K, one least-squares affine fit on the neighbours with every
+  point tracked (no labelling), ``-lambda pinv(J) e``.
 """
 
 from __future__ import annotations
@@ -29,79 +35,93 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uvsopt.control.loop import LoopSettings, MemorySource, qp_law, run_servo
+from uvsopt.control.loop import MemorySource, run_servo
 from uvsopt.control.qp import QPServo
-from uvsopt.runners.variants import build_memory, qp_settings
+from uvsopt.runners import planning as planning_runner
+from uvsopt.runners import servo as servo_runner
+from uvsopt.runners.variants import build_memory, controller_for, qp_settings
 from uvsopt.scenario import load_scenario
-from uvsopt.sim.setup import build_world, task_goal
+from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.sim.world import SimulatedSystem
 
-SCENARIO = "servo_occlusion_local"
+#: scenario -> (runner, overrides that only switch off what is not the method's loop)
+SCENARIOS: dict[str, tuple[Any, dict[str, Any]]] = {
+    "servo_outliers": (servo_runner, {"controller.variants": ["gm+qp"]}),
+    "occlusion_demo": (planning_runner, {"experiment.baselines": [],
+                                         "experiment.direct_variants": []}),
+}
 
 
 class Recorder:
-    """Wraps a law: records every step's inputs and the QP's solve time."""
+    """Wraps a law: records every step's inputs."""
 
     def __init__(self, law: Any) -> None:
-        self.law, self.steps, self.solve = law, [], []
+        self.law, self.steps = law, []
 
     def __call__(self, q: np.ndarray, s: np.ndarray, s_goal: np.ndarray, est: Any) -> Any:
         dq, info = self.law(q, s, s_goal, est)
         self.steps.append((q.copy(), s.copy(), s_goal, est))
-        if info.qp_solve_time is not None:
-            self.solve.append(info.qp_solve_time)
         return dq, info
 
 
-def episodes(n: int, samples: int) -> dict[str, Any]:
-    """Servo ``n`` seeded episodes; return step times, QP solve times and the readings."""
-    cfg = load_scenario(SCENARIO, {"database.samples": samples})
-    world, q0 = build_world(cfg)
-    ctl, task = cfg["controller"], cfg["task"]
-    rng = np.random.default_rng(4)
-    target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, progress=False)
-    step_times, solve, readings = [], [], []
-    for seed in range(n):
-        g_rng = np.random.default_rng(seed)
-        q_goal = task_goal(world, q0, task, g_rng)
-        s_goal = world.read(q_goal, g_rng, outliers=False).s
-        system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]))
-        source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs],
-                              k=ctl["k"], estimator="gm", grow=True)
-        servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
-                        world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
-                        settings=qp_settings(ctl))
-        law = Recorder(qp_law(servo))
-        res = run_servo(system, system, s_goal, source, law,
-                        LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
-                                     settle_steps=ctl["settle_steps"]),
+def scenario_runs(name: str, seeds: list[int]) -> dict[str, list[float]]:
+    """Each seed's run of the scenario's runner: its reported median step, wall and CPU (s)."""
+    runner, overrides = SCENARIOS[name]
+    wall, cpu = [], []
+    for seed in seeds:
+        cfg = load_scenario(name, overrides)
+        with tempfile.TemporaryDirectory() as tmp:
+            m = runner.run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
+        if m.get("median_step_time_ms") is None:
+            continue  # no servo step ran (no plan): nothing to time
+        wall.append(m["median_step_time_ms"] * 1e-3)
+        cpu.append(m["median_step_cpu_time_ms"] * 1e-3)
+    return {"wall": wall, "cpu": cpu}
+
+
+def driven_runs(seeds: list[int]) -> dict[str, Any]:
+    """``servo_outliers`` driven as its runner drives it, the law recorded: steps and readings."""
+    steps, readings = [], []
+    cfg = load_scenario("servo_outliers", SCENARIOS["servo_outliers"][1])
+    for seed in seeds:
+        # The servo runner's own sequence of draws: world, goal, goal image, memory, system.
+        rng = np.random.default_rng(seed)
+        world, q0 = build_world(cfg)
+        q_goal = task_goal(world, q0, cfg["task"], rng)
+        s_goal = goal_image(world, q_goal, cfg["task"], rng)
+        target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, progress=False)
+        system = SimulatedSystem(world, q0, rng=np.random.default_rng([seed, 1]),
+                                 joint_noise=cfg["robot"]["joint_noise"],
+                                 outlier_start_step=cfg["tracker"]["outlier_start_step"])
+        source, law, settings, _ = controller_for(cfg, world, system, "gm+qp",
+                                                  (target_db, obstacle_dbs))
+        rec = Recorder(law)
+        res = run_servo(system, system, s_goal, source, rec, settings,
                         q_limits=(world.robot.lower, world.robot.upper))
-        step_times.extend(res.step_time[:-1])  # the last entry only checks convergence
-        solve.extend(law.solve)
-        # The obstacle reading of each step, as the memory passed it on (inliers unchanged).
-        readings.extend((q, s, sg, est.s_obstacles) for q, s, sg, est in law.steps)
+        steps.extend(res.step_time)
+        readings.extend(rec.steps)
     return {"cfg": cfg, "world": world, "target_db": target_db, "obstacle_dbs": obstacle_dbs,
-            "step": np.array(step_times), "solve": np.array(solve), "readings": readings}
+            "step": np.array(steps), "readings": readings}
 
 
-def time_estimates(data: dict[str, Any], repeat: int, batched: bool) -> np.ndarray:
-    """Median-able times of the memory estimate alone on the recorded readings."""
+def time_estimates(data: dict[str, Any], repeat: int) -> np.ndarray:
+    """Times of the memory estimate alone on the recorded readings (no growth)."""
     ctl = data["cfg"]["controller"]
     times = []
     for _ in range(repeat):
         source = MemorySource(data["target_db"].copy(), [db.copy() for db in data["obstacle_dbs"]],
                               k=ctl["k"], estimator="gm", grow=False)
-        if not batched:
-            source._aligned = False  # force one fit per memory
-        for q, s, _, so in data["readings"]:
+        for q, s, _, est in data["readings"]:
             t0 = time.perf_counter()
-            source.estimate(q, s, so)
+            source.estimate(q, s, est.s_obstacles)
             times.append(time.perf_counter() - t0)
     return np.array(times)
 
@@ -123,77 +143,78 @@ def time_baseline(data: dict[str, Any], repeat: int) -> np.ndarray:
             X = np.hstack([Q[idx[rows]] - q, np.ones((int(rows.sum()), 1))])
             coef = np.linalg.lstsq(X, Y[rows], rcond=None)[0]
             J = coef[:-1].T
-            dq = -lam * np.linalg.pinv(J) @ (s - s_goal)
+            e = np.nan_to_num(s - s_goal)
+            dq = -lam * np.linalg.pinv(J) @ e
             times.append(time.perf_counter() - t0)
     assert dq.shape == q.shape
     return np.array(times)
 
 
-def time_qp(data: dict[str, Any], repeat: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """QP step and solve times, and numpy's pinv law, on estimates of the recorded readings."""
+def time_qp(data: dict[str, Any], repeat: int) -> np.ndarray:
+    """Whole ``QPServo.step`` times on the recorded estimates."""
     ctl, world = data["cfg"]["controller"], data["world"]
-    source = MemorySource(data["target_db"].copy(), [db.copy() for db in data["obstacle_dbs"]],
-                          k=ctl["k"], estimator="gm", grow=False)
-    problems = [(q, s, sg, source.estimate(q, s, so)) for q, s, sg, so in data["readings"]]
     servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                     world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
                     settings=qp_settings(ctl))
-    step, solve, pinv = [], [], []
+    step = []
     for _ in range(repeat):
-        for q, _s, sg, est in problems:
+        for q, _s, sg, est in data["readings"]:
             t0 = time.perf_counter()
-            res = servo.step(q, est.s, sg, est.J, s_obstacles=list(est.s_obstacles),
-                             J_obstacles=list(est.J_obstacles))
+            servo.step(q, est.s, sg, est.J, s_obstacles=list(est.s_obstacles),
+                       J_obstacles=list(est.J_obstacles))
             step.append(time.perf_counter() - t0)
-            solve.append(res.solve_time)
-            t0 = time.perf_counter()
-            dq = -ctl["gain"] * np.linalg.pinv(est.J) @ (est.s - sg)
-            pinv.append(time.perf_counter() - t0)
-    assert dq.shape == q.shape
-    return np.array(step), np.array(solve), np.array(pinv)
+    return np.array(step)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer episodes and repeats")
+    parser.add_argument("--quick", action="store_true", help="one seed, one repeat")
+    parser.add_argument("--seeds", type=int, default=None, help="runs per scenario (default 6)")
+    parser.add_argument("--first-seed", type=int, default=1000)
     parser.add_argument("--out", help="write the results as JSON to this file")
     args = parser.parse_args(argv)
-    n_episodes, repeat = (2, 1) if args.quick else (6, 3)
-    data = episodes(n_episodes, 5000)
+    n = args.seeds or (1 if args.quick else 6)
+    repeat = 1 if args.quick else 3
+    seeds = list(range(args.first_seed, args.first_seed + n))
+
+    runs = {name: scenario_runs(name, seeds) for name in SCENARIOS}
+    data = driven_runs(seeds)
     base = float(np.median(time_baseline(data, repeat)))
-    est_batched = float(np.median(time_estimates(data, repeat, batched=True)))
-    est_separate = float(np.median(time_estimates(data, repeat, batched=False)))
-    qp_step, qp_solve, pinv = (float(np.median(x)) for x in time_qp(data, repeat))
-    loop_step = float(np.median(data["step"]))
-    loop_solve = float(np.median(data["solve"]))
+    est = float(np.median(time_estimates(data, repeat)))
+    qp_step = float(np.median(time_qp(data, repeat)))
+    pooled = float(np.median(data["step"]))
+    medians = {name: (float(np.median(r["wall"])), float(np.median(r["cpu"])))
+               for name, r in runs.items()}
+    loop_step = max(w for w, _ in medians.values())
 
     def row(name: str, value: float, baseline: str, baseline_value: float) -> dict[str, Any]:
         return {"name": name, "value": value, "unit": "s", "baseline": baseline,
                 "baseline_value": baseline_value, "ratio": value / baseline_value}
 
-    results = [
-        row("loop_step", loop_step, "lls_pinv_step", base),
-        row("memory_estimate", est_batched, "lls_pinv_step", base),
-        row("memory_estimate_separate", est_separate, "memory_estimate", est_batched),
-        row("qp_step", qp_step, "numpy_pinv_law", pinv),
-        row("qp_solve", qp_solve, "numpy_pinv_law", pinv),
-        row("qp_solve_in_loop", loop_solve, "numpy_pinv_law", pinv),
+    results = [row("loop_step", loop_step, "lls_pinv_step", base)]
+    for name, (w, c) in medians.items():
+        results += [row(f"loop_step {name}", w, "lls_pinv_step", base),
+                    row(f"loop_step_cpu {name}", c, "lls_pinv_step", base)]
+    results += [
+        row("loop_step_pooled servo_outliers", pooled, "loop_step servo_outliers",
+            medians["servo_outliers"][0]),
+        row("memory_estimate", est, "lls_pinv_step", base),
+        row("qp_step", qp_step, "lls_pinv_step", base),
     ]
-    rest = loop_step - est_batched - qp_step
-    print(f"{len(data['step'])} loop steps in {n_episodes} episodes, 5,000-sample memory, "
-          f"K = {data['cfg']['controller']['k']}")
-    print(f"{'measurement':<26} {'value':>10} {'baseline':>22} {'ratio':>7}")
+    print(f"{len(seeds)} runs per scenario (seeds {seeds[0]}..{seeds[-1]}), "
+          f"{len(data['step'])} driven steps")
+    print(f"{'measurement':<34} {'value':>10} {'baseline':>26} {'ratio':>7}")
     for r in results:
-        print(f"{r['name']:<26} {r['value'] * 1e3:>7.3f} ms {r['baseline']:>15} "
-              f"{r['baseline_value'] * 1e3:.3f} ms {r['ratio']:>6.1f}")
-    print(f"loop step = estimate {est_batched * 1e3:.3f} + QP step {qp_step * 1e3:.3f} + rest "
-          f"{rest * 1e3:.3f} ms (memory growth, law wrapper, guard, bookkeeping, and the cache "
-          f"misses of running between simulator steps; replayed alone, bookkeeping and "
-          f"wrapper are ~0.05 ms)")
+        print(f"{r['name']:<34} {r['value'] * 1e3:>7.3f} ms {r['baseline']:>19} "
+              f"{r['baseline_value'] * 1e3:.3f} ms {r['ratio']:>6.2f}")
+    rest = pooled - est - qp_step
+    print(f"servo_outliers step = estimate {est * 1e3:.3f} + QP step {qp_step * 1e3:.3f} + "
+          f"rest {rest * 1e3:.3f} ms (memory growth, law wrapper, guard, bookkeeping)")
     if args.out:
         meta = {"machine": platform.platform(), "python": platform.python_version(),
-                "n_loop_steps": len(data["step"]), "episodes": n_episodes, "repeat": repeat,
-                "p95_loop_step_s": float(np.percentile(data["step"], 95)),
+                "seeds": seeds, "repeat": repeat, "n_driven_steps": len(data["step"]),
+                "per_run_median_step_s": runs,
+                "p90_driven_step_s": float(np.percentile(data["step"], 90)),
                 "rest_of_loop_step_s": rest}
         with open(args.out, "w") as fh:
             json.dump({"results": results, "meta": meta}, fh, indent=2)

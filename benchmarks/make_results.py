@@ -154,6 +154,9 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                                  "trifocal_t1", "trifocal_t5")]
     # Quick mode (smaller problems, fewer repetitions): the full suite takes longer than 2
     # shared cores allow here; drop --quick for the full table.
+    # The servo step as the scenarios run it, over the fresh seeds, one process at a time.
+    out["step_time"] = [([PY, _bench("bench_loop"), "--seeds", "20", "--first-seed",
+                          str(FRESH), "--out", str(DATA / "step_time.json")], "step_time.json")]
     out["bench"] = [([PY, "-m", "uvsopt.cli", "bench", "--quick", "--out",
                       str(DATA / "benchmarks.json")], "benchmarks.json")]
     return out

@@ -472,6 +472,28 @@ def bench() -> str:
                   "ratio"], rows)
 
 
+@renderer("step_time")
+def step_time() -> str:
+    r = load("step_time.json")
+    runs, res = r["meta"]["per_run_median_step_s"], {x["name"]: x for x in r["results"]}
+    seeds = r["meta"]["seeds"]
+    rows = []
+    for sc, m in runs.items():
+        wall, cpu = np.array(m["wall"]) * 1e3, np.array(m["cpu"]) * 1e3
+        rows.append([f"`{sc}`", f"{len(wall)} (seeds {seeds_label(seeds)})",
+                     f"{np.median(wall):.2f}", f"{np.percentile(wall, 90):.2f}",
+                     f"{np.median(cpu):.2f}", f"{np.max(cpu):.2f}", "2"])
+    pooled = res["loop_step_pooled servo_outliers"]
+    body = table(["scenario", "runs", "median step (ms, wall)", "p90 of the runs (ms, wall)",
+                  "median step (ms, CPU)", "slowest run (ms, CPU)", "bar (ms)"], rows)
+    return body + (
+        f"\nThe same `servo_outliers` code driven by the benchmark step by step: "
+        f"{pooled['value'] * 1e3:.2f} ms, {pooled['ratio']:.2f}x the runner's median. "
+        f"Estimate alone {res['memory_estimate']['value'] * 1e3:.2f} ms, QP step "
+        f"{res['qp_step']['value'] * 1e3:.2f} ms, against the bare LLS + pinv step "
+        f"{res['loop_step']['baseline_value'] * 1e3:.3f} ms in the same run.\n")
+
+
 # --------------------------------------------------------------------------- what changed
 
 #: Headline figures of docs/results.md before success needed the controller's own status and
