@@ -53,6 +53,13 @@ STATUSES = ("ok", "max_iter", "too_few_neighbours", "rank_deficient")
 SIGMA_UPDATES = ("mad", "fixed")
 INITS = ("lts", "median", "raw")
 REFINES = ("ls", "none")
+#: Neighbourhood models: ``"auto"`` (second-order robust fit, then per group the order with the
+#: smaller leave-one-out error), ``"linear"`` (first order only, the source's model),
+#: ``"quadratic"`` (second order always).
+MODELS = ("auto", "linear", "quadratic")
+# The second-order model is fitted only where every group that can be fitted at all has this
+# many usable rows per unknown; otherwise the first-order model.
+_ROWS_PER_UNKNOWN = 3
 
 # Initial binary weights (4.20): inside 2.5 sigma.
 _INIT_CUTOFF = 2.5
@@ -122,7 +129,7 @@ class JacobianFit:
 
 
 @dataclass(frozen=True)
-class _Solution:
+class FitSolution:
     """Batched result of :func:`irls_fit` (B problems, m groups, R rows, P unknowns, d outputs)."""
 
     coef: NDArray[np.float64]  # (B, m, P, d); NaN for failed groups
@@ -269,7 +276,11 @@ def irls_fit(
     init: str,
     refine: str,
     offset_col: int | None = None,
-) -> _Solution:
+    first_order: int | None = None,
+    choose_order: bool = True,
+    whiten: bool = False,
+    relabel: bool = False,
+) -> FitSolution:
     """Robust weighted least squares ``Yt[b, j].T ~ X[b] @ coef[b, j]`` for a batch of problems.
 
     Parameters
@@ -283,11 +294,30 @@ def irls_fit(
         Rows usable for each group.
     offset_col : int or None
         Column of ``X`` that is the constant 1 (the affine model), if any.
+    first_order : int or None
+        With curvature columns: the columns ``0:first_order`` are the first-order model and
+        the rest its second-order terms. The robust weights are computed on the residuals of
+        the whole (second-order) model, with the scale corrected for its degrees of freedom;
+        the final least-squares step then keeps, per group, the order with the smaller
+        leave-one-out (PRESS) error over the labelled inliers (:func:`_press`).
+    choose_order : bool
+        With ``first_order``: make that choice (otherwise keep the second-order fit).
+    whiten : bool
+        Measure residuals in the metric of their own covariance (Mahalanobis norms), estimated
+        per group from the start's trimmed residuals (:func:`_whitener`): the responses are
+        transformed by ``W`` with ``det W = 1`` before the IRLS and the coefficients back after
+        it (least squares is equivariant under it, only the norms change). Model error and
+        noise are often far from isotropic in the image (1.2 px along one axis, 0.6 px across
+        on the ±0.3 rad neighbourhoods), and a Euclidean norm then puts clean rows beyond the
+        chi_d inlier cut.
+    relabel : bool
+        With ``refine="ls"``: label the rows again from the residuals of the final
+        least-squares fit, at the scale of its inliers.
     """
     B, R, P = X.shape
     m, d = Yt.shape[1], Yt.shape[2]
     if R == 0:  # no neighbours at all
-        return _Solution(np.full((B, m, P, d), np.nan), np.zeros((B, m, 0)),
+        return FitSolution(np.full((B, m, P, d), np.nan), np.zeros((B, m, 0)),
                          np.zeros((B, m, 0), dtype=bool), np.full((B, m), np.nan),
                          np.zeros(B, dtype=np.int64), np.full(B, "too_few_neighbours"))
     n_valid = valid.sum(axis=-1)  # (B, m)
@@ -365,12 +395,21 @@ def irls_fit(
         costs page faults)."""
         return _norms_over_d(residuals(coef, Xt, Yt), overwrite=True)
 
-    def scale(e: NDArray, v: NDArray | None, floor: NDArray) -> NDArray[np.float64]:
-        return np.fmax(median(e, v) * (1.0 / chi_med), floor)  # fmax: NaN (no rows) -> floor
+    if first_order is None:
+        dof = 1.0 / chi_med
+    else:
+        # Residuals of a fit with P unknowns on n rows are smaller than the errors by about
+        # sqrt((n - P) / n): with the second-order terms (P = 15 for N = 4) that is 8 % at
+        # K = 100, enough to label the far, curved rows of a clean neighbourhood outliers.
+        dof = np.sqrt(n_valid / np.maximum(n_valid - P, 1)) / chi_med  # (B, m)
+
+    def scale(e: NDArray, v: NDArray | None, floor: NDArray, f: Any = dof) -> NDArray[np.float64]:
+        return np.fmax(median(e, v) * f, floor)  # fmax: NaN (no rows) -> floor
 
     n_iter = np.zeros(B, dtype=np.int64)
     converged = np.ones(B, dtype=bool)
     w: NDArray[Any] = fvalid
+    W_inv = None
     if robust:
         # --- start
         if init == "lts":
@@ -382,28 +421,60 @@ def irls_fit(
                 A = Xt @ Xs
                 A += ridge
                 rhs = (Yt.reshape(B, m * d, R) @ Xs).reshape(B, m, d, P).transpose(0, 1, 3, 2)
-                coef = np.linalg.solve(A[:, None], rhs)
+                A = np.broadcast_to(A[:, None], (B, m, P, P))
             else:
-                coef = solve(fvalid, XX, Xt, Yt)
-            r = residuals(coef, Xt, Yt)
-            if offset_col is not None:
-                if all_valid:
-                    loc = median(r, None)
+                A, rhs = normal(fvalid, XX, Xt, Yt)
+            starts = [np.linalg.solve(A, rhs)]
+            # Half the rows plus the first-order unknowns: the curvature terms do not lower
+            # the breakdown point of the start.
+            P0 = P if first_order is None else first_order
+            if P0 < P:
+                # A second start from the first-order least-squares fit: the second-order
+                # terms dq_i^2 have a non-zero mean, so with 40-50 % outliers that share an
+                # offset the second-order LLS bends towards them, while the first-order
+                # slope is still a fair guess. Each start gets its concentration step; per
+                # group the one with the smaller trimmed sum of squares (the LTS objective).
+                c0 = np.zeros_like(starts[0])
+                c0[..., :P0, :] = np.linalg.solve(A[..., :P0, :P0], rhs[..., :P0, :])
+                starts.append(c0)
+            h = np.minimum(np.maximum((n_valid + P0 + 1) // 2, P + 1), n_valid)
+            best: tuple[Any, Any, Any] | None = None
+            for coef in starts:
+                r = residuals(coef, Xt, Yt)
+                if offset_col is not None:
+                    if all_valid:
+                        loc = median(r, None)
+                    else:
+                        loc = masked_median(r, np.broadcast_to(valid[:, :, None, :], r.shape))
+                    r -= loc[..., None]
+                x = _norms_over_d(r, overwrite=True)
+                for _ in range(_C_STEPS):
+                    if all_valid:
+                        k = int(h.flat[0]) - 1
+                        trim = x <= np.partition(x, k, axis=-1)[..., k : k + 1]
+                    else:
+                        srt = np.sort(np.where(valid, x, np.inf), axis=-1)
+                        kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
+                        trim = valid & (x <= kth)
+                    coef = solve(trim.astype(np.float64), XX, Xt, Yt)
+                    x = norms(coef, Xt, Yt)
+                if len(starts) == 1:
+                    best = (coef, x, None)
+                    break
+                # The LTS objective: the sum of the h smallest squared residual norms.
+                srt = np.sort(np.where(valid, x, np.inf), axis=-1)
+                ranks = np.arange(R) < h[..., None]
+                obj = np.where(ranks, np.where(np.isfinite(srt), srt, 0.0) ** 2, 0.0).sum(-1)
+                if best is None:
+                    best = (coef, x, obj)
                 else:
-                    loc = masked_median(r, np.broadcast_to(valid[:, :, None, :], r.shape))
-                r -= loc[..., None]
-            x = _norms_over_d(r, overwrite=True)
-            h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
-            for _ in range(_C_STEPS):
-                if all_valid:
-                    k = int(h.flat[0]) - 1
-                    trim = x <= np.partition(x, k, axis=-1)[..., k : k + 1]
-                else:
-                    srt = np.sort(np.where(valid, x, np.inf), axis=-1)
-                    kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
-                    trim = valid & (x <= kth)
-                coef = solve(trim.astype(np.float64), XX, Xt, Yt)
-                x = norms(coef, Xt, Yt)
+                    better = obj < best[2]  # (B, m)
+                    best = (np.where(better[..., None, None], coef, best[0]),
+                            np.where(better[..., None], x, best[1]),
+                            np.where(better, obj, best[2]))
+            assert best is not None
+            coef, x = best[0], best[1]
+            n_iter += (len(starts) - 1)
             n_iter += 1 + _C_STEPS
             sig = scale(x, vmask, floor)
             sigma_fixed = sig
@@ -421,6 +492,16 @@ def irls_fit(
             n_iter += 1
             x = norms(coef, Xt, Yt)
             sig = scale(x, vmask, floor)
+        if whiten and d > 1:
+            W, W_inv = _whitener(residuals(coef, Xt, Yt), x, valid, h if init == "lts" else None)
+            Yt = np.ascontiguousarray(np.einsum("bjef,bjfr->bjer", W, Yt))
+            coef = np.einsum("bjpf,bjef->bjpe", coef, W)  # coef W^T
+            x = norms(coef, Xt, Yt)
+            sig = scale(x, vmask, floor)
+            if init != "lts":
+                sigma_fixed = sig
+        else:
+            W_inv = None
         labels = x <= cut * sig[..., None]
         if not all_valid:
             labels &= valid
@@ -481,7 +562,8 @@ def irls_fit(
                         sig=sig.copy())
             # Every array here is compacted whenever problems finish: only what is read.
             work = _Work(idx=np.arange(B), Xt=Xt, XX=XX, Yt=Yt, coef=coef, e=x, sig=sig,
-                         floor=floor, labels=labels)
+                         floor=floor, labels=labels,
+                         dof=np.broadcast_to(np.asarray(dof, float), (B, m)))
             if not update:
                 work.sigma_fixed = sigma_fixed
             if not all_valid:
@@ -496,7 +578,7 @@ def irls_fit(
                 A_w, rhs_w = normal(w_a, work.XX, work.Xt, work.Yt)
                 new = _lin_solve(A_w, rhs_w)
                 e = norms(new, work.Xt, work.Yt)
-                sig = scale(e, None if all_valid else work.valid, work.floor)
+                sig = scale(e, None if all_valid else work.valid, work.floor, work.dof)
                 labels = e <= cut * sig[..., None]
                 if not all_valid:
                     labels &= work.valid
@@ -536,6 +618,19 @@ def irls_fit(
     cond = np.trace(A, axis1=-2, axis2=-1) * np.trace(A_inv, axis1=-2, axis2=-1)
     if final:
         coef = A_inv @ rhs
+        if first_order is not None and choose_order:
+            coef, cond = _choose_order(A, A_inv, rhs, coef, cond, Xt, Yt, w, first_order)
+        if robust and relabel:
+            # The labels from the residuals of this final fit, with the scale of its inliers:
+            # the IRLS estimate they came from is less efficient than this one, and on curved
+            # neighbourhoods its residuals put clean far rows beyond the cut.
+            e = norms(np.nan_to_num(coef), Xt, Yt)
+            sig_in = scale(e, inliers, floor)
+            new = valid & (e <= cut * sig_in[..., None])
+            keep = new.sum(axis=-1) >= P + 1
+            inliers = np.where(keep[..., None], new, inliers)
+            sigma = np.where(keep, sig_in, sigma)
+            w = np.where(keep[..., None], new, w > 0).astype(np.float64)
     n_iter += final
     if not robust:
         sigma = scale(norms(coef, Xt, Yt), vmask, floor)
@@ -546,6 +641,8 @@ def irls_fit(
     failed = bad_cond | too_few
     if failed.any():
         coef[failed] = np.nan
+    if W_inv is not None:
+        coef = np.einsum("bjpf,bjef->bjpe", coef, W_inv)  # coef' W^-T
     with np.errstate(over="ignore"):
         coef = coef / colscale[:, None, :, None]
     # A Jacobian beyond the float range (dq near the smallest normal numbers) is undetermined,
@@ -564,7 +661,78 @@ def irls_fit(
         code = np.maximum(code, (~converged)[:, None]).max(axis=1, initial=0)
     else:
         code = (~converged).astype(np.intp)
-    return _Solution(coef, w, inliers, sigma, n_iter, _STATUS_ARRAY[code])
+    return FitSolution(coef, w, inliers, sigma, n_iter, _STATUS_ARRAY[code])
+
+
+def _whitener(
+    r: NDArray[np.float64], x: NDArray[np.float64], valid: NDArray[np.bool_],
+    h: NDArray[np.int64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per group, a whitening transform ``W`` (B, m, d, d) with ``det W = 1`` of residuals
+    r (B, m, d, R) and its inverse, from the covariance of the rows with the ``h`` smallest
+    norms ``x`` (B, m, R) (half the valid rows when ``h`` is None); the shape of the residual
+    cloud only, not its size. Ill-determined covariances (fewer rows than ``3 d``, singular)
+    get the identity."""
+    B, m, d, R = r.shape
+    xv = np.where(valid, x, np.inf)
+    if h is None:
+        h = np.maximum(valid.sum(axis=-1) // 2, 1)
+    kth = np.take_along_axis(np.sort(xv, axis=-1), np.maximum(h - 1, 0)[..., None], axis=-1)
+    use = (valid & (xv <= kth)).astype(np.float64)  # (B, m, R)
+    n = use.sum(axis=-1)
+    rw = r * use[:, :, None, :]
+    C = np.einsum("bjer,bjfr->bjef", rw, r) / np.maximum(n, 1)[..., None, None]
+    tr = np.trace(C, axis1=-2, axis2=-1) / d
+    C += (1e-6 * tr)[..., None, None] * np.eye(d)
+    good = (n >= 3 * d) & np.isfinite(C).all(axis=(-2, -1)) & (tr > 0)
+    C = np.where(good[..., None, None], C, np.eye(d))
+    vals, vecs = np.linalg.eigh(C)
+    vals = np.maximum(vals, 1e-300)
+    g = np.exp(np.log(vals).mean(axis=-1))  # det C ^ (1/d)
+    s = np.sqrt(vals / g[..., None])  # (B, m, d), product 1
+    W = np.einsum("bjei,bji,bjfi->bjef", vecs, 1.0 / s, vecs)
+    W_inv = np.einsum("bjei,bji,bjfi->bjef", vecs, s, vecs)
+    return W, W_inv
+
+
+def _press(
+    A_inv: NDArray[np.float64], coef: NDArray[np.float64], Xt: NDArray[np.float64],
+    Yt: NDArray[np.float64], w: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Leave-one-out squared prediction error (PRESS) of a weighted least-squares fit, per
+    group: ``sum_r w_r ||res_r||^2 / (1 - h_r)^2`` with the leverages ``h_r = w_r x_r^T A^-1
+    x_r``; shapes as in :func:`irls_fit` (A_inv (B, m, P, P), coef (B, m, P, d), Xt (B, P, R)).
+    """
+    B, m, P, d = coef.shape
+    R = Xt.shape[-1]
+    pred = (coef.transpose(0, 1, 3, 2).reshape(B, m * d, P) @ Xt).reshape(B, m, d, R)
+    res = Yt - pred
+    r2 = np.einsum("bjdr,bjdr->bjr", res, res)
+    h = np.einsum("bpr,bjpq,bqr->bjr", Xt, A_inv, Xt) * w
+    one = np.maximum(1.0 - h, 1e-3)
+    return np.einsum("bjr,bjr->bj", w, r2 / (one * one))
+
+
+def _choose_order(
+    A: NDArray[np.float64], A_inv: NDArray[np.float64], rhs: NDArray[np.float64],
+    coef: NDArray[np.float64], cond: NDArray[np.float64], Xt: NDArray[np.float64],
+    Yt: NDArray[np.float64], w: NDArray[np.float64], p0: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per group, the first-order fit (columns ``0:p0``) or the second-order one, whichever
+    has the smaller leave-one-out error; the coefficients (B, m, P, d), zero curvature terms for
+    a first-order choice, and the condition bound of the chosen normal matrix."""
+    A0 = np.ascontiguousarray(A[..., :p0, :p0])
+    A0_inv = np.linalg.inv(A0)
+    coef0 = A0_inv @ rhs[..., :p0, :]
+    Xt0 = Xt[:, :p0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        cond0 = (np.trace(A0, axis1=-2, axis2=-1) * np.trace(A0_inv, axis1=-2, axis2=-1))
+        first = _press(A0_inv, coef0, Xt0, Yt, w) <= _press(A_inv, coef, Xt, Yt, w)
+    # A second-order fit that is rank deficient (few rows, degenerate spread) is no choice.
+    first |= ~(cond < _MAX_COND) | ~np.isfinite(coef).all(axis=(-2, -1))
+    out = np.where(first[..., None, None], 0.0, coef)
+    out[..., :p0, :] = np.where(first[..., None, None], coef0, coef[..., :p0, :])
+    return out, np.where(first, cond0, cond)
 
 
 @functools.lru_cache(maxsize=64)
@@ -596,15 +764,46 @@ def fit_settings(
 ) -> tuple[MEstimator, dict[str, Any]]:
     """Check the fit settings; the estimator and the keyword arguments of :func:`irls_fit`."""
     est = get_estimator(estimator)
+    return est, _check_settings(max_iter, tol, sigma_update, init, refine)
+
+
+def _check_settings(
+    max_iter: int, tol: float, sigma_update: str, init: str, refine: str
+) -> dict[str, Any]:
     check_positive(max_iter, "max_iter", integer=True)
     check_positive(tol, "tol", allow_zero=True)
     check_choice(sigma_update, "sigma_update", SIGMA_UPDATES)
     check_choice(init, "init", INITS)
     check_choice(refine, "refine", REFINES)
-    return est, dict(
+    return dict(
         max_iter=int(max_iter), tol=float(tol), sigma_update=sigma_update, init=init,
         refine=refine,
     )
+
+
+def resolve_model(model: str, est: MEstimator) -> str:
+    """The model actually fitted: ``"auto"`` is first order for least squares (LLS, the
+    baseline, is the local *linear* fit by definition)."""
+    check_choice(model, "model", MODELS)
+    if model == "auto" and not est.robust:
+        return "linear"
+    return model
+
+
+def curvature_columns(dq: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The second-order regressors ``dq_i dq_j`` (i <= j) of joint differences (..., R, N):
+    (..., R, N (N + 1) / 2)."""
+    N = dq.shape[-1]
+    iu = np.triu_indices(N)
+    return dq[..., iu[0]] * dq[..., iu[1]]
+
+
+def curvature_rows_ok(valid: NDArray[np.bool_], p_full: int, p_first: int) -> NDArray[np.bool_]:
+    """Per problem (valid (B, m, R)), whether the second-order model has enough rows: every
+    group has at least ``_ROWS_PER_UNKNOWN * p_full`` usable rows, or so few (``<= p_first``)
+    that it cannot be fitted at either order."""
+    n = valid.sum(axis=-1)
+    return np.asarray(((n >= _ROWS_PER_UNKNOWN * p_full) | (n <= p_first)).all(axis=-1))
 
 
 def group_features(
@@ -654,6 +853,7 @@ def robust_jacobian(
     sigma_update: str = "mad",
     init: str = "lts",
     refine: str = "ls",
+    model: str = "auto",
 ) -> JacobianFit:
     """Robust visual-motor Jacobian from neighbour differences (Algorithm 3, JACOBIANESTIRLS).
 
@@ -688,6 +888,15 @@ def robust_jacobian(
     refine : {"ls", "none"}
         Finish with least squares over the labelled inliers (default, efficient), or return
         the IRLS estimate.
+    model : {"auto", "linear", "quadratic"}
+        The neighbourhood model. ``"auto"`` (default): ``ds_k ~ J dq_k`` plus the
+        second-order terms ``dq_i dq_j``, so that the robust weights are computed on
+        residuals that carry the curvature of the map (far neighbours of a curved
+        neighbourhood are not outliers); the final least-squares step keeps, per group, the
+        first- or second-order fit with the smaller leave-one-out error. Used where every
+        group has at least 3 rows per unknown, else the first-order model; least squares
+        (``estimator="ls"``) is always first order (LLS). ``"linear"``: the source's
+        first-order model. ``"quadratic"``: second order always.
 
     Returns
     -------
@@ -706,9 +915,20 @@ def robust_jacobian(
     dq = as_array(dq, "dq", shape=(None, None))
     ds = as_array(ds, "ds", shape=(dq.shape[0], None), allow_nan=True)
     est, settings = fit_settings(estimator, max_iter, tol, sigma_update, init, refine)
+    model = resolve_model(model, est)
     K, N = dq.shape
     Yt, valid = group_features(ds[None], pointwise, "ds")
-    sol = irls_fit(dq[None], Yt, valid, est, **settings)
+    X = dq[None]
+    extra: dict[str, Any] = {"whiten": model != "linear"}
+    if model != "linear":
+        with np.errstate(over="ignore", invalid="ignore"):
+            Xc = np.concatenate([dq, curvature_columns(dq)], axis=-1)[None]
+        if np.isfinite(Xc).all() and (
+            model == "quadratic" or curvature_rows_ok(valid, Xc.shape[-1], N)[0]
+        ):
+            X = Xc
+            extra.update(first_order=N, choose_order=model == "auto")
+    sol = irls_fit(X, Yt, valid, est, **settings, **extra)
     J = coef_to_jacobian(sol.coef, N)[0]
     weights, inliers = sol.weights[0].T, sol.inliers[0].T
     sigma: float | NDArray[np.float64] = sol.sigma[0]

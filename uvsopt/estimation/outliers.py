@@ -33,11 +33,16 @@ from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import (
     CHUNK,
     JacobianFit,
+    MODELS,
+    FitSolution,
     coef_to_jacobian,
+    curvature_columns,
+    curvature_rows_ok,
     fit_settings,
     group_features,
     irls_fit,
     masked_median,
+    resolve_model,
 )
 
 __all__ = ["LocalEstimate", "BatchEstimate", "local_estimate", "local_estimate_batch"]
@@ -167,6 +172,45 @@ def _affine_problem(
     return dq, X, Yt, valid
 
 
+def _fit_model(
+    X: NDArray[np.float64], Yt: NDArray[np.float64], valid: NDArray[np.bool_], est: Any,
+    settings: dict[str, Any], model: str, N: int,
+) -> tuple[FitSolution, NDArray[np.float64]]:
+    """The robust fit of the K+1 problems (X (B, R, N + 1), offset column N) with the model
+    asked for; the solution and the regressors used, (B, R, P) with P = N + 1 + N (N + 1) / 2
+    when any problem carries the second-order terms (zero columns, zero coefficients for the
+    first-order problems)."""
+    if model == "linear":
+        return irls_fit(X, Yt, valid, est, offset_col=N, **settings), X
+    with np.errstate(over="ignore", invalid="ignore"):
+        Xc = np.concatenate([X, curvature_columns(X[..., :N])], axis=-1)
+    P, P0 = Xc.shape[-1], N + 1
+    curved = np.isfinite(Xc).all(axis=(1, 2))
+    if model == "auto":
+        curved &= curvature_rows_ok(valid, P, P0)
+    kw = dict(offset_col=N, first_order=P0, choose_order=model == "auto", whiten=True, relabel=True)
+    if curved.all():
+        return irls_fit(Xc, Yt, valid, est, **kw, **settings), Xc
+    if not curved.any():
+        return irls_fit(X, Yt, valid, est, offset_col=N, whiten=True, relabel=True, **settings), X
+    # Some problems each way: fit the two sets apart and merge.
+    a, b = np.flatnonzero(curved), np.flatnonzero(~curved)
+    sa = irls_fit(Xc[a], Yt[a], valid[a], est, **kw, **settings)
+    sb = irls_fit(X[b], Yt[b], valid[b], est, offset_col=N, whiten=True, relabel=True, **settings)
+    B, m, _, d = Yt.shape[0], Yt.shape[1], P, Yt.shape[2]
+    coef = np.zeros((B, m, P, d))
+    coef[a], coef[b, :, :P0] = sa.coef, sb.coef
+    Xo = np.array(Xc)
+    Xo[b, :, P0:] = 0.0
+    fields = {}
+    for name in ("weights", "inliers", "sigma", "n_iter", "status"):
+        va, vb = getattr(sa, name), getattr(sb, name)
+        out = np.empty((B,) + va.shape[1:], dtype=np.result_type(va, vb))
+        out[a], out[b] = va, vb
+        fields[name] = out
+    return FitSolution(coef=coef, **fields), Xo
+
+
 def _local(
     Q: NDArray[np.float64],
     S: NDArray[np.float64] | None,
@@ -180,18 +224,22 @@ def _local(
 ) -> _Local:
     """The batched K+1 fit and replacement; shapes as in :func:`local_estimate_batch`."""
     check_choice(replacement, "replacement", REPLACEMENTS)
-    unknown = set(fit_kwargs) - {"max_iter", "tol", "sigma_update", "init", "refine"}
+    unknown = set(fit_kwargs) - {"max_iter", "tol", "sigma_update", "init", "refine", "model"}
     if unknown:
         raise InputError(
             f"unknown keyword argument(s) {sorted(unknown)}; the fit takes max_iter, tol, "
-            "sigma_update, init and refine"
+            "sigma_update, init, refine and model"
         )
+    fit_kwargs = dict(fit_kwargs)
+    model = fit_kwargs.pop("model", "auto")
+    check_choice(model, "model", MODELS)
     est, settings = fit_settings(estimator, **fit_kwargs)
+    model = resolve_model(model, est)
     B, K, N = Q_nb.shape
     M = S_nb.shape[-1]
     dq, X, Yt, valid = _affine_problem(Q, S, Q_nb, S_nb, pointwise)
     m, d = Yt.shape[1], Yt.shape[2]
-    sol = irls_fit(X, Yt, valid, est, offset_col=N, **settings)
+    sol, X = _fit_model(X, Yt, valid, est, settings, model, N)
     J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
     failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
 
@@ -208,7 +256,13 @@ def _local(
     redo = np.flatnonzero(need.any(axis=1))  # only the queries with something to replace
     if redo.size:
         if replacement == "transfer":
-            cand = S_nb[redo] - dq[redo] @ J[redo].transpose(0, 2, 1)  # s_k + J (q - q_k)
+            # s_k moved to q along the fitted model: s_k + J (q - q_k) (first order), minus
+            # the second-order terms too where the model carries them.
+            terms = np.delete(np.arange(X.shape[-1]), N)
+            coef = sol.coef[redo][:, :, terms, :]  # (b, m, P - 1, d)
+            Xk = X[redo][:, :K][:, :, terms]  # (b, K, P - 1)
+            moved = np.einsum("bkp,bjpd->bkjd", Xk, coef).reshape(redo.size, K, M)
+            cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]
         cand = cand.reshape(redo.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
@@ -257,7 +311,8 @@ def local_estimate(
     pointwise : bool
         Point-wise fit (labels each point; M must be even). Otherwise one label per sample.
     **fit_kwargs
-        ``max_iter``, ``tol``, ``sigma_update``, ``init``, ``refine`` of the fit.
+        ``max_iter``, ``tol``, ``sigma_update``, ``init``, ``refine`` and ``model`` of the fit
+        (see :func:`~uvsopt.estimation.jacobian.robust_jacobian`).
 
     Returns
     -------

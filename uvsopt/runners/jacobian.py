@@ -42,7 +42,7 @@ from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.sim.explore import explore
 from uvsopt.sim.setup import build_world
-from uvsopt.sim.tracker import OUTLIER_TYPES, inject_outliers
+from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
 from uvsopt.viz import plots
 
 MODES = ("vs_k", "vs_outliers", "estimators", "timing", "replacement")
@@ -141,15 +141,51 @@ def _corrupt(tr: Trial, k: int, kind: str, fraction: float, rng: np.random.Gener
 
     ``lv`` is how a lost point reads: the source's zeros (a tracker reporting (0, 0) looks
     like a reading) or this project's NaN (which the estimator leaves out).
+
+    An outlier corrupts a *reading*: only points the tracker reports (finite) are corrupted,
+    and the fraction is of the neighbours that have one to corrupt (for "swap": both points
+    of the wrong association tracked). On the wide (±0.3 rad) databases a third of the points
+    are out of view; corrupting those would turn an absent reading into a "lost" one at
+    (0, 0) and push the outlier share of a point that few neighbours see far above
+    ``fraction``.
     """
-    S, mask = inject_outliers(tr.s_nb[:k], kind, fraction, rng, lost_value=lv) if (
-        fraction > 0) else (tr.s_nb[:k], np.zeros((k, tr.s.size // 2), bool))
+    S = tr.s_nb[:k].copy()
+    m = tr.s.size // 2
+    mask = np.zeros((k, m), bool)
+    if fraction > 0:
+        S, mask = _inject_tracked(S, kind, fraction, rng, lv)
     s = tr.s.copy()
-    qmask = np.zeros(tr.s.size // 2, bool)
+    qmask = np.zeros(m, bool)
     if query:
-        s1, m1 = inject_outliers(s[None], kind, 1.0, rng, lost_value=lv)
+        s1, m1 = _inject_tracked(s[None], kind, 1.0, rng, lv)
         s, qmask = s1[0], m1[0]
     return S, s, mask, qmask
+
+
+def _inject_tracked(S: np.ndarray, kind: str, fraction: float, rng: np.random.Generator,
+                    lv: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`uvsopt.sim.tracker.inject_outliers` restricted to tracked points (see :func:`_corrupt`)."""
+    S = S.copy()
+    P, M = S.shape
+    m = M // 2
+    tracked = np.isfinite(S.reshape(P, m, 2)).all(axis=-1)  # (P, m)
+    mask = np.zeros((P, m), bool)
+    if kind == "swap":
+        eligible = tracked[:, 1] & tracked[:, 0]
+    else:
+        eligible = tracked.any(axis=1)
+    rows = np.flatnonzero(eligible)
+    n_bad = int(round(fraction * rows.size))
+    if not n_bad:
+        return S, mask
+    for r in rng.choice(rows, size=n_bad, replace=False):
+        if kind == "swap":
+            p, other = 1, 0
+        else:
+            p, other = int(rng.choice(np.flatnonzero(tracked[r]))), None
+        corrupt_point(S[r], p, kind, rng, lost_value=lv, other=other)
+        mask[r, p] = True
+    return S, mask
 
 
 def _errors(J: np.ndarray, tr: Trial) -> tuple[float, float]:
@@ -320,9 +356,17 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                                            replacement=repl)
                         labels = ~e.fit.inliers  # (K+1, m): query last
                         truth = np.vstack([mask, qmask[None]])
+                        # False positives among the points the tracker reported: an
+                        # out-of-view (NaN) point has no reading to label.
+                        rows = np.vstack([S, s[None]])
+                        tracked = np.isfinite(rows.reshape(len(rows), -1, 2)).all(axis=-1)
                         if truth.any():
                             det.append(float(labels[truth].mean()))
-                        fp.append(float(labels[~truth].mean()))
+                        clean_pts = ~truth & tracked
+                        if clean_pts.any():
+                            fp.append(float(labels[clean_pts].mean()))
+                        if not qmask.any():  # a query with no tracked point
+                            continue
                         qdet.append(float(e.outlier_points[qmask].mean()))
                         p = int(np.flatnonzero(qmask)[0])
                         rep_err.append(float(np.linalg.norm(
