@@ -58,8 +58,9 @@ REFINES = ("ls", "none")
 #: ``"quadratic"`` (second order always).
 MODELS = ("auto", "linear", "quadratic")
 # The second-order model is fitted only where every group that can be fitted at all has this
-# many usable rows per unknown; otherwise the first-order model.
-_ROWS_PER_UNKNOWN = 3
+# many usable rows per unknown (with fewer, 20-25 % of scattered outliers among 40 rows can
+# already pull a 9-unknown fit); otherwise the first-order model.
+_ROWS_PER_UNKNOWN = 5
 
 # Initial binary weights (4.20): inside 2.5 sigma.
 _INIT_CUTOFF = 2.5
@@ -280,6 +281,7 @@ def irls_fit(
     choose_order: bool = True,
     whiten: bool = False,
     relabel: bool = False,
+    curved: NDArray[np.bool_] | None = None,
 ) -> FitSolution:
     """Robust weighted least squares ``Yt[b, j].T ~ X[b] @ coef[b, j]`` for a batch of problems.
 
@@ -313,6 +315,9 @@ def irls_fit(
     relabel : bool
         With ``refine="ls"``: label the rows again from the residuals of the final
         least-squares fit, at the scale of its inliers.
+    curved : ndarray of bool, shape (B, m), or None
+        With ``first_order``: the groups that carry the second-order terms (None: all); the
+        others are fitted at first order (their second-order coefficients are 0).
     """
     B, R, P = X.shape
     m, d = Yt.shape[1], Yt.shape[2]
@@ -371,7 +376,25 @@ def irls_fit(
     # Scale floor: an exact fit has residuals at rounding level, whose ratios mean nothing.
     floor = _SCALE_FLOOR * np.fmax(np.abs(Yt).max(axis=(-2, -1), initial=0.0), 1.0)  # (B, m)
 
-    def normal(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> tuple[NDArray, NDArray]:
+    # Groups fitted at first order although X has second-order columns: their normal
+    # equations get the identity on those columns and a zero right-hand side.
+    cmask: NDArray[np.bool_] | None = None
+    P_eff: Any = P
+    if first_order is not None and curved is not None and not np.all(curved):
+        cmask = np.ones((B, m, P), dtype=bool)
+        cmask[..., first_order:] = np.asarray(curved, dtype=bool)[..., None]
+        P_eff = np.where(curved, P, first_order)  # (B, m)
+    eye_P = np.eye(P)
+
+    def mask_normal(A: NDArray, rhs: NDArray, cm: NDArray | None) -> tuple[NDArray, NDArray]:
+        """A (..., P, P), rhs (..., P, d) with the masked columns taken out."""
+        if cm is None:
+            return A, rhs
+        return (np.where(cm[..., :, None] & cm[..., None, :], A, eye_P),
+                np.where(cm[..., None], rhs, 0.0))
+
+    def normal(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray,
+               cm: NDArray | None = None) -> tuple[NDArray, NDArray]:
         """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
         b = w.shape[0]
         A = np.matmul(w, XX.transpose(0, 2, 1))
@@ -379,10 +402,10 @@ def irls_fit(
         A += ridge
         rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xt.transpose(0, 2, 1))
         rhs = rhs.reshape(b, m, d, P)
-        return A, rhs.transpose(0, 1, 3, 2)
+        return mask_normal(A, rhs.transpose(0, 1, 3, 2), cm)
 
     def solve(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
-        return np.linalg.solve(*normal(w, XX, Xt, Yt))
+        return np.linalg.solve(*normal(w, XX, Xt, Yt, cmask))
 
     def residuals(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
         """Residuals (b, m, d, R) of coefficients (b, m, P, d)."""
@@ -401,7 +424,7 @@ def irls_fit(
         # Residuals of a fit with P unknowns on n rows are smaller than the errors by about
         # sqrt((n - P) / n): with the second-order terms (P = 15 for N = 4) that is 8 % at
         # K = 100, enough to label the far, curved rows of a clean neighbourhood outliers.
-        dof = np.sqrt(n_valid / np.maximum(n_valid - P, 1)) / chi_med  # (B, m)
+        dof = np.sqrt(n_valid / np.maximum(n_valid - P_eff, 1)) / chi_med  # (B, m)
 
     def scale(e: NDArray, v: NDArray | None, floor: NDArray, f: Any = dof) -> NDArray[np.float64]:
         return np.fmax(median(e, v) * f, floor)  # fmax: NaN (no rows) -> floor
@@ -422,8 +445,9 @@ def irls_fit(
                 A += ridge
                 rhs = (Yt.reshape(B, m * d, R) @ Xs).reshape(B, m, d, P).transpose(0, 1, 3, 2)
                 A = np.broadcast_to(A[:, None], (B, m, P, P))
+                A, rhs = mask_normal(A, rhs, cmask)
             else:
-                A, rhs = normal(fvalid, XX, Xt, Yt)
+                A, rhs = normal(fvalid, XX, Xt, Yt, cmask)
             starts = [np.linalg.solve(A, rhs)]
             # Half the rows plus the first-order unknowns: the curvature terms do not lower
             # the breakdown point of the start.
@@ -494,8 +518,8 @@ def irls_fit(
             sig = scale(x, vmask, floor)
         if whiten and d > 1:
             W, W_inv = _whitener(residuals(coef, Xt, Yt), x, valid, h if init == "lts" else None)
-            Yt = np.ascontiguousarray(np.einsum("bjef,bjfr->bjer", W, Yt))
-            coef = np.einsum("bjpf,bjef->bjpe", coef, W)  # coef W^T
+            Yt = np.ascontiguousarray(np.matmul(W, Yt))
+            coef = np.matmul(coef, W.transpose(0, 1, 3, 2))  # coef W^T
             x = norms(coef, Xt, Yt)
             sig = scale(x, vmask, floor)
             if init != "lts":
@@ -531,7 +555,10 @@ def irls_fit(
                 A1 = (A1 if full is None else A1[:, full]).reshape(m, P, P)
                 A1 += ridge
                 rhs1 = ((Yt1 * w1[:, None, :]).reshape(m * d, R) @ Xs1).reshape(m, d, P)
-                new1 = _lin_solve(A1, rhs1.transpose(0, 2, 1))  # (m, P, d)
+                rhs1 = rhs1.transpose(0, 2, 1)
+                if cmask is not None:
+                    A1, rhs1 = mask_normal(A1, rhs1, cmask[0])
+                new1 = _lin_solve(A1, rhs1)  # (m, P, d)
                 r1 = new1.transpose(0, 2, 1).reshape(m * d, P) @ Xt1
                 np.subtract(Ym, r1, out=r1)
                 x1 = _norms_over_d(r1.reshape(m, d, R), overwrite=True)
@@ -563,7 +590,8 @@ def irls_fit(
             # Every array here is compacted whenever problems finish: only what is read.
             work = _Work(idx=np.arange(B), Xt=Xt, XX=XX, Yt=Yt, coef=coef, e=x, sig=sig,
                          floor=floor, labels=labels,
-                         dof=np.broadcast_to(np.asarray(dof, float), (B, m)))
+                         dof=np.broadcast_to(np.asarray(dof, float), (B, m)),
+                         cm=np.zeros((B, 0), bool) if cmask is None else cmask)
             if not update:
                 work.sigma_fixed = sigma_fixed
             if not all_valid:
@@ -575,7 +603,8 @@ def irls_fit(
                     w_a *= work.fvalid
                 if not est.bounded:
                     w_a = _unit_max(w_a)
-                A_w, rhs_w = normal(w_a, work.XX, work.Xt, work.Yt)
+                A_w, rhs_w = normal(w_a, work.XX, work.Xt, work.Yt,
+                                    None if cmask is None else work.cm)
                 new = _lin_solve(A_w, rhs_w)
                 e = norms(new, work.Xt, work.Yt)
                 sig = scale(e, None if all_valid else work.valid, work.floor, work.dof)
@@ -612,20 +641,26 @@ def irls_fit(
     # --- final solve (LLS, or the efficient step: least squares over the labelled inliers),
     # by the inverse, which also bounds the condition number: cond <= tr(A) tr(A^-1) <= P^2 cond
     w = np.asarray(w, dtype=np.float64)
-    A, rhs = normal(w, XX, Xt, Yt)
+    A, rhs = normal(w, XX, Xt, Yt, cmask)
     final = not robust or refine == "ls"
     A_inv = np.linalg.inv(A)
     cond = np.trace(A, axis1=-2, axis2=-1) * np.trace(A_inv, axis1=-2, axis2=-1)
     if final:
         coef = A_inv @ rhs
         if first_order is not None and choose_order:
-            coef, cond = _choose_order(A, A_inv, rhs, coef, cond, Xt, Yt, w, first_order)
+            coef, cond = _choose_order(A, A_inv, rhs, coef, cond, Xt, Yt, w, first_order,
+                                       None if cmask is None else cmask[..., -1])
         if robust and relabel:
             # The labels from the residuals of this final fit, with the scale of its inliers:
             # the IRLS estimate they came from is less efficient than this one, and on curved
             # neighbourhoods its residuals put clean far rows beyond the cut.
             e = norms(np.nan_to_num(coef), Xt, Yt)
-            sig_in = scale(e, inliers, floor)
+            # The scale of the final fit: its residual variance over the inliers, per
+            # coordinate, with the degrees of freedom of the fit taken out.
+            n_in = inliers.sum(axis=-1)
+            ss = np.einsum("bjr,bjr->bj", e * e, inliers.astype(np.float64))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                sig_in = np.fmax(np.sqrt(ss / (d * np.maximum(n_in - P_eff, 1))), floor)
             new = valid & (e <= cut * sig_in[..., None])
             keep = new.sum(axis=-1) >= P + 1
             inliers = np.where(keep[..., None], new, inliers)
@@ -637,12 +672,12 @@ def irls_fit(
 
     # --- status per group, then the worst group per problem
     bad_cond = ~(cond < _MAX_COND) | motionless[:, None]
-    too_few = (n_valid <= P) | ((w > 0).sum(axis=-1) <= P)
+    too_few = (n_valid <= P_eff) | ((w > 0).sum(axis=-1) <= P_eff)
     failed = bad_cond | too_few
     if failed.any():
         coef[failed] = np.nan
     if W_inv is not None:
-        coef = np.einsum("bjpf,bjef->bjpe", coef, W_inv)  # coef' W^-T
+        coef = np.matmul(coef, W_inv.transpose(0, 1, 3, 2))  # coef' W^-T
     with np.errstate(over="ignore"):
         coef = coef / colscale[:, None, :, None]
     # A Jacobian beyond the float range (dq near the smallest normal numbers) is undetermined,
@@ -681,11 +716,22 @@ def _whitener(
     use = (valid & (xv <= kth)).astype(np.float64)  # (B, m, R)
     n = use.sum(axis=-1)
     rw = r * use[:, :, None, :]
-    C = np.einsum("bjer,bjfr->bjef", rw, r) / np.maximum(n, 1)[..., None, None]
+    C = np.matmul(rw, r.transpose(0, 1, 3, 2)) / np.maximum(n, 1)[..., None, None]
     tr = np.trace(C, axis1=-2, axis2=-1) / d
     C += (1e-6 * tr)[..., None, None] * np.eye(d)
     good = (n >= 3 * d) & np.isfinite(C).all(axis=(-2, -1)) & (tr > 0)
     C = np.where(good[..., None, None], C, np.eye(d))
+    if d == 2:
+        # Closed form: C / sqrt(det C) has determinant 1, its square root S is
+        # (C' + I) / sqrt(tr C' + 2), and S^-1 is the adjugate of S (det S = 1).
+        a, b, c = C[..., 0, 0], C[..., 0, 1], C[..., 1, 1]
+        root = np.sqrt(np.maximum(a * c - b * b, 1e-300))
+        a, b, c = a / root, b / root, c / root
+        k = 1.0 / np.sqrt(a + c + 2.0)
+        p, q, s = (a + 1.0) * k, b * k, (c + 1.0) * k
+        W_inv = np.stack([np.stack([p, q], -1), np.stack([q, s], -1)], -2)
+        W = np.stack([np.stack([s, -q], -1), np.stack([-q, p], -1)], -2)
+        return W, W_inv
     vals, vecs = np.linalg.eigh(C)
     vals = np.maximum(vals, 1e-300)
     g = np.exp(np.log(vals).mean(axis=-1))  # det C ^ (1/d)
@@ -708,7 +754,7 @@ def _press(
     pred = (coef.transpose(0, 1, 3, 2).reshape(B, m * d, P) @ Xt).reshape(B, m, d, R)
     res = Yt - pred
     r2 = np.einsum("bjdr,bjdr->bjr", res, res)
-    h = np.einsum("bpr,bjpq,bqr->bjr", Xt, A_inv, Xt) * w
+    h = (np.matmul(A_inv, Xt[:, None]) * Xt[:, None]).sum(axis=-2) * w
     one = np.maximum(1.0 - h, 1e-3)
     return np.einsum("bjr,bjr->bj", w, r2 / (one * one))
 
@@ -717,6 +763,7 @@ def _choose_order(
     A: NDArray[np.float64], A_inv: NDArray[np.float64], rhs: NDArray[np.float64],
     coef: NDArray[np.float64], cond: NDArray[np.float64], Xt: NDArray[np.float64],
     Yt: NDArray[np.float64], w: NDArray[np.float64], p0: int,
+    curved: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per group, the first-order fit (columns ``0:p0``) or the second-order one, whichever
     has the smaller leave-one-out error; the coefficients (B, m, P, d), zero curvature terms for
@@ -730,6 +777,8 @@ def _choose_order(
         first = _press(A0_inv, coef0, Xt0, Yt, w) <= _press(A_inv, coef, Xt, Yt, w)
     # A second-order fit that is rank deficient (few rows, degenerate spread) is no choice.
     first |= ~(cond < _MAX_COND) | ~np.isfinite(coef).all(axis=(-2, -1))
+    if curved is not None:
+        first |= ~curved
     out = np.where(first[..., None, None], 0.0, coef)
     out[..., :p0, :] = np.where(first[..., None, None], coef0, coef[..., :p0, :])
     return out, np.where(first, cond0, cond)
@@ -798,12 +847,10 @@ def curvature_columns(dq: NDArray[np.float64]) -> NDArray[np.float64]:
     return dq[..., iu[0]] * dq[..., iu[1]]
 
 
-def curvature_rows_ok(valid: NDArray[np.bool_], p_full: int, p_first: int) -> NDArray[np.bool_]:
-    """Per problem (valid (B, m, R)), whether the second-order model has enough rows: every
-    group has at least ``_ROWS_PER_UNKNOWN * p_full`` usable rows, or so few (``<= p_first``)
-    that it cannot be fitted at either order."""
-    n = valid.sum(axis=-1)
-    return np.asarray(((n >= _ROWS_PER_UNKNOWN * p_full) | (n <= p_first)).all(axis=-1))
+def curvature_rows_ok(valid: NDArray[np.bool_], p_full: int) -> NDArray[np.bool_]:
+    """Per group (valid (B, m, R)), whether the second-order model has enough rows: at least
+    ``_ROWS_PER_UNKNOWN * p_full`` usable ones. (B, m)."""
+    return np.asarray(valid.sum(axis=-1) >= _ROWS_PER_UNKNOWN * p_full)
 
 
 def group_features(
@@ -894,7 +941,7 @@ def robust_jacobian(
         residuals that carry the curvature of the map (far neighbours of a curved
         neighbourhood are not outliers); the final least-squares step keeps, per group, the
         first- or second-order fit with the smaller leave-one-out error. Used where every
-        group has at least 3 rows per unknown, else the first-order model; least squares
+        group has at least 5 rows per unknown, else the first-order model; least squares
         (``estimator="ls"``) is always first order (LLS). ``"linear"``: the source's
         first-order model. ``"quadratic"``: second order always.
 
@@ -923,11 +970,11 @@ def robust_jacobian(
     if model != "linear":
         with np.errstate(over="ignore", invalid="ignore"):
             Xc = np.concatenate([dq, curvature_columns(dq)], axis=-1)[None]
-        if np.isfinite(Xc).all() and (
-            model == "quadratic" or curvature_rows_ok(valid, Xc.shape[-1], N)[0]
-        ):
+        curved = (np.ones(valid.shape[:2], dtype=bool) if model == "quadratic"
+                  else curvature_rows_ok(valid, Xc.shape[-1]))
+        if np.isfinite(Xc).all() and curved.any():
             X = Xc
-            extra.update(first_order=N, choose_order=model == "auto")
+            extra.update(first_order=N, choose_order=model == "auto", curved=curved)
     sol = irls_fit(X, Yt, valid, est, **settings, **extra)
     J = coef_to_jacobian(sol.coef, N)[0]
     weights, inliers = sol.weights[0].T, sol.inliers[0].T

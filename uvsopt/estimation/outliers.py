@@ -178,37 +178,25 @@ def _fit_model(
 ) -> tuple[FitSolution, NDArray[np.float64]]:
     """The robust fit of the K+1 problems (X (B, R, N + 1), offset column N) with the model
     asked for; the solution and the regressors used, (B, R, P) with P = N + 1 + N (N + 1) / 2
-    when any problem carries the second-order terms (zero columns, zero coefficients for the
-    first-order problems)."""
+    when any group carries the second-order terms (the groups with too few rows for them get
+    zero second-order coefficients)."""
     if model == "linear":
         return irls_fit(X, Yt, valid, est, offset_col=N, **settings), X
     with np.errstate(over="ignore", invalid="ignore"):
         Xc = np.concatenate([X, curvature_columns(X[..., :N])], axis=-1)
     P, P0 = Xc.shape[-1], N + 1
-    curved = np.isfinite(Xc).all(axis=(1, 2))
-    if model == "auto":
-        curved &= curvature_rows_ok(valid, P, P0)
-    kw = dict(offset_col=N, first_order=P0, choose_order=model == "auto", whiten=True, relabel=True)
-    if curved.all():
-        return irls_fit(Xc, Yt, valid, est, **kw, **settings), Xc
+    finite = np.isfinite(Xc).all(axis=(1, 2))  # (B,): |dq| beyond 1e154 overflows
+    curved = (np.ones(valid.shape[:2], dtype=bool) if model == "quadratic"
+              else curvature_rows_ok(valid, P))
+    curved &= finite[:, None]
     if not curved.any():
-        return irls_fit(X, Yt, valid, est, offset_col=N, whiten=True, relabel=True, **settings), X
-    # Some problems each way: fit the two sets apart and merge.
-    a, b = np.flatnonzero(curved), np.flatnonzero(~curved)
-    sa = irls_fit(Xc[a], Yt[a], valid[a], est, **kw, **settings)
-    sb = irls_fit(X[b], Yt[b], valid[b], est, offset_col=N, whiten=True, relabel=True, **settings)
-    B, m, _, d = Yt.shape[0], Yt.shape[1], P, Yt.shape[2]
-    coef = np.zeros((B, m, P, d))
-    coef[a], coef[b, :, :P0] = sa.coef, sb.coef
-    Xo = np.array(Xc)
-    Xo[b, :, P0:] = 0.0
-    fields = {}
-    for name in ("weights", "inliers", "sigma", "n_iter", "status"):
-        va, vb = getattr(sa, name), getattr(sb, name)
-        out = np.empty((B,) + va.shape[1:], dtype=np.result_type(va, vb))
-        out[a], out[b] = va, vb
-        fields[name] = out
-    return FitSolution(coef=coef, **fields), Xo
+        return irls_fit(X, Yt, valid, est, offset_col=N, whiten=True, relabel=True,
+                        **settings), X
+    if not finite.all():
+        Xc[~finite, :, P0:] = 1.0  # masked columns: any finite value
+    return irls_fit(Xc, Yt, valid, est, offset_col=N, first_order=P0,
+                    choose_order=model == "auto", whiten=True, relabel=True, curved=curved,
+                    **settings), Xc
 
 
 def _local(
