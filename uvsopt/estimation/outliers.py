@@ -32,9 +32,9 @@ from uvsopt._validation import as_array, check_choice
 from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import (
     CHUNK,
-    JacobianFit,
     MODELS,
     FitSolution,
+    JacobianFit,
     coef_to_jacobian,
     curvature_columns,
     curvature_rows_ok,

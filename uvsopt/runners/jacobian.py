@@ -164,7 +164,7 @@ def _corrupt(tr: Trial, k: int, kind: str, fraction: float, rng: np.random.Gener
 
 def _inject_tracked(S: np.ndarray, kind: str, fraction: float, rng: np.random.Generator,
                     lv: str) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`uvsopt.sim.tracker.inject_outliers` restricted to tracked points (see :func:`_corrupt`)."""
+    """:func:`uvsopt.sim.tracker.inject_outliers` on tracked points only (:func:`_corrupt`)."""
     S = S.copy()
     P, M = S.shape
     m = M // 2
