@@ -81,12 +81,13 @@ def test_the_world_is_curved_at_the_wide_spread():
 
 
 @pytest.mark.parametrize("spread", [0.1, 0.3])
-def test_local_estimate_default_within_5_percent_of_least_squares(spread):
+@pytest.mark.parametrize("model", ["linear", "auto"])
+def test_local_estimate_within_5_percent_of_least_squares(spread, model):
     nbs = neighbourhoods(spread)
     nu, nu_ls = [], []
     for q, s, q_nb, s_nb in nbs:
         J = true_jacobian(q)
-        nu.append(jacobian_error(J, local_estimate(q, s, q_nb, s_nb).J))
+        nu.append(jacobian_error(J, local_estimate(q, s, q_nb, s_nb, model=model).J))
         nu_ls.append(jacobian_error(J, local_estimate(q, s, q_nb, s_nb, estimator="ls").J))
     assert np.median(nu) <= 1.05 * np.median(nu_ls)
 
@@ -106,7 +107,7 @@ def test_curved_clean_neighbourhoods_have_few_false_outliers():
     inlier, where the first-order model labels the far, curved rows outliers."""
     fp, fp_linear = [], []
     for q, s, q_nb, s_nb in neighbourhoods(0.3):
-        fp.append(np.mean(~local_estimate(q, s, q_nb, s_nb).fit.inliers))
+        fp.append(np.mean(~local_estimate(q, s, q_nb, s_nb, model="auto").fit.inliers))
         fp_linear.append(np.mean(~local_estimate(q, s, q_nb, s_nb, model="linear").fit.inliers))
     assert np.mean(fp) <= 0.05
     assert np.mean(fp_linear) > 2 * np.mean(fp)
@@ -121,7 +122,7 @@ def test_curved_neighbourhood_with_offset_outliers_detected_and_replaced():
         bad[rows, 0:2] += 100.0 * np.array([0.6, 0.8])
         s_bad = s.copy()
         s_bad[2:4] += 100.0
-        est = local_estimate(q, s_bad, q_nb, bad)
+        est = local_estimate(q, s_bad, q_nb, bad, model="auto")
         det.append(np.mean(~est.fit.inliers[rows, 0]))
         assert est.outlier_points[1]
         err.append(np.linalg.norm(est.s[2:4] - features(q)[2:4]))

@@ -14,8 +14,9 @@ K+1 samples, re-centred by every weighted solve, so the query is one row like an
 The offset ``b`` is the fit's prediction at ``q``; the query's residual ``s - b`` and its final
 weight say whether each of its points is an inlier. An outlier (or NaN) point of the query is
 replaced by a robust location of the inlier neighbours: ``"transfer"`` (default, more accurate;
-docs/estimation_choices.md) ``median_k (s_k + J (q - q_k))``, or ``"median"``, the source's
-coordinate-wise median of their features (4.21).
+docs/estimation_choices.md) ``median_k (s_k + J (q - q_k))`` (with the second-order terms too
+under ``model="auto"``), or ``"median"``, the source's coordinate-wise median of their
+features (4.21).
 """
 
 from __future__ import annotations
@@ -219,7 +220,7 @@ def _local(
             "sigma_update, init, refine and model"
         )
     fit_kwargs = dict(fit_kwargs)
-    model = fit_kwargs.pop("model", "auto")
+    model = fit_kwargs.pop("model", "linear")
     check_choice(model, "model", MODELS)
     est, settings = fit_settings(estimator, **fit_kwargs)
     model = resolve_model(model, est)
@@ -300,7 +301,12 @@ def local_estimate(
         Point-wise fit (labels each point; M must be even). Otherwise one label per sample.
     **fit_kwargs
         ``max_iter``, ``tol``, ``sigma_update``, ``init``, ``refine`` and ``model`` of the fit
-        (see :func:`~uvsopt.estimation.jacobian.robust_jacobian`).
+        (see :func:`~uvsopt.estimation.jacobian.robust_jacobian`). Here ``model`` defaults to
+        ``"linear"`` (the first-order K+1 fit); ``model="auto"`` adds the second-order terms
+        where every point has enough rows, chooses the order per point by leave-one-out error
+        and replaces by second-order transfer: on curved (±0.3 rad) neighbourhoods a third of
+        the false outliers and replacement errors of 0.3-0.7 px instead of 1.5-2 px, at about
+        3 x the time of a query (docs/estimation_choices.md).
 
     Returns
     -------

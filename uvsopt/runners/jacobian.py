@@ -16,6 +16,9 @@ orthogonal-motion reference J_R (2.14)-(2.15), as the source does, and with the 
 true Jacobian. The normalized error is nu / median nu of the same estimator, same K, on the
 clean version of the same neighbourhoods.
 
+The robust fit uses ``experiment.model`` (default ``"auto"``: the second-order neighbourhood
+model, docs/estimation_choices.md; ``"linear"`` the first-order one); LLS is always first order.
+
 ``success`` is judged against the experiment's stated bars (:func:`judge_bars`), for the
 reported estimator (the first of ``experiment.estimators``), from the source's claims: a
 median normalized error (vs J_R) of at most ``bar_normalized_error`` for every outlier type and
@@ -37,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from uvsopt.errors import ScenarioError
+from uvsopt.estimation.jacobian import MODELS
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
 from uvsopt.runners._settings import merge_experiment
@@ -67,6 +71,9 @@ DEFAULTS: dict[str, Any] = {
     "batch_queries": 5000,
     "query_inside": 0.8,
     "lost_value": "zero",
+    # The neighbourhood model of the robust fit (uvsopt.estimation.jacobian.MODELS): the
+    # second-order model with the order chosen per point by cross-validation.
+    "model": "auto",
     # The bars of ``success`` (see judge_bars), for the reported (first) estimator.
     "bar_normalized_error": 1.5,
     "bar_fraction": 0.4,
@@ -90,6 +97,9 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
             raise ScenarioError(
                 f"experiment.estimators entries must be in {sorted(ESTIMATORS)}: {e!r}"
             )
+    if exp["model"] not in MODELS:
+        raise ScenarioError(f"experiment.model must be one of {list(MODELS)}, got "
+                            f"{exp['model']!r}")
     if exp["trials"] < 1:
         raise ScenarioError(f"experiment.trials must be >= 1, got {exp['trials']}")
     return exp
@@ -205,11 +215,11 @@ def _summary(x: Sequence[float]) -> dict[str, float | None]:
 
 def _trial_accuracy(args: tuple) -> dict[tuple, tuple[float, float]]:
     """nu (orthogonal-motion and true reference) of one trial for every condition."""
-    tr, i, ks, fractions, types, estimators, seed, lost_value = args
+    tr, i, ks, fractions, types, estimators, seed, lost_value, model = args
     out: dict[tuple, tuple[float, float]] = {}
     for k in ks:
         for est in estimators:
-            e = local_estimate(tr.q, tr.s, tr.q_nb[:k], tr.s_nb[:k], estimator=est)
+            e = local_estimate(tr.q, tr.s, tr.q_nb[:k], tr.s_nb[:k], estimator=est, model=model)
             out[(est, k, "clean", 0.0)] = _errors(e.J, tr)
         for kind in types:
             for f in fractions:
@@ -219,15 +229,15 @@ def _trial_accuracy(args: tuple) -> dict[tuple, tuple[float, float]]:
                                              int(round(1000 * f))])
                 S, s, _, _ = _corrupt(tr, k, kind, f, rng, False, lost_value)
                 for est in estimators:
-                    e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est)
+                    e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est, model=model)
                     out[(est, k, kind, f)] = _errors(e.J, tr)
     return out
 
 
 def _accuracy_grid(trials: list[Trial], ks: Sequence[int], fractions: Sequence[float],
                    types: Sequence[str], estimators: Sequence[str], seed: int,
-                   lost_value: str = "zero", sweep: dict[str, Any] | None = None
-                   ) -> dict[str, Any]:
+                   lost_value: str = "zero", sweep: dict[str, Any] | None = None,
+                   model: str = "auto") -> dict[str, Any]:
     """nu (both references) for every (estimator, K, type, fraction), and clean baselines.
 
     Trials run through :func:`uvsopt.sweep.map_trials` (``sweep`` holds its ``workers`` /
@@ -238,8 +248,8 @@ def _accuracy_grid(trials: list[Trial], ks: Sequence[int], fractions: Sequence[f
 
     per_trial = map_trials(
         _trial_accuracy,
-        [(tr, i, list(ks), list(fractions), list(types), list(estimators), seed, lost_value)
-         for i, tr in enumerate(trials)],
+        [(tr, i, list(ks), list(fractions), list(types), list(estimators), seed, lost_value,
+          model) for i, tr in enumerate(trials)],
         **(sweep or {}),
     )
     raw: dict[tuple, list[tuple[float, float]]] = {}
@@ -264,7 +274,7 @@ def _accuracy_grid(trials: list[Trial], ks: Sequence[int], fractions: Sequence[f
 
 
 def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequence[str],
-            seed: int, batch_queries: int) -> dict[str, Any]:
+            seed: int, batch_queries: int, model: str = "auto") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k in ks:
         for est in estimators:
@@ -273,7 +283,7 @@ def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequenc
                 rng = np.random.default_rng([seed, i, k])
                 S, s, _, _ = _corrupt(tr, k, "offset", 0.3, rng, True, "zero")
                 t0 = time.perf_counter()
-                e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est)
+                e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est, model=model)
                 times.append(time.perf_counter() - t0)
                 iters.append(e.fit.n_iter)
             out[f"{est}|{k}"] = {"estimator": est, "k": k,
@@ -284,7 +294,7 @@ def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequenc
     times = []
     for tr in trials:
         t0 = time.perf_counter()
-        db.estimate(tr.q, tr.s, k)
+        db.estimate(tr.q, tr.s, k, model=model)
         times.append(time.perf_counter() - t0)
     out["db_estimate_gm"] = {"k": k, "time_ms": _summary(np.array(times) * 1e3)}
     reps = max(1, batch_queries // len(trials))
@@ -292,11 +302,11 @@ def _timing(trials: list[Trial], db: Any, ks: Sequence[int], estimators: Sequenc
     S = np.tile(np.array([t.s for t in trials]), (reps, 1))
     idx, _ = db.neighbours_batch(Q, k)
     t0 = time.perf_counter()
-    local_estimate_batch(Q, S, db.q[idx], db.s[idx])
+    local_estimate_batch(Q, S, db.q[idx], db.s[idx], model=model)
     dt = time.perf_counter() - t0
     out["batch_queries_per_s"] = len(Q) / dt
     t0 = time.perf_counter()
-    db.estimate_batch(Q, S, k)
+    db.estimate_batch(Q, S, k, model=model)
     out["db_estimate_batch_queries_per_s"] = len(Q) / (time.perf_counter() - t0)
     out["batch_size"] = len(Q)
     return out
@@ -341,7 +351,8 @@ def _peers(trials: list[Trial], k: int, fractions: Sequence[float], types: Seque
 
 def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types: Sequence[str],
                  estimators: Sequence[str], replacements: Sequence[str], seed: int,
-                 clean_nu: dict[str, float], lost_value: str) -> dict[str, Any]:
+                 clean_nu: dict[str, float], lost_value: str, model: str = "auto"
+                 ) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for kind in types:
         for f in fractions:
@@ -353,7 +364,7 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                                                      int(round(1000 * f))])
                         S, s, mask, qmask = _corrupt(tr, k, kind, f, rng, True, lost_value)
                         e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est,
-                                           replacement=repl)
+                                           replacement=repl, model=model)
                         labels = ~e.fit.inliers  # (K+1, m): query last
                         truth = np.vstack([mask, qmask[None]])
                         # False positives among the points the tracker reported: an
@@ -459,25 +470,26 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                                "lost_value": exp["lost_value"]}
     if mode == "timing":
         metrics["timing"] = _timing(trials, db, ks, exp["estimators"], seed,
-                                    exp["batch_queries"])
+                                    exp["batch_queries"], exp["model"])
         plots.timing_figure(out_dir / "jacobian_timing", metrics["timing"], ks,
                             exp["estimators"], title=f"{cfg['name']}: time per estimate vs K")
         return _judged(mode, exp, metrics)
     if mode == "replacement":
-        clean = _accuracy_grid(trials, [exp["k"]], [0.0], [], exp["estimators"], seed)
+        clean = _accuracy_grid(trials, [exp["k"]], [0.0], [], exp["estimators"], seed,
+                               model=exp["model"])
         clean_nu = {e: clean[f"{e}|{exp['k']}|clean|0"]["nu_orth"]["median"]
                     for e in exp["estimators"]}
         fr = [f for f in exp["fractions"] if f > 0]
         metrics["replacement"] = _replacement(trials, exp["k"], fr, exp["types"],
                                               exp["estimators"], exp["replacements"], seed,
-                                              clean_nu, exp["lost_value"])
+                                              clean_nu, exp["lost_value"], exp["model"])
         plots.replacement_figure(out_dir / "outlier_replacement", metrics["replacement"],
                                  exp["types"], fr, exp["estimators"][0], exp["replacements"],
                                  title=f"{cfg['name']}: outlier detection and replacement")
         return _judged(mode, exp, metrics)
     fractions = [exp["fraction"]] if mode == "vs_k" else exp["fractions"]
     grid = _accuracy_grid(trials, ks, fractions, exp["types"], exp["estimators"], seed,
-                          exp["lost_value"], sweep)
+                          exp["lost_value"], sweep, exp["model"])
     metrics["grid"] = grid
     if mode == "vs_k":
         plots.error_vs_figure(out_dir / "jacobian_vs_k", grid, "k", ks, exp["types"],
