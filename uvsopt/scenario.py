@@ -113,6 +113,7 @@ SCHEMA: dict[str, Any] = {
         "settle_steps": 10,
         "min_step": 0.01,
         "estimator": "gm",
+        "model": "linear",
         "k": 100,
         "grow": True,
         "variants": [""],

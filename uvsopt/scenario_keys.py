@@ -74,6 +74,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "controller.min_step": ("rad", "Broyden: smaller steps are not used for an update"),
     "controller.estimator": ("", "M-estimator: `gm`, `bw`, `huber`, `cauchy`, `l1`, `ls`"),
     "controller.k": ("", "neighbours per robust estimate"),
+    "controller.model": ("", "neighbourhood model of the memory's robust fit: `linear` (first "
+                         "order), `auto` (second order where rows suffice, order chosen per "
+                         "point by cross-validation), `quadratic`"),
     "controller.grow": ("", "append every reading to the memory"),
     "controller.variants": ("", "`<jacobian>+<law>` runs on the same seed, e.g. `gm+qp`, `ls+qp`"),
     "controller.mu": ("px^2/rad^2", "QP damping of the joint step"),

@@ -14,10 +14,10 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt._validation import as_array, check_positive
+from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.control.protocols import Arm, Camera
 from uvsopt.errors import InputError
-from uvsopt.estimation.jacobian import broyden_update, orthogonal_jacobian
+from uvsopt.estimation.jacobian import MODELS, broyden_update, orthogonal_jacobian
 from uvsopt.estimation.outliers import local_estimate
 
 __all__ = [
@@ -135,6 +135,9 @@ class MemorySource:
         Append every reading to the memories.
     replacement : str, optional
         Replacement of outlier points ("transfer" or "median"); None: the estimator's default.
+    model : str
+        Neighbourhood model of the fit (``"linear"``, ``"auto"``, ``"quadratic"``; see
+        :func:`uvsopt.estimation.jacobian.robust_jacobian`).
     """
 
     def __init__(
@@ -146,6 +149,7 @@ class MemorySource:
         estimator: str = "gm",
         grow: bool = True,
         replacement: str | None = None,
+        model: str = "linear",
     ) -> None:
         self.target_db = target_db
         self.obstacle_dbs = tuple(obstacle_dbs)
@@ -153,6 +157,7 @@ class MemorySource:
         self.estimator = estimator
         self.grow = grow
         self.replacement = replacement
+        self.model = check_choice(model, "model", MODELS)
         self._sizes = (target_db.n_features, *(db.n_features for db in self.obstacle_dbs))
         self._last_J: list[Array | None] = [None] * len(self._sizes)
         self._last_s: list[Array | None] = [None] * len(self._sizes)
@@ -164,7 +169,9 @@ class MemorySource:
 
     def _fits(self, q: Array, readings: list[Array | None]) -> list[Any]:
         """One LocalEstimate-like (J, s, outlier_points, status) per memory."""
-        kw = {} if self.replacement is None else {"replacement": self.replacement}
+        kw: dict[str, Any] = {"model": self.model}
+        if self.replacement is not None:
+            kw["replacement"] = self.replacement
         dbs = (self.target_db, *self.obstacle_dbs)
         if not self.obstacle_dbs or not self._aligned:
             return [db.estimate(q, r, self.k, self.estimator, **kw)

@@ -24,6 +24,7 @@ from uvsopt.control.loop import (
 )
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.errors import ScenarioError
+from uvsopt.estimation.jacobian import MODELS
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.runners.judge import judge_servo
 from uvsopt.sim.explore import explore
@@ -124,8 +125,11 @@ def controller_for(
         if memory is None:
             raise ScenarioError("a memory-based variant needs database.samples > 0")
         target_db, obstacle_dbs = memory
+        if ctl["model"] not in MODELS:
+            raise ScenarioError(f"controller.model must be one of {list(MODELS)}, got "
+                                f"{ctl['model']!r}")
         source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
-                              estimator=jac, grow=ctl["grow"])
+                              estimator=jac, grow=ctl["grow"], model=ctl["model"])
     if law_name == "qp":
         servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                         world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
