@@ -311,7 +311,8 @@ def irls_fit(
         it (least squares is equivariant under it, only the norms change). Model error and
         noise are often far from isotropic in the image (1.2 px along one axis, 0.6 px across
         on the ±0.3 rad neighbourhoods), and a Euclidean norm then puts clean rows beyond the
-        chi_d inlier cut.
+        chi_d inlier cut. Point-wise groups only (d = 2): a d x d covariance of a whole feature
+        vector from half the rows is too noisy a metric (it labelled clean rows outliers).
     relabel : bool
         With ``refine="ls"``: label the rows again from the residuals of the final
         least-squares fit, at the scale of its inliers.
@@ -516,7 +517,7 @@ def irls_fit(
             n_iter += 1
             x = norms(coef, Xt, Yt)
             sig = scale(x, vmask, floor)
-        if whiten and d > 1:
+        if whiten and d == 2:
             W, W_inv = _whitener(residuals(coef, Xt, Yt), x, valid, h if init == "lts" else None)
             Yt = np.ascontiguousarray(np.matmul(W, Yt))
             coef = np.matmul(coef, W.transpose(0, 1, 3, 2))  # coef W^T
