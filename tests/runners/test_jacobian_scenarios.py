@@ -80,3 +80,27 @@ def test_sweep_on_a_process_pool_gives_the_same_numbers(tmp_path, parallel):
     serial, _ = _run("jacobian_vs_outliers", tmp_path / "a", *extra)
     pooled, _ = _run("jacobian_vs_outliers", tmp_path / "b", *extra, **parallel)
     assert serial["grid"] == pooled["grid"]
+
+
+def test_e5_wide_database_false_positives_counted_on_tracked_points(tmp_path):
+    """On the ±0.3 rad database a third of the points are out of view: the false positives are
+    counted among tracked points only, and the second-order model keeps them few where the
+    first-order model labels more clean points outliers."""
+    args = ("experiment.radius=0.3", "experiment.fractions=[0.3]", "experiment.types=['offset']",
+            "experiment.estimators=['gm']", "experiment.replacements=['transfer']",
+            "experiment.trials=20")
+    auto, _ = _run("outlier_replacement", tmp_path / "auto", *args)
+    lin, _ = _run("outlier_replacement", tmp_path / "lin", *args, "experiment.model='linear'")
+    key = "gm|transfer|offset|0.3"
+    a, b = auto["replacement"][key], lin["replacement"][key]
+    assert a["false_positive_rate"]["mean"] <= 0.05
+    assert a["detection_rate"]["mean"] >= 0.98
+    assert a["false_positive_rate"]["mean"] < b["false_positive_rate"]["mean"]
+    assert a["replacement_error_px"]["median"] < b["replacement_error_px"]["median"]
+
+
+def test_unknown_experiment_model_is_refused(tmp_path):
+    from uvsopt.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="experiment.model"):
+        _run("outlier_replacement", tmp_path, "experiment.model='cubic'")
