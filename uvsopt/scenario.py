@@ -138,6 +138,23 @@ SCHEMA: dict[str, Any] = {
         "distractor_ids": [0],
         "cover": [[0.0]],
     },
+    # Time (uvsopt.sim.timing, uvsopt.control.timing, uvsopt.control.watchdog): all zero is a
+    # run without timing, as before.
+    "timing": {
+        "frame_period_s": 1.0 / 30.0,
+        "latency_frames": 0,
+        "joint_lag_s": 0.0,
+        "accel_limit": 0.0,
+        "drop_rate": 0.0,
+        "jitter_s": 0.0,
+        "latency_aware": True,
+        "max_age_s": 0.2,
+        "watchdog_lost_s": 0.0,
+        "watchdog_stale_s": 0.0,
+        "watchdog_budget_s": 0.0,
+        "watchdog_max_speed": 0.0,
+        "watchdog_max_accel": 0.0,
+    },
     "experiment": {"": 0.0},
 }
 

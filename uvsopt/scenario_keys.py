@@ -104,6 +104,29 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "pixels.distractor_ids": ("", "tag36h11 codes of the distractors (point i's tag is code i)"),
     "pixels.cover": ("m", "vertices of a polygon drawn in front of the target that no model "
                      "knows of (start-camera frame; empty: none): partial covering"),
+    "timing.frame_period_s": ("s", "camera frame period: one servo step per frame; a joint step "
+                              "is the velocity step / period held over the frame"),
+    "timing.latency_frames": ("frames", "the camera delivers the frame captured this many "
+                              "frames ago (stamped with its capture time)"),
+    "timing.joint_lag_s": ("s", "time constant tau of the joints' first-order response to a "
+                           "velocity command (0: exact)"),
+    "timing.accel_limit": ("rad/s^2", "the simulated joints' acceleration limit (0: none)"),
+    "timing.drop_rate": ("", "probability that a frame is dropped (the camera repeats its last "
+                         "frame, old stamp)"),
+    "timing.jitter_s": ("s", "standard deviation of each frame interval"),
+    "timing.latency_aware": ("", "the controller predicts stale readings forward and pairs each "
+                             "with the joints at its capture time (false: latency-blind)"),
+    "timing.max_age_s": ("s", "a reading older than this is not predicted: the step is held"),
+    "timing.watchdog_lost_s": ("s", "watchdog: zero velocity and stop when no target point is "
+                               "measured for longer (0: off)"),
+    "timing.watchdog_stale_s": ("s", "watchdog: zero velocity and stop on a reading older "
+                                "than this (0: off)"),
+    "timing.watchdog_budget_s": ("s", "watchdog: a step computing longer has its command "
+                                 "dropped (zero; 0: off)"),
+    "timing.watchdog_max_speed": ("rad/s", "watchdog: zero velocity and stop before a command "
+                                  "faster than this (0: off)"),
+    "timing.watchdog_max_accel": ("rad/s^2", "watchdog: zero velocity and stop before a "
+                                  "command changing the velocity faster (0: off)"),
     "experiment": ("", "the runner's own settings (see the runner's `DEFAULTS`)"),
 }
 

@@ -8,6 +8,11 @@ Each step: read (q, s); get a Jacobian (and, with memory, outlier-replaced featu
 :class:`~uvsopt.control.sources.JacobianSource`; compute a step with a step law
 (:mod:`uvsopt.control.step`, :mod:`uvsopt.control.qp_law`); command it; let the source learn
 from the new reading. :class:`~uvsopt.control.stopping.StopRules` says when to stop.
+
+Time (:mod:`uvsopt.control.timing`): one step per camera frame. Readings are stamped; a stale
+reading is predicted forward to now with the current Jacobian estimate, or the step held, and
+the source learns from each new frame paired with the joints at its capture time. A
+:class:`~uvsopt.control.watchdog.Watchdog` may command zero velocity and end the run.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from uvsopt.control.sources import (
 )
 from uvsopt.control.step import ConstraintEvent, StepLaw, StepReport, pinv_law
 from uvsopt.control.stopping import STATUSES, LoopSettings, ReadingSummary, StopRules
+from uvsopt.control.timing import LoopTiming, ReadingClock
+from uvsopt.control.watchdog import ENDING_TRIGGERS, TRIGGERS, Watchdog, WatchdogSettings
 from uvsopt.errors import InputError
 
 # The loop's building blocks live in their own modules; these names stay importable from here.
@@ -139,6 +146,8 @@ class LoopResult:
     records: list[StepRecord] = field(default_factory=list)
     reason: str = ""
     constraint_events: list[dict[str, Any]] = field(default_factory=list)
+    watchdog_trips: dict[str, int] = field(default_factory=dict)
+    timing: dict[str, Any] = field(default_factory=dict)
 
     @property
     def converged(self) -> bool:
@@ -206,6 +215,8 @@ def run_servo(
     callbacks: Sequence[Callable[[int, Array, Array], None]] = (),
     features: FeatureModel | None = None,
     supervisor: Supervisor | None = None,
+    timing: LoopTiming | None = None,
+    watchdog: WatchdogSettings | None = None,
 ) -> LoopResult:
     """Servo from the current reading to the goal image ``s_goal`` (M,), readings only.
 
@@ -235,6 +246,13 @@ def run_servo(
     supervisor : Supervisor, optional
         May replace the law's step after the stopping rules passed (e.g. the trifocal servo's
         probing motions when it is stuck).
+    timing : LoopTiming, optional
+        The frame period and the handling of stale readings (default :class:`LoopTiming`:
+        latency-aware). Readings of a driver without timestamps are never stale.
+    watchdog : WatchdogSettings, optional
+        The watchdog's limits (default: none). A trip commands zero; the trips of
+        :data:`~uvsopt.control.watchdog.ENDING_TRIGGERS` end the run with the status
+        ``watchdog_<trigger>``; every trip is counted in :attr:`LoopResult.watchdog_trips`.
 
     Returns
     -------
@@ -255,8 +273,12 @@ def run_servo(
     rules = StopRules(settings)
     status, reason = "max_steps", f"the budget of {settings.max_steps} steps ran out"
     model = features if features is not None else ImagePoints()
-    q = arm.read_joints()
-    s = model.features(camera.read_features())
+    clock = ReadingClock(arm, camera, timing if timing is not None else LoopTiming())
+    dog = (Watchdog(watchdog, clock.timing.frame_period_s)
+           if watchdog is not None and watchdog.enabled else None)
+    q = clock.read_joints()
+    reading = clock.read_features()
+    s = model.features(reading.reading)
     if s.shape != s_goal.shape:
         raise InputError(
             f"s_goal must have shape {s.shape} like the features, got {s_goal.shape}"
@@ -266,16 +288,24 @@ def run_servo(
             f"q_limits must be two arrays of shape {q.shape} like the joints, got "
             f"{limits[0].shape} and {limits[1].shape}"
         )
-    source.observe(q, s)
+    q_then, learn = clock.pairing(q, reading)
+    if learn:
+        source.observe(q_then, s)
     read_obstacles = camera.read_obstacle_features if isinstance(camera, ObstacleCamera) else (
         lambda: ())
     so = read_obstacles()
+    stop_arm = False
     for t in range(settings.max_steps + 1):
         t0 = time.perf_counter()
-        est = source.estimate(q, s, so)
+        est = source.estimate(q_then, s, so)
+        est, held = clock.forward(est, q, reading, q_then)
         summary = model.summarize(s, est, s_goal, settings.tol_px)
         err, tracked = summary.error_px, summary.tracked
         stop = rules.check(t, summary)
+        if stop is None and dog is not None:
+            trip = dog.check_reading(clock.now, reading.stamp, summary.n_measured)
+            if trip is not None:
+                stop, stop_arm = (f"watchdog_{trip}", f"watchdog: {TRIGGERS[trip]}"), True
         qs.append(q)
         ss.append(s)
         used.append(est.s)
@@ -286,7 +316,9 @@ def run_servo(
             times.append(time.perf_counter() - t0)
             records.append(StepRecord(est.status))
             break
-        if tracked:
+        if held:
+            dq, report = np.zeros(len(q)), StepReport("hold_stale")
+        elif tracked:
             dq, out = law(q, s, s_goal, est)
             report = StepReport.from_info(out)
         else:
@@ -294,18 +326,35 @@ def run_servo(
         if supervisor is not None:
             dq = supervisor.adjust(t, q, np.asarray(dq, dtype=float), summary)
         dq, notes = _guard(np.asarray(dq, dtype=float), q, limits)
+        trip = None if dog is None else dog.check_command(dq, time.perf_counter() - t0)
+        if trip is not None:
+            dq = np.zeros_like(dq)
+            notes.append(f"watchdog: {trip}, zero commanded")
         events += [{"step": t, **ev.as_dict()} for ev in report.constraint_events]
         rules.stepped(report)
         times.append(time.perf_counter() - t0)
         records.append(StepRecord(est.status, report, bool(notes), "; ".join(notes),
                                   _LIMIT_CLIP in notes))
+        if trip in ENDING_TRIGGERS:
+            status, reason = f"watchdog_{trip}", f"watchdog: {TRIGGERS[trip]}"
+            stop_arm = True
+            break
         arm.command(dq)
-        q = arm.read_joints()
-        s = model.features(camera.read_features())
+        if dog is not None:
+            dog.commanded(dq)
+        clock.stepped()
+        q = clock.read_joints()
+        reading = clock.read_features()
+        s = model.features(reading.reading)
         so = read_obstacles()
-        source.observe(q, s)
+        q_then, learn = clock.pairing(q, reading)
+        if learn:
+            source.observe(q_then, s)
         for cb in callbacks:
             cb(t, q, s)
+    if stop_arm:
+        # A protective stop: zero velocity commanded (the arm does not keep the last one).
+        arm.command(np.zeros(len(q)))
     if status == "converged" and events:
         status = "converged_after_violation"
         reason += (f"; but {len(events)} constraint event(s) on the way (first: "
@@ -324,4 +373,6 @@ def run_servo(
         records=records,
         reason=reason,
         constraint_events=events,
+        watchdog_trips=dict(dog.trips) if dog is not None else {},
+        timing=clock.summary(),
     )

@@ -86,6 +86,15 @@ STATUSES: dict[str, str] = {
                "goal cannot be reached without violating a margin (or not by a local path)",
     "infeasible": "the constraints could not be met (QP soft or failed) for "
                   "infeasible_patience steps: stopped",
+    "watchdog_lost_target": "the watchdog stopped the arm (zero velocity): no target point was "
+                            "measured for longer than its lost_target_s",
+    "watchdog_stale_reading": "the watchdog stopped the arm (zero velocity): the camera's "
+                              "reading was older than its stale_s",
+    "watchdog_velocity_limit": "the watchdog stopped the arm (zero velocity): a step would have "
+                               "exceeded its max_joint_speed",
+    "watchdog_acceleration_limit": "the watchdog stopped the arm (zero velocity): a step would "
+                                   "have changed the joint velocity faster than its "
+                                   "max_joint_accel",
 }
 
 

@@ -48,6 +48,8 @@ from uvsopt.control.loop import (
     run_servo,
 )
 from uvsopt.control.qp import QPServo, QPSettings
+from uvsopt.control.timing import LoopTiming
+from uvsopt.control.watchdog import WatchdogSettings
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning.result import Plan
@@ -97,6 +99,10 @@ class FollowSettings:
     infeasible_patience : int
         Following stops (status ``"infeasible"``) after this many consecutive steps whose QP
         could not meet its constraints; 0: never.
+    timing : LoopTiming, optional
+        The servo's clock and handling of stale readings (see :func:`run_servo`).
+    watchdog : WatchdogSettings, optional
+        The servo's watchdog (see :func:`run_servo`); default none.
     """
 
     spacing_px: float = 15.0
@@ -105,6 +111,8 @@ class FollowSettings:
     final: LoopSettings = field(default_factory=lambda: LoopSettings(
         max_steps=200, tol_px=1.0, settle_steps=5))
     infeasible_patience: int = 20
+    timing: LoopTiming | None = None
+    watchdog: WatchdogSettings | None = None
 
     def __post_init__(self) -> None:
         check_positive(self.spacing_px, "spacing_px")
@@ -313,10 +321,11 @@ def follow_plan(
     status = reason = ""
     for k, w in enumerate(waypoints):
         res = run_servo(arm, camera, the_plan.s[w], source, law, segment_settings,
-                        q_limits=q_limits, callbacks=counted())
+                        q_limits=q_limits, callbacks=counted(), timing=settings.timing,
+                        watchdog=settings.watchdog)
         segments.append(res)
         steps += res.steps
-        if res.status in ("lost_features", "infeasible"):
+        if res.status in ("lost_features", "infeasible") or res.status.startswith("watchdog_"):
             logger.info("following stopped at waypoint %d: %s", w, res.reason)
             status, reason = res.status, f"while following waypoint {w}: {res.reason}"
             waypoints = waypoints[: k + 1]
@@ -325,7 +334,8 @@ def follow_plan(
             skipped += 1
     else:
         final = run_servo(arm, camera, s_goal, source, law, settings.final, q_limits=q_limits,
-                          callbacks=counted())
+                          callbacks=counted(), timing=settings.timing,
+                          watchdog=settings.watchdog)
         segments.append(final)
         status, reason = final.status, final.reason
     return _assemble(status, reason, the_plan, s_goal, segments, waypoints, skipped,

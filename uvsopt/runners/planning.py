@@ -41,6 +41,7 @@ from uvsopt.planning.uvsbirrt import Plan, UVSPlannerSettings, VisualMotorSpace,
 from uvsopt.problem import VisualMotorProblem
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
+from uvsopt.runners.timing import loop_timing, timed_system, timing_metrics, watchdog_settings
 from uvsopt.runners.variants import build_memory, parse_variant, qp_settings, run_variant
 from uvsopt.sim.setup import build_world, goal_image, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
@@ -344,12 +345,14 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         spacing_px=exp["spacing_px"], pass_px=exp["pass_px"], segment_steps=exp["segment_steps"],
         final=LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
                            settle_steps=ctl["settle_steps"]),
+        timing=loop_timing(cfg), watchdog=watchdog_settings(cfg),
     )
+    arm = timed_system(cfg, system, seed)
     space = VisualMotorSpace.from_problem(_problem(target_db, obstacle_dbs, world, settings),
                                           settings)
     executed = _problem(target_db.copy(), [db.copy() for db in obstacle_dbs], world, settings)
     result = plan_and_servo(
-        system, system, executed, s_goal, planner=settings, qp=qp_settings(ctl), follow=follow,
+        arm, arm, executed, s_goal, planner=settings, qp=qp_settings(ctl), follow=follow,
         q_goal=q_goal if exp["known_goal"] else None,
         algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
         space=space, rng=np.random.default_rng([seed, 2]),
@@ -376,6 +379,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         "qp_infeasible_steps": int(sum(1 for i in result.info
                                        if i.get("law_status") in ("soft", "solver_failed"))),
         **true_path_margins(world, p.q),
+        **timing_metrics(cfg, arm, result.segments),
         **mem_info,
         **refused,
     }

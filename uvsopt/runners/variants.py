@@ -26,6 +26,7 @@ from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.runners.judge import judge_servo
+from uvsopt.runners.timing import loop_timing, timed_system, timing_metrics, watchdog_settings
 from uvsopt.sim.explore import explore
 from uvsopt.sim.tracker import inject_outliers
 from uvsopt.sim.world import SimulatedSystem, World
@@ -145,8 +146,11 @@ def run_variant(
                              joint_noise=cfg["robot"]["joint_noise"],
                              outlier_start_step=cfg["tracker"]["outlier_start_step"])
     source, law, settings, n_skip = controller_for(cfg, world, system, variant, memory)
-    result = run_servo(system, system, s_goal, source, law, settings,
-                       q_limits=(world.robot.lower, world.robot.upper))
+    # In time (the [timing] table): after the Broyden's exploratory motions, made at rest.
+    arm = timed_system(cfg, system, seed)
+    result = run_servo(arm, arm, s_goal, source, law, settings,
+                       q_limits=(world.robot.lower, world.robot.upper),
+                       timing=loop_timing(cfg), watchdog=watchdog_settings(cfg))
     log = system.log[n_skip:] if n_skip else system.log
     m = judge_servo(world, log, result.status, result.info, q_goal,
                     constrained=parse_variant(variant)[1] == "qp",
@@ -165,6 +169,7 @@ def run_variant(
         "median_step_time_ms": float(np.median(result.step_time) * 1e3),
         "median_qp_solve_time_ms": float(np.median(qp_times) * 1e3) if qp_times else None,
         "constraint_events": len(result.constraint_events),
+        **timing_metrics(cfg, arm, [result]),
     }
     return VariantRun(variant, result, log, metrics)
 
