@@ -148,6 +148,10 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]
+    # Camera latency (2 frames) and joint lag (50 ms): latency-aware against blind.
+    out["timing"] = [([PY, _bench("sweep_timing"), "--seeds", "20", "--first-seed", str(FRESH),
+                       "--latency", "2", "--lag", "0.05", "--jobs", "1", "--out",
+                       str(DATA / "timing.json")], "timing.json")]
     # The figures the docs show: one run of each, at the first fresh seed.
     out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")
                       for sc in (*SERVO, "occlusion_demo", "planning_wam4",
