@@ -287,6 +287,31 @@ def test_the_no_fault_run_is_the_servo_runners_run(tmp_path):
         assert mine["faulted_frames"] == 0
 
 
+def test_timing_faults_parse_to_their_timing_settings():
+    assert parse_fault("latency=2").timing == {"latency_frames": 2}
+    assert parse_fault("joint_lag=0.05").timing == {"joint_lag_s": 0.05}
+    assert parse_fault("frame_drop=0.2").timing == {"drop_rate": 0.2}
+    assert parse_fault("jitter=0.005").timing == {"jitter_s": 0.005}
+    assert parse_fault("dropout=0.1").timing == {} and not parse_fault("latency=1").on_readings
+    for bad in ("latency=1.5", "frame_drop=1", "joint_lag=-0.1"):
+        with pytest.raises(ScenarioError):
+            parse_fault(bad)
+
+
+def test_a_timing_fault_runs_the_loop_in_time():
+    cfg = load_scenario("servo_occlusion_local", {"database.samples": 1200,
+                                                  "controller.max_steps": 60,
+                                                  "task.goal_frames": 2})
+    task = build_task(cfg, 3)
+    exp = experiment_settings({"experiment": {}})
+    late = run_faulty(task, "gm+qp", parse_fault("latency=2"), exp)
+    none = run_faulty(task, "gm+qp", Fault("none"), exp)
+    assert late["stale_steps"] == late["steps"]  # every reading but frame 0 is late
+    assert late["faulted_frames"] == late["steps"] and "stale_steps" not in none
+    assert late["watchdog_trips"] == {}
+    assert late["steps"] != none["steps"]  # the late camera changed the run
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
     with pytest.MonkeyPatch.context() as mp:

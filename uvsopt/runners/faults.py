@@ -26,7 +26,15 @@ A fault is a short spec string, ``kind`` or ``kind=value``:
 ``shadow_goal``     a goal whose image has a target point inside an obstacle's shadow (taught
                     as if the obstacle were transparent): no motion reaches it unoccluded, so
                     the honest outcome is a failure status; scenarios without obstacles skip it
+``latency=k``       the camera delivers the frame captured ``k`` frames ago, stamped
+``joint_lag=tau``   the joints follow the velocity command with a first-order lag of ``tau`` s
+``frame_drop=r``    each frame dropped with probability ``r`` (the camera repeats the last one)
+``jitter=x``        each frame interval jittered by ``x`` s (standard deviation)
 ==================  ==========================================================================
+
+The timing faults run the loop on :class:`~uvsopt.sim.timing.TimedSystem` (the scenario's
+``[timing]`` table, with the fault's setting on top), with the scenario's latency-aware
+controller (``timing.latency_aware``).
 
 For each (scenario, seed) the world, goal image, memory and the simulator's noise are the same under
 every fault and variant (a paired comparison), and the ``none`` fault reproduces the servo runner's
@@ -48,7 +56,7 @@ import time
 import traceback
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +69,7 @@ from uvsopt.control.loop import (
 )
 from uvsopt.errors import ScenarioError
 from uvsopt.runners.judge import judge_servo
+from uvsopt.runners.timing import loop_timing, sim_timing, watchdog_settings
 from uvsopt.runners.variants import build_memory, controller_for, parse_variant
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.faults import (
@@ -71,6 +80,7 @@ from uvsopt.sim.faults import (
     shadow_goal,
 )
 from uvsopt.sim.setup import build_world, goal_image, task_goal
+from uvsopt.sim.timing import TimedSystem
 from uvsopt.sim.world import SimulatedSystem, World
 
 Array = NDArray[np.float64]
@@ -85,6 +95,8 @@ DEFAULTS: dict[str, Any] = {
         "burst=5", "burst=10", "burst=20", "burst=400", "frozen=20", "offset=10", "swap=10",
         "exchange=10", "database=0.4", "joint_noise=0.001", "joint_noise=0.005",
         "joint_noise=0.02", "shadow_goal",
+        "latency=1", "latency=2", "latency=3", "joint_lag=0.05", "joint_lag=0.1",
+        "frame_drop=0.1", "frame_drop=0.2", "jitter=0.005",
     ],
     # Controller variants for every scenario; empty: each scenario's own list.
     "variants": [""],
@@ -229,7 +241,7 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     tag = [*map(ord, fault.name)]
     start = int(np.random.default_rng([task.seed, 5, *tag]).integers(
         exp["fault_start"], exp["fault_start_max"] + 1))
-    faulty = FaultySystem(
+    faulty: Any = FaultySystem(
         system, fault, rng=np.random.default_rng([task.seed, 2, *tag]),
         start=start, offset_px=exp["offset_px"], frozen_px=exp["frozen_px"],
         obstacles_too=exp["obstacles_too"],
@@ -237,8 +249,12 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     # A Broyden variant's initial exploratory motions see clean readings (on ``system``); the
     # fault's clock starts after.
     source, law, settings, n_skip = controller_for(cfg, world, system, variant, memory)
+    if fault.timing:
+        model = replace(sim_timing(cfg), **fault.timing)
+        faulty = TimedSystem(system, model, rng=np.random.default_rng([task.seed, 2, *tag]))
     result = run_servo(faulty, faulty, s_goal, source, law, settings,
-                       q_limits=(world.robot.lower, world.robot.upper))
+                       q_limits=(world.robot.lower, world.robot.upper),
+                       timing=loop_timing(cfg), watchdog=watchdog_settings(cfg))
     steps_log = system.log[n_skip:]
     m = judge_servo(world, steps_log, result.status, result.info, q_goal,
                     constrained=law_name == "qp", noise_px=cfg["tracker"]["noise_px"])
@@ -253,7 +269,11 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         "steps": result.steps,
         **m,
         "fault_start": start if fault.on_readings and fault.kind != "dropout" else None,
-        "faulted_frames": faulty.faulted_frames,
+        "faulted_frames": (faulty.faulted_frames if isinstance(faulty, FaultySystem)
+                           else faulty.dropped_frames if fault.kind == "frame_drop"
+                           else result.steps),
+        **({"stale_steps": result.timing.get("stale_steps", 0),
+            "watchdog_trips": result.watchdog_trips} if fault.timing else {}),
         "measured_points_at_the_end": int(np.count_nonzero(seen & ~result.replaced[window])),
         "replaced_points": int(result.replaced.sum()),
         "qp_soft_steps": int(sum(1 for i in result.info

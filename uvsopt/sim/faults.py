@@ -4,6 +4,8 @@ The simulator side of the fault campaign (:mod:`uvsopt.runners.faults` runs it):
 :class:`Fault` names what goes wrong, :class:`FaultySystem` wraps the simulated arm and camera
 and corrupts their readings frame by frame, :func:`corrupt_memory` corrupts a fraction of a
 memory's samples, :func:`shadow_goal` draws a goal with a target point hidden by an obstacle.
+Timing faults (:data:`TIMING_FAULTS`: camera latency, joint lag, dropped frames, jitter) are
+run through :class:`uvsopt.sim.timing.TimedSystem` instead.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from uvsopt.memory import VisualMotorDatabase
 from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
 from uvsopt.sim.world import SimulatedSystem, World
 
-__all__ = ["FAULT_KINDS", "Fault", "FaultySystem", "corrupt_memory", "parse_fault", "shadow_goal"]
+__all__ = ["FAULT_KINDS", "TIMING_FAULTS", "Fault", "FaultySystem", "corrupt_memory",
+           "parse_fault", "shadow_goal"]
 
 Array = NDArray[np.float64]
 
@@ -36,6 +39,18 @@ FAULT_KINDS: dict[str, str] = {
     "database": "fraction",
     "joint_noise": "rad",
     "shadow_goal": "",
+    "latency": "frames",
+    "joint_lag": "s",
+    "frame_drop": "rate",
+    "jitter": "s",
+}
+
+#: Timing faults: kind -> the :class:`~uvsopt.sim.timing.TimingModel` field its value sets.
+TIMING_FAULTS: dict[str, str] = {
+    "latency": "latency_frames",
+    "joint_lag": "joint_lag_s",
+    "frame_drop": "drop_rate",
+    "jitter": "jitter_s",
 }
 
 
@@ -54,6 +69,14 @@ class Fault:
     def on_readings(self) -> bool:
         """Whether the fault corrupts the tracker's readings (else: memory, joints or goal)."""
         return self.kind in ("dropout", "burst", "frozen", "offset", "swap", "exchange")
+
+    @property
+    def timing(self) -> dict[str, float | int]:
+        """The timing the fault sets (:class:`~uvsopt.sim.timing.TimingModel` fields), or {}."""
+        if self.kind not in TIMING_FAULTS:
+            return {}
+        field = TIMING_FAULTS[self.kind]
+        return {field: int(self.value) if self.kind == "latency" else float(self.value)}
 
 
 def parse_fault(text: str) -> Fault:
@@ -79,6 +102,8 @@ def parse_fault(text: str) -> Fault:
             f"'{kind}=<{what}>'"
         ) from None
     bounds = {"rate": (0.0, 1.0), "fraction": (0.0, 1.0)}.get(what, (0.0, np.inf))
+    if kind == "frame_drop":
+        bounds = (0.0, 0.99)
     if not (bounds[0] <= value <= bounds[1]) or (what == "frames" and value != int(value)):
         raise ScenarioError(
             f"experiment.faults entry {text!r}: the {what} must be "
