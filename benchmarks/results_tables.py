@@ -457,6 +457,22 @@ def faults_violations() -> str:
                    "; ".join(v["violations"])] for v in m["violations"]])
 
 
+@renderer("timing")
+def timing_table() -> str:
+    d = load("timing.json")
+    rows = []
+    for sc, by in d["table"].items():
+        for name, r in by.items():
+            rows.append([f"`{sc}`", name, f"{r['success']}/{r['seeds']}", r["margin_viol"],
+                         r["occluded"], fmt(r["median_steps"], 0), r["stale_steps"],
+                         r["held_steps"], r["watchdog_trips"], statuses(r["statuses"])])
+    head = (f"Latency {d['latency_frames']} frames (1/30 s frames), joint lag tau = "
+            f"{d['joint_lag_s'] * 1e3:g} ms; seeds {seeds_label(d['seeds'])} (fresh):\n\n")
+    return head + table(["scenario", "controller", "success", "margin viol. (seeds)",
+                         "occluded (seeds)", "median steps", "stale readings", "held steps",
+                         "watchdog trips", "statuses"], rows)
+
+
 @renderer("bench")
 def bench() -> str:
     b = load("benchmarks.json")
