@@ -148,6 +148,14 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]
+    # The campaign's timing faults alone (5 seeds drawn from the campaign seed), beside "none".
+    timing_faults = ('experiment.faults=["none","latency=1","latency=2","latency=3",'
+                     '"joint_lag=0.05","joint_lag=0.1","frame_drop=0.1","frame_drop=0.2",'
+                     '"jitter=0.005"]')
+    out["faults_timing"] = [(_uvsopt_run("fault_campaign", "fault_campaign_timing",
+                                         [timing_faults, "experiment.seeds=5"],
+                                         extra=["--workers", "1"]),
+                             "fault_campaign_timing.json")]
     # Camera latency (2 frames) and joint lag (50 ms): latency-aware against blind.
     out["timing"] = [([PY, _bench("sweep_timing"), "--seeds", "20", "--first-seed", str(FRESH),
                        "--latency", "2", "--lag", "0.05", "--jobs", "1", "--out",

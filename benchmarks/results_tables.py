@@ -457,6 +457,19 @@ def faults_violations() -> str:
                    "; ".join(v["violations"])] for v in m["violations"]])
 
 
+@renderer("faults_timing")
+def faults_timing() -> str:
+    from uvsopt.runners.faults import markdown_table
+
+    m = load("fault_campaign_timing.json")
+    s = m["summary"]
+    return (f"Campaign seed {m['seed']} ({m['settings']['seeds']} seeds per scenario drawn from "
+            f"it); {s['runs']} runs, {s['crashes']} crashes, {s['false_successes']} false "
+            f"successes, {s['violations_in_reported_successes']} occluded or out-of-image steps "
+            f"and {s['margin_violation_steps_in_reported_successes']} margin-violation steps "
+            f"in reported successes of QP variants:\n\n" + markdown_table(m["table"]))
+
+
 @renderer("timing")
 def timing_table() -> str:
     d = load("timing.json")
