@@ -54,3 +54,17 @@ def test_bad_timing_keys_are_refused_by_name(key, value, match):
     cfg = load_scenario("servo_occlusion_local", {key: value})
     with pytest.raises(InputError, match=match):
         sim_timing(cfg)
+
+
+def test_a_target_lost_for_good_is_stopped_by_the_watchdog_within_a_step_of_its_limit():
+    from uvsopt.runners.faults import build_task, experiment_settings, run_faulty
+    from uvsopt.sim.faults import parse_fault
+
+    cfg = load_scenario("servo_occlusion_local", {**QUICK, "timing.watchdog_lost_s": 0.2})
+    task = build_task(cfg, 2)
+    row = run_faulty(task, "gm+qp", parse_fault("burst=400"), experiment_settings(
+        {"experiment": {}}))
+    # Lost from frame `start` on (the memory replaces every point, so the loop would servo on
+    # its predictions); 0.2 s is 6 frames: the 7th lost reading trips, its step is zero.
+    assert row["status"] == "watchdog_lost_target"
+    assert row["steps"] == row["fault_start"] + 6
