@@ -149,6 +149,7 @@ SCHEMA: dict[str, Any] = {
         "jitter_s": 0.0,
         "latency_aware": True,
         "max_age_s": 0.2,
+        "lag_model_s": 0.0,
         "watchdog_lost_s": 0.0,
         "watchdog_stale_s": 0.0,
         "watchdog_budget_s": 0.0,

@@ -117,6 +117,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "timing.latency_aware": ("", "the controller predicts stale readings forward and pairs each "
                              "with the joints at its capture time (false: latency-blind)"),
     "timing.max_age_s": ("s", "a reading older than this is not predicted: the step is held"),
+    "timing.lag_model_s": ("s", "the controller's model of the joints' time constant (the "
+                           "arm's published one): the law acts on the image where the joints "
+                           "will coast to (0: off)"),
     "timing.watchdog_lost_s": ("s", "watchdog: zero velocity and stop when no target point is "
                                "measured for longer (0: off)"),
     "timing.watchdog_stale_s": ("s", "watchdog: zero velocity and stop on a reading older "

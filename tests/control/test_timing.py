@@ -97,7 +97,7 @@ def test_pairing_uses_the_joints_at_the_capture_time():
     for dq in (np.full(4, 0.1), np.full(4, 0.2), np.full(4, 0.3)):
         clock.read_joints()
         rig.command(dq)
-        clock.stepped()
+        clock.stepped(dq)
     q = clock.read_joints()  # 0.6 at frame 3
     reading = clock.read_features()  # captured at frame 1: q = 0.1
     q_then, learn = clock.pairing(q, reading)
@@ -146,3 +146,22 @@ def test_timing_settings_are_checked():
         LoopTiming(frame_period_s=0.0)
     with pytest.raises(InputError, match="max_age_s"):
         LoopTiming(max_age_s=-1.0)
+
+
+def test_the_actuation_lag_model_predicts_the_motion_still_to_come():
+    tau = 0.1
+    rig = LateRig(0)
+    clock = ReadingClock(rig, rig, LoopTiming(frame_period_s=PERIOD, actuation_lag_s=tau))
+    assert clock.pending_motion() is None
+    dq = np.array([0.01, 0.0, -0.02, 0.0])
+    clock.read_joints()
+    clock.stepped(dq)
+    # From rest, one frame of the velocity v = dq / T: qd = v (1 - exp(-T / tau)).
+    qd = dq / PERIOD * (1 - np.exp(-PERIOD / tau))
+    np.testing.assert_allclose(clock.pending_motion(), qd * tau)
+    q = clock.read_joints()
+    reading = clock.read_features()  # fresh: only the pending motion moves the prediction
+    est = JacobianEstimate(J=rig.A, s=reading.reading, replaced=np.zeros(4, bool))
+    out, held = clock.forward(est, q, reading, q)
+    np.testing.assert_allclose(out.s, reading.reading + rig.A @ (qd * tau))
+    assert not held

@@ -5,7 +5,7 @@ the trigger watches for, with a law that keeps commanding motion without a watch
 the same run without one), and checks the commands the arm received.
 """
 
-import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -122,15 +122,19 @@ def test_stale_reading_commands_zero_within_one_step_of_the_limit():
     assert len(rig.commands) == 8 and not moving(rig.commands[7])
 
 
-def test_overrun_drops_the_late_steps_command():
+def test_overrun_drops_the_late_steps_command(monkeypatch):
+    # The loop's clock is replaced by one the law advances: 30 ms at steps 5 and 6, 1 ms else
+    # (deterministic, whatever the machine's load).
+    import uvsopt.control.loop as loop_module
+
+    now = [0.0]
+    monkeypatch.setattr(loop_module, "time", SimpleNamespace(perf_counter=lambda: now[0]))
     base = pinv_law(0.1, 0.05)
-    slow_steps = {5, 6}
     calls = []
 
     def slow(q, s, s_goal, est):
-        calls.append(len(calls))
-        if len(calls) - 1 in slow_steps:
-            time.sleep(0.03)
+        now[0] += 0.03 if len(calls) in (5, 6) else 0.001
+        calls.append(1)
         return base(q, s, s_goal, est)
 
     rig = Rig()

@@ -342,7 +342,7 @@ def run_servo(
         arm.command(dq)
         if dog is not None:
             dog.commanded(dq)
-        clock.stepped()
+        clock.stepped(dq)
         q = clock.read_joints()
         reading = clock.read_features()
         s = model.features(reading.reading)

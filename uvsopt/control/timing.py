@@ -54,6 +54,10 @@ class LoopTiming:
         frame period.
     history : int
         Joint readings kept to find the joints at a reading's capture time.
+    actuation_lag_s : float
+        The arm's velocity-response time constant tau (s), as its driver publishes it; > 0:
+        the law acts on the image predicted where the joints will coast to, ``q + qd tau``,
+        with the joint velocity ``qd`` of a first-order model of the commands sent; 0: off.
     """
 
     frame_period_s: float = 1.0 / 30.0
@@ -61,8 +65,10 @@ class LoopTiming:
     max_age_s: float = 0.2
     stale_after_s: float | None = None
     history: int = 64
+    actuation_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
+        check_positive(self.actuation_lag_s, "actuation_lag_s", allow_zero=True)
         check_positive(self.frame_period_s, "frame_period_s")
         check_positive(self.max_age_s, "max_age_s")
         if self.stale_after_s is not None:
@@ -127,6 +133,7 @@ class ReadingClock:
         self.stale_steps = 0
         self.held_steps = 0
         self.ages: list[float] = []
+        self._velocity: Array | None = None  # the first-order model's joint velocity
 
     def read_joints(self) -> Array:
         """The joints now (stamped by the arm, or by the frame count), kept in the history."""
@@ -151,9 +158,21 @@ class ReadingClock:
         self.ages.append(self.now - stamp)
         return Stamped(np.asarray(s, dtype=float), stamp, new)
 
-    def stepped(self) -> None:
-        """One frame has passed (a command was sent)."""
+    def stepped(self, dq: Array) -> None:
+        """One frame has passed: the step ``dq`` (N,) was commanded."""
         self.frames += 1
+        tau, T = self.timing.actuation_lag_s, self.timing.frame_period_s
+        if tau > 0:
+            v = np.asarray(dq, dtype=float) / T
+            qd = self._velocity if self._velocity is not None else np.zeros_like(v)
+            self._velocity = v + (qd - v) * np.exp(-T / tau)
+
+    def pending_motion(self) -> Array | None:
+        """The joint motion (N,) still to come from the commands sent (first-order model), or
+        None without an actuation lag."""
+        if self._velocity is None:
+            return None
+        return self._velocity * self.timing.actuation_lag_s
 
     def joints_at(self, t: float) -> Array:
         """The joints at time ``t``, interpolated linearly in the joint history (clamped)."""
@@ -191,15 +210,18 @@ class ReadingClock:
         ``q_then`` is the configuration the estimate was made at (see :meth:`pairing`).
         """
         age = self.age(reading)
-        if age < self.timing.stale_s:
-            return est, False
-        self.stale_steps += 1
-        if not self.timing.latency_aware:
-            return est, False
-        if age > self.timing.max_age_s:
-            self.held_steps += 1
-            return est, True
-        return predict_forward(est, q - q_then), False
+        shift = None
+        if age >= self.timing.stale_s:
+            self.stale_steps += 1
+            if self.timing.latency_aware:
+                if age > self.timing.max_age_s:
+                    self.held_steps += 1
+                    return est, True
+                shift = q - q_then
+        pending = self.pending_motion()
+        if pending is not None:
+            shift = pending if shift is None else shift + pending
+        return (est if shift is None else predict_forward(est, shift)), False
 
     def summary(self) -> dict[str, Any]:
         """What the clock saw: stale and held steps, the median and largest reading age (s)."""

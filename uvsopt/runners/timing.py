@@ -24,7 +24,7 @@ from uvsopt.sim.timing import TimedSystem, TimingModel
 __all__ = ["loop_timing", "sim_timing", "timed_system", "timing_enabled", "timing_metrics",
            "watchdog_settings"]
 
-_NON_NEGATIVE = ("frame_period_s", "joint_lag_s", "accel_limit", "drop_rate", "jitter_s",
+_NON_NEGATIVE = ("frame_period_s", "joint_lag_s", "lag_model_s", "accel_limit", "drop_rate", "jitter_s",
                  "max_age_s", "watchdog_lost_s", "watchdog_stale_s", "watchdog_budget_s",
                  "watchdog_max_speed", "watchdog_max_accel")
 
@@ -53,7 +53,7 @@ def loop_timing(cfg: Mapping[str, Any]) -> LoopTiming:
     """The controller's clock of a scenario."""
     tm = _table(cfg)
     return LoopTiming(frame_period_s=tm["frame_period_s"], latency_aware=tm["latency_aware"],
-                      max_age_s=tm["max_age_s"])
+                      max_age_s=tm["max_age_s"], actuation_lag_s=tm["lag_model_s"])
 
 
 def watchdog_settings(cfg: Mapping[str, Any]) -> WatchdogSettings | None:
