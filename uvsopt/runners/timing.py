@@ -24,9 +24,9 @@ from uvsopt.sim.timing import TimedSystem, TimingModel
 __all__ = ["loop_timing", "sim_timing", "timed_system", "timing_enabled", "timing_metrics",
            "watchdog_settings"]
 
-_NON_NEGATIVE = ("frame_period_s", "joint_lag_s", "lag_model_s", "accel_limit", "drop_rate", "jitter_s",
-                 "max_age_s", "watchdog_lost_s", "watchdog_stale_s", "watchdog_budget_s",
-                 "watchdog_max_speed", "watchdog_max_accel")
+_NON_NEGATIVE = ("frame_period_s", "joint_lag_s", "lag_model_s", "accel_limit", "drop_rate",
+                 "jitter_s", "max_age_s", "watchdog_lost_s", "watchdog_stale_s",
+                 "watchdog_budget_s", "watchdog_max_speed", "watchdog_max_accel")
 
 
 def _table(cfg: Mapping[str, Any]) -> Mapping[str, Any]:
