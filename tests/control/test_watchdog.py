@@ -5,6 +5,7 @@ the trigger watches for, with a law that keeps commanding motion without a watch
 the same run without one), and checks the commands the arm received.
 """
 
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -128,7 +129,9 @@ def test_overrun_drops_the_late_steps_command(monkeypatch):
     import uvsopt.control.loop as loop_module
 
     now = [0.0]
-    monkeypatch.setattr(loop_module, "time", SimpleNamespace(perf_counter=lambda: now[0]))
+    clock = {k: getattr(time, k) for k in dir(time) if not k.startswith("_")}
+    monkeypatch.setattr(loop_module, "time",
+                        SimpleNamespace(**{**clock, "perf_counter": lambda: now[0]}))
     base = pinv_law(0.1, 0.05)
     calls = []
 
