@@ -457,6 +457,35 @@ def faults_violations() -> str:
                    "; ".join(v["violations"])] for v in m["violations"]])
 
 
+@renderer("faults_timing")
+def faults_timing() -> str:
+    from uvsopt.runners.faults import markdown_table
+
+    m = load("fault_campaign_timing.json")
+    s = m["summary"]
+    return (f"Campaign seed {m['seed']} ({m['settings']['seeds']} seeds per scenario drawn from "
+            f"it); {s['runs']} runs, {s['crashes']} crashes, {s['false_successes']} false "
+            f"successes, {s['violations_in_reported_successes']} occluded or out-of-image steps "
+            f"and {s['margin_violation_steps_in_reported_successes']} margin-violation steps "
+            f"in reported successes of QP variants:\n\n" + markdown_table(m["table"]))
+
+
+@renderer("timing")
+def timing_table() -> str:
+    d = load("timing.json")
+    rows = []
+    for sc, by in d["table"].items():
+        for name, r in by.items():
+            rows.append([f"`{sc}`", name, f"{r['success']}/{r['seeds']}", r["margin_viol"],
+                         r["occluded"], fmt(r["median_steps"], 0), r["stale_steps"],
+                         r["held_steps"], r["watchdog_trips"], statuses(r["statuses"])])
+    head = (f"Latency {d['latency_frames']} frames (1/30 s frames), joint lag tau = "
+            f"{d['joint_lag_s'] * 1e3:g} ms; seeds {seeds_label(d['seeds'])} (fresh):\n\n")
+    return head + table(["scenario", "controller", "success", "margin viol. (seeds)",
+                         "occluded (seeds)", "median steps", "stale readings", "held steps",
+                         "watchdog trips", "statuses"], rows)
+
+
 @renderer("bench")
 def bench() -> str:
     b = load("benchmarks.json")
