@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 SCENARIOS_DIR = shipped_dir("scenarios")
 
 #: Scenario kinds, one runner each (:data:`uvsopt.runners.RUNNERS`, which a test compares).
-KINDS = ("servo", "jacobian", "planning", "trifocal", "fault_campaign", "video")
+KINDS = ("servo", "jacobian", "planning", "trifocal", "fault_campaign", "video", "replanning")
 
 _OBJECT = {
     "shape": "square",
@@ -61,7 +61,10 @@ SCHEMA: dict[str, Any] = {
         "mount_rpy": [0.0, 0.0, 0.0],
     },
     "target": dict(_OBJECT),
-    "obstacles": [dict(_OBJECT, tracked=[0], shape="triangle", center=[0.0, 0.0, 0.3])],
+    # appear_step / slide_from / slide_steps / velocity: an obstacle that appears or moves
+    # during the run (uvsopt.sim.dynamic); such an obstacle is in no memory.
+    "obstacles": [dict(_OBJECT, tracked=[0], shape="triangle", center=[0.0, 0.0, 0.3],
+                       appear_step=0, slide_from=[0.0], slide_steps=0, velocity=[0.0])],
     "task": {
         "goal": [0.0],
         "goal_px": [30.0, 60.0],

@@ -36,6 +36,13 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "target.points": ("m", "explicit points `[[x, y, z], ...]` in that frame (overrides shape)"),
     "obstacles": ("", "array of tables `[[obstacles]]`, each with the target's keys and `tracked`"),
     "obstacles.tracked": ("", "indices of the tracked vertices (default: all)"),
+    "obstacles.appear_step": ("", "first step at which the obstacle is in the scene (0: from the "
+                                  "start; > 0: it appears mid-run and is in no memory)"),
+    "obstacles.slide_from": ("m", "offset (in its frame) from which it slides to its place "
+                                  "(`[0.0]`: placed there)"),
+    "obstacles.slide_steps": ("", "steps of the slide from `slide_from` to its place"),
+    "obstacles.velocity": ("m/step", "translation per step after the slide (in its frame; "
+                                     "`[0.0]`: it stays)"),
     "task.goal": ("rad", "goal configuration that records the goal image (empty: random)"),
     "task.goal_px": ("px", "range of the per-point image displacement of a random goal"),
     "task.goal_fov_margin_px": ("px", "a random goal keeps every point this far inside the image"),

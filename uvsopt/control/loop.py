@@ -75,6 +75,9 @@ class Supervisor(Protocol):
         """The step (N,) to command at reading ``t`` instead of the law's ``dq``."""
         ...
 
+    # A supervisor may also define ``interrupt(t, q, summary) -> str | None``: a reason ends the
+    # run at reading ``t`` with status ``"interrupted"`` (the caller acts, then servos on).
+
 
 @dataclass(frozen=True)
 class StepRecord:
@@ -276,6 +279,9 @@ def run_servo(
         summary = model.summarize(s, est, s_goal, settings.tol_px)
         err, tracked = summary.error_px, summary.tracked
         stop = rules.check(t, summary)
+        if stop is None and supervisor is not None and hasattr(supervisor, "interrupt"):
+            why = supervisor.interrupt(t, q, summary)  # e.g. a re-planning follower's monitor
+            stop = None if why is None else ("interrupted", why)
         qs.append(q)
         ss.append(s)
         used.append(est.s)

@@ -643,8 +643,15 @@ class QPServo:
     def step_unchecked(
         self, q: Array, s: Array, s_goal: Array, J: Array, s_obs: Sequence[Array],
         J_obs: Sequence[Array], r: Array | None = None,
+        ds_obs: Sequence[Array] | None = None,
     ) -> QPStepResult:
-        """:meth:`step` on checked float arrays of the right shapes (the loop's fast path)."""
+        """:meth:`step` on checked float arrays of the right shapes (the loop's fast path).
+
+        ``ds_obs`` (one (2V_k,) per obstacle, px per step) is each obstacle's own image motion
+        at ``dq = 0`` (a moving obstacle: the ``ds/dt`` term of dynamic UVS); it enters each
+        occlusion damper as ``G_i dq + g_o ds_o``, so the step keeps the margin against where
+        the obstacle will be, not where it is.
+        """
         N, c, st = self.n_joints, self._c, self.settings
         nan = np.isnan(s)
         if nan.all():
@@ -662,6 +669,7 @@ class QPServo:
         # FOV margins are +-1 times one coordinate: their gradient rows are rows of +-J.
         G = [self._fov_sign[:, None] * J[self._fov_row]]
         points = s.reshape(-1, 2)
+        drift = [np.zeros(4 * len(points))]
         for k, (s_o, J_o) in enumerate(zip(s_obs, J_obs, strict=True)):
             occ = signed_distance_unchecked(points, s_o.reshape(-1, 2))
             if np.isnan(occ.d).any():
@@ -676,11 +684,15 @@ class QPServo:
                 + occ.grad_points[:, 1:2] * J[1::2]
                 + occ.grad_polygon.reshape(len(occ.d), -1) @ J_o
             )
+            if ds_obs is not None:
+                drift.append(occ.grad_polygon.reshape(len(occ.d), -1) @ ds_obs[k])
         m_all = np.concatenate(margins)
         G_all = np.vstack(G)
 
         engaged = m_all < self._influence
         b = -st.xi * (m_all - self._zeta) / (self._influence - self._zeta)
+        if ds_obs is not None:
+            b = b - np.concatenate(drift)
         self._lba[:c] = np.where(engaged, b, -np.inf)
         if self._n_a:
             r = np.zeros(c) if r is None else r

@@ -167,7 +167,8 @@ class QPLaw:
         # unchecked path (its public step checks every argument, a third of its cost).
         res = self.servo.step_unchecked(np.asarray(q, float), s_used,
                                         np.asarray(s_goal, float), np.asarray(est.J, float),
-                                        obstacles, J_obs, r)
+                                        obstacles, J_obs, r,
+                                        _drift(est.ds_obstacles, unknown, len(obstacles)))
         report = StepReport(
             law_status=res.status,
             qp_solve_time=res.solve_time,
@@ -233,6 +234,14 @@ def _point_margins(points: Array, image_size: tuple[float, float],
             d = signed_distance_unchecked(points, poly).d
             out[:, 1 + k, 0] = np.where(np.isfinite(d), d, np.inf)
     return out
+
+
+def _drift(ds: Sequence[Array], unknown: list[int], n: int) -> list[Array] | None:
+    """The obstacles' own image motion per step for the QP (None: no obstacle moves)."""
+    if not ds or len(ds) != n:
+        return None
+    return [np.zeros_like(d) if k in unknown or not np.isfinite(d).all() else d
+            for k, d in enumerate(ds)]
 
 
 def _real_margin(x: Array) -> float:

@@ -44,6 +44,8 @@ class JacobianEstimate:
     status: str = "ok"
     s_obstacles: tuple[Array, ...] = ()   # each (2 V_k,), lost vertices replaced
     J_obstacles: tuple[Array, ...] = ()   # each (2 V_k, N)
+    # Each obstacle's image motion per step at dq = 0 (a moving obstacle's ds/dt); empty: none.
+    ds_obstacles: tuple[Array, ...] = ()
 
 
 class JacobianSource(Protocol):

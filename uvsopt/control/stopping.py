@@ -78,6 +78,8 @@ STATUSES: dict[str, str] = {
                                  "safety distance of) the image border or an obstacle: a "
                                  "constraint event, a margin was probably violated",
     "max_steps": "the step budget ran out while the error was still falling",
+    "interrupted": "the loop's supervisor ended the run (e.g. a re-planning follower whose "
+                   "plan became unsafe); its caller goes on",
     "lost_features": "no target point was tracked (nor replaceable) for lost_patience steps, "
                      "or the error stopped falling while no target point had been measured "
                      "for lost_patience steps (servoing on memory predictions alone)",

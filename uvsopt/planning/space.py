@@ -44,7 +44,8 @@ class StateCheck:
     reason : str
         ``"free"``, ``"outside"`` (beyond the exploration radius), ``"no_estimate"``,
         ``"untracked"`` (a predicted target feature is undefined), ``"jlim"``, ``"fov"``,
-        ``"vov"`` (the first violated, in this order). An obstacle with an undefined predicted
+        ``"vov"`` (the first violated, in this order), ``"new"`` (a check of
+        :attr:`VisualMotorSpace.extra_checks` failed: an obstacle with no memory). An obstacle with an undefined predicted
         vertex (out of view wherever the memory looked) is not checked, as in
         :func:`uvsopt.constraints.violations`, when its known vertices all lie outside the
         image (grown by ``zeta_vov``); otherwise the state is ``"untracked"``.
@@ -113,6 +114,27 @@ class VisualMotorSpace:
             )
         # Free/occupied label of every stored sample: -1 unknown, 0 free, 1 occupied.
         self._label = np.full(predictor.n_samples, -1, dtype=np.int8)
+        #: Further checks ``(q, s_target) -> bool`` (True: free) of obstacles with no memory,
+        #: e.g. one that appeared during a run (:meth:`with_checks`); failing one is ``"new"``.
+        self.extra_checks: tuple[Callable[[Array, Array], bool], ...] = ()
+
+    def with_checks(self, checks: Sequence[Callable[[Array, Array], bool]]) -> VisualMotorSpace:
+        """The same space (its predictor and cached estimates shared) with further checks.
+
+        Parameters
+        ----------
+        checks : sequence of callables ``(q (N,), s (M,)) -> bool``
+            Each says whether the predicted target image ``s`` at ``q`` is free of an obstacle
+            the memories do not hold (True: free).
+        """
+        out = VisualMotorSpace(self.predictor, self.q_lower, self.q_upper, self.image_size,
+                               zeta_fov=self.zeta_fov, zeta_vov=self.zeta_vov,
+                               joint_margin=self.joint_margin)
+        out.extra_checks = tuple(checks)
+        return out
+
+    def _extra_free(self, q: Array, s: Array) -> bool:
+        return all(check(q, s) for check in self.extra_checks)
 
     @classmethod
     def from_databases(
@@ -208,6 +230,8 @@ class VisualMotorSpace:
         f, J = out
         if self._reason(self._violations(q, f), self.predictor.split(f)[1]) != "free":
             return None
+        if self.extra_checks and not self._extra_free(q, f[: self.predictor.n_features]):
+            return None
         return State(q, f, J)
 
     def check(self, q: Any) -> StateCheck:
@@ -218,6 +242,8 @@ class VisualMotorSpace:
         f = np.concatenate([pred.s, *pred.s_obstacles])
         v = self._violations(pred.q, f)
         reason = self._reason(v, pred.s_obstacles)
+        if reason == "free" and self.extra_checks and not self._extra_free(pred.q, pred.s):
+            reason = "new"
         return StateCheck(reason == "free", reason, pred, v)
 
     def is_valid(self, q: Any) -> bool:
@@ -239,6 +265,8 @@ class VisualMotorSpace:
             q=pred.q, lower=self.q_lower, upper=self.q_upper, joint_margin=self.joint_margin,
         )
         reason = self._reason(v, pred.s_obstacles, untracked_ok=True)
+        if reason == "free" and self.extra_checks and not self._extra_free(pred.q, s):
+            reason = "new"
         return StateCheck(reason == "free", reason, pred, v)
 
     # -------------------------------------------------------------- free / occupied samples
@@ -262,6 +290,7 @@ class VisualMotorSpace:
                 or self._violations(q[j], raw[j]).any
                 or self._reason(self._violations(q[j], s_rob[j]), pred.split(s_rob[j])[1])
                 != "free"
+                or (bool(self.extra_checks) and not self._extra_free(q[j], s_rob[j, :m]))
             )
             self._label[p] = 1 if occupied else 0
 

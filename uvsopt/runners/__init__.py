@@ -22,6 +22,7 @@ _REGISTRY: dict[str, str] = {
     "trifocal": "trifocal:run",
     "fault_campaign": "faults:run",
     "video": "video:run",
+    "replanning": "replanning:run",
 }
 
 

@@ -1,0 +1,308 @@
+"""The image motion of an obstacle that has no memory, estimated online from its readings.
+
+An obstacle that enters the view during a run is seen only as newly tracked vertices. Its
+visual-motor model is fitted from the readings since it appeared: the joints ``q_i``, the step
+``t_i`` and its vertices ``s_i`` (2V,), by the local affine model of dynamic UVS
+
+    s(q, t) ~ a + J (q - q_c) + v (t - t_c)
+
+around the current reading ``(q_c, t_c)``: ``J`` (2V, N) its visual-motor Jacobian and ``v``
+(2V,) its own image motion per step (the ``ds/dt`` term; zero for a still obstacle). The fit
+uses the ``k`` readings nearest in joint space, weighted by Huber's function of the residuals
+(one reweighting), and is pulled toward the previous estimate by a ridge term (a batch Broyden
+update: directions the recent motion did not excite keep what was learnt before).
+
+A first estimate needs joint motion in every direction: until the readings' spread (the
+smallest singular value of their centred joint vectors) reaches ``0.7 * delta`` the model is not
+:attr:`ObstacleModel.ready`, and the follower makes the short exploratory motion of the source
+(each joint ``+delta`` and back, ``2N`` steps; :func:`exploration_motions`).
+
+Predictions are trusted within ``trust_radius`` (rad) of the current joints; beyond it the
+model says nothing (:meth:`ObstacleModel.free` answers free there: the follower re-checks its
+plan at every reading, and re-plans as the trust region moves along).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, check_positive
+from uvsopt.constraints import signed_distance_unchecked
+from uvsopt.errors import InputError
+
+__all__ = ["ObstacleModel", "ObstacleModelSettings", "exploration_motions", "swept_polygon"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ObstacleModelSettings:
+    """How a new obstacle's image motion is estimated.
+
+    Attributes
+    ----------
+    k : int
+        Readings (the last ones) of each local fit.
+    delta : float
+        Joint motion (rad) of the exploratory motions, and the spread a first fit needs.
+    prior_weight : float
+        Ridge weight (rad^2) pulling J toward its previous estimate.
+    velocity : bool
+        Estimate the obstacle's own image motion ``v`` (px per step); False: ``v = 0``.
+    velocity_prior : float
+        Ridge weight (steps^2) pulling ``v`` toward its previous estimate (zero at first).
+    min_speed : float
+        An estimated image velocity whose largest vertex speed is below this (px per step) is
+        taken as zero (tracker noise, not motion).
+    trust_radius : float
+        Joint distance (rad) from the current joints within which predictions are used.
+    horizon_steps : int
+        A moving obstacle is checked over this many steps ahead (its swept image).
+    """
+
+    k: int = 25
+    delta: float = 0.015
+    prior_weight: float = 1e-3
+    velocity: bool = True
+    velocity_prior: float = 5.0
+    min_speed: float = 0.3
+    trust_radius: float = 0.3
+    horizon_steps: int = 30
+
+    def __post_init__(self) -> None:
+        check_positive(self.k, "k", integer=True)
+        if self.k < 3:
+            raise InputError(f"k must be >= 3, got {self.k!r}")
+        check_positive(self.delta, "delta")
+        check_positive(self.prior_weight, "prior_weight")
+        check_positive(self.velocity_prior, "velocity_prior")
+        check_positive(self.trust_radius, "trust_radius")
+        check_positive(self.horizon_steps, "horizon_steps", integer=True, allow_zero=True)
+
+
+def exploration_motions(n_joints: int, delta: float) -> Array:
+    """The exploratory joint steps (2N, N): each joint ``+delta`` then back (the source's)."""
+    check_positive(n_joints, "n_joints", integer=True)
+    check_positive(delta, "delta")
+    out = np.zeros((2 * n_joints, n_joints))
+    for j in range(n_joints):
+        out[2 * j, j] = delta
+        out[2 * j + 1, j] = -delta
+    return out
+
+
+def swept_polygon(poly: Array, v: Array, steps: int) -> Array:
+    """The convex hull (H, 2) of a polygon (V, 2) and of it moved by ``steps * v`` (2V,)."""
+    if steps <= 0 or not np.any(v):
+        return poly
+    moved = poly + steps * np.asarray(v, float).reshape(-1, 2)
+    pts = np.vstack([poly, moved])
+    # Andrew's monotone chain.
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def half(points: Array) -> list[Array]:
+        out: list[Array] = []
+        for p in points:
+            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(pts[::-1])
+    hull = np.array(lower[:-1] + upper[:-1])
+    return hull if len(hull) >= 3 else poly
+
+
+class ObstacleModel:
+    """Online estimate of one new obstacle's image (see the module notes).
+
+    Parameters
+    ----------
+    n_joints : int
+    n_vertices : int
+        Tracked vertices of the obstacle.
+    settings : ObstacleModelSettings, optional
+    """
+
+    def __init__(self, n_joints: int, n_vertices: int,
+                 settings: ObstacleModelSettings | None = None) -> None:
+        self.settings = settings if settings is not None else ObstacleModelSettings()
+        self.n_joints = int(check_positive(n_joints, "n_joints", integer=True))
+        self.n_vertices = int(check_positive(n_vertices, "n_vertices", integer=True))
+        self.t: list[int] = []
+        self.q: list[Array] = []
+        self.s: list[Array] = []
+        self.J: Array | None = None
+        self.v = np.zeros(2 * self.n_vertices)
+        self.a: Array | None = None
+        self.q_ref: Array | None = None
+        self.t_ref = 0
+        #: First step with a tracked vertex / with all of them (None: not yet).
+        self.first_step: int | None = None
+        self.seen_step: int | None = None
+        #: Step of the first usable estimate (None: not yet).
+        self.ready_step: int | None = None
+        self.fits = 0
+
+    @property
+    def ready(self) -> bool:
+        """Whether there is an estimate to predict with."""
+        return self.J is not None and self.a is not None
+
+    @property
+    def seen(self) -> bool:
+        """Whether all vertices have been tracked in one reading."""
+        return self.seen_step is not None
+
+    @property
+    def velocity(self) -> Array:
+        """The image velocity (2V,) px per step used: zero below ``min_speed``."""
+        speed = np.sqrt((self.v.reshape(-1, 2) ** 2).sum(axis=1)).max(initial=0.0)
+        return self.v if speed >= self.settings.min_speed else np.zeros_like(self.v)
+
+    def observe(self, t: int, q: Array, s: Array) -> None:
+        """Learn from the reading at step ``t`` (a repeated step is ignored)."""
+        if self.t and t <= self.t[-1]:
+            return
+        s = np.asarray(s, float)
+        if s.shape != (2 * self.n_vertices,):
+            raise InputError(f"s must have shape ({2 * self.n_vertices},), got {s.shape}")
+        seen = np.isfinite(s)
+        if not seen.any():
+            if self.ready:
+                self.q_ref, self.t_ref = np.array(q, float), int(t)
+                self.a = self.predict_at(self.q_ref, self.t_ref, clip=False)
+            return
+        self.t.append(int(t))
+        self.q.append(np.array(q, float))
+        self.s.append(s.copy())
+        if self.first_step is None:
+            self.first_step = int(t)
+        if self.seen_step is None and seen.all():
+            self.seen_step = int(t)
+        self.fit(q, t)
+
+    def spread(self, rows: NDArray[np.intp] | None = None) -> float:
+        """Smallest singular value (rad) of the centred joint readings of a fit."""
+        if not self.q:
+            return 0.0
+        Q = np.array(self.q) if rows is None else np.array(self.q)[rows]
+        if len(Q) < 2:
+            return 0.0
+        sv = np.linalg.svd(Q - Q.mean(axis=0), compute_uv=False)
+        return float(sv[-1]) if len(sv) == self.n_joints else 0.0
+
+    def needs_exploration(self) -> bool:
+        """Whether all vertices are seen but the readings cannot give a first estimate."""
+        return self.seen and not self.ready
+
+    def _rows(self, q: Array) -> NDArray[np.intp]:
+        """The last ``k`` readings: local in joint space (the arm moves a little per step) and
+        in time (a moving obstacle's velocity may change)."""
+        n = len(self.q)
+        return np.arange(max(0, n - self.settings.k), n)
+
+    def fit(self, q: Array, t: int) -> bool:
+        """Refit around ``(q, t)``; False when the readings do not suffice (nothing changes)."""
+        st = self.settings
+        q = np.asarray(q, float)
+        rows = self._rows(q)
+        if self.J is None and self.spread(rows) < 0.7 * st.delta:
+            return False
+        Q = np.array(self.q)[rows] - q
+        T = (np.array(self.t)[rows] - t).astype(float)
+        S = np.array(self.s)[rows]
+        N, P = self.n_joints, 2 * self.n_vertices
+        cols = [np.ones(len(rows)), *Q.T] + ([T] if st.velocity else [])
+        X = np.column_stack(cols)
+        lam = np.r_[0.0, np.full(N, st.prior_weight), [st.velocity_prior] if st.velocity else []]
+        J_prev = self.J if self.J is not None else np.zeros((P, N))
+        # A first fit is not pulled toward zero: its spread was checked instead.
+        if self.J is None:
+            lam[1:N + 1] = 1e-9
+        a = np.full(P, np.nan)
+        J = J_prev.copy()
+        v = self.v.copy()
+        for c in range(P):
+            ok = np.isfinite(S[:, c])
+            if ok.sum() < N + 2:
+                continue
+            Xc, yc = X[ok], S[ok, c]
+            prior = np.r_[0.0, J_prev[c], [self.v[c]] if st.velocity else []]
+            w = np.ones(len(yc))
+            for _ in range(2):
+                A = (Xc * w[:, None]).T @ Xc + np.diag(lam)
+                b = (Xc * w[:, None]).T @ yc + lam * prior
+                beta = np.linalg.solve(A, b)
+                r = yc - Xc @ beta
+                scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
+                u = np.abs(r) / (1.345 * scale)
+                w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
+            a[c], J[c] = beta[0], beta[1:N + 1]
+            if st.velocity:
+                v[c] = beta[N + 1]
+        if not np.isfinite(a).all():
+            if self.a is None:
+                return False
+            # Vertices unseen near here: carried by the previous estimate.
+            prev = self.predict_at(q, t, clip=False)
+            a = np.where(np.isfinite(a), a, prev)
+        self.a, self.J, self.v = a, J, v
+        self.q_ref, self.t_ref = q.copy(), int(t)
+        self.fits += 1
+        if self.ready_step is None:
+            self.ready_step = int(t)
+        return True
+
+    def predict_at(self, q: Array, t: int, *, clip: bool = True) -> Array:
+        """Predicted vertices (2V,) at joints ``q`` and step ``t`` (NaN: no estimate, or beyond
+        the trust radius when ``clip``)."""
+        if not self.ready or self.q_ref is None or self.a is None or self.J is None:
+            return np.full(2 * self.n_vertices, np.nan)
+        dq = np.asarray(q, float) - self.q_ref
+        if clip and float(np.linalg.norm(dq)) > self.settings.trust_radius:
+            return np.full(2 * self.n_vertices, np.nan)
+        return self.a + self.J @ dq + self.velocity * (t - self.t_ref)
+
+    def current(self, s: Array) -> Array:
+        """The reading ``s`` (2V,) with its untracked vertices predicted (NaN: no estimate)."""
+        s = np.asarray(s, float)
+        if np.isfinite(s).all() or not self.ready or self.a is None:
+            return s.copy()
+        return np.where(np.isfinite(s), s, self.a)
+
+    def free(self, q: Array, s_target: Array, zeta: float) -> bool:
+        """Whether the target image ``s_target`` (M,) at ``q`` keeps ``zeta`` px from the
+        obstacle's predicted image (swept over the horizon for a moving one); free beyond the
+        trust radius or without an estimate."""
+        poly = self.predict_at(q, self.t_ref)
+        if not np.isfinite(poly).all():
+            return True
+        poly2 = swept_polygon(poly.reshape(-1, 2), self.velocity,
+                              self.settings.horizon_steps if self.settings.velocity else 0)
+        pts = np.asarray(s_target, float).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if not len(pts):
+            return True
+        d = signed_distance_unchecked(pts, poly2).d
+        return bool(np.all(d >= zeta))
+
+    def margin(self, q: Array, s_target: Array) -> float:
+        """Smallest predicted signed distance (px) of the target image to the obstacle's image
+        at ``q`` (inf: nothing predicted there)."""
+        poly = self.predict_at(q, self.t_ref)
+        pts = np.asarray(s_target, float).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if not np.isfinite(poly).all() or not len(pts):
+            return float("inf")
+        poly2 = swept_polygon(poly.reshape(-1, 2), self.velocity,
+                              self.settings.horizon_steps if self.settings.velocity else 0)
+        return float(np.min(signed_distance_unchecked(pts, poly2).d))
+
+
+def check_vertices(s: object, n_vertices: int) -> Array:
+    """A reading of the obstacle's vertices as a float array (2V,), NaN allowed."""
+    return as_array(s, "s_obstacle", shape=(2 * n_vertices,), allow_nan=True)

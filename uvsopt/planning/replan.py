@@ -1,0 +1,567 @@
+"""Following a plan in a scene that changes: an obstacle appears or moves, and the plan is redone.
+
+:func:`follow_replanning` is :func:`~uvsopt.planning.follow.follow_plan` for a scene where
+obstacles the memories do not hold may enter the view. The camera reports them as further
+obstacle vertices (after those of the obstacles with a memory), NaN until they are tracked.
+From readings alone:
+
+1. **Estimate.** Each new obstacle's vertices along the executed motion feed an
+   :class:`~uvsopt.planning.obstacle_model.ObstacleModel` (a local robust fit of its
+   visual-motor Jacobian and, for a moving one, of its image velocity ``ds/dt``). Once all its
+   vertices have been seen, where the readings do not span every joint direction, the follower
+   makes the short exploratory motion (each joint ``+delta`` and back: ``2N`` steps, the stated
+   budget ``settings.max_exploration_steps``).
+2. **Keep the margin.** From then on the QP servo keeps the occlusion margin against it with
+   its estimated Jacobian and, with ``use_velocity``, its ``ds/dt`` term
+   (:meth:`uvsopt.control.qp.QPServo.step_unchecked`), whatever the plan says.
+3. **Monitor.** At every reading the rest of the plan (the remaining waypoints, joint segments
+   sampled every ``resolution`` rad, their predicted target images interpolated) is checked
+   against the obstacle's predicted image within its trust radius: a state closer than
+   ``zeta_vov`` to it makes the plan unsafe.
+4. **Re-plan.** An unsafe plan is replaced by a UVSBiRRT plan from the current joints to the
+   same goal, on the same memories with the new obstacles' checks
+   (:meth:`~uvsopt.planning.space.VisualMotorSpace.with_checks`). A goal image predicted
+   within ``zeta_vov`` of a new obstacle ends the run ``"blocked_by_new_obstacle"`` (the arm is
+   not moved on); a failed re-plan keeps the current plan (the QP still keeps the margins) and
+   is tried again after ``retry_steps``.
+
+:data:`REPLAN_STATUSES` names what happened; :class:`ReplanEvent` records each re-plan (its
+time, and the delay from the obstacle's detection to the new plan).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uvsopt._validation import as_array, check_positive
+from uvsopt.control.law import image_error_rms
+from uvsopt.control.loop import Arm, Camera, LoopResult, LoopSettings, qp_law, run_servo
+from uvsopt.control.qp import QPServo, QPSettings
+from uvsopt.control.sources import JacobianEstimate, MemorySource
+from uvsopt.errors import InputTypeError
+from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, intermediate_goals
+from uvsopt.planning.obstacle_model import (
+    ObstacleModel,
+    ObstacleModelSettings,
+    exploration_motions,
+)
+from uvsopt.planning.result import Plan
+from uvsopt.planning.settings import UVSPlannerSettings
+from uvsopt.planning.space import VisualMotorSpace
+from uvsopt.planning.uvsbirrt import plan
+from uvsopt.problem import VisualMotorProblem
+
+__all__ = [
+    "REPLAN_STATUSES",
+    "ReplanEvent",
+    "ReplanResult",
+    "ReplanSettings",
+    "ReplanSource",
+    "follow_replanning",
+]
+
+logger = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+#: What happened to the plan: ``"not_needed"`` (no new obstacle came near it), ``"replanned"``
+#: (it was replaced, at least once), ``"kept_plan"`` (re-planning off, or every re-plan failed:
+#: the QP alone kept the margins), ``"blocked_by_new_obstacle"`` (the goal image is predicted
+#: within the safety distance of a new obstacle: the run stops there).
+REPLAN_STATUSES: tuple[str, ...] = ("not_needed", "replanned", "kept_plan",
+                                    "blocked_by_new_obstacle")
+
+
+@dataclass(frozen=True)
+class ReplanSettings:
+    """How a follower reacts to obstacles with no memory.
+
+    Attributes
+    ----------
+    replan : bool
+        Re-plan when the rest of the plan is predicted unsafe; False: keep the plan (the QP
+        alone keeps the margins: the baseline).
+    use_velocity : bool
+        Give the QP each new obstacle's estimated ``ds/dt``; False: the QP treats it as still.
+    model : ObstacleModelSettings
+        The online estimate (its ``velocity`` says whether ``ds/dt`` is estimated at all).
+    resolution : float
+        Joint spacing (rad) of the states checked along the rest of the plan.
+    time_limit : float
+        Seconds a re-plan may search.
+    max_replans : int
+        Re-plans allowed in one run.
+    retry_steps : int
+        Steps after a failed (or any) re-plan before the next is tried.
+    max_exploration_steps : int
+        Budget of exploratory steps (0: never explore; the model then waits for the readings
+        along the executed motion to span the joints).
+    blocked_radius : float
+        The goal is declared blocked by a new obstacle only when the goal joints are within
+        this (rad) of the current ones: farther, the local prediction cannot decide it (the
+        re-plan fails instead, and is tried again as the arm comes nearer).
+    """
+
+    replan: bool = True
+    use_velocity: bool = True
+    model: ObstacleModelSettings = field(default_factory=ObstacleModelSettings)
+    resolution: float = 0.02
+    time_limit: float = 2.0
+    max_replans: int = 6
+    retry_steps: int = 5
+    max_exploration_steps: int = 16
+    blocked_radius: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_positive(self.resolution, "resolution")
+        check_positive(self.blocked_radius, "blocked_radius")
+        check_positive(self.time_limit, "time_limit")
+        check_positive(self.max_replans, "max_replans", integer=True, allow_zero=True)
+        check_positive(self.retry_steps, "retry_steps", integer=True, allow_zero=True)
+        check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
+                       allow_zero=True)
+        if not isinstance(self.model, ObstacleModelSettings):
+            raise InputTypeError(f"model must be an ObstacleModelSettings, got "
+                                 f"{type(self.model).__name__}")
+
+
+@dataclass(frozen=True)
+class ReplanEvent:
+    """One re-plan.
+
+    Attributes
+    ----------
+    step : int
+        Step (commands so far) at which the plan was found unsafe.
+    detected_step : int
+        Step at which the obstacle's vertices were first all tracked.
+    status : str
+        The planner's status (``"exact_solution"``: the new plan is followed).
+    planning_time : float
+        Seconds of the re-plan.
+    delay_steps : int
+        ``step - detected_step``: steps from detection to this re-plan.
+    reason : str
+        Why the plan was unsafe.
+    """
+
+    step: int
+    detected_step: int
+    status: str
+    planning_time: float
+    delay_steps: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class ReplanResult:
+    """A followed plan with re-plans.
+
+    Attributes
+    ----------
+    result : PlanAndServoResult
+        The whole execution (``plan`` is the first plan; ``goals`` every intermediate goal
+        followed, of every plan).
+    replan_status : str
+        One of :data:`REPLAN_STATUSES`.
+    plans : list of Plan
+        Every plan followed, the first one first.
+    events : list of ReplanEvent
+    exploration_steps : int
+        Exploratory steps made.
+    detected_steps : list of int or None
+        Per new obstacle: the step at which all its vertices were first tracked.
+    ready_steps : list of int or None
+        Per new obstacle: the step of its first usable estimate.
+    """
+
+    result: PlanAndServoResult
+    replan_status: str
+    plans: list[Plan]
+    events: list[ReplanEvent]
+    exploration_steps: int
+    detected_steps: list[int | None]
+    ready_steps: list[int | None]
+
+    @property
+    def status(self) -> str:
+        """The run's status: the follower's, or ``"blocked_by_new_obstacle"``."""
+        return self.result.status
+
+
+class Clock:
+    """The arm, counting its commands: the decision side's step clock."""
+
+    def __init__(self, arm: Arm) -> None:
+        self.arm = arm
+        self.steps = 0
+
+    def read_joints(self) -> Array:
+        return self.arm.read_joints()
+
+    def command(self, dq: Array) -> None:
+        self.arm.command(dq)
+        self.steps += 1
+
+
+class ReplanSource:
+    """A memory source for the obstacles with a memory, plus the online models of the new ones.
+
+    Parameters
+    ----------
+    inner : MemorySource
+        The memories' source (target and the ``n_static`` obstacles with a memory).
+    models : sequence of ObstacleModel
+        One per new obstacle, in the order the camera reports them after the others.
+    clock : Clock
+        The step clock (each reading's step).
+    use_velocity : bool
+        Report each model's ``v`` as the obstacle's ``ds/dt`` (else zero).
+    """
+
+    def __init__(self, inner: MemorySource, models: Sequence[ObstacleModel], clock: Clock,
+                 use_velocity: bool = True) -> None:
+        self.inner = inner
+        self.models = tuple(models)
+        self.clock = clock
+        self.use_velocity = bool(use_velocity)
+        self.n_static = len(inner.obstacle_dbs)
+
+    def estimate(self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
+                 ) -> JacobianEstimate:
+        est = self.inner.estimate(q, s, tuple(s_obstacles[: self.n_static]))
+        t = self.clock.steps
+        so, Jo, ds = [], [], []
+        for k, model in enumerate(self.models):
+            j = self.n_static + k
+            reading = (np.asarray(s_obstacles[j], float) if j < len(s_obstacles)
+                       else np.full(2 * model.n_vertices, np.nan))
+            model.observe(t, q, reading)
+            if model.ready and model.J is not None:
+                so.append(model.current(reading))
+                Jo.append(model.J.copy())
+                ds.append(model.velocity.copy() if self.use_velocity else np.zeros(len(reading)))
+            else:
+                so.append(np.full(len(reading), np.nan))
+                Jo.append(np.zeros((len(reading), len(q))))
+                ds.append(np.zeros(len(reading)))
+        zeros = [np.zeros(len(x)) for x in est.s_obstacles]
+        return dataclasses.replace(
+            est, s_obstacles=(*est.s_obstacles, *so), J_obstacles=(*est.J_obstacles, *Jo),
+            ds_obstacles=(*zeros, *ds))
+
+    def observe(self, q: Array, s: Array) -> None:
+        self.inner.observe(q, s)
+
+
+class _Monitor:
+    """The loop's supervisor: interrupts when exploration is due or the plan became unsafe."""
+
+    def __init__(self, follower: _Follower) -> None:
+        self.f = follower
+
+    def adjust(self, t: int, q: Array, dq: Array, summary: Any) -> Array:
+        return dq
+
+    def interrupt(self, t: int, q: Array, summary: Any) -> str | None:
+        return self.f.check(q)
+
+
+class _Follower:
+    """State of one re-planning execution (see :func:`follow_replanning`)."""
+
+    def __init__(self, problem: VisualMotorProblem, space: VisualMotorSpace,
+                 planner: UVSPlannerSettings, settings: ReplanSettings, clock: Clock,
+                 camera: Camera, models: Sequence[ObstacleModel], s_goal: Array,
+                 q_goal: Array | None, rng: np.random.Generator | None) -> None:
+        self.problem, self.space, self.planner = problem, space, planner
+        self.settings, self.clock, self.camera = settings, clock, camera
+        self.models, self.s_goal, self.q_goal, self.rng = list(models), s_goal, q_goal, rng
+        self.rest_q: Array = np.empty((0, problem.n_joints))
+        self.rest_s: Array = np.empty((0, problem.n_features))
+        self.explored = 0
+        self.last_replan = -10**9
+        self.replans = 0
+        self.pending: str | None = None
+
+    def set_rest(self, the_plan: Plan, from_waypoint: int) -> None:
+        """The part of the plan still to follow: waypoints from ``from_waypoint`` on."""
+        self.rest_q = the_plan.q[from_waypoint:]
+        self.rest_s = the_plan.s[from_waypoint:]
+
+    def checks(self, q_start: Array, s_start: Array) -> list[Callable[[Array, Array], bool]]:
+        """The planner's checks of the new obstacles. Where the current state is already
+        predicted inside the safety distance (the QP restores it), the re-plan keeps the
+        margin the start has, less 1 px, but at least ``zeta_vov / 2``: the trees grow from the
+        start outward, and the QP keeps ``zeta_vov`` while following."""
+        z = self.problem.zeta_vov
+        out = []
+        for m in self.models:
+            if not m.ready:
+                continue
+            zm = min(z, max(m.margin(q_start, s_start) - 1.0, 0.5 * z))
+            out.append(lambda q, s, m=m, zm=zm: m.free(q, s, zm))
+        return out
+
+    def goal_blocked(self, q: Array) -> bool:
+        """Whether the goal image is predicted within ``zeta_vov`` of a new obstacle, the goal
+        being near enough (``blocked_radius``) for the prediction to decide it."""
+        if self.q_goal is None or float(np.linalg.norm(self.q_goal - q)) > (
+                self.settings.blocked_radius):
+            return False
+        return any(not m.free(self.q_goal, self.s_goal, self.problem.zeta_vov)
+                   for m in self.models if m.ready)
+
+    def unsafe(self, q: Array) -> str | None:
+        """Why the rest of the plan from ``q`` is predicted unsafe (None: it is not)."""
+        ready = [m for m in self.models if m.ready]
+        if not ready:
+            return None
+        if self.goal_blocked(q):
+            return "goal"
+        pts_q = [np.asarray(q, float)]
+        pts_s = [None]
+        for a, b, sa, sb in zip([q, *self.rest_q[:-1]], self.rest_q,
+                                [None, *self.rest_s[:-1]], self.rest_s, strict=True):
+            n = max(1, int(np.ceil(np.max(np.abs(b - a)) / self.settings.resolution)))
+            for u in np.linspace(0.0, 1.0, n + 1)[1:]:
+                pts_q.append(a + u * (b - a))
+                pts_s.append(sb if sa is None else sa + u * (sb - sa))
+        for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True)):
+            if ss is None:
+                continue
+            for i, m in enumerate(ready):
+                if not m.free(qq, ss, self.problem.zeta_vov):
+                    return (f"state {k} of the rest of the plan is predicted "
+                            f"{m.margin(qq, ss):.3g} px from new obstacle {i}")
+        return None
+
+    def check(self, q: Array) -> str | None:
+        """The monitor's test at a reading: exploration due, or a re-plan due."""
+        st = self.settings
+        if st.max_exploration_steps > self.explored and any(
+                m.needs_exploration() for m in self.models):
+            self.pending = "explore"
+            return "a new obstacle is in view: exploratory motion"
+        if not st.replan or self.replans >= st.max_replans:
+            return None
+        if self.clock.steps - self.last_replan < st.retry_steps:
+            return None
+        why = self.unsafe(q)
+        if why is None:
+            return None
+        self.pending = "replan"
+        return f"the plan is predicted unsafe: {why}"
+
+    def explore(self, source: ReplanSource) -> int:
+        """The exploratory motion (each joint +delta and back), within the budget."""
+        N = self.problem.n_joints
+        motions = exploration_motions(N, self.settings.model.delta)
+        lo, hi = self.problem.limits
+        done = 0
+        for dq in motions:
+            if self.explored + done >= self.settings.max_exploration_steps:
+                break
+            q = self.clock.read_joints()
+            if np.any(q + dq < lo + self.problem.joint_margin) or np.any(
+                    q + dq > hi - self.problem.joint_margin):
+                continue
+            self.clock.command(dq)
+            done += 1
+            q = self.clock.read_joints()
+            s = np.asarray(self.camera.read_features(), float)
+            so = tuple(getattr(self.camera, "read_obstacle_features", lambda: ())())
+            source.estimate(q, s, so)  # the models learn; the memory grows
+        # A motion that could not be made at all (every joint at its margin) spends the budget:
+        # the model then waits for the readings along the executed motion.
+        self.explored = self.explored + done if done else self.settings.max_exploration_steps
+        return done
+
+
+def follow_replanning(
+    arm: Arm,
+    camera: Camera,
+    problem: VisualMotorProblem,
+    the_plan: Plan,
+    s_goal: Any,
+    new_obstacle_sizes: Sequence[int],
+    *,
+    space: VisualMotorSpace,
+    planner: UVSPlannerSettings | None = None,
+    qp: QPSettings | None = None,
+    follow: FollowSettings | None = None,
+    settings: ReplanSettings | None = None,
+    grow: bool = True,
+    rng: np.random.Generator | int | None = None,
+) -> ReplanResult:
+    """Follow ``the_plan`` to ``s_goal`` (M,), re-planning around obstacles that appear.
+
+    Parameters
+    ----------
+    arm, camera : Arm, Camera
+        The camera reports the obstacles with a memory, then ``len(new_obstacle_sizes)`` more.
+    problem : VisualMotorProblem
+        The memories (they grow with ``grow``), limits, image and margins.
+    the_plan : Plan
+        A solved plan from the current joints.
+    s_goal : array_like, shape (M,)
+    new_obstacle_sizes : sequence of int
+        Tracked vertices of each obstacle with no memory.
+    space : VisualMotorSpace
+        The planning space the plan was made in (re-plans reuse its cached estimates).
+    planner, qp, follow, settings : optional
+        The planner's, the QP's, the follower's and the re-planning settings.
+    grow : bool
+        Append the readings to the memories.
+    rng : Generator, int or None
+        The re-plans' random source.
+
+    Returns
+    -------
+    ReplanResult
+    """
+    t0 = time.perf_counter()
+    planner = planner if planner is not None else UVSPlannerSettings()
+    qp = qp if qp is not None else QPSettings()
+    follow = follow if follow is not None else FollowSettings()
+    settings = settings if settings is not None else ReplanSettings()
+    rng = np.random.default_rng(rng) if not isinstance(rng, np.random.Generator) else rng
+    M, N = problem.n_features, problem.n_joints
+    s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
+    clock = Clock(arm)
+    models = [ObstacleModel(N, int(v), settings.model) for v in new_obstacle_sizes]
+    inner = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
+                         estimator=planner.estimator, grow=grow)
+    source = ReplanSource(inner, models, clock, use_velocity=settings.use_velocity)
+    qp = dataclasses.replace(qp, zeta_fov=problem.zeta_fov, zeta_vov=problem.zeta_vov,
+                             joint_margin=problem.joint_margin)
+    servo = QPServo(N, M, problem.q_lower, problem.q_upper, problem.image_size,
+                    obstacle_sizes=[*problem.obstacle_sizes, *new_obstacle_sizes], settings=qp)
+    law = qp_law(servo)
+    q_goal = None if the_plan.n_waypoints == 0 else the_plan.q[-1].copy()
+    f = _Follower(problem, space, planner, settings, clock, camera, models, s_goal, q_goal, rng)
+    monitor = _Monitor(f)
+    seg_settings = LoopSettings(
+        max_steps=follow.segment_steps, tol_px=follow.pass_px, settle_steps=1,
+        lost_patience=follow.final.lost_patience, stall_steps=0,
+        infeasible_patience=follow.infeasible_patience)
+    segments: list[LoopResult] = []
+    goals: list[Array] = []
+    plans = [the_plan]
+    events: list[ReplanEvent] = []
+    skipped = 0
+    status = reason = ""
+    current = the_plan
+    waypoints = _waypoints(current, follow.spacing_px)
+    w_index = 0
+    final_budget = follow.final.max_steps
+    while True:
+        final = w_index >= len(waypoints)
+        target = s_goal if final else current.s[waypoints[w_index]]
+        f.set_rest(current, int(waypoints[w_index]) if not final else current.n_waypoints - 1)
+        if final:
+            loop = dataclasses.replace(follow.final, max_steps=max(final_budget, 1))
+        else:
+            loop = seg_settings
+        res = run_servo(clock, camera, target, source, law, loop, q_limits=problem.limits,
+                        supervisor=monitor)
+        segments.append(res)
+        if not final:
+            goals.append(target)
+        if final:
+            final_budget -= res.steps
+        if res.status == "interrupted":
+            action, f.pending = f.pending, None
+            if action == "explore":
+                f.explore(source)
+                continue
+            q_now = clock.read_joints()
+            f.last_replan = clock.steps
+            if f.goal_blocked(q_now):
+                status = "blocked_by_new_obstacle"
+                reason = "the goal image is predicted within zeta_vov of a new obstacle"
+                break
+            t1 = time.perf_counter()
+            s_now = res.s_used[-1]
+            new = plan(problem, q_now, s_goal, planner, q_goal=q_goal,
+                       time_limit=settings.time_limit, rng=rng, space=space.with_checks(
+                           f.checks(q_now, s_now)))
+            dt = time.perf_counter() - t1
+            f.replans += 1
+            detected = min((m.seen_step for m in models if m.seen_step is not None),
+                           default=clock.steps)
+            events.append(ReplanEvent(clock.steps, detected, new.status, dt,
+                                      clock.steps - detected, res.reason))
+            logger.info("re-plan at step %d: %s (%.3f s; search %.3f s, shortcut %.3f s, %d "
+                        "iterations): %s", clock.steps, new.status, dt, new.search_time,
+                        new.shortcut_time, new.iterations, res.reason)
+            if new.solved:
+                current = new
+                plans.append(new)
+                waypoints = _waypoints(current, follow.spacing_px)
+                w_index = 0
+            continue
+        if res.status in ("lost_features", "infeasible"):
+            status, reason = res.status, f"while following: {res.reason}"
+            break
+        if final:
+            if res.status == "max_steps" and final_budget > 0:
+                continue
+            status, reason = res.status, res.reason
+            break
+        if res.status != "converged":
+            skipped += 1
+        w_index += 1
+    if status == "blocked_by_new_obstacle":
+        replan_status = status
+    elif any(e.status == "exact_solution" for e in events):
+        replan_status = "replanned"
+    elif events or (not settings.replan and any(m.seen for m in models)):
+        replan_status = "kept_plan"
+    else:
+        replan_status = "not_needed"
+    out = _assemble(status, reason, the_plan, s_goal, segments, goals, skipped, t0)
+    return ReplanResult(out, replan_status, plans, events, f.explored,
+                        [m.seen_step for m in models], [m.ready_step for m in models])
+
+
+def _waypoints(the_plan: Plan, spacing_px: float) -> NDArray[np.intp]:
+    w = intermediate_goals(the_plan.s, spacing_px)
+    if w.size and w[-1] == the_plan.n_waypoints - 1:
+        w = w[:-1]
+    return w
+
+
+def _assemble(status: str, reason: str, the_plan: Plan, s_goal: Array,
+              segments: list[LoopResult], goals: list[Array], skipped: int,
+              t0: float) -> PlanAndServoResult:
+    """One result from the servo runs: each run's first row is the previous run's last
+    (exploratory steps between runs are in the system's log, not here)."""
+    q, s, used, seg = [], [], [], []
+    for k, res in enumerate(segments):
+        first = 0 if k == 0 else 1
+        q.append(res.q[first:])
+        s.append(res.s[first:])
+        used.append(res.s_used[first:])
+        seg.append(np.full(len(res.q) - first, k, dtype=np.intp))
+    s_used = np.concatenate(used)
+    M = len(s_goal)
+    return PlanAndServoResult(
+        status=status, reason=reason, plan=the_plan,
+        goals=np.array(goals) if goals else np.empty((0, M)),
+        goal_waypoints=np.arange(len(goals), dtype=np.intp), segments=segments,
+        q=np.concatenate(q), s=np.concatenate(s), s_used=s_used,
+        error_px=np.array([image_error_rms(x, s_goal) for x in s_used]),
+        segment=np.concatenate(seg), skipped_goals=int(skipped),
+        planning_time=the_plan.total_time,
+        follow_time=float(sum(float(np.sum(r.step_time)) for r in segments)),
+        total_time=time.perf_counter() - t0,
+    )

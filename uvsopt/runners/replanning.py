@@ -1,0 +1,281 @@
+"""The re-planning runner (``kind = "replanning"``): an obstacle appears or moves mid-run.
+
+One run, on one world, start, goal image, memory and noise seed:
+
+1. The scenario's obstacles with a schedule (``appear_step``, ``slide_from``, ``slide_steps``,
+   ``velocity`` on ``[[obstacles]]``; :mod:`uvsopt.sim.dynamic`) are left out of the world the
+   memory explores: the decision side has no memory of them.
+2. UVSBiRRT plans from the start to the goal image on the memories (the obstacles with a
+   memory only), as in the planning runner.
+3. **The method**: :func:`uvsopt.planning.replan.follow_replanning` follows the plan while the
+   new obstacle enters the view: its image motion estimated from readings, the QP's occlusion
+   margin kept against it, the plan replaced when its rest is predicted unsafe.
+4. **The baseline** on the same plan, memory copies and noise seed: the same follower with
+   ``experiment.baseline_replan`` / ``baseline_velocity`` (default: the plan is kept and only
+   the QP keeps the margins; for a moving obstacle the QP without its ``ds/dt``).
+
+Both are judged by ground truth (:func:`uvsopt.runners.judge.judge_servo`); the margins after
+the obstacle appeared are counted from one frame after it is fully in view (the decision side
+cannot know it before): true occlusions, and steps whose true occlusion margin fell below
+``zeta - 3 sigma`` (:func:`after_view_metrics`).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvsopt.control.loop import LoopSettings
+from uvsopt.errors import ScenarioError
+from uvsopt.planning.follow import FollowSettings
+from uvsopt.planning.obstacle_model import ObstacleModelSettings
+from uvsopt.planning.replan import ReplanResult, ReplanSettings, follow_replanning
+from uvsopt.planning.uvsbirrt import VisualMotorSpace, plan
+from uvsopt.problem import VisualMotorProblem
+from uvsopt.runners import planning as planning_runner
+from uvsopt.runners._settings import merge_experiment
+from uvsopt.runners.judge import judge_servo, save_trajectory
+from uvsopt.runners.variants import build_memory, qp_settings
+from uvsopt.sim.dynamic import ChangingSystem, ObstacleMotion, split_world
+from uvsopt.sim.setup import build_world, goal_image
+
+log = logging.getLogger(__name__)
+
+#: The planning runner's experiment keys (direct servo and planner comparisons are not run
+#: here), plus the re-planning ones.
+DEFAULTS: dict[str, Any] = {
+    **{k: v for k, v in planning_runner.DEFAULTS.items()
+       if k not in ("direct_variants", "baselines", "tree_axes")},
+    "replan": True,
+    "use_velocity": True,
+    "estimate_velocity": True,
+    "baseline": True,
+    "baseline_replan": False,
+    "baseline_velocity": True,
+    "replan_time_limit": 2.0,
+    "max_replans": 6,
+    "retry_steps": 5,
+    "trust_radius": 0.3,
+    "horizon_steps": 30,
+    "explore_delta": 0.015,
+    "max_exploration_steps": 16,
+    "model_k": 30,
+    "check_resolution": 0.02,
+}
+
+
+def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
+    exp = merge_experiment(cfg["experiment"], DEFAULTS)
+    planning_keys = {k: v for k, v in exp.items() if k in planning_runner.DEFAULTS}
+    planning_runner.experiment_settings(
+        {**cfg, "experiment": {**planning_keys, "direct_variants": [], "baselines": []}})
+    for key in ("replan_time_limit", "trust_radius", "explore_delta", "check_resolution"):
+        if not exp[key] > 0:
+            raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
+    return exp
+
+
+def obstacle_motions(cfg: dict[str, Any], world: Any) -> list[ObstacleMotion]:
+    """The schedule of each ``[[obstacles]]`` table, in the world frame."""
+    out = []
+    for i, o in enumerate(cfg["obstacles"]):
+        vecs = {}
+        for key in ("slide_from", "velocity"):
+            v = [float(x) for x in o[key]]
+            if not any(v):
+                vecs[key] = np.zeros(3)
+                continue
+            if len(v) != 3:
+                raise ScenarioError(f"obstacles[{i}].{key} must have 3 numbers, got {v}")
+            R = np.eye(3) if o["frame"] == "world" else _start_rotation(cfg, world)
+            vecs[key] = R @ np.asarray(v)
+        if o["appear_step"] < 0 or o["slide_steps"] < 0:
+            raise ScenarioError(f"obstacles[{i}].appear_step and slide_steps must be >= 0, got "
+                                f"{o['appear_step']} and {o['slide_steps']}")
+        if np.any(vecs["slide_from"]) and o["slide_steps"] == 0:
+            raise ScenarioError(f"obstacles[{i}].slide_steps must be > 0 with slide_from")
+        out.append(ObstacleMotion(o["appear_step"], vecs["slide_from"], o["slide_steps"],
+                                  vecs["velocity"]))
+    return out
+
+
+def _start_rotation(cfg: dict[str, Any], world: Any) -> np.ndarray:
+    q0 = np.asarray(cfg["robot"]["start"], float) if cfg["robot"]["start"] else (
+        world.robot.neutral())
+    return world.camera_pose(q0)[:3, :3]
+
+
+def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> ReplanSettings:
+    """The follower's settings from the experiment table."""
+    model = ObstacleModelSettings(
+        k=exp["model_k"], delta=exp["explore_delta"], velocity=exp["estimate_velocity"],
+        trust_radius=exp["trust_radius"], horizon_steps=exp["horizon_steps"])
+    return ReplanSettings(
+        replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
+        time_limit=exp["replan_time_limit"], max_replans=exp["max_replans"],
+        retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
+
+
+def after_view_metrics(system: ChangingSystem, bound_px: float) -> dict[str, Any]:
+    """Ground truth after the new obstacles are fully in view (from one frame after)."""
+    views = [system.fully_in_view_step(k) for k in range(len(system.dynamic_obstacles))]
+    appear = [m.appear_step for m in system.motions]
+    start = None if any(v is None for v in views) else max(int(v) for v in views) + 1
+    out: dict[str, Any] = {"obstacle_appear_step": min(appear) if appear else None,
+                           "obstacle_in_view_step": None if start is None else start - 1}
+    if start is None or start >= len(system.log):
+        out.update({"occluded_steps_after_view": 0, "min_occlusion_margin_after_view_px": None,
+                    "occlusion_violation_steps_after_view": 0})
+        return out
+    rows = system.log[start:]
+    occ = np.array([r.occlusion_margin_px for r in rows], float)
+    out.update({
+        "occluded_steps_after_view": int(sum(bool(r.occluded.any()) for r in rows)),
+        "min_occlusion_margin_after_view_px": float(np.min(occ)) if np.isfinite(occ).any()
+        else None,
+        "occlusion_violation_steps_after_view": int(np.count_nonzero(occ < bound_px)),
+    })
+    return out
+
+
+def _follow(cfg: dict[str, Any], exp: dict[str, Any], world: Any, q0: np.ndarray,
+            dyn: list[Any], motions: list[ObstacleMotion], problem: VisualMotorProblem,
+            space: VisualMotorSpace, the_plan: Any, s_goal: np.ndarray, settings: ReplanSettings,
+            seed: int) -> tuple[ReplanResult, ChangingSystem]:
+    ctl = cfg["controller"]
+    system = ChangingSystem(world, q0, dyn, motions, rng=np.random.default_rng([seed, 1]),
+                            joint_noise=cfg["robot"]["joint_noise"],
+                            outlier_start_step=cfg["tracker"]["outlier_start_step"])
+    follow = FollowSettings(
+        spacing_px=exp["spacing_px"], pass_px=exp["pass_px"], segment_steps=exp["segment_steps"],
+        final=LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
+                           settle_steps=ctl["settle_steps"]))
+    executed = VisualMotorProblem(
+        problem.target_db.copy(), [db.copy() for db in problem.obstacle_dbs], problem.q_lower,
+        problem.q_upper, problem.image_size, zeta_fov=problem.zeta_fov,
+        zeta_vov=problem.zeta_vov, joint_margin=problem.joint_margin)
+    res = follow_replanning(
+        system, system, executed, the_plan, s_goal, [len(o.tracked) for o in dyn], space=space,
+        planner=planning_runner.planner_settings(cfg, exp), qp=qp_settings(ctl), follow=follow,
+        settings=settings, grow=ctl["grow"], rng=np.random.default_rng([seed, 4]))
+    return res, system
+
+
+def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: ChangingSystem,
+                    q_goal: np.ndarray) -> dict[str, Any]:
+    """Judge one follower run, and say what its re-plans did."""
+    noise = cfg["tracker"]["noise_px"]
+    info = res.result.info
+    m = judge_servo(world, system.log, res.status, info, q_goal, constrained=True,
+                    noise_px=noise)
+    times = [e.planning_time for e in res.events]
+    solved = [e for e in res.events if e.status == "exact_solution"]
+    view = after_view_metrics(system, m["margin_bound_px"])
+    first_new = solved[0].step if solved else None
+    return {
+        "success": m.pop("success"),
+        "status": res.status,
+        "stop_reason": res.result.reason,
+        "replan_status": res.replan_status,
+        "replans": len(res.events),
+        "replans_solved": len(solved),
+        "replan_statuses": [e.status for e in res.events],
+        "replan_time_s": times,
+        "replan_time_median_s": float(np.median(times)) if times else None,
+        "replan_time_max_s": float(np.max(times)) if times else None,
+        "detected_step": res.detected_steps[0] if res.detected_steps else None,
+        "model_ready_step": res.ready_steps[0] if res.ready_steps else None,
+        "detection_to_new_plan_steps": (solved[0].delay_steps if solved else None),
+        "view_to_new_plan_steps": (None if first_new is None or view["obstacle_in_view_step"]
+                                   is None else first_new - view["obstacle_in_view_step"]),
+        "exploration_steps": res.exploration_steps,
+        "steps": len(system.log) - 1,
+        "skipped_goals": res.result.skipped_goals,
+        **m,
+        **view,
+        "follow_time_s": res.result.follow_time,
+    }
+
+
+def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
+        progress: bool = False, figures: bool = True) -> dict[str, Any]:
+    """Run one re-planning scenario; write trajectory.npz and, with ``figures``, the figure."""
+    exp = experiment_settings(cfg)
+    ctl = cfg["controller"]
+    if cfg["pixels"]["enabled"]:
+        raise ScenarioError("kind 'replanning' runs on the geometric world (pixels.enabled = "
+                            "false)")
+    rng = np.random.default_rng(seed)
+    full_world, q0 = build_world(cfg)
+    motions = obstacle_motions(cfg, full_world)
+    world, dyn_idx = split_world(full_world, motions)
+    if not dyn_idx:
+        raise ScenarioError("kind 'replanning' needs an obstacle with appear_step, slide_from "
+                            "or velocity")
+    dyn = [full_world.scene.obstacles[i] for i in dyn_idx]
+    dyn_motions = [motions[i] for i in dyn_idx]
+    q_goal, refused = planning_runner.draw_goal(cfg, exp, world, q0, rng)
+    s_goal = goal_image(world, q_goal, cfg["task"], rng)
+    target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
+    settings = planning_runner.planner_settings(cfg, exp)
+    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
+                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
+                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
+    space = VisualMotorSpace.from_problem(problem, settings)
+    first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
+                 algorithm=exp["algorithm"], time_limit=exp["time_limit"],
+                 rng=np.random.default_rng([seed, 2]), space=space)
+    metrics: dict[str, Any] = {
+        **planning_runner.plan_metrics(first, q_goal), **mem_info, **refused}
+    if not first.solved:
+        metrics.update({"success": False, "status": "no_plan",
+                        "stop_reason": f"the planner returned {first.status!r}"})
+        return metrics
+    method, system = _follow(cfg, exp, world, q0, dyn, dyn_motions, problem, space, first,
+                             s_goal, replan_settings(exp, replan=exp["replan"],
+                                                     velocity=exp["use_velocity"]), seed)
+    metrics.update(outcome_metrics(world, cfg, method, system, q_goal))
+    baseline = base_system = None
+    if exp["baseline"]:
+        baseline, base_system = _follow(
+            cfg, exp, world, q0, dyn, dyn_motions, problem, space, first, s_goal,
+            replan_settings(exp, replan=exp["baseline_replan"],
+                            velocity=exp["baseline_velocity"]), seed)
+        metrics["baselines"] = {"baseline": outcome_metrics(world, cfg, baseline, base_system,
+                                                            q_goal)}
+    extra: dict[str, np.ndarray] = {
+        f"dynamic_obstacle{k}": np.array([r.s_true[k] for r in system.obstacle_log])
+        for k in range(len(dyn))}
+    for k, p in enumerate(method.plans):
+        extra[f"plan{k}_s"] = p.s
+        extra[f"plan{k}_q"] = p.q
+    if base_system is not None:
+        extra["baseline_q"] = np.array([r.q for r in base_system.log])
+        extra["baseline_s_true"] = np.array([r.s_true for r in base_system.log])
+    save_trajectory(out_dir / "trajectory.npz", world, system.log, s_goal=s_goal, q_goal=q_goal,
+                    **extra)
+    if figures:
+        from uvsopt.viz.replan_plots import replan_figure
+
+        replan_figure(
+            out_dir / "replan_image", np.array([r.s_true for r in system.log]),
+            world.true_features(q_goal), world.camera.image_size,
+            dynamic=[np.array([r.s_true[k] for r in system.obstacle_log])
+                     for k in range(len(dyn))],
+            static=[np.array(x) for x in zip(*(world.true_obstacle_features(r.q)
+                                               for r in system.log), strict=True)],
+            plans=[p.s for p in method.plans],
+            replan_steps=[e.step for e in method.events if e.status == "exact_solution"],
+            baseline=None if base_system is None else np.array(
+                [r.s_true for r in base_system.log]),
+            baseline_dynamic=None if base_system is None else [
+                np.array([r.s_true[k] for r in base_system.obstacle_log])
+                for k in range(len(dyn))],
+            zeta_vov=ctl["zeta_vov"],
+            title=f"{cfg['name']}: seed {seed}",
+        )
+    return metrics
