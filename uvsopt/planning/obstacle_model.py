@@ -68,7 +68,7 @@ class ObstacleModelSettings:
     prior_weight: float = 1e-3
     velocity: bool = True
     velocity_prior: float = 5.0
-    min_speed: float = 0.3
+    min_speed: float = 0.15
     trust_radius: float = 0.3
     horizon_steps: int = 30
 

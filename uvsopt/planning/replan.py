@@ -104,6 +104,14 @@ class ReplanSettings:
     max_exploration_steps : int
         Budget of exploratory steps (0: never explore; the model then waits for the readings
         along the executed motion to span the joints).
+    hysteresis_px : float
+        The rest of the plan is unsafe when a state is predicted closer than ``zeta_vov -
+        hysteresis_px`` to a new obstacle ...
+    plan_margin_px : float
+        ... and a re-plan keeps ``zeta_vov + plan_margin_px`` from it: a new plan is not
+        found unsafe again by the next reading's refit (about a pixel of change).
+    repair_time_limit : float
+        Seconds of the first try, a detour to a safe waypoint of the current plan.
     blocked_radius : float
         The goal is declared blocked by a new obstacle only when the goal joints are within
         this (rad) of the current ones: farther, the local prediction cannot decide it (the
@@ -114,15 +122,21 @@ class ReplanSettings:
     use_velocity: bool = True
     model: ObstacleModelSettings = field(default_factory=ObstacleModelSettings)
     resolution: float = 0.02
-    time_limit: float = 2.0
+    time_limit: float = 1.0
     max_replans: int = 6
     retry_steps: int = 5
     max_exploration_steps: int = 16
     blocked_radius: float = 0.1
+    hysteresis_px: float = 2.0
+    plan_margin_px: float = 4.0
+    repair_time_limit: float = 0.4
 
     def __post_init__(self) -> None:
         check_positive(self.resolution, "resolution")
         check_positive(self.blocked_radius, "blocked_radius")
+        check_positive(self.hysteresis_px, "hysteresis_px", allow_zero=True)
+        check_positive(self.plan_margin_px, "plan_margin_px", allow_zero=True)
+        check_positive(self.repair_time_limit, "repair_time_limit")
         check_positive(self.time_limit, "time_limit")
         check_positive(self.max_replans, "max_replans", integer=True, allow_zero=True)
         check_positive(self.retry_steps, "retry_steps", integer=True, allow_zero=True)
@@ -291,6 +305,7 @@ class _Follower:
         self.last_replan = -10**9
         self.replans = 0
         self.pending: str | None = None
+        self.repair_goal: Array | None = None
 
     def set_rest(self, the_plan: Plan, from_waypoint: int) -> None:
         """The part of the plan still to follow: waypoints from ``from_waypoint`` on."""
@@ -302,12 +317,12 @@ class _Follower:
         predicted inside the safety distance (the QP restores it), the re-plan keeps the
         margin the start has, less 1 px, but at least ``zeta_vov / 2``: the trees grow from the
         start outward, and the QP keeps ``zeta_vov`` while following."""
-        z = self.problem.zeta_vov
+        z = self.problem.zeta_vov + self.settings.plan_margin_px
         out = []
         for m in self.models:
             if not m.ready:
                 continue
-            zm = min(z, max(m.margin(q_start, s_start) - 1.0, 0.5 * z))
+            zm = min(z, max(m.margin(q_start, s_start) - 2.0, 0.5 * z))
             out.append(lambda q, s, m=m, zm=zm: m.free(q, s, zm))
         return out
 
@@ -335,14 +350,26 @@ class _Follower:
             for u in np.linspace(0.0, 1.0, n + 1)[1:]:
                 pts_q.append(a + u * (b - a))
                 pts_s.append(sb if sa is None else sa + u * (sb - sa))
-        for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True)):
-            if ss is None:
-                continue
-            for i, m in enumerate(ready):
-                if not m.free(qq, ss, self.problem.zeta_vov):
-                    return (f"state {k} of the rest of the plan is predicted "
-                            f"{m.margin(qq, ss):.3g} px from new obstacle {i}")
-        return None
+        z = self.problem.zeta_vov - self.settings.hysteresis_px
+        bad = [k for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True))
+               if ss is not None and any(not m.free(qq, ss, z) for m in ready)]
+        if not bad:
+            return None
+        # The repair's local goal: the first remaining waypoint past the last unsafe state
+        # that is free with the planner's margin (none: the goal itself).
+        self.repair_goal = None
+        last = pts_q[bad[-1]]
+        past = False
+        zp = self.problem.zeta_vov + self.settings.plan_margin_px
+        for wq, ws in zip(self.rest_q[:-1], self.rest_s[:-1], strict=True):
+            past = past or bool(np.allclose(wq, last)) or (
+                np.linalg.norm(wq - q) > np.linalg.norm(last - q) + self.settings.resolution)
+            if past and all(m.free(wq, ws, zp) for m in ready):
+                self.repair_goal = wq.copy()
+                break
+        i = next(i for i, m in enumerate(ready) if not m.free(pts_q[bad[0]], pts_s[bad[0]], z))
+        return (f"state {bad[0]} of the rest of the plan is predicted "
+                f"{ready[i].margin(pts_q[bad[0]], pts_s[bad[0]]):.3g} px from new obstacle {i}")
 
     def check(self, q: Array) -> str | None:
         """The monitor's test at a reading: exploration due, or a re-plan due."""
@@ -490,10 +517,12 @@ def follow_replanning(
                 reason = "the goal image is predicted within zeta_vov of a new obstacle"
                 break
             t1 = time.perf_counter()
-            s_now = res.s_used[-1]
-            new = plan(problem, q_now, s_goal, planner, q_goal=q_goal,
-                       time_limit=settings.time_limit, rng=rng, space=space.with_checks(
-                           f.checks(q_now, s_now)))
+            # The start's margin as the planner sees it: the memory's image at q_now.
+            pred = space.predictor.predict(q_now)
+            s_now = pred.s if pred.ok else res.s_used[-1]
+            checked = space.with_checks(f.checks(q_now, s_now))
+            new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
+                          f.repair_goal, rng)
             dt = time.perf_counter() - t1
             f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
@@ -531,6 +560,35 @@ def follow_replanning(
     out = _assemble(status, reason, the_plan, s_goal, segments, goals, skipped, t0)
     return ReplanResult(out, replan_status, plans, events, f.explored,
                         [m.seen_step for m in models], [m.ready_step for m in models])
+
+
+def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPlannerSettings,
+            settings: ReplanSettings, current: Plan, q_now: Array, s_goal: Array,
+            q_goal: Array | None, local_goal: Array | None,
+            rng: np.random.Generator) -> Plan:
+    """A new plan from ``q_now``: first a detour to ``local_goal`` (a safe waypoint of the
+    current plan past its unsafe part) joined to the rest of the current plan, which is a short
+    search; else (or when it fails) a plan to the goal itself."""
+    budget = settings.time_limit
+    t0 = time.perf_counter()
+    if local_goal is not None:
+        k = int(np.argmin(np.linalg.norm(current.q - local_goal, axis=1)))
+        rest_ok = all(space.state(np.asarray(x, float)) is not None for x in current.q[k:])
+        if rest_ok:
+            head = plan(problem, q_now, current.s[k], planner, q_goal=current.q[k],
+                        time_limit=settings.repair_time_limit, rng=rng, space=space)
+            if head.solved:
+                joined = dataclasses.replace(
+                    head, q=np.vstack([head.q, current.q[k + 1:]]),
+                    s=np.vstack([head.s, current.s[k + 1:]]),
+                    s_obstacles=tuple(np.vstack([a, b[k + 1:]]) for a, b in zip(
+                        head.s_obstacles, current.s_obstacles, strict=True)),
+                    total_time=time.perf_counter() - t0)
+                return joined
+        budget = max(budget - (time.perf_counter() - t0), 0.05)
+    full = plan(problem, q_now, s_goal, planner, q_goal=q_goal, time_limit=budget, rng=rng,
+                space=space)
+    return dataclasses.replace(full, total_time=time.perf_counter() - t0)
 
 
 def _waypoints(the_plan: Plan, spacing_px: float) -> NDArray[np.intp]:

@@ -55,7 +55,7 @@ DEFAULTS: dict[str, Any] = {
     "baseline": True,
     "baseline_replan": False,
     "baseline_velocity": True,
-    "replan_time_limit": 2.0,
+    "replan_time_limit": 1.0,
     "max_replans": 6,
     "retry_steps": 5,
     "trust_radius": 0.3,
