@@ -238,7 +238,8 @@ class ObstacleModel:
                 b = (Xc * w[:, None]).T @ yc + lam * prior
                 beta = np.linalg.solve(A, b)
                 r = yc - Xc @ beta
-                scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-9
+                # (a floor of a pixel: exact readings must not make every residual an outlier)
+                scale = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 1.0)
                 u = np.abs(r) / (1.345 * scale)
                 w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
             a[c], J[c] = beta[0], beta[1:N + 1]
