@@ -223,28 +223,32 @@ class ObstacleModel:
         # A first fit is not pulled toward zero: its spread was checked instead.
         if self.J is None:
             lam[1:N + 1] = 1e-9
-        a = np.full(P, np.nan)
-        J = J_prev.copy()
-        v = self.v.copy()
-        for c in range(P):
-            ok = np.isfinite(S[:, c])
-            if ok.sum() < N + 2:
-                continue
-            Xc, yc = X[ok], S[ok, c]
-            prior = np.r_[0.0, J_prev[c], [self.v[c]] if st.velocity else []]
-            w = np.ones(len(yc))
-            for _ in range(2):
-                A = (Xc * w[:, None]).T @ Xc + np.diag(lam)
-                b = (Xc * w[:, None]).T @ yc + lam * prior
-                beta = np.linalg.solve(A, b)
-                r = yc - Xc @ beta
-                # (a floor of a pixel: exact readings must not make every residual an outlier)
-                scale = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 1.0)
-                u = np.abs(r) / (1.345 * scale)
-                w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
-            a[c], J[c] = beta[0], beta[1:N + 1]
-            if st.velocity:
-                v[c] = beta[N + 1]
+        prior = np.column_stack([np.zeros(P), J_prev, *([self.v] if st.velocity else [])])
+        ok = np.isfinite(S)                                    # (n, P)
+        enough = ok.sum(axis=0) >= N + 2
+        all_seen = bool(ok.all())
+        W = ok.astype(float)                                   # (n, P) weights, 0 = unseen
+        Y = np.where(ok, S, 0.0)
+        beta = prior.copy()
+        L = np.diag(lam)
+        for _ in range(2):  # least squares, then one Huber reweighting (all coordinates at once)
+            XW = W.T[:, :, None] * X[None]                      # (P, n, k)
+            A = XW.transpose(0, 2, 1) @ X + L
+            b = (XW * Y.T[:, :, None]).sum(axis=1) + prior * lam
+            beta = np.linalg.solve(A[enough], b[enough][..., None])[..., 0]
+            full = prior.copy()
+            full[enough] = beta
+            beta = full
+            R = np.where(ok, Y - X @ beta.T, np.nan)
+            median = np.median if all_seen else np.nanmedian
+            med = median(R, axis=0)
+            # (a floor of a pixel: exact readings must not make every residual an outlier)
+            scale = np.maximum(1.4826 * median(np.abs(R - med), axis=0), 1.0)
+            U = np.abs(np.nan_to_num(R)) / (1.345 * scale)
+            W = np.where(ok, np.where(U <= 1.0, 1.0, 1.0 / np.maximum(U, 1e-12)), 0.0)
+        a = np.where(enough, beta[:, 0], np.nan)
+        J = np.where(enough[:, None], beta[:, 1:N + 1], J_prev)
+        v = np.where(enough, beta[:, N + 1], self.v) if st.velocity else self.v.copy()
         if not np.isfinite(a).all():
             if self.a is None:
                 return False
