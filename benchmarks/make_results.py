@@ -145,6 +145,13 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     plan = sweep(plan_runs)
     out["planning_more"] = sweep(more)
     out["planning"] = plan
+    # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
+    # its baseline, 20 fresh seeds each (tuned on seeds 0-9).
+    out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", "20", "--first-seed",
+                       str(FRESH), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
+                      f"{sc}.json")
+                     for sc in ("replan_obstacle_appears", "replan_obstacle_ur5",
+                                "moving_obstacle")]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]

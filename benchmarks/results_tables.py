@@ -417,6 +417,33 @@ def planning_seed() -> str:
                   "direct pinv"], rows)
 
 
+# --------------------------------------------------------------------------- re-planning
+
+REPLAN = ("replan_obstacle_appears", "replan_obstacle_ur5", "moving_obstacle")
+
+
+@renderer("replan")
+def replan() -> str:
+    rows = []
+    for sc in REPLAN:
+        x = load(f"{sc}.json")
+        if x is None:
+            continue
+        for label, s in (("re-planning + QP", x["method"]), ("baseline", x["baseline"])):
+            if s is None:
+                continue
+            rows.append([f"`{sc}`", seeds_label(x["seeds"]), label,
+                         f"**{s['success']}** / {s['seeds']}", s["occluded_after_view"],
+                         s["violation_after_view"], fmt(s["min_margin_after_view_px"], 1),
+                         s["replanned"], s["blocked"], s["replans"],
+                         fmt(s["median_replan_time_s"]), fmt(s["max_replan_time_s"]),
+                         fmt(s["median_delay_steps"], 0)])
+    return table(["scenario", "seeds", "follower", "success", "seeds occluded after view",
+                  "seeds below 8.5 px after view", "min true occlusion margin after view (px)",
+                  "replanned", "blocked", "re-plans", "median re-plan time (s)",
+                  "max re-plan time (s)", "median detection-to-plan delay (steps)"], rows)
+
+
 # --------------------------------------------------------------------------- faults, bench
 
 

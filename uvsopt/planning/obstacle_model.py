@@ -222,7 +222,7 @@ class ObstacleModel:
         J_prev = self.J if self.J is not None else np.zeros((P, N))
         # A first fit is not pulled toward zero: its spread was checked instead.
         if self.J is None:
-            lam[1:N + 1] = 1e-9
+            lam[1:] = 1e-9
         prior = np.column_stack([np.zeros(P), J_prev, *([self.v] if st.velocity else [])])
         ok = np.isfinite(S)                                    # (n, P)
         enough = ok.sum(axis=0) >= N + 2
