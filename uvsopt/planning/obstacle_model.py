@@ -69,7 +69,7 @@ class ObstacleModelSettings:
     velocity: bool = True
     velocity_prior: float = 5.0
     min_speed: float = 0.15
-    trust_radius: float = 0.3
+    trust_radius: float = 0.2
     horizon_steps: int = 30
 
     def __post_init__(self) -> None:

@@ -126,8 +126,8 @@ class ReplanSettings:
     max_replans: int = 6
     retry_steps: int = 5
     max_exploration_steps: int = 16
-    blocked_radius: float = 0.1
-    hysteresis_px: float = 2.0
+    blocked_radius: float = 0.3
+    hysteresis_px: float = 4.0
     plan_margin_px: float = 4.0
     repair_time_limit: float = 0.4
 

@@ -40,7 +40,9 @@ from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.runners.variants import build_memory, qp_settings
 from uvsopt.sim.dynamic import ChangingSystem, ObstacleMotion, split_world
+from uvsopt.sim.scene import Obstacle, Scene
 from uvsopt.sim.setup import build_world, goal_image
+from uvsopt.sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -55,15 +57,20 @@ DEFAULTS: dict[str, Any] = {
     "baseline": True,
     "baseline_replan": False,
     "baseline_velocity": True,
-    "replan_time_limit": 1.0,
-    "max_replans": 6,
-    "retry_steps": 5,
-    "trust_radius": 0.3,
+    "replan_time_limit": 2.0,
+    "max_replans": 12,
+    "retry_steps": 15,
+    "trust_radius": 0.2,
     "horizon_steps": 30,
-    "explore_delta": 0.015,
+    "explore_delta": 0.01,
     "max_exploration_steps": 16,
     "model_k": 30,
     "check_resolution": 0.02,
+    # Put the first new obstacle, at the step it appears, where the first plan will be (sim
+    # side): on the line of sight of a target point at this fraction of the plan's joint path,
+    # at its table's depth (its centre's z), choosing the point that leaves the current and
+    # the goal images clearest; 0: where its table puts it.
+    "place_on_plan": 0.0,
 }
 
 
@@ -142,14 +149,54 @@ def after_view_metrics(system: ChangingSystem, bound_px: float) -> dict[str, Any
     return out
 
 
+def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarray,
+                  fraction: float, q_start: np.ndarray, q_goal: np.ndarray,
+                  start_rotation: np.ndarray,
+                  clearance_px: float = 30.0) -> tuple[Obstacle, dict[str, Any]]:
+    """The obstacle moved onto the plan's line of sight (sim side; see ``place_on_plan``).
+
+    Its polygon keeps its shape and its orientation relative to the camera; it is centred
+    ``depth`` m along the ray through one target point's image at the plan's joint waypoint at
+    ``fraction`` of its path length. Of the target points, the one whose placement keeps the
+    largest true occlusion margin at the start and at the goal is taken; when that is below
+    ``clearance_px``, fractions 0.1 and 0.2 either side are tried too (the best is kept, and its
+    clearance reported: below ``zeta_vov`` the goal is truly blocked).
+    """
+    seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
+    arc = np.r_[0.0, np.cumsum(seg)]
+    best: tuple[float, Obstacle, int, float] | None = None
+    # The fraction given, and nearby ones when no point leaves the start and goal clear.
+    for f in (fraction, fraction - 0.1, fraction + 0.1, fraction - 0.2, fraction + 0.2):
+        i = int(np.searchsorted(arc, min(max(f, 0.05), 0.95) * arc[-1]))
+        T = world.camera_pose(plan_q[min(i, len(plan_q) - 1)])
+        R_rel = T[:3, :3] @ start_rotation.T
+        local = (obstacle.polygon - obstacle.polygon.mean(axis=0)) @ R_rel.T
+        for p, X in enumerate(world.scene.target):
+            ray = (X - T[:3, 3]) / np.linalg.norm(X - T[:3, 3])
+            centre = T[:3, 3] + ray * depth / float(ray @ T[:3, 2])
+            placed = Obstacle(centre + local, obstacle.tracked, name=obstacle.name)
+            w = World(world.robot, world.camera, Scene(world.scene.target, (placed,)),
+                      mount=world.mount, tracker=world.tracker)
+            clear = min(w.ground_truth(q_start).occlusion_margin_px,
+                        w.ground_truth(q_goal).occlusion_margin_px)
+            if best is None or clear > best[0]:
+                best = (clear, placed, p, f)
+        if best is not None and best[0] >= clearance_px:
+            break
+    assert best is not None
+    return best[1], {"placed_on_point": best[2], "placed_clearance_px": float(best[0]),
+                     "placed_at_fraction": float(best[3])}
+
+
 def _follow(cfg: dict[str, Any], exp: dict[str, Any], world: Any, q0: np.ndarray,
             dyn: list[Any], motions: list[ObstacleMotion], problem: VisualMotorProblem,
             space: VisualMotorSpace, the_plan: Any, s_goal: np.ndarray, settings: ReplanSettings,
-            seed: int) -> tuple[ReplanResult, ChangingSystem]:
+            seed: int, placers: list[Any]) -> tuple[ReplanResult, ChangingSystem]:
     ctl = cfg["controller"]
     system = ChangingSystem(world, q0, dyn, motions, rng=np.random.default_rng([seed, 1]),
                             joint_noise=cfg["robot"]["joint_noise"],
-                            outlier_start_step=cfg["tracker"]["outlier_start_step"])
+                            outlier_start_step=cfg["tracker"]["outlier_start_step"],
+                            placers=placers)
     follow = FollowSettings(
         spacing_px=exp["spacing_px"], pass_px=exp["pass_px"], segment_steps=exp["segment_steps"],
         final=LoopSettings(max_steps=ctl["max_steps"], tol_px=ctl["tol_px"],
@@ -235,16 +282,30 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         metrics.update({"success": False, "status": "no_plan",
                         "stop_reason": f"the planner returned {first.status!r}"})
         return metrics
+    placers: list[Any] = []
+    if exp["place_on_plan"] > 0:
+        table = cfg["obstacles"][dyn_idx[0]]
+        depth = float(table["center"][2]) if table["frame"] == "start_camera" else 0.3
+        original, rot = dyn[0], _start_rotation(cfg, world)
+
+        def placer(q_now: np.ndarray) -> Obstacle:
+            placed, info = place_on_plan(world, original, depth, first.q,
+                                         exp["place_on_plan"], q_now, q_goal, rot)
+            metrics.update(info)
+            return placed
+
+        placers = [placer]
     method, system = _follow(cfg, exp, world, q0, dyn, dyn_motions, problem, space, first,
                              s_goal, replan_settings(exp, replan=exp["replan"],
-                                                     velocity=exp["use_velocity"]), seed)
+                                                     velocity=exp["use_velocity"]), seed,
+                             placers)
     metrics.update(outcome_metrics(world, cfg, method, system, q_goal))
     baseline = base_system = None
     if exp["baseline"]:
         baseline, base_system = _follow(
             cfg, exp, world, q0, dyn, dyn_motions, problem, space, first, s_goal,
             replan_settings(exp, replan=exp["baseline_replan"],
-                            velocity=exp["baseline_velocity"]), seed)
+                            velocity=exp["baseline_velocity"]), seed, placers)
         metrics["baselines"] = {"baseline": outcome_metrics(world, cfg, baseline, base_system,
                                                             q_goal)}
     extra: dict[str, np.ndarray] = {

@@ -19,7 +19,7 @@ every reading, as the decision side has memories only of the static ones.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,6 +141,9 @@ class ChangingSystem(SimulatedSystem):
         One per dynamic obstacle.
     rng, joint_noise, outlier_start_step
         As for :class:`SimulatedSystem`.
+    placers : sequence of callables ``q -> Obstacle`` (or None), optional
+        Per dynamic obstacle: called with the true joints at the step it appears, its return
+        is the obstacle at its place from then on (a scenario that puts it on the arm's way).
 
     ``read_obstacle_features`` returns the static obstacles' vertices, then the dynamic ones'
     (NaN while absent or out of the image). ``obstacle_log[t]`` is the dynamic obstacles' ground
@@ -150,12 +153,14 @@ class ChangingSystem(SimulatedSystem):
     def __init__(self, world: World, q: Array, obstacles: Sequence[Obstacle],
                  motions: Sequence[ObstacleMotion], *,
                  rng: np.random.Generator | int | None = None, joint_noise: float = 0.0,
-                 outlier_start_step: int = 0) -> None:
+                 outlier_start_step: int = 0,
+                 placers: Sequence[Callable[[Array], Obstacle] | None] = ()) -> None:
         if len(obstacles) != len(motions):
             raise InputError(f"motions must hold one ObstacleMotion per obstacle "
                              f"({len(obstacles)}), got {len(motions)}")
         self.base_world = world
         self.dynamic_obstacles = tuple(obstacles)
+        self.placers = list(placers) + [None] * (len(obstacles) - len(placers))
         self.motions = tuple(motions)
         self.obstacle_log: list[ObstacleRecord] = []
         # A world of its own: its scene is changed before every reading.
@@ -182,6 +187,12 @@ class ChangingSystem(SimulatedSystem):
 
     def _record(self, outside: bool) -> None:
         step = len(self.log)
+        for k, placer in enumerate(self.placers):
+            if placer is not None and step == self.motions[k].appear_step:
+                # Placed where it is put at the step it appears (e.g. on the arm's way).
+                obstacles = list(self.dynamic_obstacles)
+                obstacles[k] = placer(self.q.copy())
+                self.dynamic_obstacles = tuple(obstacles)
         scene, present = self.scene_at(step)
         self.world.scene = scene
         reading = self.world.read(self.q, self.rng,
