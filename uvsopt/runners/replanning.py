@@ -57,7 +57,7 @@ DEFAULTS: dict[str, Any] = {
     "baseline": True,
     "baseline_replan": False,
     "baseline_velocity": True,
-    "replan_time_limit": 2.0,
+    "replan_time_limit": 4.0,
     "max_replans": 12,
     "retry_steps": 15,
     "trust_radius": 0.2,
