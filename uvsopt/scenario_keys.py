@@ -13,7 +13,7 @@ from typing import Any
 KEY_DOCS: dict[str, tuple[str, str]] = {
     "name": ("", "scenario name (default: the file's stem)"),
     "description": ("", "one line shown by `uvsopt list`"),
-    "kind": ("", "which runner: `servo`, `jacobian`, `planning`, `trifocal`, ..."),
+    "kind": ("", "which runner: `servo`, `jacobian`, `planning`, `replanning`, `trifocal`, ..."),
     "robot.model": ("", "`wam4`, `puma560`, `ur5` or a path to a URDF"),
     "robot.locked_joints": ("rad", "joints fixed at a value, e.g. `{wam_j3 = 0.0}` (E9, 3-DOF)"),
     "robot.start": ("rad", "start configuration (empty: the robot's neutral configuration)"),

@@ -45,8 +45,9 @@ class StateCheck:
         ``"free"``, ``"outside"`` (beyond the exploration radius), ``"no_estimate"``,
         ``"untracked"`` (a predicted target feature is undefined), ``"jlim"``, ``"fov"``,
         ``"vov"`` (the first violated, in this order), ``"new"`` (a check of
-        :attr:`VisualMotorSpace.extra_checks` failed: an obstacle with no memory). An obstacle with an undefined predicted
-        vertex (out of view wherever the memory looked) is not checked, as in
+        :attr:`VisualMotorSpace.extra_checks` failed: an obstacle with no memory). An
+        obstacle with an undefined predicted vertex (out of view wherever the memory looked) is
+        not checked, as in
         :func:`uvsopt.constraints.violations`, when its known vertices all lie outside the
         image (grown by ``zeta_vov``); otherwise the state is ``"untracked"``.
     prediction : Prediction
