@@ -24,6 +24,7 @@ plan at every reading, and re-plans as the trust region moves along).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -241,9 +242,11 @@ class ObstacleModel:
             beta = full
             R = np.where(ok, Y - X @ beta.T, np.nan)
             median = np.median if all_seen else np.nanmedian
-            med = median(R, axis=0)
-            # (a floor of a pixel: exact readings must not make every residual an outlier)
-            scale = np.maximum(1.4826 * median(np.abs(R - med), axis=0), 1.0)
+            with warnings.catch_warnings():  # a vertex never seen here: its column is all NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = median(R, axis=0)
+                # (a floor of a pixel: exact readings must not make every residual an outlier)
+                scale = np.maximum(1.4826 * median(np.abs(R - med), axis=0), 1.0)
             U = np.abs(np.nan_to_num(R)) / (1.345 * scale)
             W = np.where(ok, np.where(U <= 1.0, 1.0, 1.0 / np.maximum(U, 1e-12)), 0.0)
         a = np.where(enough, beta[:, 0], np.nan)
