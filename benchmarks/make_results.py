@@ -146,12 +146,13 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["planning_more"] = sweep(more)
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
-    # its baseline, 20 fresh seeds each (tuned on seeds 0-9).
-    out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", "20", "--first-seed",
+    # its baseline on fresh seeds (20 for the WAM; 10 for the UR5 and the moving obstacle,
+    # which took the rest of the time on 2 shared cores).
+    out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
                        str(FRESH), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
                       f"{sc}.json")
-                     for sc in ("replan_obstacle_appears", "replan_obstacle_ur5",
-                                "moving_obstacle")]
+                     for sc, n in (("replan_obstacle_appears", 20), ("replan_obstacle_ur5", 10),
+                                   ("moving_obstacle", 10))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]
