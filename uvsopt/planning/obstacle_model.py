@@ -282,15 +282,16 @@ class ObstacleModel:
             return s.copy()
         return np.where(np.isfinite(s), s, self.a)
 
-    def free(self, q: Array, s_target: Array, zeta: float) -> bool:
+    def free(self, q: Array, s_target: Array, zeta: float, *, swept: bool = True) -> bool:
         """Whether the target image ``s_target`` (M,) at ``q`` keeps ``zeta`` px from the
-        obstacle's predicted image (swept over the horizon for a moving one); free beyond the
-        trust radius or without an estimate."""
+        obstacle's predicted image (swept over the horizon for a moving one, unless ``swept``
+        is False); free beyond the trust radius or without an estimate."""
         poly = self.predict_at(q, self.t_ref)
         if not np.isfinite(poly).all():
             return True
         poly2 = swept_polygon(poly.reshape(-1, 2), self.velocity,
-                              self.settings.horizon_steps if self.settings.velocity else 0)
+                              self.settings.horizon_steps
+                              if self.settings.velocity and swept else 0)
         pts = np.asarray(s_target, float).reshape(-1, 2)
         pts = pts[np.isfinite(pts).all(axis=1)]
         if not len(pts):

@@ -332,7 +332,8 @@ class _Follower:
         if self.q_goal is None or float(np.linalg.norm(self.q_goal - q)) > (
                 self.settings.blocked_radius):
             return False
-        return any(not m.free(self.q_goal, self.s_goal, self.problem.zeta_vov)
+        # Where the obstacle is now, not swept: a moving one may yet leave the goal.
+        return any(not m.free(self.q_goal, self.s_goal, self.problem.zeta_vov, swept=False)
                    for m in self.models if m.ready)
 
     def unsafe(self, q: Array) -> str | None:
