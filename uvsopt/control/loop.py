@@ -82,6 +82,9 @@ class Supervisor(Protocol):
         """The step (N,) to command at reading ``t`` instead of the law's ``dq``."""
         ...
 
+    # A supervisor may also define ``interrupt(t, q, summary) -> str | None``: a reason ends the
+    # run at reading ``t`` with status ``"interrupted"`` (the caller acts, then servos on).
+
 
 @dataclass(frozen=True)
 class StepRecord:
@@ -310,6 +313,9 @@ def run_servo(
             trip = dog.check_reading(clock.now, reading.stamp, summary.n_measured)
             if trip is not None:
                 stop, stop_arm = (f"watchdog_{trip}", f"watchdog: {TRIGGERS[trip]}"), True
+        if stop is None and supervisor is not None and hasattr(supervisor, "interrupt"):
+            why = supervisor.interrupt(t, q, summary)  # e.g. a re-planning follower's monitor
+            stop = None if why is None else ("interrupted", why)
         qs.append(q)
         ss.append(s)
         used.append(est.s)
