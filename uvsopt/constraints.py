@@ -38,6 +38,7 @@ __all__ = [
     "occlusion_margins",
     "polygon_signed_distance",
     "signed_distance_unchecked",
+    "signed_distances_batch",
     "smallest_margin",
     "violations",
 ]
@@ -295,6 +296,46 @@ def signed_distance_unchecked(p: Array, poly: Array) -> PolygonDistance:
         out.grad_points[lost] = np.nan
         out.grad_polygon[lost] = np.nan
     return out
+
+
+def signed_distances_batch(p: Array, poly: Array) -> Array:
+    """Signed distances only, of ``B`` point sets to ``B`` polygons at once, unchecked.
+
+    The planner's fast path (no gradients): ``d[b]`` equals
+    ``signed_distance_unchecked(p[b], poly[b]).d`` (the same formulas, batched).
+
+    Parameters
+    ----------
+    p : ndarray, shape (B, m, 2)
+        Image points; a NaN row gives a NaN distance.
+    poly : ndarray, shape (B, V, 2)
+        Vertices in order, ``V >= 2`` (2: a line, see :func:`polygon_signed_distance`), no NaN.
+
+    Returns
+    -------
+    ndarray, shape (B, m)
+    """
+    au, av = poly[:, None, :, 0], poly[:, None, :, 1]  # (B, 1, V)
+    pu, pv = p[:, :, 0:1], p[:, :, 1:2]  # (B, m, 1)
+    if poly.shape[1] == 2:
+        Du, Dv = au[..., 1] - au[..., 0], av[..., 1] - av[..., 0]  # (B, 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            L = np.sqrt(Du * Du + Dv * Dv)
+            d = ((p[:, :, 0] - au[..., 0]) * -Dv + (p[:, :, 1] - av[..., 0]) * Du) / L
+        return np.where(L > 0.0, d, np.nan)
+    bu, bv = np.roll(au, -1, axis=2), np.roll(av, -1, axis=2)
+    Eu, Ev = bu - au, bv - av
+    L2 = Eu * Eu + Ev * Ev
+    inv_L2 = np.divide(1.0, L2, out=np.zeros_like(L2), where=L2 > 0)
+    wu, wv = pu - au, pv - av  # (B, m, V)
+    t = np.minimum(np.maximum((wu * Eu + wv * Ev) * inv_L2, 0.0), 1.0)
+    du, dv = wu - t * Eu, wv - t * Ev
+    r = np.sqrt((du * du + dv * dv).min(axis=2))
+    straddles = (av > pv) != (bv > pv)
+    dEv = np.where(Ev != 0, Ev, 1.0)
+    crosses = straddles & (pu < au + (pv - av) * Eu / dEv)
+    inside = (crosses.sum(axis=2) % 2) == 1
+    return np.where(inside, -r, r)
 
 
 def polygon_signed_distance(points: Any, polygon: Any) -> PolygonDistance:

@@ -48,13 +48,25 @@ def uvs_step(
     s = as_array(s, "s", (M,), allow_nan=True)
     s_goal = as_array(s_goal, "s_goal", (M,))
     check_positive(gain, "gain")
+    if max_step is not None:
+        check_positive(max_step, "max_step")
+    return uvs_step_unchecked(J, s, s_goal, gain, max_step, rcond)
+
+
+def uvs_step_unchecked(
+    J: Array, s: Array, s_goal: Array, gain: float, max_step: float | None = None,
+    rcond: float = 1e-6,
+) -> Array:
+    """:func:`uvs_step` of float arrays ``J`` (M, N), ``s``, ``s_goal`` (M,), unchecked.
+
+    The planner's hot path: the caller guarantees the shapes and a positive gain and step.
+    """
     e = s - s_goal
     rows = np.isfinite(e) & np.isfinite(J).all(axis=1)
     if not rows.any():
-        return np.zeros(N)
+        return np.zeros(J.shape[1])
     dq = -gain * (np.linalg.pinv(J[rows], rcond=rcond) @ e[rows])
     if max_step is not None:
-        check_positive(max_step, "max_step")
         peak = float(np.max(np.abs(dq)))
         if peak > max_step:
             dq *= max_step / peak

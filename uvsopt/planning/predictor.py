@@ -244,6 +244,12 @@ class FeaturePredictor:
         view.flags.writeable = False
         return view
 
+    @property
+    def obstacle_bounds(self) -> tuple[int, ...]:
+        """Column offsets of the obstacles in the features: obstacle k is ``[b[k], b[k+1])``,
+        ``b[0] = M`` (empty after M for no obstacle)."""
+        return (self._m, *(int(b) for b in self._bounds[1:]))
+
     def split(self, f: Array) -> tuple[Array, tuple[Array, ...]]:
         """Split features (..., M + sum M_k) into the target's and each obstacle's."""
         parts = np.split(f, self._bounds[:-1], axis=-1)

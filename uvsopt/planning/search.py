@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt.control.law import uvs_step
+from uvsopt.control.law import uvs_step_unchecked
 from uvsopt.planning.settings import UVSPlannerSettings
 from uvsopt.planning.space import State, VisualMotorSpace
 
@@ -32,6 +32,8 @@ TRAPPED, ADVANCED, REACHED = "trapped", "advanced", "reached"
 # A walk whose image error has not fallen by this many pixels in _STALL_STEPS steps is stuck.
 _STALL_PX = 1e-3
 _STALL_STEPS = 5
+# Walk steps predicted ahead and checked in one batch (lazy validity checks).
+_CHECK_EVERY = 8
 
 
 class SearchTree:
@@ -86,16 +88,38 @@ def _walk(
     q_target: Array,
     settings: UVSPlannerSettings,
     max_steps: int,
+    check_every: int | None = _CHECK_EVERY,
 ) -> tuple[str, list[State]]:
     """EXTENDUVSRRT's inner loop: UVS steps from ``start`` toward the image ``s_target``.
 
     Returns the outcome and the valid states reached (not including ``start``): REACHED when
     within epsilon of ``s_target`` (and ``max_step`` of ``q_target``), TRAPPED when the next
     step violated a constraint, ADVANCED when the horizon ended or the walk stalled.
+
+    The checks are lazy: the walk predicts ``check_every`` steps ahead and checks them in one
+    batch, keeping the valid prefix. A step does not depend on whether the one before it was
+    valid, so the outcome and the states are those of a walk that checks every step before
+    taking the next. ``check_every=None``: no state is checked (the caller checks them, and
+    only when it would use them); TRAPPED then means only that nothing could be predicted.
     """
     M = space.predictor.n_features
     eps, joint_tol = settings.epsilon, settings.max_step
+    predict = space.predictor.predict_unchecked
     states: list[State] = []
+    checked = 0
+
+    def verified(outcome: str) -> tuple[str, list[State]] | None:
+        """Check the pending states; the walk's end if one is invalid (or ``outcome``)."""
+        nonlocal checked
+        if check_every is not None and checked < len(states):
+            pending = states[checked:]
+            free = space.free_batch(np.array([st.q for st in pending]),
+                                    np.array([st.f for st in pending]))
+            if not free.all():
+                return TRAPPED, states[: checked + int(np.argmin(free))]
+            checked = len(states)
+        return (outcome, states) if outcome else None
+
     st = start
     best, since = np.inf, 0
     for _ in range(max_steps + 1):
@@ -103,7 +127,7 @@ def _walk(
         e = (s - s_target).reshape(-1, 2)
         err = float(np.sqrt(np.einsum("ij,ij->i", e, e)).max())
         if err <= eps and float(np.max(np.abs(st.q - q_target))) <= joint_tol:
-            return REACHED, states
+            return verified(REACHED)  # type: ignore[return-value]
         if len(states) == max_steps:
             break
         if err < best - _STALL_PX:
@@ -112,16 +136,21 @@ def _walk(
             since += 1
             if since >= _STALL_STEPS:
                 break
-        dq = uvs_step(J, s, s_target, settings.gain, max_step=settings.max_step)
+        dq = uvs_step_unchecked(J, s, s_target, settings.gain, settings.max_step)
         dq *= _image_step_scale(st.J @ dq, M, settings.max_image_step)
         if not np.abs(dq).max() > 1e-12:
             break
-        nxt = space.state(st.q + dq)
-        if nxt is None:
-            return TRAPPED, states
-        states.append(nxt)
-        st = nxt
-    return ADVANCED, states
+        q = st.q + dq
+        out, _, _ = predict(q)
+        if out is None:
+            return verified(TRAPPED)  # type: ignore[return-value]
+        st = State(q, out[0], out[1])
+        states.append(st)
+        if check_every is not None and len(states) - checked >= check_every:
+            end = verified("")
+            if end is not None:
+                return end
+    return verified(ADVANCED)  # type: ignore[return-value]
 
 
 def _image_step_scale(motion: Array, m: int, max_image_step: float) -> float:
@@ -299,10 +328,16 @@ def _shortcut(
         i, j = sorted(int(x) for x in rng.choice(len(path), size=2, replace=False))
         if j - i < 2:
             continue
-        outcome, states = _walk(space, path[i], path[j].f[:M], path[j].q, settings, j - i - 1)
+        # Lazy: the walk is checked only when it reaches waypoint j on a shorter chain.
+        outcome, states = _walk(space, path[i], path[j].f[:M], path[j].q, settings, j - i - 1,
+                                check_every=None)
         if outcome != REACHED:
             continue
         new = [path[i], *states, path[j]]
-        if _length(space, new, key_scale) < _length(space, path[i : j + 1], key_scale):
-            path = path[: i + 1] + states + path[j:]
+        if _length(space, new, key_scale) >= _length(space, path[i : j + 1], key_scale):
+            continue
+        if states and not space.free_batch(np.array([st.q for st in states]),
+                                           np.array([st.f for st in states])).all():
+            continue
+        path = path[: i + 1] + states + path[j:]
     return path

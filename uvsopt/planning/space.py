@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_positive
-from uvsopt.constraints import Violations, violations
+from uvsopt.constraints import Violations, signed_distances_batch, violations
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning.predictor import FeaturePredictor, Prediction
@@ -200,13 +200,58 @@ class VisualMotorSpace:
             return "vov"
         return "free"
 
+    def free_batch(self, q: Array, f: Array) -> NDArray[np.bool_]:
+        """Whether each of ``B`` predicted states is free, at once (the planner's hot path).
+
+        Parameters
+        ----------
+        q : ndarray, shape (B, N)
+            Joint vectors (float64, unchecked).
+        f : ndarray, shape (B, M + sum M_k)
+            Their predicted features, target then obstacles.
+
+        Returns
+        -------
+        ndarray of bool, shape (B,)
+            ``free_batch(q, f)[b]`` is ``check``'s verdict on ``(q[b], f[b])``: the same
+            constraints and margins as :func:`uvsopt.constraints.violations`, batched.
+        """
+        m = self.predictor.n_features
+        w, h = self.image_size
+        s = f[:, :m]
+        u, v = s[:, 0::2], s[:, 1::2]
+        bad = np.isnan(u).any(axis=1)
+        zf = self.zeta_fov
+        bad |= (u < zf).any(axis=1) | (w - u < zf).any(axis=1)
+        bad |= (v < zf).any(axis=1) | (h - v < zf).any(axis=1)
+        bad |= ((q - (self.q_lower + self.joint_margin)) < 0.0).any(axis=1)
+        bad |= (((self.q_upper - self.joint_margin) - q) < 0.0).any(axis=1)
+        points = s.reshape(s.shape[0], -1, 2)
+        z = self.zeta_vov
+        bounds = self.predictor.obstacle_bounds
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            uv = f[:, a:b].reshape(f.shape[0], -1, 2)
+            known = np.isfinite(uv).all(axis=2)
+            full = known.all(axis=1)
+            rows = np.flatnonzero(full & ~bad)
+            if rows.size:
+                d = signed_distances_batch(points[rows], uv[rows])
+                bad[rows] |= (d < z).any(axis=1)
+            part = ~full
+            if part.any():
+                uu, vv = uv[..., 0], uv[..., 1]
+                with np.errstate(invalid="ignore"):
+                    near = known & (uu > -z) & (uu < w + z) & (vv > -z) & (vv < h + z)
+                bad |= part & near.any(axis=1)
+        return ~bad
+
     def state(self, q: Array) -> State | None:
         """The valid state at a float64 ``q`` (N,), or None (the planner's hot path: no checks)."""
         out, _, _ = self.predictor.predict_unchecked(q)
         if out is None:
             return None
         f, J = out
-        if self._reason(self._violations(q, f), self.predictor.split(f)[1]) != "free":
+        if not self.free_batch(q[None], f[None])[0]:
             return None
         return State(q, f, J)
 
