@@ -334,3 +334,27 @@ def test_smallest_margin_leaves_out_only_untracked_points():
     assert smallest_margin(np.array([3.0, -np.inf, np.nan])) == -np.inf
     assert np.isnan(smallest_margin(np.array([np.nan, np.nan])))
     assert smallest_margin(np.array([]), empty=np.inf) == np.inf
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(star_polygons(), min_size=1, max_size=4), st.integers(0, 2**31 - 1))
+def test_batched_signed_distances_equal_the_one_polygon_distances(polys, seed) -> None:
+    from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
+
+    rng = np.random.default_rng(seed)
+    V = min(len(p) for p in polys)
+    poly = np.array([p[:V] for p in polys])  # the same formulas are compared, simple or not
+    if V < 3:
+        poly = poly[:, :2]
+    pts = rng.uniform(0, 600, (len(polys), 5, 2))
+    pts[0, 1] = np.nan
+    got = signed_distances_batch(pts, poly)
+    for b in range(len(polys)):
+        ref = signed_distance_unchecked(pts[b], poly[b]).d
+        np.testing.assert_allclose(got[b], ref, rtol=1e-12, atol=1e-9)
+    # Lines: the signed distance to the line through the first two vertices.
+    lines = signed_distances_batch(pts, poly[:, :2])
+    for b in range(len(polys)):
+        ref = signed_distance_unchecked(pts[b], poly[b, :2]).d
+        np.testing.assert_allclose(lines[b], ref, rtol=1e-12, atol=1e-9)
+    assert np.isnan(got[0, 1]) and np.isfinite(got[0, 0])
