@@ -27,6 +27,11 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "camera.mount_link": ("", "robot frame the camera is fixed to (eye-in-hand)"),
     "camera.mount_xyz": ("m", "camera position in the mount frame"),
     "camera.mount_rpy": ("rad", "camera orientation in the mount frame (roll, pitch, yaw)"),
+    "camera.perturb_focal": ("", "per seed, fx and fy are each scaled by 1 + U(-a, a) "
+                             "(the scene is placed with the nominal camera; 0: off)"),
+    "camera.perturb_center_px": ("px", "per seed, cx and cy are each shifted by U(-b, b)"),
+    "camera.perturb_mount_rad": ("rad", "per seed, the mount is rotated by U(0, c) about a "
+                                 "random axis"),
     "target.shape": ("", "`square`, `rectangle`, `triangle`, `line`, `six` (general position)"),
     "target.size": ("m", "edge length of the unit layout"),
     "target.frame": ("", "`start_camera` (relative to the camera at the start) or `world`"),

@@ -42,7 +42,7 @@ from uvsopt.problem import VisualMotorProblem
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.runners.variants import build_memory, parse_variant, qp_settings, run_variant
-from uvsopt.sim.setup import build_world, goal_image, task_goal
+from uvsopt.sim.setup import build_world, goal_image, perturbed_camera, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
 
 log = logging.getLogger(__name__)
@@ -325,7 +325,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     exp = experiment_settings(cfg)
     ctl = cfg["controller"]
     rng = np.random.default_rng(seed)
-    world, q0 = build_world(cfg)
+    world, q0 = build_world(cfg, seed)
     q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
@@ -379,6 +379,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         **mem_info,
         **refused,
     }
+    perturbation = perturbed_camera(cfg["camera"], seed)[2]
+    if perturbation:
+        metrics["camera_perturbation"] = perturbation
 
     # 3. The planner comparisons on the same problem.
     baselines: dict[str, Any] = {f"direct {r.name}": r.metrics for r in direct}

@@ -30,7 +30,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
             f"{sorted('experiment.' + k for k in cfg['experiment'])}"
         )
     rng = np.random.default_rng(seed)
-    world, q0 = build_world(cfg)
+    world, q0 = build_world(cfg, seed)
     task, ctl = cfg["task"], cfg["controller"]
     q_goal = task_goal(world, q0, task, rng)
     s_goal = goal_image(world, q_goal, task, rng)

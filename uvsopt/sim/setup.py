@@ -14,13 +14,14 @@ import numpy as np
 
 from uvsopt.constraints import polygon_signed_distance
 from uvsopt.errors import ScenarioError
-from uvsopt.sim.camera import CameraMount, PinholeCamera
+from uvsopt.sim.camera import CameraMount, PinholeCamera, rpy_matrix
 from uvsopt.sim.robot import Robot
 from uvsopt.sim.scene import Obstacle, Scene, planar_points
 from uvsopt.sim.tracker import Tracker, TrackerSettings
 from uvsopt.sim.world import World
 
-__all__ = ["build_world", "goal_image", "image_rotation_deg", "random_goal", "task_goal"]
+__all__ = ["build_world", "goal_image", "image_rotation_deg", "perturbed_camera", "random_goal",
+           "task_goal"]
 
 
 def _place(obj: Mapping[str, Any], start_camera: np.ndarray, key: str) -> np.ndarray:
@@ -43,8 +44,55 @@ def _place(obj: Mapping[str, Any], start_camera: np.ndarray, key: str) -> np.nda
     return planar_points(obj["shape"], center, normal, obj["size"], obj["rotation"])
 
 
-def build_world(cfg: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
-    """The simulated world and the start configuration of a validated scenario."""
+def perturbed_camera(
+    c: Mapping[str, Any], seed: int
+) -> tuple[PinholeCamera, CameraMount, dict[str, Any]]:
+    """The camera and mount of a scenario's camera table with its per-seed perturbation.
+
+    ``perturb_focal`` a scales fx and fy each by ``1 + U(-a, a)``, ``perturb_center_px`` b
+    shifts cx and cy each by ``U(-b, b)``, ``perturb_mount_rad`` c rotates the mount by
+    ``U(0, c)`` about a uniformly random axis (after its nominal rotation). The draw comes
+    from its own generator of ``seed``, so the other random numbers of a run do not change.
+
+    Returns
+    -------
+    camera, mount, info
+        ``info`` records what was drawn (empty when nothing is perturbed).
+    """
+    from scipy.spatial.transform import Rotation
+
+    a, b, c_rad = (float(c[k]) for k in ("perturb_focal", "perturb_center_px",
+                                          "perturb_mount_rad"))
+    for key, v, hi in (("perturb_focal", a, 0.9), ("perturb_center_px", b, None),
+                       ("perturb_mount_rad", c_rad, np.pi)):
+        if not v >= 0.0 or (hi is not None and v >= hi):
+            raise ScenarioError(f"camera.{key} must be >= 0{f' and < {hi:g}' if hi else ''}, "
+                                f"got {v!r}")
+    fx, fy, cx, cy = float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"])
+    rpy = tuple(float(x) for x in c["mount_rpy"])
+    info: dict[str, Any] = {}
+    if a or b or c_rad:
+        rng = np.random.default_rng([int(seed), 0xCA3E7A])
+        sf = 1.0 + rng.uniform(-a, a, 2)
+        dc = rng.uniform(-b, b, 2)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = float(rng.uniform(0.0, c_rad))
+        R = rpy_matrix(np.array(rpy)) @ Rotation.from_rotvec(angle * axis).as_matrix()
+        fx, fy, cx, cy = fx * sf[0], fy * sf[1], cx + dc[0], cy + dc[1]
+        rpy = tuple(float(x) for x in Rotation.from_matrix(R).as_euler("xyz"))
+        info = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "mount_rotation_rad": angle,
+                "mount_rpy": list(rpy)}
+    camera = PinholeCamera(fx, fy, cx, cy, c["width"], c["height"])
+    return camera, CameraMount(c["mount_link"], tuple(c["mount_xyz"]), rpy), info
+
+
+def build_world(cfg: Mapping[str, Any], seed: int = 0) -> tuple[Any, np.ndarray]:
+    """The simulated world and the start configuration of a validated scenario.
+
+    ``seed`` draws the camera's perturbation (:func:`perturbed_camera`), when the scenario asks
+    for one; the scene is placed relative to the nominal start camera either way.
+    """
 
     r, c, tr = cfg["robot"], cfg["camera"], cfg["tracker"]
     robot = Robot.load(r["model"], locked_joints=r["locked_joints"] or None)
@@ -59,13 +107,13 @@ def build_world(cfg: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
     for name in ("mount_xyz", "mount_rpy"):
         if len(c[name]) != 3:
             raise ScenarioError(f"camera.{name} must have 3 numbers, got {c[name]}")
-    camera = PinholeCamera(c["fx"], c["fy"], c["cx"], c["cy"], c["width"], c["height"])
-    mount = CameraMount(c["mount_link"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]))
+    nominal = CameraMount(c["mount_link"], tuple(c["mount_xyz"]), tuple(c["mount_rpy"]))
     if c["mount_link"] not in robot.frame_names():
         raise ScenarioError(
             f"camera.mount_link must be a frame of {r['model']}, got {c['mount_link']!r}"
         )
-    start_camera = robot.frame_pose(q0, mount.link) @ mount.link_from_camera
+    camera, mount, _ = perturbed_camera(c, seed)
+    start_camera = robot.frame_pose(q0, nominal.link) @ nominal.link_from_camera
     target = _place(cfg["target"], start_camera, "target")
     obstacles = []
     for i, o in enumerate(cfg["obstacles"]):
