@@ -63,9 +63,18 @@ def uvs_step_unchecked(
     """
     e = s - s_goal
     rows = np.isfinite(e) & np.isfinite(J).all(axis=1)
-    if not rows.any():
+    if rows.all():
+        A = J
+    elif rows.any():
+        A, e = J[rows], e[rows]
+    else:
         return np.zeros(J.shape[1])
-    dq = -gain * (np.linalg.pinv(J[rows], rcond=rcond) @ e[rows])
+    # numpy.linalg.pinv's arithmetic, without its wrappers (this runs at every planner step).
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    large = sv > rcond * np.max(sv)
+    sv = np.divide(1.0, sv, where=large, out=sv)
+    sv[~large] = 0.0
+    dq = -gain * (np.matmul(vt.T, np.multiply(sv[:, None], u.T)) @ e)
     if max_step is not None:
         peak = float(np.max(np.abs(dq)))
         if peak > max_step:

@@ -365,9 +365,18 @@ class FeaturePredictor:
             return (self._s[idx[0]].copy(), self._J[idx[0]].copy()), d1, "ok"
         n = self._n_use
         use, du, oku = idx[:n], d[:n], ok[:n]
+        R = float(d[-1]) if d.size > n else float(d[-1]) * (1.0 + 1e-9) + 1e-300
+        if d1 > 0.0 and oku.all():
+            # The common case, without the guards below (the same arithmetic).
+            w = ((R - du) / (R * du)) ** 2
+            if w.min() > 0.0:
+                Ju = self._J[use]
+                Fu = self._s[use] + np.einsum("jmn,jn->jm", Ju, q - self._q[use])
+                if np.isfinite(Fu).all():
+                    w /= w.sum()
+                    return (w @ Fu, np.einsum("j,jmn->mn", w, Ju)), d1, "ok"
         if not oku.any():
             return None, d1, "no_estimate"
-        R = float(d[-1]) if d.size > n else float(d[-1]) * (1.0 + 1e-9) + 1e-300
         with np.errstate(divide="ignore", invalid="ignore"):
             w = np.where(oku, ((R - du) / (R * du)) ** 2, 0.0)
         w = np.where(np.isfinite(w), w, 0.0)

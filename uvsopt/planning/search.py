@@ -89,6 +89,8 @@ def _walk(
     settings: UVSPlannerSettings,
     max_steps: int,
     check_every: int | None = _CHECK_EVERY,
+    max_length: float | None = None,
+    key_scale: float = 0.0,
 ) -> tuple[str, list[State]]:
     """EXTENDUVSRRT's inner loop: UVS steps from ``start`` toward the image ``s_target``.
 
@@ -101,6 +103,11 @@ def _walk(
     valid, so the outcome and the states are those of a walk that checks every step before
     taking the next. ``check_every=None``: no state is checked (the caller checks them, and
     only when it would use them); TRAPPED then means only that nothing could be predicted.
+
+    ``max_length``: the walk gives up (ADVANCED) once the visual-motor length it has covered
+    (as :func:`_length`, joints scaled by ``key_scale``) plus its distance to the target
+    reaches this: by the triangle inequality a chain through it to the target could not be
+    shorter (the shortcut's bound).
     """
     M = space.predictor.n_features
     eps, joint_tol = settings.epsilon, settings.max_step
@@ -122,14 +129,20 @@ def _walk(
 
     st = start
     best, since = np.inf, 0
+    covered = 0.0
     for _ in range(max_steps + 1):
         s, J = st.f[:M], st.J[:M]
-        e = (s - s_target).reshape(-1, 2)
+        diff = s - s_target
+        e = diff.reshape(-1, 2)
         err = float(np.sqrt(np.einsum("ij,ij->i", e, e)).max())
         if err <= eps and float(np.max(np.abs(st.q - q_target))) <= joint_tol:
             return verified(REACHED)  # type: ignore[return-value]
         if len(states) == max_steps:
             break
+        if max_length is not None:
+            dq_t = key_scale * (st.q - q_target)
+            if covered + np.sqrt(diff @ diff + dq_t @ dq_t) > max_length:
+                break
         if err < best - _STALL_PX:
             best, since = err, 0
         else:
@@ -144,6 +157,9 @@ def _walk(
         out, _, _ = predict(q)
         if out is None:
             return verified(TRAPPED)  # type: ignore[return-value]
+        if max_length is not None:
+            ds, dqs = out[0][:M] - s, key_scale * dq
+            covered += float(np.sqrt(ds @ ds + dqs @ dqs))
         st = State(q, out[0], out[1])
         states.append(st)
         if check_every is not None and len(states) - checked >= check_every:
@@ -329,12 +345,14 @@ def _shortcut(
         if j - i < 2:
             continue
         # Lazy: the walk is checked only when it reaches waypoint j on a shorter chain.
+        old_length = _length(space, path[i : j + 1], key_scale)
         outcome, states = _walk(space, path[i], path[j].f[:M], path[j].q, settings, j - i - 1,
-                                check_every=None)
+                                check_every=None, max_length=old_length * (1.0 + 1e-9),
+                                key_scale=key_scale)
         if outcome != REACHED:
             continue
         new = [path[i], *states, path[j]]
-        if _length(space, new, key_scale) >= _length(space, path[i : j + 1], key_scale):
+        if _length(space, new, key_scale) >= old_length:
             continue
         if states and not space.free_batch(np.array([st.q for st in states]),
                                            np.array([st.f for st in states])).all():
