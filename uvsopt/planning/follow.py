@@ -2,7 +2,10 @@
 
 :func:`plan_and_servo` is the whole call of the method (docs/method.md, planning):
 
-1. read the current joints from the arm;
+1. read the current joints from the arm; when the planner's check fails there (the start is
+   predicted inside a margin), first recover it (:func:`uvsopt.planning.recovery.
+   recover_start`: the QP restores the margins with the smallest motion), and end
+   ``"unrecoverable_start"`` when it cannot;
 2. plan with :func:`uvsopt.planning.plan` (goal joints estimated from the goal image unless
    given) on the target and obstacle memories;
 3. follow the plan: the waypoints' predicted images, thinned so that no target point moves more
@@ -50,6 +53,12 @@ from uvsopt.control.loop import (
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.memory import VisualMotorDatabase
+from uvsopt.planning.recovery import (
+    RecoverySettings,
+    StartRecovery,
+    recover_start,
+    recovery_servo,
+)
 from uvsopt.planning.result import Plan
 from uvsopt.planning.settings import UVSPlannerSettings
 from uvsopt.planning.space import VisualMotorSpace
@@ -71,9 +80,11 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 #: Every status a :class:`PlanAndServoResult` can end with: ``"no_plan"`` (the planner found no
-#: path; the arm was not moved) or the final servo's loop status (:data:`uvsopt.control.loop.
-#: STATUSES`; ``"lost_features"`` also when the target was lost while following).
-FOLLOW_STATUSES: tuple[str, ...] = ("no_plan", *STATUSES)
+#: path; the arm was not moved, unless to recover the start), ``"unrecoverable_start"`` (the
+#: start was predicted inside a margin and the recovery could not make it safe) or the final
+#: servo's loop status (:data:`uvsopt.control.loop.STATUSES`; ``"lost_features"`` also when
+#: the target was lost while following).
+FOLLOW_STATUSES: tuple[str, ...] = ("no_plan", "unrecoverable_start", *STATUSES)
 
 
 @dataclass(frozen=True)
@@ -156,6 +167,9 @@ class PlanAndServoResult:
         Seconds of computation of the servo steps (following and final).
     total_time : float
         Wall seconds of the whole call.
+    recovery : StartRecovery or None
+        The recovery of a start predicted inside a margin (its steps come before ``q``, which
+        starts where it ended), or None when the start was checked safe or not checked.
     """
 
     status: str
@@ -173,6 +187,7 @@ class PlanAndServoResult:
     planning_time: float
     follow_time: float
     total_time: float
+    recovery: StartRecovery | None = None
 
     @property
     def converged(self) -> bool:
@@ -348,6 +363,8 @@ def plan_and_servo(
     space: VisualMotorSpace | None = None,
     rng: np.random.Generator | int | None = None,
     callbacks: Sequence[Callable[[int, Array, Array], None]] = (),
+    recovery: RecoverySettings | None = None,
+    recover: bool = True,
 ) -> PlanAndServoResult:
     """Plan an occlusion-, FOV- and joint-limit-free path to a goal image and servo along it.
 
@@ -381,7 +398,12 @@ def plan_and_servo(
     rng : Generator, int or None
         The planner's random source.
     callbacks : sequence of callables ``(t, q, s)``
-        Called after every executed step.
+        Called after every executed step (the recovery's steps count from 1, then the
+        following's from 1 again).
+    recovery : RecoverySettings, optional
+        How a start predicted inside a margin is recovered.
+    recover : bool
+        Recover such a start (False: the planner answers ``"invalid_start"``, ``"no_plan"``).
 
     Returns
     -------
@@ -429,6 +451,18 @@ def plan_and_servo(
                              f"{type(problem).__name__}")
     N, M = problem.n_joints, problem.n_features
     q_start = as_array(arm.read_joints(), "arm.read_joints()", shape=(N,))
+    recovered: StartRecovery | None = None
+    if recover:
+        if space is None:
+            space = VisualMotorSpace.from_problem(problem, planner)
+        if not space.check(q_start).valid:
+            source = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
+                                  estimator=planner.estimator, grow=False)
+            recovered = recover_start(arm, camera, space, recovery_servo(problem, qp, recovery),
+                                      source, recovery,
+                                      q_limits=problem.limits, callbacks=callbacks)
+            logger.info("start predicted unsafe: %s (%s)", recovered.status, recovered.reason)
+            q_start = as_array(arm.read_joints(), "arm.read_joints()", shape=(N,))
     the_plan = plan(problem, q_start, s_goal, planner, q_goal=q_goal, algorithm=algorithm,
                     time_limit=time_limit, rng=rng, space=space)
     planning_time = the_plan.total_time
@@ -436,21 +470,25 @@ def plan_and_servo(
     if not the_plan.solved:
         s0 = as_array(camera.read_features(), "camera.read_features()", shape=(M,),
                       allow_nan=True)
+        unrecoverable = recovered is not None and not recovered.ok
         return PlanAndServoResult(
-            status="no_plan", reason=f"the planner returned {the_plan.status!r}", plan=the_plan,
+            status="unrecoverable_start" if unrecoverable else "no_plan",
+            reason=(f"the start is predicted inside a margin and could not be recovered: "
+                    f"{recovered.reason}" if unrecoverable and recovered is not None
+                    else f"the planner returned {the_plan.status!r}"), plan=the_plan,
             goals=np.empty((0, M)), goal_waypoints=np.empty(0, dtype=np.intp), segments=[],
             q=q_start[None].copy(), s=s0[None].copy(), s_used=s0[None].copy(),
             error_px=np.array([image_error_rms(s0, s_goal)]),
             segment=np.zeros(1, dtype=np.intp), skipped_goals=0,
             planning_time=planning_time, follow_time=0.0,
-            total_time=time.perf_counter() - t0,
+            total_time=time.perf_counter() - t0, recovery=recovered,
         )
     servo = QPServo.from_problem(problem, qp)
     source = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
                           estimator=planner.estimator, grow=grow)
     result = follow_plan(arm, camera, the_plan, s_goal, source, servo, follow,
                          q_limits=problem.limits, callbacks=callbacks)
-    return dataclasses.replace(result, total_time=time.perf_counter() - t0)
+    return dataclasses.replace(result, total_time=time.perf_counter() - t0, recovery=recovered)
 
 
 def _assemble(

@@ -379,6 +379,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         **mem_info,
         **refused,
     }
+    metrics.update(result.recovery.metrics() if result.recovery is not None
+                   else {"recovery_status": "not_needed", "recovery_steps": 0,
+                         "recovery_motion_rad": 0.0})
     perturbation = perturbed_camera(cfg["camera"], seed)[2]
     if perturbation:
         metrics["camera_perturbation"] = perturbation
