@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from uvsopt.constraints import violations
 from uvsopt.control.loop import LoopSettings
 from uvsopt.errors import ScenarioError
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, plan_and_servo
@@ -48,6 +49,8 @@ from uvsopt.sim.world import SimulatedSystem, World
 log = logging.getLogger(__name__)
 
 BASELINES = ("rrtconnect", "uvsrrt")
+# Camera perturbations drawn for a seed before giving up on one that poses its task.
+_PERTURB_DRAWS = 20
 # Goals drawn before giving up on a solvable one.
 _GOAL_ATTEMPTS = 50
 
@@ -178,6 +181,42 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
         f"the explored box (experiment.goal_obstacle_in_view, solvable_goals); widen "
         f"database.radius or change the task table"
     )
+
+
+def perturbed_task(cfg: dict[str, Any], exp: dict[str, Any], seed: int) -> tuple[
+        np.random.Generator, World, np.ndarray, np.ndarray, dict[str, int], int]:
+    """The world, start and goal of a seed, with the camera's perturbation when there is one.
+
+    Returns ``(rng, world, q0, q_goal, refused, draw)``, ``rng`` the run's generator after the
+    goal was drawn. A perturbation (``camera.perturb_*``, sim side) under which the task cannot
+    be posed is drawn again, up to :data:`_PERTURB_DRAWS` times, and ``draw`` counts the draws
+    refused: one where no goal can be drawn (:func:`draw_goal`), or where the task's fixed goal
+    (``task.goal``) has its true image within the safety distances (``controller.zeta_fov``,
+    ``zeta_vov``) of the border or of an obstacle -- a goal no constrained servo may reach.
+    Without a perturbation this is :func:`build_world` then :func:`draw_goal`.
+    """
+    perturbed = any(float(cfg["camera"][k]) > 0 for k in (
+        "perturb_focal", "perturb_center_px", "perturb_mount_rad"))
+    ctl = cfg["controller"]
+    for draw in range(_PERTURB_DRAWS if perturbed else 1):
+        rng = np.random.default_rng(seed)
+        world, q0 = build_world(cfg, seed, draw)
+        if not perturbed:
+            q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
+            return rng, world, q0, q_goal, refused, 0
+        try:
+            q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
+        except ScenarioError:
+            continue
+        if cfg["task"]["goal"]:
+            v = violations(world.true_features(q_goal), world.true_obstacle_features(q_goal),
+                           world.camera.image_size, ctl["zeta_fov"], ctl["zeta_vov"])
+            if v.fov or v.vov or v.n_untracked:
+                continue
+        return rng, world, q0, q_goal, refused, draw
+    raise ScenarioError(
+        f"no camera perturbation of {_PERTURB_DRAWS} drawn for seed {seed} poses the task "
+        "(camera.perturb_*): reduce them or change the task table")
 
 
 def _obstacles_in_view(world: World, q: np.ndarray) -> bool:
@@ -324,9 +363,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     figures and scene.html (sweeps turn them off)."""
     exp = experiment_settings(cfg)
     ctl = cfg["controller"]
-    rng = np.random.default_rng(seed)
-    world, q0 = build_world(cfg, seed)
-    q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
+    rng, world, q0, q_goal, refused, draw = perturbed_task(cfg, exp, seed)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
     s_goal_true = world.true_features(q_goal)
@@ -382,9 +419,10 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     metrics.update(result.recovery.metrics() if result.recovery is not None
                    else {"recovery_status": "not_needed", "recovery_steps": 0,
                          "recovery_motion_rad": 0.0})
-    perturbation = perturbed_camera(cfg["camera"], seed)[2]
+    perturbation = perturbed_camera(cfg["camera"], seed, draw)[2]
     if perturbation:
         metrics["camera_perturbation"] = perturbation
+        metrics["camera_perturbation_redraws"] = draw
 
     # 3. The planner comparisons on the same problem.
     baselines: dict[str, Any] = {f"direct {r.name}": r.metrics for r in direct}

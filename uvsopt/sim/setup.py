@@ -45,14 +45,15 @@ def _place(obj: Mapping[str, Any], start_camera: np.ndarray, key: str) -> np.nda
 
 
 def perturbed_camera(
-    c: Mapping[str, Any], seed: int
+    c: Mapping[str, Any], seed: int, draw: int = 0
 ) -> tuple[PinholeCamera, CameraMount, dict[str, Any]]:
     """The camera and mount of a scenario's camera table with its per-seed perturbation.
 
     ``perturb_focal`` a scales fx and fy each by ``1 + U(-a, a)``, ``perturb_center_px`` b
     shifts cx and cy each by ``U(-b, b)``, ``perturb_mount_rad`` c rotates the mount by
     ``U(0, c)`` about a uniformly random axis (after its nominal rotation). The draw comes
-    from its own generator of ``seed``, so the other random numbers of a run do not change.
+    from its own generator of ``seed`` (and ``draw``, the how-manieth draw for that seed), so
+    the other random numbers of a run do not change.
 
     Returns
     -------
@@ -72,7 +73,7 @@ def perturbed_camera(
     rpy = tuple(float(x) for x in c["mount_rpy"])
     info: dict[str, Any] = {}
     if a or b or c_rad:
-        rng = np.random.default_rng([int(seed), 0xCA3E7A])
+        rng = np.random.default_rng([int(seed), 0xCA3E7A, int(draw)])
         sf = 1.0 + rng.uniform(-a, a, 2)
         dc = rng.uniform(-b, b, 2)
         axis = rng.normal(size=3)
@@ -87,11 +88,12 @@ def perturbed_camera(
     return camera, CameraMount(c["mount_link"], tuple(c["mount_xyz"]), rpy), info
 
 
-def build_world(cfg: Mapping[str, Any], seed: int = 0) -> tuple[Any, np.ndarray]:
+def build_world(cfg: Mapping[str, Any], seed: int = 0,
+                draw: int = 0) -> tuple[Any, np.ndarray]:
     """The simulated world and the start configuration of a validated scenario.
 
-    ``seed`` draws the camera's perturbation (:func:`perturbed_camera`), when the scenario asks
-    for one; the scene is placed relative to the nominal start camera either way.
+    ``seed`` and ``draw`` draw the camera's perturbation (:func:`perturbed_camera`), when the
+    scenario asks for one; the scene is placed relative to the nominal start camera either way.
     """
 
     r, c, tr = cfg["robot"], cfg["camera"], cfg["tracker"]
@@ -112,7 +114,7 @@ def build_world(cfg: Mapping[str, Any], seed: int = 0) -> tuple[Any, np.ndarray]
         raise ScenarioError(
             f"camera.mount_link must be a frame of {r['model']}, got {c['mount_link']!r}"
         )
-    camera, mount, _ = perturbed_camera(c, seed)
+    camera, mount, _ = perturbed_camera(c, seed, draw)
     start_camera = robot.frame_pose(q0, nominal.link) @ nominal.link_from_camera
     target = _place(cfg["target"], start_camera, "target")
     obstacles = []
