@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_choice, check_positive
-from uvsopt.control.law import image_error_rms, uvs_step
+from uvsopt.control.law import image_error_rms, uvs_step_unchecked
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.memory import VisualMotorDatabase
@@ -255,7 +255,7 @@ def virtual_servo_goal(
         it += 1
         q, s, J, _ = cur
         s_law = np.where(lost, np.nan, s)
-        q_next = q + uvs_step(J, s_law, goal_law, settings.gain, max_step=settings.max_step)
+        q_next = q + uvs_step_unchecked(J, s_law, goal_law, settings.gain, settings.max_step)
         if q_lower is not None:
             q_next = np.clip(q_next, q_lower, q_upper)
         nxt = _state_at(predictor, q_next)
