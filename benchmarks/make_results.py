@@ -59,6 +59,10 @@ JACOBIAN = {
     "e6": {"outlier_replacement_robot": ("outlier_replacement_robot", [])},
 }
 
+#: The camera perturbation of the ``perturbed_camera`` section (scenario keys, sim side).
+PERTURBED = ("camera.perturb_focal=0.25", "camera.perturb_center_px=15.0",
+             "camera.perturb_mount_rad=0.1")
+
 #: Names that stand for several sections.
 ALIASES = {"jacobian": list(JACOBIAN)}
 
@@ -144,6 +148,15 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
 
     plan = sweep(plan_runs)
     out["planning_more"] = sweep(more)
+    # Starts inside a margin: the camera's intrinsics and mount perturbed per seed (sim side),
+    # the flagship and planning_wam4 on 20 fresh seeds; no planner comparisons (time).
+    perturbed = [a for kv in PERTURBED for a in ("--set", kv)]
+    out["perturbed_camera"] = [
+        ([PY, _bench("sweep_planning"), sc, "--seeds", "20", "--first-seed", str(FRESH),
+          "--jobs", "1", *perturbed, "--set", "experiment.baselines=[]",
+          "--set", "experiment.direct_variants=[]", "--per-seed",
+          "--out", str(DATA / f"{sc}_perturbed_camera.json")], f"{sc}_perturbed_camera.json")
+        for sc in ("occlusion_demo", "planning_wam4")]
     out["planning"] = plan
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),

@@ -374,6 +374,38 @@ def planning_sweep() -> str:
     return out
 
 
+@renderer("perturbed_camera")
+def perturbed_camera() -> str:
+    """Starts inside a margin: the flagship and planning_wam4 with the camera perturbed."""
+    rows = []
+    for sc in ("occlusion_demo", "planning_wam4"):
+        x = load(f"{sc}_perturbed_camera.json")
+        if x is None:
+            continue
+        for c in x["conditions"].values():
+            s = c["summary"]
+            n = s["seeds"]
+            rec = s.get("recovery_statuses", {})
+            margins = [v for v in s.get("recovery_final_predicted_min_occlusion_margin_px", [])
+                       if v is not None]
+            rows.append([
+                f"`{sc}`, seeds {seeds_label(x['seeds'])}", f"**{s['success']}/{n}**",
+                statuses(s["statuses"]), statuses(s["planning_statuses"]),
+                rec.get("recovered", 0), rec.get("unrecoverable", 0),
+                fmt(s.get("median_recovery_steps"), 0),
+                fmt(s.get("median_recovery_motion_rad"), 3),
+                fmt(min(margins), 1) if margins else "-",
+                s["occluded"], s["margin_violation"],
+                fmt(s["min_occlusion_margin_px"], 1), s.get("camera_perturbation_redraws", 0),
+            ])
+    head = ["scenario", "success", "statuses", "planner statuses", "starts recovered",
+            "unrecoverable starts", "median recovery steps", "median recovery motion (rad)",
+            "smallest predicted occlusion margin after recovery (px)", "occluded runs",
+            "runs with a margin violation", "smallest true occlusion margin (px)",
+            "perturbations drawn again"]
+    return table(head, rows)
+
+
 def _oracle_beside_ours(u: dict[str, Any]) -> str:
     """UVSBiRRT + QP and the oracle on the same unfiltered goals, goal by goal."""
     c = next(iter(u["conditions"].values()))

@@ -95,6 +95,17 @@ def summary(per_seed: dict[int, dict[str, Any]], zeta_fov: float) -> dict[str, A
         "goal_error_median_max_joint_deg": _median([float(np.max(e)) for e in errs]),
         "statuses": _counts(m["status"] for m in ms),
         "planning_statuses": _counts(m["planning_status"] for m in ms),
+        # Starts predicted inside a margin: how the recovery ended, and what it took.
+        "recovery_statuses": _counts(m.get("recovery_status", "not_needed") for m in ms),
+        "median_recovery_steps": _median([m["recovery_steps"] for m in ms
+                                          if m.get("recovery_status") == "recovered"]),
+        "median_recovery_motion_rad": _median([m["recovery_motion_rad"] for m in ms
+                                               if m.get("recovery_status") == "recovered"]),
+        "recovery_final_predicted_min_occlusion_margin_px": [
+            m.get("recovery_final_predicted_min_occlusion_margin_px") for m in ms
+            if m.get("recovery_status") == "recovered"],
+        "camera_perturbation_redraws": sum(m.get("camera_perturbation_redraws", 0)
+                                           for m in ms),
         "baselines": {},
     }
     names = list(ms[0].get("baselines", {}))

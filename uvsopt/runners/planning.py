@@ -60,6 +60,9 @@ DEFAULTS: dict[str, Any] = {
     # Planner comparisons: "rrtconnect" (oracle validity checker), "uvsrrt" (single tree).
     "baselines": ["rrtconnect", "uvsrrt"],
     "algorithm": "uvsbirrt",
+    # Recover a start predicted inside a margin before planning (false: the planner answers
+    # invalid_start and the run ends no_plan).
+    "recover_start": True,
     "time_limit": 10.0,
     "oracle_time_limit": 10.0,
     # Joint-space resolution of the oracle's segment checks (rad).
@@ -389,7 +392,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         system, system, executed, s_goal, planner=settings, qp=qp_settings(ctl), follow=follow,
         q_goal=q_goal if exp["known_goal"] else None,
         algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
-        space=space, rng=np.random.default_rng([seed, 2]),
+        space=space, rng=np.random.default_rng([seed, 2]), recover=exp["recover_start"],
     )
     p = result.plan
     m = judge_servo(world, system.log, result.status, result.info, q_goal, constrained=True,
