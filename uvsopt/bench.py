@@ -41,8 +41,17 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 
 def run_bench(quick: bool = False, out: Path = Path("bench.json"),
-              suite: tuple[str, ...] = SUITE) -> dict[str, Any]:
-    """Run every benchmark script (``--quick`` where asked) and merge their results."""
+              suite: tuple[str, ...] = SUITE,
+              extra_args: dict[str, list[str]] | None = None) -> dict[str, Any]:
+    """Run every benchmark script (``--quick`` where asked) and merge their results.
+
+    ``extra_args`` maps a script's name to more arguments for it (e.g. ``bench_planner``:
+    ``["--baseline-tree", DIR]``).
+    """
+    unknown = sorted(set(suite) - set(SUITE))
+    if unknown:
+        raise UvsoptError(f"benchmarks must be among {', '.join(SUITE)}, got "
+                          f"{', '.join(unknown)}")
     if not BENCH_DIR.is_dir():
         raise UvsoptError(
             f"the benchmark scripts are not installed (looked in {BENCH_DIR}); run "
@@ -59,6 +68,7 @@ def run_bench(quick: bool = False, out: Path = Path("bench.json"),
             part = Path(tmp) / f"{name}.json"
             cmd = [sys.executable, str(script), "--out", str(part)] + (["--quick"] if quick
                                                                         else [])
+            cmd += (extra_args or {}).get(name, [])
             print(f"running {name} ...", flush=True)
             t0 = time.perf_counter()
             proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -150,9 +150,12 @@ def _replay(run_dir: Path) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from uvsopt.bench import run_bench
+    from uvsopt.bench import SUITE, run_bench
 
-    run_bench(quick=args.quick, out=Path(args.out))
+    extra = {"bench_planner": ["--baseline-tree", args.planner_baseline]} \
+        if args.planner_baseline else None
+    run_bench(quick=args.quick, out=Path(args.out), suite=tuple(args.only or SUITE),
+              extra_args=extra)
     return 0
 
 
@@ -193,6 +196,11 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks, reported as ratios against peers")
     b.add_argument("--quick", action="store_true")
     b.add_argument("--out", default="bench.json")
+    b.add_argument("--only", action="append", default=[], metavar="SCRIPT",
+                   help="run only this script of the suite, e.g. bench_planner (repeatable)")
+    b.add_argument("--planner-baseline", default=None, metavar="DIR",
+                   help="bench_planner also times the UVSBiRRT of this checkout (an earlier "
+                        "commit: git worktree add DIR COMMIT) on the same problems")
     b.set_defaults(func=_cmd_bench)
     v = sub.add_parser("view", help="replay a finished run in the live viewer")
     v.add_argument("dir")
