@@ -17,6 +17,7 @@ Examples
     PYTHONPATH=/tmp/old python benchmarks/compare_runs.py run runs/compare/old
     python benchmarks/compare_runs.py run runs/compare/new
     python benchmarks/compare_runs.py compare runs/compare/old runs/compare/new
+    python benchmarks/compare_runs.py run runs/compare/new --only planning_wam4  # one scenario
 """
 
 from __future__ import annotations
@@ -66,12 +67,15 @@ def quick_overrides() -> dict[str, list[str]]:
     return eval(text[start + len("QUICK: dict[str, list[str]] = "):end])  # noqa: S307
 
 
-def comparison_set() -> list[Run]:
-    """The runs that ``run`` makes: full seeds 0-2 of FULL, quick seed 0 of the others."""
+def comparison_set(only: tuple[str, ...] = ()) -> list[Run]:
+    """The runs that ``run`` makes: full seeds 0-2 of FULL, quick seed 0 of the others (of the
+    scenarios in ``only``, when given)."""
     quick = quick_overrides()
     runs = []
     for path in sorted((REPO / "scenarios").glob("*.toml")):
         name = path.stem
+        if only and name not in only:
+            continue
         if name in FULL:
             runs += [Run(name, seed, ()) for seed in FULL_SEEDS]
         else:
@@ -137,8 +141,8 @@ def differences(a: object, b: object, rtol: float, path: str = "") -> list[str]:
     return [] if a == b else [f"{where}: {a!r} != {b!r}"]
 
 
-def command_run(out: Path, workers: int) -> int:
-    runs = comparison_set()
+def command_run(out: Path, workers: int, only: tuple[str, ...] = ()) -> int:
+    runs = comparison_set(only)
     out.mkdir(parents=True, exist_ok=True)
     for run in runs:
         (out / run.folder).parent.mkdir(parents=True, exist_ok=True)
@@ -152,9 +156,9 @@ def command_run(out: Path, workers: int) -> int:
     return 1 if failed else 0
 
 
-def command_compare(old: Path, new: Path, rtol: float) -> int:
+def command_compare(old: Path, new: Path, rtol: float, only: tuple[str, ...] = ()) -> int:
     n_diff = 0
-    for run in comparison_set():
+    for run in comparison_set(only):
         a, b = old / run.folder / "metrics.json", new / run.folder / "metrics.json"
         if not a.exists() or not b.exists():
             print(f"{run.folder:40s} MISSING ({'old' if not a.exists() else 'new'})")
@@ -166,7 +170,7 @@ def command_compare(old: Path, new: Path, rtol: float) -> int:
         for line in diff[:10]:
             print(f"    {line}")
         n_diff += bool(diff)
-    print(f"{n_diff} of {len(comparison_set())} runs differ (rtol {rtol:g})")
+    print(f"{n_diff} of {len(comparison_set(only))} runs differ (rtol {rtol:g})")
     return 1 if n_diff else 0
 
 
@@ -180,10 +184,13 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("old", type=Path)
     c.add_argument("new", type=Path)
     c.add_argument("--rtol", type=float, default=1e-9)
+    for p in (r, c):
+        p.add_argument("--only", action="append", default=[], metavar="SCENARIO",
+                       help="only this scenario's runs (repeatable)")
     args = parser.parse_args(argv)
     if args.command == "run":
-        return command_run(args.out.resolve(), args.workers)
-    return command_compare(args.old, args.new, args.rtol)
+        return command_run(args.out.resolve(), args.workers, tuple(args.only))
+    return command_compare(args.old, args.new, args.rtol, tuple(args.only))
 
 
 if __name__ == "__main__":
