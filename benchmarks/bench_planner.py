@@ -47,6 +47,7 @@ from uvsopt.runners import planning as runner
 from uvsopt.runners.variants import build_memory
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.setup import build_world
+from uvsopt.sweep import one_blas_thread
 
 
 def problem(cfg: dict[str, Any], exp: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -69,16 +70,20 @@ def run_planners(cfg: dict[str, Any], exp: dict[str, Any], pb: dict[str, Any], s
     settings = runner.planner_settings(cfg, exp)
     out: dict[str, Any] = {}
     for name, algorithm in (("UVSBiRRT", "uvsbirrt"), ("UVSRRT", "uvsrrt")):
+        c0 = time.process_time()
         p = plan(pb["target_db"], pb["obstacle_dbs"], pb["q0"], pb["s_goal"], world.robot.lower,
                  world.robot.upper, world.camera.image_size, settings, algorithm=algorithm,
                  time_limit=time_limit, rng=np.random.default_rng([seed, 2]))
-        out[name] = {"solved": p.solved, "time": p.total_time, "status": p.status}
+        out[name] = {"solved": p.solved, "time": p.total_time, "status": p.status,
+                     "cpu_time": time.process_time() - c0}
         if name == "UVSBiRRT":
             out[name]["q"] = np.asarray(p.q)
     oracle = runner.oracle_rrtconnect(world, pb["q0"], pb["q_goal"], settings, time_limit,
                                       exp["oracle_resolution"])
+    # The search's CPU time, as its wall time: without the path simplification afterwards.
     out["oracle RRTConnect"] = {"solved": oracle["solved"], "time": oracle["planning_time_s"],
-                                "status": oracle["status"]}
+                                "status": oracle["status"],
+                                "cpu_time": oracle["planning_cpu_time_s"]}
     return out
 
 
@@ -93,6 +98,9 @@ import bench_planner as bp
 from uvsopt.planning.uvsbirrt import plan
 from uvsopt.runners import planning as runner
 from uvsopt.scenario import load_scenario
+from uvsopt.sweep import one_blas_thread
+import time
+one_blas_thread().__enter__()
 cfg = load_scenario(sys.argv[2])
 exp = runner.experiment_settings(cfg)
 settings = runner.planner_settings(cfg, exp)
@@ -104,10 +112,13 @@ for line in sys.stdin:
         world = pb["world"]
         print(json.dumps({"built": seed}), flush=True)
         continue
+    c0 = time.process_time()
     p = plan(pb["target_db"], pb["obstacle_dbs"], pb["q0"], pb["s_goal"], world.robot.lower,
              world.robot.upper, world.camera.image_size, settings, algorithm="uvsbirrt",
              time_limit=time_limit, rng=np.random.default_rng([seed, 2]))
+    cpu = time.process_time() - c0
     print(json.dumps({"solved": bool(p.solved), "time": p.total_time, "status": p.status,
+                      "cpu_time": cpu,
                       "q": np.asarray(p.q).tolist()}), flush=True)
 """
 
@@ -169,6 +180,11 @@ def check_costs(cfg: dict[str, Any], exp: dict[str, Any], pb: dict[str, Any],
 
 
 def main(argv: list[str] | None = None) -> int:
+    with one_blas_thread():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="4 problems, 5 s limits")
     parser.add_argument("--problems", type=int, default=None)
@@ -209,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     def median_time(name: str) -> float:
         return float(np.median([r["time"] for r in per[name]]))
 
+    def median_cpu(name: str) -> float:
+        return float(np.median([r["cpu_time"] for r in per[name]]))
+
     def rate(name: str) -> float:
         return float(np.mean([r["solved"] for r in per[name]]))
 
@@ -227,6 +246,10 @@ def main(argv: list[str] | None = None) -> int:
         row("uvsrrt_success_rate", rate("UVSRRT"), "fraction", "uvsbirrt_success_rate",
             rate("UVSBiRRT")),
         row("predicted_validity_check", t_pred, "s", "oracle_validity_check", t_true),
+        # CPU seconds of the same calls (this process's, all threads; BLAS on one thread):
+        # wall time on a loaded machine counts the other jobs' time slices too.
+        row("uvsbirrt_planning_cpu_time", median_cpu("UVSBiRRT"), "s",
+            "oracle_rrtconnect_planning_cpu_time", median_cpu("oracle RRTConnect")),
     ]
     if old is not None:
         results += [
@@ -234,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
                 "baseline_tree_uvsbirrt_planning_time", median_time("baseline tree UVSBiRRT")),
             row("uvsbirrt_success_rate_vs_baseline_tree", rate("UVSBiRRT"), "fraction",
                 "baseline_tree_uvsbirrt_success_rate", rate("baseline tree UVSBiRRT")),
+            row("uvsbirrt_planning_cpu_time_vs_baseline_tree", median_cpu("UVSBiRRT"), "s",
+                "baseline_tree_uvsbirrt_planning_cpu_time",
+                median_cpu("baseline tree UVSBiRRT")),
         ]
     wall = time.perf_counter() - t0
     print(f"{args.scenario}: {n} problems, time limit {time_limit:g} s, {wall:.0f} s")

@@ -309,9 +309,9 @@ def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np
     si.setStateValidityCheckingResolution(resolution / float(np.linalg.norm(upper - lower)))
     ss.setPlanner(og.RRTConnect(si))
     ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     status = ss.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     solved = bool(ss.haveExactSolutionPath())
     path = np.empty((0, N))
     simplify_time = 0.0
@@ -324,6 +324,7 @@ def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np
         path = np.array([oa.state_values(p.getState(i), N) for i in range(p.getStateCount())])
     ss.clear()
     return {"solved": solved, "status": str(status), "planning_time_s": elapsed,
+            "planning_cpu_time_s": cpu,
             "simplify_time_s": simplify_time, "validity_checks": calls[0],
             "waypoints": int(len(path)), "path_length_rad": _length(path), "q": path}
 
