@@ -63,6 +63,10 @@ JACOBIAN = {
 PERTURBED = ("camera.perturb_focal=0.25", "camera.perturb_center_px=15.0",
              "camera.perturb_mount_rad=0.1")
 
+#: planning_wam4's triangle, 0.0045 m lower (the start inside the occlusion margin).
+LOWER_OBSTACLE = ('[{shape="triangle", size=0.05, frame="start_camera", '
+                  'center=[0.02, -0.0385, 0.2], normal=[0.0, 0.0, -1.0], tracked=[0, 1, 2]}]')
+
 #: Names that stand for several sections.
 ALIASES = {"jacobian": list(JACOBIAN)}
 
@@ -157,6 +161,16 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
           "--set", "experiment.direct_variants=[]", "--per-seed",
           "--out", str(DATA / f"{sc}_perturbed_camera.json")], f"{sc}_perturbed_camera.json")
         for sc in ("occlusion_demo", "planning_wam4")]
+    # The same camera perturbation with the obstacle 0.0045 m lower at the start (about 14 px
+    # in the image): most starts are then predicted inside the 14 px occlusion margin. With
+    # the recovery, and without it (experiment.recover_start=false), on 10 fresh seeds.
+    for tag, extra in (("", []), ("_norecovery", ["--set", "experiment.recover_start=false"])):
+        name = f"planning_wam4_start_in_margin{tag}.json"
+        out["perturbed_camera"].append((
+            [PY, _bench("sweep_planning"), "planning_wam4", "--seeds", "10", "--first-seed",
+             str(FRESH), "--jobs", "1", *perturbed, "--set", f"obstacles={LOWER_OBSTACLE}",
+             "--set", "experiment.baselines=[]", "--set", "experiment.direct_variants=[]",
+             *extra, "--per-seed", "--out", str(DATA / name)], name))
     out["planning"] = plan
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),

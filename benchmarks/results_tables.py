@@ -378,8 +378,13 @@ def planning_sweep() -> str:
 def perturbed_camera() -> str:
     """Starts inside a margin: the flagship and planning_wam4 with the camera perturbed."""
     rows = []
-    for sc in ("occlusion_demo", "planning_wam4"):
-        x = load(f"{sc}_perturbed_camera.json")
+    for sc, name in (("`occlusion_demo`", "occlusion_demo_perturbed_camera.json"),
+                     ("`planning_wam4`", "planning_wam4_perturbed_camera.json"),
+                     ("`planning_wam4`, obstacle lowered (start in the margin)",
+                      "planning_wam4_start_in_margin.json"),
+                     ("the same without the recovery",
+                      "planning_wam4_start_in_margin_norecovery.json")):
+        x = load(name)
         if x is None:
             continue
         for c in x["conditions"].values():
@@ -389,7 +394,7 @@ def perturbed_camera() -> str:
             margins = [v for v in s.get("recovery_final_predicted_min_occlusion_margin_px", [])
                        if v is not None]
             rows.append([
-                f"`{sc}`, seeds {seeds_label(x['seeds'])}", f"**{s['success']}/{n}**",
+                f"{sc}, seeds {seeds_label(x['seeds'])}", f"**{s['success']}/{n}**",
                 statuses(s["statuses"]), statuses(s["planning_statuses"]),
                 rec.get("recovered", 0), rec.get("unrecoverable", 0),
                 fmt(s.get("median_recovery_steps"), 0),
