@@ -163,14 +163,16 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
         for sc in ("occlusion_demo", "planning_wam4")]
     # The same camera perturbation with the obstacle 0.0045 m lower at the start (about 14 px
     # in the image): most starts are then predicted inside the 14 px occlusion margin. With
-    # the recovery, and without it (experiment.recover_start=false), on 10 fresh seeds.
+    # the recovery, and without it (experiment.recover_start=false), on 10 fresh seeds. The
+    # oracle's goal filter is off: its checker refuses a start inside the margin at the truth.
     for tag, extra in (("", []), ("_norecovery", ["--set", "experiment.recover_start=false"])):
         name = f"planning_wam4_start_in_margin{tag}.json"
         out["perturbed_camera"].append((
             [PY, _bench("sweep_planning"), "planning_wam4", "--seeds", "10", "--first-seed",
              str(FRESH), "--jobs", "1", *perturbed, "--set", f"obstacles={LOWER_OBSTACLE}",
              "--set", "experiment.baselines=[]", "--set", "experiment.direct_variants=[]",
-             *extra, "--per-seed", "--out", str(DATA / name)], name))
+             "--set", "experiment.solvable_goals=false", *extra, "--per-seed",
+             "--out", str(DATA / name)], name))
     out["planning"] = plan
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
