@@ -59,6 +59,9 @@ SCHEMA: dict[str, Any] = {
         "mount_link": "camera_link",
         "mount_xyz": [0.0, 0.0, 0.0],
         "mount_rpy": [0.0, 0.0, 0.0],
+        "perturb_focal": 0.0,
+        "perturb_center_px": 0.0,
+        "perturb_mount_rad": 0.0,
     },
     "target": dict(_OBJECT),
     # appear_step / slide_from / slide_steps / velocity: an obstacle that appears or moves

@@ -48,13 +48,34 @@ def uvs_step(
     s = as_array(s, "s", (M,), allow_nan=True)
     s_goal = as_array(s_goal, "s_goal", (M,))
     check_positive(gain, "gain")
-    e = s - s_goal
-    rows = np.isfinite(e) & np.isfinite(J).all(axis=1)
-    if not rows.any():
-        return np.zeros(N)
-    dq = -gain * (np.linalg.pinv(J[rows], rcond=rcond) @ e[rows])
     if max_step is not None:
         check_positive(max_step, "max_step")
+    return uvs_step_unchecked(J, s, s_goal, gain, max_step, rcond)
+
+
+def uvs_step_unchecked(
+    J: Array, s: Array, s_goal: Array, gain: float, max_step: float | None = None,
+    rcond: float = 1e-6,
+) -> Array:
+    """:func:`uvs_step` of float arrays ``J`` (M, N), ``s``, ``s_goal`` (M,), unchecked.
+
+    The planner's hot path: the caller guarantees the shapes and a positive gain and step.
+    """
+    e = s - s_goal
+    rows = np.isfinite(e) & np.isfinite(J).all(axis=1)
+    if rows.all():
+        A = J
+    elif rows.any():
+        A, e = J[rows], e[rows]
+    else:
+        return np.zeros(J.shape[1])
+    # numpy.linalg.pinv's arithmetic, without its wrappers (this runs at every planner step).
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    large = sv > rcond * np.max(sv)
+    sv = np.divide(1.0, sv, where=large, out=sv)
+    sv[~large] = 0.0
+    dq = -gain * (np.matmul(vt.T, np.multiply(sv[:, None], u.T)) @ e)
+    if max_step is not None:
         peak = float(np.max(np.abs(dq)))
         if peak > max_step:
             dq *= max_step / peak

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from uvsopt.constraints import violations
 from uvsopt.control.loop import LoopSettings
 from uvsopt.errors import ScenarioError
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, plan_and_servo
@@ -43,12 +44,14 @@ from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.runners.timing import loop_timing, timed_system, timing_metrics, watchdog_settings
 from uvsopt.runners.variants import build_memory, parse_variant, qp_settings, run_variant
-from uvsopt.sim.setup import build_world, goal_image, task_goal
+from uvsopt.sim.setup import build_world, goal_image, perturbed_camera, task_goal
 from uvsopt.sim.world import SimulatedSystem, World
 
 log = logging.getLogger(__name__)
 
 BASELINES = ("rrtconnect", "uvsrrt")
+# Camera perturbations drawn for a seed before giving up on one that poses its task.
+_PERTURB_DRAWS = 20
 # Goals drawn before giving up on a solvable one.
 _GOAL_ATTEMPTS = 50
 
@@ -58,6 +61,9 @@ DEFAULTS: dict[str, Any] = {
     # Planner comparisons: "rrtconnect" (oracle validity checker), "uvsrrt" (single tree).
     "baselines": ["rrtconnect", "uvsrrt"],
     "algorithm": "uvsbirrt",
+    # Recover a start predicted inside a margin before planning (false: the planner answers
+    # invalid_start and the run ends no_plan).
+    "recover_start": True,
     "time_limit": 10.0,
     "oracle_time_limit": 10.0,
     # Joint-space resolution of the oracle's segment checks (rad).
@@ -181,6 +187,42 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
     )
 
 
+def perturbed_task(cfg: dict[str, Any], exp: dict[str, Any], seed: int) -> tuple[
+        np.random.Generator, World, np.ndarray, np.ndarray, dict[str, int], int]:
+    """The world, start and goal of a seed, with the camera's perturbation when there is one.
+
+    Returns ``(rng, world, q0, q_goal, refused, draw)``, ``rng`` the run's generator after the
+    goal was drawn. A perturbation (``camera.perturb_*``, sim side) under which the task cannot
+    be posed is drawn again, up to :data:`_PERTURB_DRAWS` times, and ``draw`` counts the draws
+    refused: one where no goal can be drawn (:func:`draw_goal`), or where the task's fixed goal
+    (``task.goal``) has its true image within the safety distances (``controller.zeta_fov``,
+    ``zeta_vov``) of the border or of an obstacle -- a goal no constrained servo may reach.
+    Without a perturbation this is :func:`build_world` then :func:`draw_goal`.
+    """
+    perturbed = any(float(cfg["camera"][k]) > 0 for k in (
+        "perturb_focal", "perturb_center_px", "perturb_mount_rad"))
+    ctl = cfg["controller"]
+    for draw in range(_PERTURB_DRAWS if perturbed else 1):
+        rng = np.random.default_rng(seed)
+        world, q0 = build_world(cfg, seed, draw)
+        if not perturbed:
+            q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
+            return rng, world, q0, q_goal, refused, 0
+        try:
+            q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
+        except ScenarioError:
+            continue
+        if cfg["task"]["goal"]:
+            v = violations(world.true_features(q_goal), world.true_obstacle_features(q_goal),
+                           world.camera.image_size, ctl["zeta_fov"], ctl["zeta_vov"])
+            if v.fov or v.vov or v.n_untracked:
+                continue
+        return rng, world, q0, q_goal, refused, draw
+    raise ScenarioError(
+        f"no camera perturbation of {_PERTURB_DRAWS} drawn for seed {seed} poses the task "
+        "(camera.perturb_*): reduce them or change the task table")
+
+
 def _obstacles_in_view(world: World, q: np.ndarray) -> bool:
     """Whether every tracked obstacle vertex projects inside the image at ``q`` (sim side)."""
     for so in world.true_obstacle_features(q):
@@ -268,9 +310,9 @@ def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np
     si.setStateValidityCheckingResolution(resolution / float(np.linalg.norm(upper - lower)))
     ss.setPlanner(og.RRTConnect(si))
     ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     status = ss.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     solved = bool(ss.haveExactSolutionPath())
     path = np.empty((0, N))
     simplify_time = 0.0
@@ -283,6 +325,7 @@ def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np
         path = np.array([oa.state_values(p.getState(i), N) for i in range(p.getStateCount())])
     ss.clear()
     return {"solved": solved, "status": str(status), "planning_time_s": elapsed,
+            "planning_cpu_time_s": cpu,
             "simplify_time_s": simplify_time, "validity_checks": calls[0],
             "waypoints": int(len(path)), "path_length_rad": _length(path), "q": path}
 
@@ -325,9 +368,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     figures and scene.html (sweeps turn them off)."""
     exp = experiment_settings(cfg)
     ctl = cfg["controller"]
-    rng = np.random.default_rng(seed)
-    world, q0 = build_world(cfg)
-    q_goal, refused = draw_goal(cfg, exp, world, q0, rng)
+    rng, world, q0, q_goal, refused, draw = perturbed_task(cfg, exp, seed)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
     s_goal_true = world.true_features(q_goal)
@@ -355,7 +396,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         arm, arm, executed, s_goal, planner=settings, qp=qp_settings(ctl), follow=follow,
         q_goal=q_goal if exp["known_goal"] else None,
         algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
-        space=space, rng=np.random.default_rng([seed, 2]),
+        space=space, rng=np.random.default_rng([seed, 2]), recover=exp["recover_start"],
     )
     p = result.plan
     m = judge_servo(world, system.log, result.status, result.info, q_goal, constrained=True,
@@ -387,6 +428,13 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         **mem_info,
         **refused,
     }
+    metrics.update(result.recovery.metrics() if result.recovery is not None
+                   else {"recovery_status": "not_needed", "recovery_steps": 0,
+                         "recovery_motion_rad": 0.0})
+    perturbation = perturbed_camera(cfg["camera"], seed, draw)[2]
+    if perturbation:
+        metrics["camera_perturbation"] = perturbation
+        metrics["camera_perturbation_redraws"] = draw
 
     # 3. The planner comparisons on the same problem.
     baselines: dict[str, Any] = {f"direct {r.name}": r.metrics for r in direct}
