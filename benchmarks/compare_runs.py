@@ -43,7 +43,7 @@ FULL = ("servo_outliers", "servo_fov", "servo_occlusion_local", "servo_small_mem
 FULL_SEEDS = (0, 1, 2)
 
 #: Keys that hold wall-clock measurements, which no seed can fix.
-TIMING_KEY = re.compile(r"(^|_)time_(ms|s)$|_per_s$|(^|_)times?$")
+TIMING_KEY = re.compile(r"(^|_)time_((median|max)_)?(ms|s)$|_per_s$|(^|_)times?$")
 
 
 @dataclass(frozen=True)

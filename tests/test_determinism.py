@@ -52,6 +52,13 @@ QUICK: dict[str, list[str]] = {
     "fault_campaign": ["experiment.seeds=1", "experiment.quick=true"],
     "planning": ["experiment.baselines=[]", "task.goal_frames=2"],
     "video": ["controller.max_steps=15", "task.goal_frames=2", 'experiment.codecs=["FFV1"]'],
+    # Iteration budgets, not wall-clock limits, end the plans and re-plans: then a seed fixes
+    # them (a re-plan cut by its time limit would differ from run to run).
+    "replanning": ["database.samples=800", "controller.max_steps=30",
+                   "experiment.segment_steps=10", "experiment.max_replans=1",
+                   "experiment.max_iterations=60", "experiment.time_limit=60.0",
+                   "experiment.replan_time_limit=60.0", "experiment.baseline=false",
+                   "task.goal_frames=2"],
 }
 #: Added for scenarios through pixels (per kind), where every reading renders a frame.
 QUICK_PIXELS: dict[str, list[str]] = {
@@ -60,7 +67,7 @@ QUICK_PIXELS: dict[str, list[str]] = {
 }
 
 #: Keys that hold wall-clock measurements, which no seed can fix.
-TIMING_KEY = re.compile(r"(^|_)time_(ms|s)$|_per_s$")
+TIMING_KEY = re.compile(r"(^|_)time_((median|max)_)?(ms|s)$|_per_s$")
 
 _REPO = Path(__file__).resolve().parent.parent
 

@@ -279,7 +279,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     metrics: dict[str, Any] = {
         **planning_runner.plan_metrics(first, q_goal), **mem_info, **refused}
     if not first.solved:
-        metrics.update({"success": False, "status": "no_plan",
+        # No plan, no run: the method's own status decides (as the planning runner's does).
+        metrics.update({"success": bool(first.solved), "status": "no_plan",
                         "stop_reason": f"the planner returned {first.status!r}"})
         return metrics
     placers: list[Any] = []
