@@ -79,6 +79,12 @@ SCHEMA: dict[str, Any] = {
         # start image to the goal image (negative: that path covers a target point; [0, 0]: off).
         "goal_occlusion_margin_px": 0.0,
         "goal_path_occlusion_px": [0.0, 0.0],
+        # Draw only goals whose image shows every tracked obstacle vertex (inside the draw, so
+        # such goals are not refused one whole draw at a time).
+        "goal_obstacles_in_view": False,
+        # Random configurations tried by a goal draw before it gives up (rare goal kinds need
+        # more).
+        "goal_draws": 10000,
     },
     "tracker": {
         "noise_px": 0.5,

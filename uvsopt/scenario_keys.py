@@ -46,6 +46,8 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "task.goal_occlusion_margin_px": ("px", "a random goal keeps this image distance to obstacles"),
     "task.goal_path_occlusion_px": ("px", "range of the straight path's worst occlusion margin "
                                           "(hi 0: off; negative: the direct path occludes)"),
+    "task.goal_obstacles_in_view": ("", "a random goal shows every tracked obstacle vertex"),
+    "task.goal_draws": ("", "configurations a goal draw tries (box; 1/50 as directions)"),
     "tracker.noise_px": ("px", "Gaussian noise on every coordinate"),
     "tracker.outlier_rate": ("", "fraction of frames with one outlier point"),
     "tracker.outlier_types": ("", "drawn from `lost`, `offset`, `swap` (docs/method.md section 4)"),

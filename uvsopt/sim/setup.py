@@ -135,6 +135,7 @@ def random_goal(
     border_px: Sequence[float] | None = None,
     occlusion_margin_px: float = 0.0,
     path_occlusion_px: Sequence[float] | None = None,
+    obstacles_in_view: bool = False,
 ) -> np.ndarray:
     """A goal configuration whose image moves each point ``px_range`` pixels from the start's.
 
@@ -151,7 +152,8 @@ def random_goal(
     target point is at least ``occlusion_margin_px`` from every obstacle's image, and the
     straight image-space path from the start image to the goal image (target points and
     obstacle vertices moving linearly, as the pseudo-inverse law roughly moves them) comes
-    within ``path_occlusion_px`` of an obstacle (negative: it covers a target point).
+    within ``path_occlusion_px`` of an obstacle (negative: it covers a target point), and --
+    with ``obstacles_in_view`` -- every tracked obstacle vertex projects inside the image.
     """
     lo, hi = float(px_range[0]), float(px_range[1])
     s0_flat = world.true_features(q0)
@@ -161,6 +163,20 @@ def random_goal(
 
     def accept(q: np.ndarray) -> bool:
         if not world.robot.within_limits(q, 0.05):
+            return False
+        # cheap refusals first (the projection alone); a point behind the camera is refused
+        # below whatever its projection says
+        s = world.true_features(q).reshape(-1, 2)
+        if not np.all(np.isfinite(s)):
+            return False
+        fast_margin = float(np.min(world.camera.fov_margin(s)))
+        if fast_margin < fov_margin_px or (border_px is not None and border_px[1] > 0 and not (
+                border_px[0] <= fast_margin <= border_px[1])):
+            return False
+        if obstacles_in_view and not all(
+            world.camera.in_image(so.reshape(-1, 2)).all()
+            for so in world.true_obstacle_features(q)
+        ):
             return False
         gt = world.ground_truth(q)
         if not np.all(np.isfinite(gt.s_true)) or gt.occluded.any():
@@ -215,6 +231,7 @@ def random_goal(
         + (f", nearest the border {list(border_px)} px" if border_px and border_px[1] else "")
         + (f", straight path occlusion {list(path_occlusion_px)} px"
            if path_occlusion_px and (path_occlusion_px[0] or path_occlusion_px[1]) else "")
+        + (", every tracked obstacle vertex in the image" if obstacles_in_view else "")
         + "; check the task table"
     )
 
@@ -232,11 +249,16 @@ def task_goal(
         if q_goal.shape != q0.shape:
             raise ScenarioError(f"task.goal must have {len(q0)} values, got {len(q_goal)}")
         return q_goal
+    if not (isinstance(task["goal_draws"], int) and task["goal_draws"] >= 50):
+        raise ScenarioError(f"task.goal_draws must be an integer >= 50, got "
+                            f"{task['goal_draws']!r}")
     return random_goal(world, q0, rng, task["goal_px"], task["goal_fov_margin_px"],
+                       max_tries=task["goal_draws"] // 50,
                        box=task["goal_box"], rotation_deg=task["goal_rotation_deg"],
                        border_px=task["goal_border_px"],
                        occlusion_margin_px=task["goal_occlusion_margin_px"],
-                       path_occlusion_px=task["goal_path_occlusion_px"])
+                       path_occlusion_px=task["goal_path_occlusion_px"],
+                       obstacles_in_view=task["goal_obstacles_in_view"])
 
 
 def goal_image(
