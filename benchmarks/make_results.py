@@ -17,7 +17,8 @@ written by hand and says what the tables show.
 Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-1049 for
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
-planning_wam3 and planning_line_obstacle), 1000-1009 for the three-view scenarios, campaign
+planning_wam3 and planning_line_obstacle; 1000-1019 for occlusion_demo_pixels), 1000-1009
+for the three-view scenarios, campaign
 seed 1000 (20 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
@@ -143,6 +144,11 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                 for sc, n, extra, f in runs]
 
     plan = sweep(plan_runs)
+    # Through pixels: every reading a rendered frame tracked by the AprilTag front end (about
+    # 3 min a seed under load: the 1,200 frames of the exploration dominate).
+    out["pixels"] = [([PY, _bench("sweep_planning"), "occlusion_demo_pixels", "--seeds", "20",
+                       "--first-seed", str(FRESH), "--jobs", "1", "--out",
+                       str(DATA / "occlusion_demo_pixels.json")], "occlusion_demo_pixels.json")]
     out["planning_more"] = sweep(more)
     out["planning"] = plan
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],

@@ -374,6 +374,27 @@ def planning_sweep() -> str:
     return out
 
 
+@renderer("pixels_planning")
+def pixels_planning() -> str:
+    x = load("occlusion_demo_pixels.json")
+    c = next(iter(x["conditions"].values()))
+    s, per = c["summary"], c["per_seed"]
+    rows = [_plan_row(f"`occlusion_demo_pixels`, seeds {seeds_label(x['seeds'])}", s, per)]
+    ms = list(per.values())
+    med_err = med(m.get("pixel_error_median_px") for m in ms)
+    worst = max((m.get("pixel_error_max_px") or 0.0) for m in ms)
+    outl = sum(m.get("image_outliers") or 0 for m in ms)
+    lost = sum(m.get("image_lost_points") or 0 for m in ms)
+    frames = sum(m.get("pixel_frames") or 0 for m in ms)
+    backends = sorted({str(m.get("pixel_renderer")) for m in ms})
+    return (table(_PLAN_HEAD, rows)
+            + f"\nEvery reading of these runs is a rendered frame ({frames} frames, renderer "
+              f"{', '.join(backends)}) tracked by the AprilTag front end: tracked points a "
+              f"median {fmt(med_err, 3)} px from their true projections (the seeds' medians' "
+              f"median; largest {fmt(worst, 2)} px), {outl} tracked point-steps more than 3 px "
+              f"off (image-born outliers), {lost} point-steps lost while visible.\n")
+
+
 def _oracle_beside_ours(u: dict[str, Any]) -> str:
     """UVSBiRRT + QP and the oracle on the same unfiltered goals, goal by goal."""
     c = next(iter(u["conditions"].values()))
