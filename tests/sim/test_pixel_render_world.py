@@ -64,8 +64,11 @@ def test_contact_sheet_is_written(world_q0, tmp_path):
     world, q0 = world_q0
     system = SimulatedSystem(world, q0, rng=0)
     system.command(np.zeros(4))
-    m = world.report(system.log, tmp_path, s_goal=world.true_features(q0))
+    asked = []
+    m = world.report(system.log, tmp_path, s_goal=world.true_features(q0),
+                     predict=lambda q: asked.append(q) or world.true_features(q))
     assert (tmp_path / m["contact_sheet"]).stat().st_size > 10_000
+    assert len(asked) == len(system.log)  # one prediction per frame of the sheet
 
 
 @pytest.mark.parametrize(
@@ -97,3 +100,22 @@ def test_a_cover_known_to_no_model_hides_a_tag_but_is_not_an_occlusion():
     reading = world.read(q0)
     assert np.isnan(reading.s[:2]).all() and np.isfinite(reading.s[2:]).all()
     assert not world.ground_truth(q0).occluded.any()
+
+
+def test_contact_sheet_draws_the_predicted_points_where_they_are_predicted():
+    from uvsopt.sim.pixels import contact_sheet
+
+    class F:  # one frame of the sheet: a black image, tracked, true and predicted points
+        index = 0
+        image = np.zeros((240, 320, 3), np.uint8)
+        s = np.array([100.0, 100.0])
+        s_true = np.array([100.0, 100.0])
+        s_pred = np.array([300.0, 200.0])  # half-size sheet: drawn at (150, 100)
+
+    sheet = contact_sheet([F()])
+    yellow = np.all(sheet == (0, 220, 255), axis=2)
+    rows, cols = np.nonzero(yellow)
+    assert rows.size > 0
+    assert np.all(np.abs(cols - 150) <= 6) and np.all(np.abs(rows - 100) <= 6)
+    F.s_pred = None
+    assert not np.all(contact_sheet([F()]) == (0, 220, 255), axis=2).any()

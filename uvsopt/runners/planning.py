@@ -398,7 +398,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                                                                                    single.q)}
     metrics["baselines"] = baselines
     if hasattr(world, "report"):  # a PixelWorld: errors of the tracked points, contact sheet
-        metrics.update(world.report(system.log, out_dir if figures else None, s_goal=s_goal))
+        metrics.update(world.report(system.log, out_dir if figures else None, s_goal=s_goal,
+                                    predict=lambda q: space.predictor.predict(q).s))
 
     save_trajectory(
         out_dir / "trajectory.npz", world, system.log, s_goal=s_goal, q_goal=q_goal,

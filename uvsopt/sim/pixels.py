@@ -15,7 +15,7 @@ The obstacles' tracked vertices are still read from their projection with the tr
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,6 +89,7 @@ class _Kept:
     image: NDArray[np.uint8]
     s: Array
     s_true: Array
+    s_pred: Array | None = None
 
 
 class PixelWorld(World):
@@ -201,6 +202,7 @@ class PixelWorld(World):
     def report(
         self, log: list[StepRecord], out_dir: Path | None = None, *,
         s_goal: Array | None = None, n_frames: int = 12,
+        predict: Callable[[Array], Array] | None = None,
     ) -> dict[str, Any]:
         """Image-born error metrics of a run's log; writes ``frames.png`` into ``out_dir``.
 
@@ -214,6 +216,10 @@ class PixelWorld(World):
             The goal image, drawn on the sheet.
         n_frames : int
             Frames on the sheet, evenly spaced over the run.
+        predict : callable q (N,) -> s (M,), optional
+            What the method predicts the image to be at a logged joint vector (the memory's
+            first-order transfer, decision side), drawn on the sheet beside the tracked points;
+            called at the sheet's frames only.
         """
         err, lost = pixel_errors(log, self.camera)
         tracked = np.isfinite(err)
@@ -236,7 +242,8 @@ class PixelWorld(World):
                 # deterministic, so nothing needs keeping while the run goes
                 kept = [_Kept(int(i), np.asarray(cv2.resize(
                     self.renderer.render(log[i].camera_pose).image, None, fx=0.5, fy=0.5,
-                    interpolation=cv2.INTER_AREA), np.uint8), log[i].s, log[i].s_true)
+                    interpolation=cv2.INTER_AREA), np.uint8), log[i].s, log[i].s_true,
+                    None if predict is None else np.asarray(predict(log[i].q), float))
                     for i in picks]
                 sheet = contact_sheet(kept, s_goal)
                 path = Path(out_dir) / "frames.png"
@@ -303,20 +310,24 @@ def pixel_errors(log: list[StepRecord], camera: PinholeCamera) -> tuple[Array, N
 
 
 def contact_sheet(frames: list[Any], s_goal: Array | None = None, columns: int = 4) -> Any:
-    """A grid of half-size frames with tracked (green), true (red) and goal (blue) points."""
+    """A grid of half-size frames with tracked (green circles), true (red crosses), predicted
+    (yellow diamonds, a frame's ``s_pred`` when it has one) and goal (blue circles) points."""
     tiles = []
     for f in frames:
         img = f.image.copy()
-        for colour, pts, cross in (((255, 120, 0), s_goal, False), ((0, 0, 255), f.s_true, True),
-                                   ((0, 220, 0), f.s, False)):
+        for colour, pts, mark in (((255, 120, 0), s_goal, None),
+                                  ((0, 220, 255), getattr(f, "s_pred", None),
+                                   cv2.MARKER_DIAMOND),
+                                  ((0, 0, 255), f.s_true, cv2.MARKER_CROSS),
+                                  ((0, 220, 0), f.s, None)):
             if pts is None:
                 continue
             for u, v in np.asarray(pts, float).reshape(-1, 2) * 0.5:
                 if not (np.isfinite(u) and np.isfinite(v)) or abs(u) > 1e4 or abs(v) > 1e4:
                     continue
                 c = (int(round(u)), int(round(v)))
-                if cross:
-                    cv2.drawMarker(img, c, colour, cv2.MARKER_CROSS, 9, 1)
+                if mark is not None:
+                    cv2.drawMarker(img, c, colour, mark, 9, 1)
                 else:
                     cv2.circle(img, c, 5, colour, 1)
         cv2.putText(img, f"step {f.index}", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
