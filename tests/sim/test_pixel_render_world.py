@@ -119,3 +119,15 @@ def test_contact_sheet_draws_the_predicted_points_where_they_are_predicted():
     assert np.all(np.abs(cols - 150) <= 6) and np.all(np.abs(rows - 100) <= 6)
     F.s_pred = None
     assert not np.all(contact_sheet([F()]) == (0, 220, 255), axis=2).any()
+
+
+@pytest.mark.parametrize("scenario", ["occlusion_demo_pixels", "occlusion_demo_ur5_pixels"])
+def test_the_flagships_through_pixels_track_every_tag_at_the_start(scenario):
+    world, q0 = build_world(load_scenario(scenario))
+    assert isinstance(world, PixelWorld)
+    print(f"{scenario}: renderer {world.renderer.backend}")
+    reading = world.read(q0)
+    np.testing.assert_allclose(reading.s, world.true_features(q0), atol=0.35)
+    # the triangle is in view and is read (its vertices carry no markers: projection + noise)
+    for so, true in zip(reading.s_obstacles, world.true_obstacle_features(q0), strict=True):
+        np.testing.assert_allclose(so, true, atol=5 * world.tracker.settings.noise_px)
