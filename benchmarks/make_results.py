@@ -145,9 +145,9 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
 
     plan = sweep(plan_runs)
     # Through pixels: every reading a rendered frame tracked by the AprilTag front end (about
-    # 3 min a seed under load: the 1,200 frames of the exploration dominate).
+    # 3 min a seed under load: the 1,200 frames of the exploration dominate), two at a time.
     out["pixels"] = [([PY, _bench("sweep_planning"), "occlusion_demo_pixels", "--seeds", "20",
-                       "--first-seed", str(FRESH), "--jobs", "1", "--out",
+                       "--first-seed", str(FRESH), "--jobs", "2", "--out",
                        str(DATA / "occlusion_demo_pixels.json")], "occlusion_demo_pixels.json")]
     out["planning_more"] = sweep(more)
     out["planning"] = plan
