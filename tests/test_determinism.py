@@ -55,8 +55,11 @@ QUICK: dict[str, list[str]] = {
 }
 #: Added for scenarios through pixels (per kind), where every reading renders a frame.
 QUICK_PIXELS: dict[str, list[str]] = {
+    # the planner stops on its iteration budget, not on the (wall-clock) time limit, so that a
+    # plan that is not found is not found the same way twice
     "planning": ["database.samples=100", "controller.max_steps=20",
-                 "experiment.solvable_goals=false", "experiment.time_limit=2.0"],
+                 "experiment.solvable_goals=false", "experiment.time_limit=30.0",
+                 "experiment.max_iterations=100"],
 }
 
 #: Keys that hold wall-clock measurements, which no seed can fix.
