@@ -18,11 +18,12 @@ demo: $(STAMP)
 	$(VENV)/bin/uvsopt run $(DEMO) --out runs/$(DEMO) --summary
 
 # The test suite builds the site (tests/test_docs_site.py) and the wheel
-# (tests/test_packaging.py) itself.
+# (tests/test_packaging.py) itself; it runs on every core (pytest-xdist), each test in one
+# worker process.
 test: $(STAMP)
 	$(VENV)/bin/ruff check uvsopt tests benchmarks docs/examples
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto
 
 # Never -q: it hides the warnings that --strict turns into errors.
 docs: $(STAMP)

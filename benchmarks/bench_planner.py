@@ -186,14 +186,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="4 problems, 5 s limits")
+    parser.add_argument("--quick", action="store_true", help="2 problems, 5 s limits")
     parser.add_argument("--problems", type=int, default=None)
     parser.add_argument("--scenario", default="planning_wam4")
     parser.add_argument("--out", help="write the results as JSON to this file")
     parser.add_argument("--baseline-tree", help="also time the UVSBiRRT of this checkout "
                         "(an earlier commit) on the same problems")
     args = parser.parse_args(argv)
-    n = args.problems or (4 if args.quick else 20)
+    n = args.problems or (2 if args.quick else 20)
     time_limit = 5.0 if args.quick else 10.0
     cfg = load_scenario(args.scenario)
     exp = runner.experiment_settings(cfg)

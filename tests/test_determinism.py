@@ -49,7 +49,10 @@ QUICK: dict[str, list[str]] = {
         "experiment.noise_free=false",
         "experiment.six_point=false",
     ],
-    "fault_campaign": ["experiment.seeds=1", "experiment.quick=true"],
+    # A few faults of each family (the campaign test runs them all).
+    "fault_campaign": ["experiment.seeds=1", "experiment.quick=true",
+                       'experiment.faults=["none","dropout=0.3","burst=10","swap=10",'
+                       '"database=0.4","latency=2","joint_lag=0.05","frame_drop=0.2"]'],
     "planning": ["experiment.baselines=[]", "task.goal_frames=2"],
     "video": ["controller.max_steps=15", "task.goal_frames=2", 'experiment.codecs=["FFV1"]'],
     # Iteration budgets, not wall-clock limits, end the plans and re-plans: then a seed fixes
