@@ -128,3 +128,36 @@ def world() -> World:
     dirty = make_databases(seed=1, outliers=0.2)[:2]
     band = make_databases(seed=2, band=True)[:2]
     return World(clean=clean, outliers=dirty, band=band)
+
+
+class ToyArm:
+    """The world side: joints, commands clipped to the limits, noisy readings of the true maps."""
+
+    def __init__(self, world: World, q: np.ndarray, seed: int = 0, band: bool = False) -> None:
+        self.world, self.q, self.band = world, np.array(q, float), band
+        self.rng = np.random.default_rng(seed)
+        self.visited = [self.q.copy()]
+
+    def read_joints(self) -> np.ndarray:
+        return self.q.copy()
+
+    def command(self, dq: np.ndarray) -> None:
+        self.q = np.clip(self.q + dq, self.world.lower, self.world.upper)
+        self.visited.append(self.q.copy())
+
+    def read_features(self) -> np.ndarray:
+        return self.world.target_features(self.q) + self.rng.normal(0.0, 0.2, 8)
+
+    def read_obstacle_features(self) -> tuple[np.ndarray, ...]:
+        o = self.world.obstacle_features(self.q, self.band) + self.rng.normal(0.0, 0.2, 6)
+        uv = o.reshape(3, 2)
+        out = (uv < 0).any(axis=1) | (uv[:, 0] > self.world.image[0]) | (
+            uv[:, 1] > self.world.image[1])
+        uv[out] = np.nan
+        return (uv.ravel(),)
+
+
+@pytest.fixture
+def toy_arm(world: World):
+    """``toy_arm(q, seed=0, band=False)``: the world's arm and camera at joints ``q``."""
+    return lambda q, seed=0, band=False: ToyArm(world, q, seed, band)

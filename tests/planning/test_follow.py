@@ -34,33 +34,6 @@ FAST = UVSPlannerSettings(k=30)
 QP = QPSettings(lam=0.3, dq_max=0.05)
 
 
-class ToyArm:
-    """The world side: joints, commands clipped to the limits, noisy readings of the true maps."""
-
-    def __init__(self, world, q, seed=0, band=False):
-        self.world, self.q, self.band = world, np.array(q, float), band
-        self.rng = np.random.default_rng(seed)
-        self.visited = [self.q.copy()]
-
-    def read_joints(self):
-        return self.q.copy()
-
-    def command(self, dq):
-        self.q = np.clip(self.q + dq, self.world.lower, self.world.upper)
-        self.visited.append(self.q.copy())
-
-    def read_features(self):
-        return self.world.target_features(self.q) + self.rng.normal(0.0, 0.2, 8)
-
-    def read_obstacle_features(self):
-        o = self.world.obstacle_features(self.q, self.band) + self.rng.normal(0.0, 0.2, 6)
-        uv = o.reshape(3, 2)
-        out = (uv < 0).any(axis=1) | (uv[:, 0] > self.world.image[0]) | (
-            uv[:, 1] > self.world.image[1])
-        uv[out] = np.nan
-        return (uv.ravel(),)
-
-
 @pytest.fixture(scope="module")
 def space(world):
     dt, do = world.clean
@@ -107,8 +80,8 @@ def test_every_waypoint_between_goals_is_within_the_spacing(W, spacing, seed):
 # ------------------------------------------------------------------------------- the whole call
 
 
-def test_plan_and_servo_reaches_the_goal_without_covering_the_target(world, space):
-    arm = ToyArm(world, world.q_start)
+def test_plan_and_servo_reaches_the_goal_without_covering_the_target(world, toy_arm, space):
+    arm = toy_arm(world.q_start)
     s_goal = world.target_features(world.q_goal)
     res = plan_and_servo(arm, arm, *copies(world.clean), s_goal, world.lower, world.upper,
                          world.image, planner=FAST, qp=QP, rng=0, space=space)
@@ -130,21 +103,21 @@ def test_plan_and_servo_reaches_the_goal_without_covering_the_target(world, spac
     assert res.total_time >= res.planning_time + res.follow_time
 
 
-def test_the_memory_grows_only_when_asked(world, space):
+def test_the_memory_grows_only_when_asked(world, toy_arm, space):
     s_goal = world.target_features(world.q_goal)
     for grow in (True, False):
         dt, dos = copies(world.clean)
         n0 = len(dt)
-        arm = ToyArm(world, world.q_start, seed=1)
+        arm = toy_arm(world.q_start, seed=1)
         res = plan_and_servo(arm, arm, dt, dos, s_goal, world.lower, world.upper, world.image,
                              planner=FAST, qp=QP, rng=0, space=space, grow=grow)
         assert res.converged
         assert (len(dt) > n0) == grow and len(dos[0]) == len(dt)
 
 
-def test_no_plan_leaves_the_arm_where_it_was(world, space):
+def test_no_plan_leaves_the_arm_where_it_was(world, toy_arm, space):
     q_goal = np.array([0.15, 0.0, 0.0])  # the obstacle covers a corner of the target there
-    arm = ToyArm(world, world.q_start)
+    arm = toy_arm(world.q_start)
     res = plan_and_servo(arm, arm, *copies(world.clean), world.target_features(q_goal),
                          world.lower, world.upper, world.image, planner=FAST, qp=QP, rng=0,
                          space=space)
@@ -153,7 +126,7 @@ def test_no_plan_leaves_the_arm_where_it_was(world, space):
     assert res.status in FOLLOW_STATUSES
 
 
-def test_the_servo_keeps_the_planner_margins(world, space, monkeypatch):
+def test_the_servo_keeps_the_planner_margins(world, toy_arm, space, monkeypatch):
     # The QP's own margins are replaced by the planner's, so both keep the same constraints.
     import uvsopt.planning.follow as follow
 
@@ -165,7 +138,7 @@ def test_the_servo_keeps_the_planner_margins(world, space, monkeypatch):
             built.append(self.settings)
 
     monkeypatch.setattr(follow, "QPServo", Spy)
-    arm = ToyArm(world, world.q_start)
+    arm = toy_arm(world.q_start)
     planner = dataclasses.replace(FAST, zeta_vov=12.0, zeta_fov=11.0, joint_margin=0.04)
     res = plan_and_servo(arm, arm, *copies(world.clean), world.target_features(world.q_goal),
                          world.lower, world.upper, world.image, planner=planner,
@@ -176,8 +149,8 @@ def test_the_servo_keeps_the_planner_margins(world, space, monkeypatch):
     assert used.influence_vov == 60.0 and used.lam == QP.lam  # the rest is the caller's
 
 
-def test_callbacks_count_the_steps_of_the_whole_execution(world, space):
-    arm = ToyArm(world, world.q_start)
+def test_callbacks_count_the_steps_of_the_whole_execution(world, toy_arm, space):
+    arm = toy_arm(world.q_start)
     seen = []
     res = plan_and_servo(arm, arm, *copies(world.clean), world.target_features(world.q_goal),
                          world.lower, world.upper, world.image, planner=FAST, qp=QP, rng=0,
@@ -187,7 +160,7 @@ def test_callbacks_count_the_steps_of_the_whole_execution(world, space):
     np.testing.assert_allclose(np.array([q for _, q in seen]), res.q[1:])
 
 
-def test_follow_plan_follows_a_plan_made_before(world, space):
+def test_follow_plan_follows_a_plan_made_before(world, toy_arm, space):
     from uvsopt.control.loop import MemorySource
     from uvsopt.control.qp import QPServo
 
@@ -195,7 +168,7 @@ def test_follow_plan_follows_a_plan_made_before(world, space):
     s_goal = world.target_features(world.q_goal)
     p = plan(dt, dos, world.q_start, s_goal, world.lower, world.upper, world.image, FAST,
              rng=0, space=space)
-    arm = ToyArm(world, world.q_start)
+    arm = toy_arm(world.q_start)
     servo = QPServo(3, 8, world.lower, world.upper, world.image, obstacle_sizes=[3], settings=QP)
     res = follow_plan(arm, arm, p, s_goal, MemorySource(dt, dos, k=30), servo)
     assert isinstance(res, PlanAndServoResult) and res.converged and res.plan is p
@@ -203,7 +176,7 @@ def test_follow_plan_follows_a_plan_made_before(world, space):
     assert min(world.true_violations(q).min_vov_margin for q in arm.visited) > 0.0
 
 
-def test_follow_plan_refuses_an_unsolved_plan(world, space):
+def test_follow_plan_refuses_an_unsolved_plan(world, toy_arm, space):
     from uvsopt.control.loop import MemorySource
     from uvsopt.control.qp import QPServo
 
@@ -212,7 +185,7 @@ def test_follow_plan_refuses_an_unsolved_plan(world, space):
     p = plan(dt, [do], world.q_start, world.target_features(q_goal), world.lower, world.upper,
              world.image, FAST, rng=0, space=space)
     assert not p.solved
-    arm = ToyArm(world, world.q_start)
+    arm = toy_arm(world.q_start)
     servo = QPServo(3, 8, world.lower, world.upper, world.image, obstacle_sizes=[3])
     with pytest.raises(InputError, match="the_plan must be solved"):
         follow_plan(arm, arm, p, world.target_features(q_goal), MemorySource(dt, [do]), servo)
@@ -229,8 +202,8 @@ def test_follow_plan_refuses_an_unsolved_plan(world, space):
         ({"follow": 3}, InputTypeError, "follow must be a FollowSettings"),
     ],
 )
-def test_bad_settings_name_the_argument(world, kwargs, error, match):
-    arm = ToyArm(world, world.q_start)
+def test_bad_settings_name_the_argument(world, toy_arm, kwargs, error, match):
+    arm = toy_arm(world.q_start)
     with pytest.raises(error, match=match):
         plan_and_servo(arm, arm, *copies(world.clean), world.target_features(world.q_goal),
                        world.lower, world.upper, world.image, **kwargs)

@@ -18,31 +18,6 @@ FAST = UVSPlannerSettings(k=30)
 QP = QPSettings(lam=0.3, dq_max=0.05)
 
 
-class ToyArm:
-    """Joints, commands clipped to the limits, noisy readings of the world's true maps."""
-
-    def __init__(self, world, q, seed=0):
-        self.world, self.q = world, np.array(q, float)
-        self.rng = np.random.default_rng(seed)
-
-    def read_joints(self):
-        return self.q.copy()
-
-    def command(self, dq):
-        self.q = np.clip(self.q + dq, self.world.lower, self.world.upper)
-
-    def read_features(self):
-        return self.world.target_features(self.q) + self.rng.normal(0.0, 0.2, 8)
-
-    def read_obstacle_features(self):
-        o = self.world.obstacle_features(self.q) + self.rng.normal(0.0, 0.2, 6)
-        uv = o.reshape(3, 2)
-        out = (uv < 0).any(axis=1) | (uv[:, 0] > self.world.image[0]) | (
-            uv[:, 1] > self.world.image[1])
-        uv[out] = np.nan
-        return (uv.ravel(),)
-
-
 @pytest.fixture(scope="module")
 def problem(world):
     dt, do = world.clean
@@ -65,8 +40,8 @@ def _start(space, lo, hi, seed=0):
     raise AssertionError("no such start in the test world")
 
 
-def _recover(world, problem, space, q0, settings=None):
-    arm = ToyArm(world, q0)
+def _recover(toy_arm, problem, space, q0, settings=None):
+    arm = toy_arm(q0)
     source = MemorySource(problem.target_db, problem.obstacle_dbs, k=30, grow=False)
     rec = recover_start(arm, arm, space, recovery_servo(problem, QP, settings), source,
                         settings, q_limits=problem.limits)
@@ -74,9 +49,9 @@ def _recover(world, problem, space, q0, settings=None):
 
 
 def test_a_start_inside_the_occlusion_margin_is_recovered_with_a_short_motion(
-        world, problem, space):
+        world, toy_arm, problem, space):
     q0 = _start(space, 2.0, 8.0)
-    arm, rec = _recover(world, problem, space, q0)
+    arm, rec = _recover(toy_arm, problem, space, q0)
     assert rec.status == "recovered" and rec.ok and rec.start_reason == "vov"
     assert space.check(arm.q).valid and rec.final_reason == "free"
     assert not world.true_violations(arm.q, slack=1.0).any
@@ -94,43 +69,43 @@ def test_a_start_inside_the_occlusion_margin_is_recovered_with_a_short_motion(
     assert m["recovery_status"] == "recovered" and m["recovery_steps"] == rec.steps
 
 
-def test_a_safe_start_needs_no_step(world, problem, space):
+def test_a_safe_start_needs_no_step(world, toy_arm, problem, space):
     q0 = world.q_start
     assert space.check(q0).valid
-    arm, rec = _recover(world, problem, space, q0)
+    arm, rec = _recover(toy_arm, problem, space, q0)
     assert rec.status == "not_needed" and rec.steps == 0 and rec.motion_rad == 0.0
     np.testing.assert_array_equal(arm.q, q0)
 
 
-def test_a_start_deep_inside_with_no_budget_is_unrecoverable(world, problem, space):
+def test_a_start_deep_inside_with_no_budget_is_unrecoverable(world, toy_arm, problem, space):
     q0 = _start(space, -40.0, -10.0)
-    arm, rec = _recover(world, problem, space, q0, RecoverySettings(max_steps=2))
+    arm, rec = _recover(toy_arm, problem, space, q0, RecoverySettings(max_steps=2))
     assert rec.status == "unrecoverable" and not rec.ok and rec.steps <= 2
     assert "after 2 steps" in rec.reason
     assert not space.check(arm.q).valid
 
 
-def test_a_start_where_the_memory_predicts_nothing_is_unrecoverable(world, problem):
+def test_a_start_where_the_memory_predicts_nothing_is_unrecoverable(world, toy_arm, problem):
     # A space that knows only a tiny ball of joint space: every other start is "outside".
     space = VisualMotorSpace.from_problem(problem, UVSPlannerSettings(
         k=30, exploration_radius=1e-3))
     q0 = np.array([0.31, 0.27, -0.2])
-    arm, rec = _recover(world, problem, space, q0)
+    arm, rec = _recover(toy_arm, problem, space, q0)
     assert rec.status == "unrecoverable" and rec.steps == 0 and "outside" in rec.reason
 
 
-def test_plan_and_servo_recovers_then_plans(world, problem, space):
+def test_plan_and_servo_recovers_then_plans(world, toy_arm, problem, space):
     q0 = _start(space, 2.0, 8.0, seed=1)
     q_goal = world.q_goal
     dt, do = world.clean
-    kept = ToyArm(world, q0)
+    kept = toy_arm(q0)
     off = plan_and_servo(kept, kept, VisualMotorProblem(dt.copy(), [do.copy()], world.lower,
                                                         world.upper, world.image),
                          world.target_features(q_goal), planner=FAST, qp=QP, q_goal=q_goal,
                          rng=0, recover=False)
     assert off.status == "no_plan" and off.plan.status == "invalid_start"
     assert off.recovery is None
-    arm = ToyArm(world, q0)
+    arm = toy_arm(q0)
     res = plan_and_servo(arm, arm, VisualMotorProblem(dt.copy(), [do.copy()], world.lower,
                                                       world.upper, world.image),
                          world.target_features(q_goal), planner=FAST, qp=QP, q_goal=q_goal,
@@ -142,10 +117,10 @@ def test_plan_and_servo_recovers_then_plans(world, problem, space):
     assert "unrecoverable_start" in FOLLOW_STATUSES
 
 
-def test_plan_and_servo_says_when_the_start_cannot_be_recovered(world, problem, space):
+def test_plan_and_servo_says_when_the_start_cannot_be_recovered(world, toy_arm, problem, space):
     q0 = _start(space, -40.0, -10.0)
     dt, do = world.clean
-    arm = ToyArm(world, q0)
+    arm = toy_arm(q0)
     res = plan_and_servo(arm, arm, VisualMotorProblem(dt.copy(), [do.copy()], world.lower,
                                                       world.upper, world.image),
                          world.target_features(world.q_goal), planner=FAST, qp=QP,
