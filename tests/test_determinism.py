@@ -60,7 +60,8 @@ QUICK: dict[str, list[str]] = {
     "replanning": ["database.samples=800", "controller.max_steps=30",
                    "experiment.segment_steps=10", "experiment.max_replans=1",
                    "experiment.max_iterations=60", "experiment.time_limit=60.0",
-                   "experiment.replan_time_limit=60.0", "experiment.baseline=false",
+                   "experiment.replan_time_limit=60.0", "experiment.repair_time_limit=60.0",
+                   "experiment.baseline=false",
                    "task.goal_frames=2"],
 }
 #: Added for scenarios through pixels (per kind), where every reading renders a frame.

@@ -58,6 +58,8 @@ DEFAULTS: dict[str, Any] = {
     "baseline_replan": False,
     "baseline_velocity": True,
     "replan_time_limit": 4.0,
+    # Seconds for the short detour search back to the current plan (then the whole way).
+    "repair_time_limit": 0.4,
     "max_replans": 12,
     "retry_steps": 15,
     "trust_radius": 0.2,
@@ -80,7 +82,8 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     planning_keys = {k: v for k, v in exp.items() if k in planning_runner.DEFAULTS}
     planning_runner.experiment_settings(
         {**cfg, "experiment": {**planning_keys, "direct_variants": [], "baselines": []}})
-    for key in ("replan_time_limit", "trust_radius", "explore_delta", "check_resolution"):
+    for key in ("replan_time_limit", "repair_time_limit", "trust_radius", "explore_delta",
+                "check_resolution"):
         if not exp[key] > 0:
             raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
     return exp
@@ -123,7 +126,8 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         trust_radius=exp["trust_radius"], horizon_steps=exp["horizon_steps"])
     return ReplanSettings(
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
-        time_limit=exp["replan_time_limit"], max_replans=exp["max_replans"],
+        time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
+        max_replans=exp["max_replans"],
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
