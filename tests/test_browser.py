@@ -301,6 +301,46 @@ def test_live_viewer_serves_on_localhost(browser: Chromium, run_dir: Path) -> No
         urllib.request.urlopen(url, timeout=5)
 
 
+def _dominant(shot: np.ndarray, channel: int) -> int:
+    """Pixels whose RGB ``channel`` exceeds both others by 80 or more."""
+    c = shot.astype(int)
+    others = [k for k in range(3) if k != channel]
+    return int(np.count_nonzero((c[:, :, channel] - c[:, :, others].max(axis=2)) > 80))
+
+
+def test_camera_frames_show_on_the_image_plane(browser: Chromium, run_dir: Path,
+                                               tmp_path: Path) -> None:
+    from uvsopt.sim.setup import build_world
+    from uvsopt.sim.world import SimulatedSystem
+    from uvsopt.viz.meshcat import Viewer
+
+    world, q0 = build_world(json.loads((run_dir / "scenario.json").read_text()))
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng(0))
+    for _ in range(5):
+        system.command(np.full(world.n_joints, 0.002))
+    red, green = np.zeros((120, 160, 3), np.uint8), np.zeros((120, 160, 3), np.uint8)
+    red[:, :, 2], green[:, :, 1] = 230, 230  # BGR frames
+    viewer = Viewer(world)
+    viewer.record(system.log, s_goal=world.true_features(q0), images={0: red, 3: green})
+    page = viewer.save_html(tmp_path / "frames.html")
+    browser.navigate(page.as_uri())
+    browser.wait_for("window.uvsopt !== undefined && window.uvsopt.ready")
+    browser.evaluate(_JS_HELPERS)
+    frame = ["meshcat", "uvsopt", "camera", "image", "frame"]
+
+    browser.evaluate("viewer.animator.pause(); viewer.animator.seek(0); window.__frames(3)")
+    first = browser.screenshot()
+    # The red frame is drawn (the scene has no other saturated red), and it is that node.
+    assert _dominant(first, 0) > 300, "the first camera frame is not on the image plane"
+    assert _changed_pixels(first, _hide(browser, [*frame, "f0"])) > 300
+    duration = browser.evaluate("viewer.animator.duration")
+    browser.evaluate(f"viewer.animator.seek({duration}); window.__frames(3)")
+    last = browser.screenshot()
+    Image.fromarray(last).save(tmp_path / "frames.png")
+    assert _dominant(last, 1) > 300 and _dominant(last, 0) < 0.1 * _dominant(first, 0), \
+        "at the end the second frame should replace the first"
+
+
 @pytest.mark.parametrize(("ci", "outcome"), [
     ("true", pytest.fail.Exception), ("1", pytest.fail.Exception),
     ("", pytest.skip.Exception), ("false", pytest.skip.Exception),

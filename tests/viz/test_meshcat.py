@@ -458,3 +458,109 @@ def test_obstacle_with_two_vertices_is_a_bar(world_q0: tuple[World, np.ndarray])
     np.testing.assert_allclose(np.linalg.norm(bar[:3, 0]),
                                np.linalg.norm(edge.polygon[1] - edge.polygon[0]), atol=1e-6)
     assert f"{ROOT}/camera/image/obstacle/o0/e0" in {c["path"] for c in commands}
+
+
+# --------------------------------------------------------------------------- camera frames
+
+
+def _object(commands: list[dict[str, Any]], path: str) -> dict[str, Any]:
+    found = [c["object"] for c in commands if c["type"] == "set_object" and c["path"] == path]
+    assert found, f"no object at {path}"
+    return found[-1]
+
+
+def test_camera_frames_are_textures_on_the_image_plane(world_q0: tuple[World, np.ndarray]) -> None:
+    world, q0 = world_q0
+    cam = world.camera
+    log = _log(world, q0, 6)
+    red = np.zeros((240, 320, 3), np.uint8)
+    red[:, :, 2] = 200
+    red[:40, :60] = 255  # a white top-left corner: which way up the texture goes
+    green = np.zeros((120, 160, 3), np.uint8)
+    green[:, :, 1] = 180
+    viewer = Viewer(world)
+    viewer.record(log, s_goal=world.true_features(q0), images={0: red, 3: green})
+    html = viewer.static_html()
+    commands, clips = _commands(html), _clips(_commands(html))
+    assert _meta(html)["image_steps"] == [0, 3]
+
+    for k, (image, shown) in enumerate(((red, [1, 1, 1, 0, 0, 0]), (green, [0, 0, 0, 1, 1, 1]))):
+        path = f"{ROOT}/camera/image/frame/f{k}"
+        obj = _object(commands, path)
+        (geometry,) = obj["geometries"]
+        assert geometry["type"] == "PlaneGeometry"
+        # The plane spans the image: W / fx and H / fy times its depth.
+        T = _transform(commands, path)
+        depth = T[2, 3]
+        assert geometry["width"] == pytest.approx(cam.width / cam.fx * depth, rel=1e-6)
+        assert geometry["height"] == pytest.approx(cam.height / cam.fy * depth, rel=1e-6)
+        # The texture is the frame (JPEG, so within a few grey levels).
+        url = obj["images"][0]["url"]
+        assert url.startswith("data:image/jpeg;base64,")
+        import cv2
+
+        back = cv2.imdecode(np.frombuffer(base64.b64decode(url.split(",", 1)[1]), np.uint8),
+                            cv2.IMREAD_COLOR)
+        assert back.shape == image.shape
+        assert np.abs(back.astype(int) - image.astype(int)).mean() < 3.0
+        _, visible = _track(clips[path], "visible")
+        np.testing.assert_array_equal(visible, shown)
+
+    # Texture coordinates: the plane's local (-w/2, +h/2) corner (the frame's top-left texel)
+    # lies on the ray of pixel (0, 0), and (+w/2, -h/2) on that of pixel (W, H).
+    geometry = _object(commands, f"{ROOT}/camera/image/frame/f0")["geometries"][0]
+    T = _transform(commands, f"{ROOT}/camera/image/frame/f0")
+    w, h = geometry["width"], geometry["height"]
+    corners = (((-w / 2, h / 2), (0.0, 0.0)), ((w / 2, -h / 2), (cam.width, cam.height)))
+    for local, (u, v) in corners:
+        X = T @ np.array([local[0], local[1], 0.0, 1.0])
+        np.testing.assert_allclose(X[:2] / X[2], [(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy],
+                                   atol=1e-6)
+
+
+def test_frames_need_step_indices_and_uint8_images(world_q0: tuple[World, np.ndarray]) -> None:
+    world, q0 = world_q0
+    log = _log(world, q0, 3)
+    ok = np.zeros((10, 10, 3), np.uint8)
+    for images, error, words in (
+        ({5: ok}, InputError, "[0, 2]"),
+        ({"0": ok}, InputTypeError, "step indices"),
+        ({0: ok.astype(float)}, InputTypeError, "uint8"),
+        ({0: ok[:, :, :2]}, InputTypeError, "(h, w, 3)"),
+        ([ok], InputTypeError, "mapping"),
+    ):
+        with pytest.raises(error, match=re.escape(words)):
+            Viewer(world).record(log, s_goal=world.true_features(q0), images=images)
+
+
+def test_record_scene_shows_the_frames_of_a_world_seen_through_pixels(tmp_path: Path) -> None:
+    from uvsopt.viz.replay import camera_images
+
+    world, q0 = build_world(load_scenario("video_replay"))
+    assert camera_images(build_world(load_scenario("broyden_wam4"))[0], [np.eye(4)], 5) == {}
+    system = SimulatedSystem(world, q0, rng=np.random.default_rng(0))
+    for _ in range(6):
+        system.command(np.full(world.n_joints, 0.01))
+    page = record_scene(tmp_path / "scene.html", world, system.log,
+                        s_goal=world.true_features(q0), n_images=3)
+    html = page.read_text()
+    assert _meta(html)["image_steps"] == [0, 3, 6]
+    commands = _commands(html)
+    url = _object(commands, f"{ROOT}/camera/image/frame/f2")["images"][0]["url"]
+    import cv2
+
+    shown = cv2.imdecode(np.frombuffer(base64.b64decode(url.split(",", 1)[1]), np.uint8),
+                         cv2.IMREAD_COLOR)
+    # The last texture is the frame rendered at the last logged camera pose, half size: nearer
+    # it than to the first frame's (JPEG blurs the textured background; compare smoothed).
+    def smooth_half(pose: np.ndarray) -> np.ndarray:
+        frame = world.renderer.render(pose).image
+        half = cv2.resize(frame, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        return cv2.GaussianBlur(half, (5, 5), 0).astype(int)
+
+    last, first = smooth_half(system.log[-1].camera_pose), smooth_half(system.log[0].camera_pose)
+    seen = cv2.GaussianBlur(shown, (5, 5), 0).astype(int)
+    assert seen.shape == last.shape
+    assert last.std() > 10, "the rendered frame should show the scene, not a flat colour"
+    err_last, err_first = np.abs(seen - last).mean(), np.abs(seen - first).mean()
+    assert err_last < 6.0 and err_last < 0.1 * err_first, (err_last, err_first)

@@ -14,7 +14,9 @@ What the scene holds (node paths under ``/meshcat/uvsopt``):
 - ``camera``: the camera frame and its viewing frustum from K and the image size, closed by the
   image plane, on which the current camera image is drawn as 3-D marks: the measured target
   points, their true projections, the goal image, replaced outlier points, the obstacle polygon
-  and its tracked vertices, the image border and the FOV margin band.
+  and its tracked vertices, the image border and the FOV margin band. A run seen through
+  pixels also shows its rendered camera frames on that plane (``camera/image/frame``), each
+  from its step until the next one's.
 - ``goal_camera``, ``trail``, ``plan``: the camera at the goal configuration, the path of the
   camera centre over the run, and end-effector paths and trees (planned path, RRT trees).
 
@@ -36,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pinocchio
 from numpy.typing import NDArray
@@ -109,6 +112,35 @@ _LEGEND = (
 
 
 # --------------------------------------------------------------------------- geometry helpers
+
+
+class _PlaneGeometry(mg.Geometry):
+    """A flat rectangle of ``width`` x ``height`` (m) in its local x-y plane, centred on the
+    origin, whose texture's top row is at local +y (three.js's PlaneGeometry)."""
+
+    def __init__(self, width: float, height: float) -> None:
+        super().__init__()
+        self.width, self.height = float(width), float(height)
+
+    def lower(self, object_data: Any) -> dict[str, Any]:
+        return {"uuid": self.uuid, "type": "PlaneGeometry", "width": self.width,
+                "height": self.height, "widthSegments": 1, "heightSegments": 1}
+
+
+class _JpegImage(mg.Image):
+    """An image texture's picture as JPEG bytes (a camera frame is a tenth of its PNG)."""
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__()
+        self.data = data
+
+    def lower(self, object_data: Any) -> dict[str, Any]:
+        return {"uuid": self.uuid,
+                "url": "data:image/jpeg;base64," + base64.b64encode(self.data).decode("ascii")}
+
+
+#: JPEG quality of the camera frames drawn on the image plane.
+FRAME_JPEG_QUALITY = 85
 
 
 def _translation(p: Array) -> Array:
@@ -376,6 +408,7 @@ class Viewer:
         paths: Mapping[str, Any] | None = None,
         trees: Mapping[str, Any] | None = None,
         replaced: Any = None,
+        images: Mapping[int, Any] | None = None,
         fps: float = 30.0,
         max_frames: int = 300,
     ) -> None:
@@ -396,6 +429,10 @@ class Viewer:
             Trees as segments in the world (m), e.g. ``{"start tree": edges}``.
         replaced : array_like, shape (T, M), optional
             Per step, the replaced outlier features (px), NaN where nothing was replaced.
+        images : mapping of int to ndarray (h, w, 3) or (h, w) uint8, optional
+            Camera frames (BGR or grey, any size) by step index: each is drawn on the image
+            plane from its step until the next frame's step (a run through pixels passes its
+            rendered frames; :func:`~uvsopt.viz.replay.record_scene` does so by itself).
         fps : float
             Frames per second of the animation.
         max_frames : int
@@ -419,7 +456,7 @@ class Viewer:
             s_true=as_array([r.s_true for r in log], "log[].s_true", (None, M), allow_nan=True),
             camera_pose=as_array([r.camera_pose for r in log], "log[].camera_pose", (None, 4, 4)),
             s_goal=s_goal, q_goal=q_goal, paths=paths, trees=trees, replaced=replaced,
-            fps=fps, max_frames=max_frames,
+            images=images, fps=fps, max_frames=max_frames,
         )
 
     def static_html(self) -> str:
@@ -474,7 +511,7 @@ class Viewer:
     def record_arrays(
         self, *, q: Array, s: Array, s_true: Array, camera_pose: Array, s_goal: Any,
         q_goal: Any, paths: Mapping[str, Any] | None, trees: Mapping[str, Any] | None,
-        replaced: Any, fps: float, max_frames: int,
+        replaced: Any, fps: float, max_frames: int, images: Mapping[int, Any] | None = None,
     ) -> None:
         """:meth:`record` from recorded arrays (q (T, N), s and s_true (T, M), camera_pose
         (T, 4, 4)) instead of a run's log: what a replay of a saved run draws."""
@@ -493,6 +530,7 @@ class Viewer:
         trees = _check_named(trees, "trees", (None, 2, 3), min_rows=0)
         check_positive(fps, "fps")
         check_positive(max_frames, "max_frames", integer=True)
+        frame_images = _check_images(images, n_steps)
 
         self._ensure_scene(q[0], camera_pose[0])
         frames = _frame_indices(n_steps, int(max_frames))
@@ -506,12 +544,46 @@ class Viewer:
                 track = tracks.setdefault(path, _Track())
                 track.poses.append(T)
                 track.visible.append(visible)
+        tracks.update(self._draw_images(frame_images, frames))
         self._draw_static_extras(camera_pose[frames, :3, 3], q_goal, paths, trees)
         self._vis.set_animation(self._animation(tracks, float(fps)), play=True, repetitions=1)
         self._meta.update(
             n_steps=int(n_steps), n_frames=len(frames), fps=float(fps),
             frame_steps=frames.tolist(), paths=sorted(paths), trees=sorted(trees),
+            image_steps=sorted(frame_images),
         )
+
+    def _draw_images(
+        self, images: Mapping[int, NDArray[np.uint8]], frames: NDArray[np.int64]
+    ) -> dict[str, _Track]:
+        """Textured planes of the camera frames; each shown from its step to the next one's."""
+        self._node("camera/image/frame").delete()
+        if not images:
+            return {}
+        cam = self.world.camera
+        # The plane spans the image on the drawn image plane, just in front of the backdrop;
+        # turning it half a turn about x puts the texture's top row at image v = 0.
+        corner0, corner1 = self._plane(np.array([[0.0, 0.0], [cam.width, cam.height]]),
+                                       offset=0.003)
+        width, height = corner1[:2] - corner0[:2]
+        pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        pose[:3, 3] = 0.5 * (corner0 + corner1)
+        steps = sorted(images)
+        ends = steps[1:] + [np.iinfo(np.int64).max]
+        out: dict[str, _Track] = {}
+        for k, (step, end) in enumerate(zip(steps, ends, strict=True)):
+            ok, jpeg = cv2.imencode(".jpg", images[step],
+                                    [int(cv2.IMWRITE_JPEG_QUALITY), FRAME_JPEG_QUALITY])
+            if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
+                raise UvsoptError(f"images[{step}]: OpenCV could not encode it as JPEG")
+            path = f"camera/image/frame/f{k}"
+            self._node(path).set_object(
+                _PlaneGeometry(width, height),
+                mg.MeshBasicMaterial(map=mg.ImageTexture(image=_JpegImage(jpeg.tobytes()))),
+            )
+            out[path] = _Track(poses=[pose] * len(frames),
+                                visible=[bool(step <= i < end) for i in frames])
+        return out
 
     def _animation(self, tracks: Mapping[str, _Track], fps: float) -> mcanim.Animation:
         anim = mcanim.Animation(default_framerate=fps)
@@ -849,6 +921,31 @@ def _check_named(
         if len(arr) < min_rows:
             raise InputError(f"{name}[{key!r}] needs at least {min_rows} rows, got {len(arr)}")
         out[key] = arr
+    return out
+
+
+def _check_images(images: Mapping[int, Any] | None, n_steps: int) -> dict[int, NDArray[np.uint8]]:
+    if images is None:
+        return {}
+    if not isinstance(images, Mapping):
+        raise InputTypeError(
+            f"images must be a mapping of step index to uint8 image, got {type(images).__name__}"
+        )
+    out: dict[int, NDArray[np.uint8]] = {}
+    for step, image in images.items():
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)):
+            raise InputTypeError(f"images keys must be step indices (int), got {step!r}")
+        if not 0 <= int(step) < n_steps:
+            raise InputError(
+                f"images keys must be step indices in [0, {n_steps - 1}], got {int(step)}"
+            )
+        arr = np.asarray(image)
+        if arr.dtype != np.uint8 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)):
+            raise InputTypeError(
+                f"images[{int(step)}] must be a uint8 array (h, w, 3) or (h, w), got "
+                f"{arr.dtype} {arr.shape}"
+            )
+        out[int(step)] = arr
     return out
 
 

@@ -22,7 +22,7 @@ from uvsopt.errors import InputError
 from uvsopt.sim.world import World
 from uvsopt.viz.meshcat import Viewer
 
-__all__ = ["record_scene", "replay"]
+__all__ = ["camera_images", "record_scene", "replay"]
 
 logger = logging.getLogger(__name__)
 
@@ -41,11 +41,15 @@ def record_scene(
     replaced: Any = None,
     fps: float = 30.0,
     max_frames: int = 300,
+    n_images: int = 24,
 ) -> Path:
     """Write a run's recorded scene as one self-contained page (``DIR/scene.html``).
 
     What every runner calls; no server is started. Arguments are those of
-    :meth:`Viewer.record`.
+    :meth:`Viewer.record`; when the world sees through pixels (a
+    :class:`~uvsopt.sim.pixels.PixelWorld`), ``n_images`` of its camera frames, evenly spaced
+    over the run, are rendered again from the logged poses (rendering is deterministic) and
+    shown on the camera's image plane.
 
     Returns
     -------
@@ -53,9 +57,32 @@ def record_scene(
         The page written.
     """
     viewer = Viewer(world)
+    images = camera_images(world, [r.camera_pose for r in log], n_images)
     viewer.record(log, s_goal=s_goal, q_goal=q_goal, paths=paths, trees=trees,
-                  replaced=replaced, fps=fps, max_frames=max_frames)
+                  replaced=replaced, images=images, fps=fps, max_frames=max_frames)
     return viewer.save_html(path)
+
+
+def camera_images(
+    world: World, camera_poses: Sequence[Any], n_images: int, scale: float = 0.5
+) -> dict[int, NDArray[np.uint8]]:
+    """Rendered camera frames at ``n_images`` steps spread evenly over a run (first and last
+    kept), by step index, at ``scale`` of the camera's size; empty for a world that renders no
+    frames (one that is not a :class:`~uvsopt.sim.pixels.PixelWorld`) or ``n_images`` = 0."""
+    from uvsopt.sim.pixels import PixelWorld
+
+    if not isinstance(world, PixelWorld) or n_images <= 0 or len(camera_poses) == 0:
+        return {}
+    import cv2
+
+    picks = np.unique(np.linspace(0, len(camera_poses) - 1, min(n_images, len(camera_poses)))
+                      .round().astype(int))
+    out: dict[int, NDArray[np.uint8]] = {}
+    for i in picks:
+        image = world.renderer.render(np.asarray(camera_poses[i], np.float64)).image
+        out[int(i)] = np.asarray(cv2.resize(image, None, fx=scale, fy=scale,
+                                            interpolation=cv2.INTER_AREA), np.uint8)
+    return out
 
 
 def _load_run(run_dir: Path) -> tuple[World, dict[str, Array]]:
@@ -123,6 +150,7 @@ def replay(
         camera_pose=as_array(arrays["camera_pose"], "camera_pose", (None, 4, 4)),
         s_goal=arrays["s_goal"], q_goal=arrays.get("q_goal"), paths=None, trees=None,
         replaced=arrays.get("replaced"), fps=fps, max_frames=max_frames,
+        images=camera_images(world, list(arrays["camera_pose"]), 24),
     )
     url = viewer.open()
     if not block:
