@@ -162,3 +162,38 @@ def test_tag_bitmap_is_the_family_code_with_a_black_border():
 def test_bad_input_names_the_argument(call, match):
     with pytest.raises(InputError, match=match):
         call()
+
+
+@pytest.mark.parametrize("name", ["occlusion_demo_pixels", "occlusion_demo_ur5_pixels"])
+def test_the_arm_never_enters_its_own_eye_in_hand_view(name: str) -> None:
+    """The renderer draws no robot links; this holds because in the pixel scenarios no link
+    is ever in the camera's view: points filling each link's bounding box, at the start and at
+    200 configurations within +-0.3 rad of it (wider than the memory's box), all project
+    outside the image or lie behind the camera. A scene change that breaks this fails here."""
+    import pinocchio
+
+    from uvsopt.scenario import load_scenario
+    from uvsopt.sim.setup import build_world
+
+    world, q0 = build_world(load_scenario(name, {"pixels.enabled": False}))
+    robot, cam = world.robot, world.camera
+    geometry = robot.collision_model
+    data, gdata = robot.model.createData(), geometry.createData()
+    rng = np.random.default_rng(3)
+    boxes = []
+    for g in geometry.geometryObjects:
+        g.geometry.computeLocalAABB()
+        lo, hi = np.array(g.geometry.aabb_local.min_), np.array(g.geometry.aabb_local.max_)
+        assert np.all(np.isfinite(lo)) and np.all(hi > lo), g.name
+        boxes.append(lo + (hi - lo) * rng.random((400, 3)))
+    assert len(boxes) >= 5
+    for k in range(201):
+        q = q0 if k == 0 else q0 + rng.uniform(-0.3, 0.3, len(q0))
+        pinocchio.forwardKinematics(robot.model, data, q)
+        pinocchio.updateGeometryPlacements(robot.model, data, geometry, gdata)
+        T = world.camera_pose(q)
+        for M, V in zip(gdata.oMg, boxes, strict=True):
+            Pc = (V @ M.rotation.T + M.translation - T[:3, 3]) @ T[:3, :3]
+            front = Pc[:, 2] > 1e-3
+            if front.any():
+                assert not cam.in_image(cam.project(Pc[front])).any(), (k, q)
