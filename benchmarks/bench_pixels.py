@@ -21,6 +21,11 @@ Then the exactness check: one tag at 100 random poses under asymmetric intrinsic
 fy 598, cx 318.3, cy 243.7), rendered by MuJoCo and by the OpenCV fallback and detected; the
 corner errors against the projection of the true corners (median and max, pixels).
 
+Last, the obstacle's vertex tags (``pixels.obstacle_tag_size=0.012``): the flagship's triangle
+with a 12 mm tag on each vertex, at the start and at random configurations within +-0.1 rad,
+each frame tracked afresh by both renderers; the tracked centres against the vertices' true
+projections (median and max, pixels, over the vertices read).
+
 The bars: render <= 25 ms, track_flow <= 3 ms, track_detect <= 8 ms, loop_step_pixels
 <= 35 ms; corner error median <= 0.15 px, max <= 0.5 px.
 """
@@ -175,6 +180,28 @@ def exactness(n: int) -> dict[str, dict[str, float]]:
     return out
 
 
+def obstacle_exactness(n: int) -> dict[str, dict[str, float]]:
+    """Vertex errors (px) of the flagship's triangle read from its vertex tags, per renderer."""
+    out = {}
+    for backend in ("mujoco", "opencv"):
+        world, q0 = build_world(load_scenario(SCENARIO, [
+            "pixels.obstacle_tag_size=0.012", f'pixels.renderer="{backend}"']))
+        rng = np.random.default_rng(0)
+        errors = []
+        for k in range(n + 1):
+            q = q0 + (rng.uniform(-0.1, 0.1, len(q0)) if k else 0.0)
+            world.obstacle_vision.reset()
+            so = np.concatenate(world.read(q).s_obstacles)
+            true = np.concatenate(world.true_obstacle_features(q))
+            errors.append(np.linalg.norm((so - true).reshape(-1, 2), axis=1))
+        e = np.concatenate(errors)
+        seen = np.isfinite(e)
+        out[world.renderer.backend] = {"median_px": float(np.median(e[seen])),
+                                       "max_px": float(e[seen].max()),
+                                       "read": int(seen.sum()), "vertices": int(e.size)}
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames and steps")
@@ -195,6 +222,7 @@ def main() -> int:
                            "loop_px": time_loop(world, q0, q_goal, n_steps, clock),
                            "loop_plain": time_loop(plain, q0, q_goal, n_steps, clock)}
         exact = exactness(n_exact)
+        obstacle_exact = obstacle_exactness(n_exact // 5)
     reads = timed["cpu"]
     loop_px, loop_plain = reads["loop_px"], reads["loop_plain"]
     proj = float(np.median(reads["projection"]))
@@ -224,9 +252,13 @@ def main() -> int:
     for backend, e in exact.items():
         print(f"exactness {backend:<7}: corner error median {e['median_px']:.3f} px, max "
               f"{e['max_px']:.3f} px over {e['poses']} poses ({e['missed']} missed)")
+    for backend, e in obstacle_exact.items():
+        print(f"obstacle vertex tags {backend:<7}: vertex error median {e['median_px']:.3f} px, "
+              f"max {e['max_px']:.3f} px over {e['read']} of {e['vertices']} vertices read")
     if args.out:
         meta = {"machine": platform.platform(), "python": platform.python_version(),
                 "renderer": world.renderer.backend, "exactness": exact,
+                "obstacle_exactness": obstacle_exact,
                 "clock": "process CPU time", "wall_clock_medians_s": wall,
                 "load_average": os.getloadavg()}
         with open(args.out, "w") as fh:

@@ -121,6 +121,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "pixels.distractor_ids": ("", "tag36h11 codes of the distractors (point i's tag is code i)"),
     "pixels.cover": ("m", "vertices of a polygon drawn in front of the target that no model "
                      "knows of (start-camera frame; empty: none): partial covering"),
+    "pixels.obstacle_tag_size": ("m", "side of a tag36h11 tag stuck on each tracked obstacle "
+                                 "vertex, whose tracked centre is that vertex's reading (0: the "
+                                 "vertices' projections plus the tracker's noise)"),
     "timing.frame_period_s": ("s", "camera frame period: one servo step per frame; a joint step "
                               "is the velocity step / period held over the frame"),
     "timing.latency_frames": ("frames", "the camera delivers the frame captured this many "

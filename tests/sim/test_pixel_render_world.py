@@ -131,3 +131,54 @@ def test_the_flagships_through_pixels_track_every_tag_at_the_start(scenario):
     # the triangle is in view and is read (its vertices carry no markers: projection + noise)
     for so, true in zip(reading.s_obstacles, world.true_obstacle_features(q0), strict=True):
         np.testing.assert_allclose(so, true, atol=5 * world.tracker.settings.noise_px)
+
+
+@pytest.mark.parametrize("renderer", ["mujoco", "opencv"])
+def test_obstacle_vertices_are_read_from_their_tags_in_the_image(renderer):
+    world, q0 = build_world(load_scenario("occlusion_demo_pixels", [
+        "pixels.obstacle_tag_size=0.012", f'pixels.renderer="{renderer}"',
+    ]))
+    print(f"renderer asked {renderer}, running {world.renderer.backend}")
+    scene = world.pixel_scene
+    # one tag per tracked vertex, centred on it, with codes no target or distractor tag has
+    (obstacle,) = world.scene.obstacles
+    np.testing.assert_allclose([t.center for t in scene.obstacle_tags], obstacle.tracked_points)
+    ids = [t.tag_id for t in scene.obstacle_tags]
+    assert not set(ids) & {t.tag_id for t in scene.tags} and len(set(ids)) == len(ids)
+    assert world.obstacle_vision is not None
+    # no noise is drawn for them: the readings are the tracked tag centres, sub-pixel exact
+    reading = world.read(q0)
+    (so,) = reading.s_obstacles
+    (true,) = world.true_obstacle_features(q0)
+    assert np.isfinite(so).all()
+    np.testing.assert_allclose(so, true, atol=0.35)
+    # the target is still read as before
+    np.testing.assert_allclose(reading.s, world.true_features(q0), atol=0.35)
+    # a vertex whose tag leaves the image is not read (NaN), the others still are
+    world.obstacle_vision.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        q = q0 + rng.uniform(-0.15, 0.15, len(q0))
+        true = world.true_obstacle_features(q)[0].reshape(-1, 2)
+        inside = world.camera.in_image(true, margin=40.0)
+        if inside.any() and not world.camera.in_image(true, margin=-40.0).all():
+            break
+    world.obstacle_vision.reset()
+    (so,) = world.read(q).s_obstacles
+    so = so.reshape(-1, 2)
+    far_out = ~world.camera.in_image(true, margin=-40.0)
+    assert np.isnan(so[far_out]).all()
+    np.testing.assert_allclose(so[inside], true[inside], atol=0.35)
+    # the report counts every vertex read so far against the vertices' true projections
+    system = SimulatedSystem(world, q0, rng=0)  # its first reading is a third frame
+    m = world.report(system.log)
+    assert m["obstacle_vertex_reads"] == 9 and m["obstacle_pixel_error_max_px"] < 0.35
+
+
+def test_without_obstacle_tags_the_vertices_are_their_projections_plus_noise():
+    world, q0 = build_world(load_scenario("occlusion_demo_pixels"))
+    assert world.obstacle_vision is None and world.pixel_scene.obstacle_tags == ()
+    a = world.read(q0, rng=5).s_obstacles[0]
+    b = world.read(q0, rng=5).s_obstacles[0]
+    np.testing.assert_array_equal(a, b)  # the same noise draw: not from an image
+    assert "obstacle_vertex_reads" not in world.report(SimulatedSystem(world, q0, rng=0).log)

@@ -63,6 +63,9 @@ class PixelSettings:
         controller know of (a cable, a hand): it covers tags, and the judge does not count it.
     seed : int
         Seed of the background texture.
+    obstacle_tag_size : float
+        Side (m) of a tag stuck on each tracked obstacle vertex; the tag tracker's centre of it
+        is that vertex's reading. 0: the vertices' projections plus the tracker's noise.
     """
 
     renderer: str = "auto"
@@ -74,6 +77,7 @@ class PixelSettings:
     distractor_ids: tuple[int, ...] = ()
     cover: Array | None = None
     seed: int = 0
+    obstacle_tag_size: float = 0.0
 
     def __post_init__(self) -> None:
         check_choice(self.renderer, "pixels.renderer", RENDERERS)
@@ -81,6 +85,7 @@ class PixelSettings:
         check_positive(self.detect_every, "pixels.detect_every", integer=True)
         check_positive(self.gate_px, "pixels.gate_px")
         check_positive(self.outlier_px, "pixels.outlier_px")
+        check_positive(self.obstacle_tag_size, "pixels.obstacle_tag_size", allow_zero=True)
 
 
 @dataclass
@@ -133,13 +138,26 @@ class PixelWorld(World):
             viewpoint,
             tag_size=pixels.tag_size, distractors=pixels.distractors,
             distractor_ids=pixels.distractor_ids, seed=pixels.seed,
+            obstacle_tag_size=pixels.obstacle_tag_size,
+            obstacle_tracked=tuple(o.tracked for o in scene.obstacles),
         )
         self.renderer: Renderer = make_renderer(camera, self.pixel_scene, pixels.renderer)
         self.vision = AprilTagTracker(
             [t.tag_id for t in self.pixel_scene.tags[: scene.n_points]],
             AprilTagTrackerSettings(detect_every=pixels.detect_every, gate_px=pixels.gate_px),
         )
+        # the obstacles' vertex tags, tracked by a tracker of their own (their readings are the
+        # obstacle features, not target features)
+        self.obstacle_vision: AprilTagTracker | None = None
+        if self.pixel_scene.obstacle_tags:
+            self.obstacle_vision = AprilTagTracker(
+                [t.tag_id for t in self.pixel_scene.obstacle_tags],
+                AprilTagTrackerSettings(detect_every=pixels.detect_every,
+                                        gate_px=pixels.gate_px),
+            )
         self.n_reads = 0
+        self._obstacle_err: list[Array] = []
+        self._obstacle_lost: list[NDArray[np.bool_]] = []
         self._writers: list[Any] = []
         self._recorded: list[Array] = []
 
@@ -160,11 +178,20 @@ class PixelWorld(World):
             outlier = err > self.pixels.outlier_px
         noise = self.tracker.settings.noise_px
         obstacles = []
-        for so in self.true_obstacle_features(q):
-            so = so + (rng.normal(0.0, noise, so.shape) if noise > 0 else 0.0)
-            seen = self.camera.in_image(so.reshape(-1, 2))
-            so[np.repeat(~seen, 2)] = np.nan
-            obstacles.append(so)
+        if self.obstacle_vision is not None:
+            tracked = np.asarray(self.obstacle_vision.track(image), float)
+            ends = np.cumsum([0, *(2 * v for v in self.obstacle_sizes)])
+            obstacles = [tracked[a:b].copy() for a, b in zip(ends[:-1], ends[1:], strict=True)]
+            truth = np.concatenate(self.true_obstacle_features(q)).reshape(-1, 2)
+            self._obstacle_err.append(np.linalg.norm(tracked.reshape(-1, 2) - truth, axis=1))
+            self._obstacle_lost.append(~np.isfinite(tracked.reshape(-1, 2)).all(axis=1)
+                                       & self.camera.in_image(truth))
+        else:
+            for so in self.true_obstacle_features(q):
+                so = so + (rng.normal(0.0, noise, so.shape) if noise > 0 else 0.0)
+                seen = self.camera.in_image(so.reshape(-1, 2))
+                so[np.repeat(~seen, 2)] = np.nan
+                obstacles.append(so)
         self.n_reads += 1
         for writer in self._writers:
             writer.write(image)
@@ -190,6 +217,8 @@ class PixelWorld(World):
             self._writers.append(writer)
         self._recorded = []
         self.vision.reset()
+        if self.obstacle_vision is not None:
+            self.obstacle_vision.reset()
 
     def stop_recording(self) -> Array:
         """Close the videos; the features (frames, M) tracked live from the recorded frames."""
@@ -234,6 +263,18 @@ class PixelWorld(World):
             "image_outlier_steps": int(((err > self.pixels.outlier_px) & tracked).any(1).sum()),
             "image_lost_points": int(lost.sum()),
         }
+        if self._obstacle_err:
+            # every frame read (memory, goal, servo), obstacle vertex tags against the true
+            # projections of the vertices
+            oe = np.concatenate(self._obstacle_err)
+            seen = np.isfinite(oe)
+            metrics.update(
+                obstacle_pixel_error_median_px=float(np.median(oe[seen])) if seen.any() else None,
+                obstacle_pixel_error_max_px=float(oe[seen].max()) if seen.any() else None,
+                obstacle_image_outliers=int((oe[seen] > self.pixels.outlier_px).sum()),
+                obstacle_vertices_lost=int(np.concatenate(self._obstacle_lost).sum()),
+                obstacle_vertex_reads=int(oe.size),
+            )
         if out_dir is not None:
             if log:
                 picks = np.unique(np.linspace(0, len(log) - 1, min(n_frames, len(log)))
@@ -285,6 +326,7 @@ def pixel_world(
         detect_every=table["detect_every"], gate_px=table["gate_px"],
         outlier_px=table["outlier_px"], distractors=tuple(centres),
         distractor_ids=tuple(int(i) for i in table["distractor_ids"]), cover=cover,
+        obstacle_tag_size=table["obstacle_tag_size"],
     )
     return PixelWorld(robot, camera, scene, pixels=settings, viewpoint=start_camera[:3, 3],
                       mount=mount, tracker=tracker)

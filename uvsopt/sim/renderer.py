@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt._validation import as_array, check_choice
+from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError, UvsoptError
 from uvsopt.sim.camera import PinholeCamera
 from uvsopt.sim.markers import TAG_CELLS, TagPlacement, place_tags, plate_axes, tag_bitmap
@@ -61,6 +61,8 @@ _PLATE_GAP = 5e-4
 _OBSTACLE_THICKNESS = 2e-3
 # A two-vertex obstacle (a bar seen edge-on, a cable) is a capsule of this radius.
 _BAR_RADIUS = 3e-3
+# A tag on an obstacle sits this far in front of the obstacle's surface (no z-fighting).
+_TAG_LIFT = 5e-4
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,13 @@ class PixelScene:
         Obstacle polygons (V >= 3) or bars (V == 2).
     obstacle_colour : (int, int, int)
         (B, G, R).
+    obstacle_tags : tuple of TagPlacement
+        Tags centred on the tracked vertices of the first ``n_tagged_obstacles`` obstacles, in
+        each one's plane, facing the viewpoint; those obstacles are drawn just behind their
+        plane.
+    n_tagged_obstacles : int
+    viewpoint : ndarray (3,)
+        The point the scene is seen from (which side tags face).
     """
 
     tags: tuple[TagPlacement, ...]
@@ -109,6 +118,9 @@ class PixelScene:
     obstacles: tuple[Array, ...] = ()
     obstacle_colour: tuple[int, int, int] = (60, 60, 200)
     n_target_tags: int = field(default=0)
+    obstacle_tags: tuple[TagPlacement, ...] = ()
+    n_tagged_obstacles: int = 0
+    viewpoint: Array = field(default_factory=lambda: np.zeros(3))
 
 
 def pixel_scene(
@@ -120,6 +132,8 @@ def pixel_scene(
     distractors: tuple[Array, ...] = (),
     distractor_ids: tuple[int, ...] = (),
     seed: int = 0,
+    obstacle_tag_size: float = 0.0,
+    obstacle_tracked: tuple[tuple[int, ...], ...] = (),
 ) -> PixelScene:
     """The scene a camera renders: tags on the target points, plate, wall and obstacles.
 
@@ -139,8 +153,14 @@ def pixel_scene(
         Their codes (a repeated target code is a true look-alike).
     seed : int
         Seed of the background's texture.
+    obstacle_tag_size : float
+        Side (m) of a tag centred on each tracked vertex of the first ``len(obstacle_tracked)``
+        obstacles; 0: none. Codes follow the largest code used by the target and distractors.
+    obstacle_tracked : tuple of tuple of int
+        Per obstacle, the indices of its tracked vertices.
     """
     P = as_array(target, "target", (None, 3))
+    check_positive(obstacle_tag_size, "obstacle_tag_size", allow_zero=True)
     tags = place_tags(P, viewpoint, tag_size)
     if len(distractors) != len(distractor_ids):
         raise InputError(
@@ -171,6 +191,18 @@ def pixel_scene(
     reach = 1.5 * float(np.linalg.norm(C - origin)) + 0.6
     wall = quad(np.array([-reach, -reach]), np.array([reach, reach]), 0.3)
     texture = make_texture((512, 512), rng=np.random.default_rng([seed, 7]))
+    obstacle_tags: list[TagPlacement] = []
+    if obstacle_tag_size > 0:
+        next_id = max(t.tag_id for t in tags + extra) + 1
+        for k, tracked in enumerate(obstacle_tracked):
+            O = as_array(obstacles[k], f"obstacles[{k}]", (None, 3))
+            ox, oy, _ = plate_axes(O, C)
+            # centred on the vertex, in the obstacle's plane (the renderer draws that obstacle
+            # just behind its plane), so the tag's centre projects exactly where the vertex does
+            for i in tracked:
+                obstacle_tags.append(TagPlacement(next_id, O[i].copy(), ox, oy,
+                                                  float(obstacle_tag_size)))
+                next_id += 1
     return PixelScene(
         tags=tags + extra,
         plate=plate,
@@ -178,6 +210,9 @@ def pixel_scene(
         background_texture=texture,
         obstacles=tuple(as_array(o, f"obstacles[{i}]", (None, 3)) for i, o in enumerate(obstacles)),
         n_target_tags=len(tags),
+        obstacle_tags=tuple(obstacle_tags),
+        n_tagged_obstacles=len(obstacle_tracked) if obstacle_tags else 0,
+        viewpoint=C.copy(),
     )
 
 
@@ -222,8 +257,15 @@ def _quad_geom(name: str, corners: Array, material: str) -> str:
     )
 
 
-def _obstacle_xml(i: int, P: Array, rgba: str) -> tuple[str, str]:
-    """(asset, geom) XML of obstacle i: a thin prism on its polygon, or a capsule for a bar."""
+def _obstacle_xml(i: int, P: Array, rgba: str, away: Array | None = None) -> tuple[str, str]:
+    """(asset, geom) XML of obstacle i: a thin prism on its polygon, or a capsule for a bar.
+
+    With ``away`` (the unit normal pointing away from the viewer) the prism lies just behind
+    the polygon's plane instead of across it, so that tags on its vertices can sit exactly in
+    that plane.
+    """
+    if len(P) == 2 and away is not None:
+        P = P + (_BAR_RADIUS + _TAG_LIFT) * away
     if len(P) == 2:
         return "", (
             f'<geom name="obstacle{i}" type="capsule" fromto="{_fmt(P[0])} {_fmt(P[1])}" '
@@ -232,6 +274,8 @@ def _obstacle_xml(i: int, P: Array, rgba: str) -> tuple[str, str]:
     n = np.cross(P[1] - P[0], P[2] - P[0])
     n = n / np.linalg.norm(n) * (0.5 * _OBSTACLE_THICKNESS)
     verts = np.vstack([P + n, P - n])
+    if away is not None:
+        verts = np.vstack([P + _TAG_LIFT * away, P + (_TAG_LIFT + _OBSTACLE_THICKNESS) * away])
     asset = f'<mesh name="obstacle{i}_mesh" vertex="{_fmt(verts)}"/>'
     geom = (
         f'<geom name="obstacle{i}" type="mesh" mesh="obstacle{i}_mesh" rgba="{rgba}" '
@@ -284,7 +328,8 @@ class MujocoRenderer:
         self.scene = scene
         W, H = camera.width, camera.height
         assets, geoms = [], []
-        for k, tag in enumerate(scene.tags):
+        all_tags = scene.tags + scene.obstacle_tags
+        for k, tag in enumerate(all_tags):
             side = _framed_tag(tag.tag_id).shape[0]
             assets.append(
                 f'<texture name="tag{k}" type="2d" builtin="flat" width="{side}" '
@@ -304,8 +349,12 @@ class MujocoRenderer:
         geoms.append(_quad_geom("wall", scene.background, "wall"))
         b, g, r = scene.obstacle_colour
         rgba = f"{r / 255:.4f} {g / 255:.4f} {b / 255:.4f} 1"
+        tagged = scene.n_tagged_obstacles
         for i, P in enumerate(scene.obstacles):
-            a, geom = _obstacle_xml(i, P, rgba)
+            away = None
+            if i < tagged:
+                away = plate_axes(P, scene.viewpoint)[2]
+            a, geom = _obstacle_xml(i, P, rgba, away)
             assets.append(a)
             geoms.append(geom)
         ppx = W / 2 - 0.5 - camera.cx
@@ -330,7 +379,7 @@ class MujocoRenderer:
 </mujoco>"""
         try:
             model = mujoco.MjModel.from_xml_string(xml)
-            for k, tag in enumerate(scene.tags):
+            for k, tag in enumerate(all_tags):
                 self._set_texture(model, f"tag{k}", _framed_tag(tag.tag_id))
             self._set_texture(model, "wall", scene.background_texture[..., ::-1])
             data = mujoco.MjData(model)
@@ -424,6 +473,7 @@ class OpenCVRenderer:
         self.camera = camera
         self.scene = scene
         self._tag_images = [tag_bitmap(t.tag_id, _CELL_TEXELS) for t in scene.tags]
+        self._obstacle_tag_images = [_framed_tag(t.tag_id) for t in scene.obstacle_tags]
         self._wall = np.tile(scene.background_texture, (4, 4, 1))
 
     def _polygon(self, img: Image, Pc: Array, colour: tuple[int, int, int]) -> bool:
@@ -468,6 +518,11 @@ class OpenCVRenderer:
                 img = draw_textured_quad(img, cam.project(Pc), bitmap)
         for P in self.scene.obstacles:
             self._polygon(img, (P - t) @ R, self.scene.obstacle_colour)
+        # a tag on an obstacle has no white plate behind it: it carries its own white frame
+        for tag, framed in zip(self.scene.obstacle_tags, self._obstacle_tag_images, strict=True):
+            Pc = (_framed_corners(tag) - t) @ R
+            if (Pc[:, 2] >= _NEAR).all():
+                img = draw_textured_quad(img, cam.project(Pc), framed)
         return Frame(image=img, depth=None, backend=self.backend)
 
     def close(self) -> None:
