@@ -155,11 +155,25 @@ try:  # numpy's solve gufunc without the wrapper's checks (5 us a call: the IRLS
         with np.errstate(invalid="ignore"):
             return _umath_linalg.solve(A, b, signature="dd->d")
 
+    def _lin_inv(A: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Batched ``inv(A)`` for float64 stacks; a singular matrix gives NaN."""
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            return _umath_linalg.inv(A, signature="d->d")
+
 except ImportError:  # pragma: no cover - a numpy without the private module
 
     def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
         """Batched ``solve(A, b)``."""
         return np.linalg.solve(A, b)
+
+    def _lin_inv(A: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Batched ``inv(A)``."""
+        return np.linalg.inv(A)
+
+
+def _trace(A: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Traces of a stack of square matrices (..., P, P)."""
+    return np.einsum("...ii->...", A)
 
 
 def masked_median(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -396,22 +410,24 @@ def irls_fit(
 
     def normal(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray,
                cm: NDArray | None = None) -> tuple[NDArray, NDArray]:
-        """Weighted normal matrices (b, m, P, P) and right-hand sides (b, m, P, d)."""
-        b = w.shape[0]
+        """Weighted normal matrices (b, g, P, P) and right-hand sides (b, g, P, d) of the
+        groups' weights w (b, g, R) (g = m, or 2 m with both starts stacked)."""
+        b, g = w.shape[:2]
         A = np.matmul(w, XX.transpose(0, 2, 1))
         A = (A if full is None else A[..., full]).reshape(w.shape[:-1] + (P, P))
         A += ridge
-        rhs = ((Yt * w[:, :, None, :]).reshape(b, m * d, R) @ Xt.transpose(0, 2, 1))
-        rhs = rhs.reshape(b, m, d, P)
+        rhs = ((Yt * w[:, :, None, :]).reshape(b, g * d, R) @ Xt.transpose(0, 2, 1))
+        rhs = rhs.reshape(b, g, d, P)
         return mask_normal(A, rhs.transpose(0, 1, 3, 2), cm)
 
-    def solve(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
-        return np.linalg.solve(*normal(w, XX, Xt, Yt, cmask))
+    def solve(w: NDArray, XX: NDArray, Xt: NDArray, Yt: NDArray,
+              cm: NDArray | None = None) -> NDArray[np.float64]:
+        return _lin_solve(*normal(w, XX, Xt, Yt, cm))
 
     def residuals(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
-        """Residuals (b, m, d, R) of coefficients (b, m, P, d)."""
-        b = coef.shape[0]
-        r = (coef.transpose(0, 1, 3, 2).reshape(b, m * d, P) @ Xt).reshape(b, m, d, R)
+        """Residuals (b, g, d, R) of coefficients (b, g, P, d)."""
+        b, g = coef.shape[:2]
+        r = (coef.transpose(0, 1, 3, 2).reshape(b, g * d, P) @ Xt).reshape(b, g, d, R)
         return np.subtract(Yt, r, out=r)
 
     def norms(coef: NDArray, Xt: NDArray, Yt: NDArray) -> NDArray[np.float64]:
@@ -449,57 +465,65 @@ def irls_fit(
                 A, rhs = mask_normal(A, rhs, cmask)
             else:
                 A, rhs = normal(fvalid, XX, Xt, Yt, cmask)
-            starts = [np.linalg.solve(A, rhs)]
+            coef = _lin_solve(A, rhs)
             # Half the rows plus the first-order unknowns: the curvature terms do not lower
             # the breakdown point of the start.
             P0 = P if first_order is None else first_order
-            if P0 < P:
+            h = np.minimum(np.maximum((n_valid + P0 + 1) // 2, P + 1), n_valid)
+            two = P0 < P
+            if two:
                 # A second start from the first-order least-squares fit: the second-order
                 # terms dq_i^2 have a non-zero mean, so with 40-50 % outliers that share an
                 # offset the second-order LLS bends towards them, while the first-order
                 # slope is still a fair guess. Each start gets its concentration step; per
                 # group the one with the smaller trimmed sum of squares (the LTS objective).
-                c0 = np.zeros_like(starts[0])
-                c0[..., :P0, :] = np.linalg.solve(A[..., :P0, :P0], rhs[..., :P0, :])
-                starts.append(c0)
-            h = np.minimum(np.maximum((n_valid + P0 + 1) // 2, P + 1), n_valid)
-            best: tuple[Any, Any, Any] | None = None
-            for coef in starts:
-                r = residuals(coef, Xt, Yt)
-                if offset_col is not None:
-                    if all_valid:
-                        loc = median(r, None)
-                    else:
-                        loc = masked_median(r, np.broadcast_to(valid[:, :, None, :], r.shape))
-                    r -= loc[..., None]
-                x = _norms_over_d(r, overwrite=True)
-                for _ in range(_C_STEPS):
-                    if all_valid:
-                        k = int(h.flat[0]) - 1
-                        trim = x <= np.partition(x, k, axis=-1)[..., k : k + 1]
-                    else:
-                        srt = np.sort(np.where(valid, x, np.inf), axis=-1)
-                        kth = np.take_along_axis(srt, np.maximum(h - 1, 0)[..., None], axis=-1)
-                        trim = valid & (x <= kth)
-                    coef = solve(trim.astype(np.float64), XX, Xt, Yt)
-                    x = norms(coef, Xt, Yt)
-                if len(starts) == 1:
-                    best = (coef, x, None)
-                    break
-                # The LTS objective: the sum of the h smallest squared residual norms.
-                srt = np.sort(np.where(valid, x, np.inf), axis=-1)
-                ranks = np.arange(R) < h[..., None]
-                obj = np.where(ranks, np.where(np.isfinite(srt), srt, 0.0) ** 2, 0.0).sum(-1)
-                if best is None:
-                    best = (coef, x, obj)
+                # The two starts are stacked as 2 m groups on the same rows.
+                c0 = np.zeros_like(coef)
+                c0[..., :P0, :] = _lin_solve(np.ascontiguousarray(A[..., :P0, :P0]),
+                                             rhs[..., :P0, :])
+                coef = np.concatenate([coef, c0], axis=1)
+                Y2 = np.concatenate([Yt, Yt], axis=1)
+                v2 = np.concatenate([valid, valid], axis=1)
+                fv2 = None if all_valid else v2.astype(np.float64)
+                h2 = np.concatenate([h, h], axis=1)
+                cm2 = None if cmask is None else np.concatenate([cmask, cmask], axis=1)
+            else:
+                Y2, v2, fv2, h2, cm2 = Yt, valid, None, h, cmask
+            r = residuals(coef, Xt, Y2)
+            if offset_col is not None:
+                if all_valid:
+                    loc = median(r, None)
                 else:
-                    better = obj < best[2]  # (B, m)
-                    best = (np.where(better[..., None, None], coef, best[0]),
-                            np.where(better[..., None], x, best[1]),
-                            np.where(better, obj, best[2]))
-            assert best is not None
-            coef, x = best[0], best[1]
-            n_iter += (len(starts) - 1)
+                    loc = masked_median(r, np.broadcast_to(v2[:, :, None, :], r.shape))
+                r -= loc[..., None]
+            x = _norms_over_d(r, overwrite=True)
+            for _ in range(_C_STEPS):
+                if all_valid:
+                    k = int(h.flat[0]) - 1
+                    trim = x <= np.partition(x, k, axis=-1)[..., k : k + 1]
+                else:
+                    srt = np.sort(np.where(v2, x, np.inf), axis=-1)
+                    kth = np.take_along_axis(srt, np.maximum(h2 - 1, 0)[..., None], axis=-1)
+                    trim = v2 & (x <= kth)
+                coef = solve(trim.astype(np.float64), XX, Xt, Y2, cm2)
+                r = residuals(coef, Xt, Y2)
+                x = _norms_over_d(r)
+            if two:
+                # The LTS objective: the sum of the h smallest squared residual norms.
+                if all_valid:
+                    k = int(h.flat[0]) - 1
+                    part = np.partition(x, k, axis=-1)[..., : k + 1]
+                    obj = np.einsum("bjr,bjr->bj", part, part)
+                else:
+                    srt = np.sort(np.where(v2, x, np.inf), axis=-1)
+                    ranks = np.arange(R) < h2[..., None]
+                    obj = np.where(ranks, np.where(np.isfinite(srt), srt, 0.0) ** 2,
+                                   0.0).sum(-1)
+                first = obj[:, m:] < obj[:, :m]  # (B, m): the first-order start is better
+                coef = np.where(first[..., None, None], coef[:, m:], coef[:, :m])
+                x = np.where(first[..., None], x[:, m:], x[:, :m])
+                r = np.where(first[..., None, None], r[:, m:], r[:, :m])
+                n_iter += 1
             n_iter += 1 + _C_STEPS
             sig = scale(x, vmask, floor)
             sigma_fixed = sig
@@ -518,10 +542,13 @@ def irls_fit(
             x = norms(coef, Xt, Yt)
             sig = scale(x, vmask, floor)
         if whiten and d == 2:
-            W, W_inv = _whitener(residuals(coef, Xt, Yt), x, valid, h if init == "lts" else None)
+            if init != "lts":
+                r = residuals(coef, Xt, Yt)
+            W, W_inv = _whitener(r, x, valid, h if init == "lts" else None, all_valid)
             Yt = np.ascontiguousarray(np.matmul(W, Yt))
             coef = np.matmul(coef, W.transpose(0, 1, 3, 2))  # coef W^T
-            x = norms(coef, Xt, Yt)
+            # The residuals of the transformed problem are W r.
+            x = _norms_over_d(np.matmul(W, r), overwrite=True)
             sig = scale(x, vmask, floor)
             if init != "lts":
                 sigma_fixed = sig
@@ -644,18 +671,23 @@ def irls_fit(
     w = np.asarray(w, dtype=np.float64)
     A, rhs = normal(w, XX, Xt, Yt, cmask)
     final = not robust or refine == "ls"
-    A_inv = np.linalg.inv(A)
-    cond = np.trace(A, axis1=-2, axis2=-1) * np.trace(A_inv, axis1=-2, axis2=-1)
+    A_inv = _lin_inv(A)
+    with np.errstate(invalid="ignore", over="ignore"):
+        cond = _trace(A) * _trace(A_inv)
     if final:
         coef = A_inv @ rhs
+        r2 = None
         if first_order is not None and choose_order:
-            coef, cond = _choose_order(A, A_inv, rhs, coef, cond, Xt, Yt, w, first_order,
-                                       None if cmask is None else cmask[..., -1])
+            coef, cond, r2 = _choose_order(A, A_inv, rhs, coef, cond, Xt, Yt, w, first_order,
+                                           None if cmask is None else cmask[..., -1])
         if robust and relabel:
             # The labels from the residuals of this final fit, with the scale of its inliers:
             # the IRLS estimate they came from is less efficient than this one, and on curved
             # neighbourhoods its residuals put clean far rows beyond the cut.
-            e = norms(np.nan_to_num(coef), Xt, Yt)
+            if r2 is not None and np.isfinite(coef).all():
+                e = np.sqrt(r2)  # the chosen fit's residual norms, from its PRESS
+            else:
+                e = norms(np.nan_to_num(coef), Xt, Yt)
             # The scale of the final fit: its residual variance over the inliers, per
             # coordinate, with the degrees of freedom of the fit taken out.
             n_in = inliers.sum(axis=-1)
@@ -702,36 +734,47 @@ def irls_fit(
 
 def _whitener(
     r: NDArray[np.float64], x: NDArray[np.float64], valid: NDArray[np.bool_],
-    h: NDArray[np.int64] | None,
+    h: NDArray[np.int64] | None, all_valid: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per group, a whitening transform ``W`` (B, m, d, d) with ``det W = 1`` of residuals
     r (B, m, d, R) and its inverse, from the covariance of the rows with the ``h`` smallest
     norms ``x`` (B, m, R) (half the valid rows when ``h`` is None); the shape of the residual
     cloud only, not its size. Ill-determined covariances (fewer rows than ``3 d``, singular)
-    get the identity."""
+    get the identity. ``all_valid``: every row of every group is valid (a partition then
+    finds the h-th norm)."""
     B, m, d, R = r.shape
-    xv = np.where(valid, x, np.inf)
     if h is None:
         h = np.maximum(valid.sum(axis=-1) // 2, 1)
-    kth = np.take_along_axis(np.sort(xv, axis=-1), np.maximum(h - 1, 0)[..., None], axis=-1)
-    use = (valid & (xv <= kth)).astype(np.float64)  # (B, m, R)
+    if all_valid and R and h.size and (h == h.flat[0]).all():
+        k = max(int(h.flat[0]) - 1, 0)
+        use = (x <= np.partition(x, k, axis=-1)[..., k : k + 1]).astype(np.float64)
+    else:
+        xv = np.where(valid, x, np.inf)
+        kth = np.take_along_axis(np.sort(xv, axis=-1), np.maximum(h - 1, 0)[..., None],
+                                 axis=-1)
+        use = (valid & (xv <= kth)).astype(np.float64)  # (B, m, R)
     n = use.sum(axis=-1)
     rw = r * use[:, :, None, :]
     C = np.matmul(rw, r.transpose(0, 1, 3, 2)) / np.maximum(n, 1)[..., None, None]
     tr = np.trace(C, axis1=-2, axis2=-1) / d
     C += (1e-6 * tr)[..., None, None] * np.eye(d)
     good = (n >= 3 * d) & np.isfinite(C).all(axis=(-2, -1)) & (tr > 0)
-    C = np.where(good[..., None, None], C, np.eye(d))
+    if not good.all():
+        C = np.where(good[..., None, None], C, np.eye(d))
     if d == 2:
         # Closed form: C / sqrt(det C) has determinant 1, its square root S is
         # (C' + I) / sqrt(tr C' + 2), and S^-1 is the adjugate of S (det S = 1).
         a, b, c = C[..., 0, 0], C[..., 0, 1], C[..., 1, 1]
         root = np.sqrt(np.maximum(a * c - b * b, 1e-300))
-        a, b, c = a / root, b / root, c / root
-        k = 1.0 / np.sqrt(a + c + 2.0)
-        p, q, s = (a + 1.0) * k, b * k, (c + 1.0) * k
-        W_inv = np.stack([np.stack([p, q], -1), np.stack([q, s], -1)], -2)
-        W = np.stack([np.stack([s, -q], -1), np.stack([-q, p], -1)], -2)
+        k = 1.0 / np.sqrt((a + c) / root + 2.0)
+        W_inv = np.empty_like(C)
+        W_inv[..., 0, 0] = (a / root + 1.0) * k
+        W_inv[..., 0, 1] = W_inv[..., 1, 0] = (b / root) * k
+        W_inv[..., 1, 1] = (c / root + 1.0) * k
+        W = np.empty_like(C)
+        W[..., 0, 0] = W_inv[..., 1, 1]
+        W[..., 1, 1] = W_inv[..., 0, 0]
+        W[..., 0, 1] = W[..., 1, 0] = -W_inv[..., 0, 1]
         return W, W_inv
     vals, vecs = np.linalg.eigh(C)
     vals = np.maximum(vals, 1e-300)
@@ -745,19 +788,23 @@ def _whitener(
 def _press(
     A_inv: NDArray[np.float64], coef: NDArray[np.float64], Xt: NDArray[np.float64],
     Yt: NDArray[np.float64], w: NDArray[np.float64],
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Leave-one-out squared prediction error (PRESS) of a weighted least-squares fit, per
     group: ``sum_r w_r ||res_r||^2 / (1 - h_r)^2`` with the leverages ``h_r = w_r x_r^T A^-1
     x_r``; shapes as in :func:`irls_fit` (A_inv (B, m, P, P), coef (B, m, P, d), Xt (B, P, R)).
+    Also the squared residual norms ``||res_r||^2`` (B, m, R).
     """
     B, m, P, d = coef.shape
     R = Xt.shape[-1]
-    pred = (coef.transpose(0, 1, 3, 2).reshape(B, m * d, P) @ Xt).reshape(B, m, d, R)
-    res = Yt - pred
-    r2 = np.einsum("bjdr,bjdr->bjr", res, res)
-    h = (np.matmul(A_inv, Xt[:, None]) * Xt[:, None]).sum(axis=-2) * w
+    res = (coef.transpose(0, 1, 3, 2).reshape(B, m * d, P) @ Xt).reshape(B, m, d, R)
+    np.subtract(Yt, res, out=res)
+    r2 = _norms_over_d(res, overwrite=True)
+    r2 *= r2
+    h = np.einsum("bjpr,bpr->bjr", np.matmul(A_inv, Xt[:, None]), Xt)
+    h *= w
     one = np.maximum(1.0 - h, 1e-3)
-    return np.einsum("bjr,bjr->bj", w, r2 / (one * one))
+    one *= one
+    return np.einsum("bjr,bjr->bj", w, r2 / one), r2
 
 
 def _choose_order(
@@ -765,24 +812,27 @@ def _choose_order(
     coef: NDArray[np.float64], cond: NDArray[np.float64], Xt: NDArray[np.float64],
     Yt: NDArray[np.float64], w: NDArray[np.float64], p0: int,
     curved: NDArray[np.bool_] | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per group, the first-order fit (columns ``0:p0``) or the second-order one, whichever
     has the smaller leave-one-out error; the coefficients (B, m, P, d), zero curvature terms for
-    a first-order choice, and the condition bound of the chosen normal matrix."""
+    a first-order choice, the condition bound of the chosen normal matrix and the chosen fit's
+    squared residual norms (B, m, R)."""
     A0 = np.ascontiguousarray(A[..., :p0, :p0])
-    A0_inv = np.linalg.inv(A0)
+    A0_inv = _lin_inv(A0)
     coef0 = A0_inv @ rhs[..., :p0, :]
-    Xt0 = Xt[:, :p0]
+    Xt0 = np.ascontiguousarray(Xt[:, :p0])
     with np.errstate(invalid="ignore", over="ignore"):
-        cond0 = (np.trace(A0, axis1=-2, axis2=-1) * np.trace(A0_inv, axis1=-2, axis2=-1))
-        first = _press(A0_inv, coef0, Xt0, Yt, w) <= _press(A_inv, coef, Xt, Yt, w)
+        cond0 = _trace(A0) * _trace(A0_inv)
+        press0, r2_0 = _press(A0_inv, coef0, Xt0, Yt, w)
+        press1, r2_1 = _press(A_inv, coef, Xt, Yt, w)
+        first = press0 <= press1
     # A second-order fit that is rank deficient (few rows, degenerate spread) is no choice.
     first |= ~(cond < _MAX_COND) | ~np.isfinite(coef).all(axis=(-2, -1))
     if curved is not None:
         first |= ~curved
     out = np.where(first[..., None, None], 0.0, coef)
     out[..., :p0, :] = np.where(first[..., None, None], coef0, coef[..., :p0, :])
-    return out, np.where(first, cond0, cond)
+    return out, np.where(first, cond0, cond), np.where(first[..., None], r2_0, r2_1)
 
 
 @functools.lru_cache(maxsize=64)
