@@ -399,7 +399,7 @@ def irls_fit(
         cmask = np.ones((B, m, P), dtype=bool)
         cmask[..., first_order:] = np.asarray(curved, dtype=bool)[..., None]
         P_eff = np.where(curved, P, first_order)  # (B, m)
-    eye_P = np.eye(P)
+    eye_P = _eye(P)
 
     def mask_normal(A: NDArray, rhs: NDArray, cm: NDArray | None) -> tuple[NDArray, NDArray]:
         """A (..., P, P), rhs (..., P, d) with the masked columns taken out."""
@@ -457,20 +457,30 @@ def irls_fit(
             # the h smallest residuals (h just over half the rows). Random outliers are
             # uncorrelated with dq, so the LLS slope is a fair first guess; with an offset
             # column its residuals are first centred by their median (50 % breakdown).
-            if all_valid:  # every group has the same least-squares matrix
-                A = Xt @ Xs
-                A += ridge
-                rhs = (Yt.reshape(B, m * d, R) @ Xs).reshape(B, m, d, P).transpose(0, 1, 3, 2)
-                A = np.broadcast_to(A[:, None], (B, m, P, P))
-                A, rhs = mask_normal(A, rhs, cmask)
-            else:
-                A, rhs = normal(fvalid, XX, Xt, Yt, cmask)
-            coef = _lin_solve(A, rhs)
             # Half the rows plus the first-order unknowns: the curvature terms do not lower
             # the breakdown point of the start.
             P0 = P if first_order is None else first_order
-            h = np.minimum(np.maximum((n_valid + P0 + 1) // 2, P + 1), n_valid)
             two = P0 < P
+            shared = all_valid and cmask is None
+            if shared:
+                # Every group has the same least-squares matrix: one factorization for all
+                # the groups' right-hand sides.
+                A = Xt @ Xs
+                A += ridge
+                rhs = (Yt.reshape(B, m * d, R) @ Xs).transpose(0, 2, 1)  # (B, P, m d)
+                coef = _lin_solve(A, rhs).reshape(B, P, m, d).transpose(0, 2, 1, 3)
+            else:
+                if all_valid:
+                    A = Xt @ Xs
+                    A += ridge
+                    rhs = (Yt.reshape(B, m * d, R) @ Xs).reshape(B, m, d, P)
+                    rhs = rhs.transpose(0, 1, 3, 2)
+                    A = np.broadcast_to(A[:, None], (B, m, P, P))
+                    A, rhs = mask_normal(A, rhs, cmask)
+                else:
+                    A, rhs = normal(fvalid, XX, Xt, Yt, cmask)
+                coef = _lin_solve(A, rhs)
+            h = np.minimum(np.maximum((n_valid + P0 + 1) // 2, P + 1), n_valid)
             if two:
                 # A second start from the first-order least-squares fit: the second-order
                 # terms dq_i^2 have a non-zero mean, so with 40-50 % outliers that share an
@@ -479,8 +489,13 @@ def irls_fit(
                 # group the one with the smaller trimmed sum of squares (the LTS objective).
                 # The two starts are stacked as 2 m groups on the same rows.
                 c0 = np.zeros_like(coef)
-                c0[..., :P0, :] = _lin_solve(np.ascontiguousarray(A[..., :P0, :P0]),
-                                             rhs[..., :P0, :])
+                if shared:
+                    c0[..., :P0, :] = _lin_solve(np.ascontiguousarray(A[:, :P0, :P0]),
+                                                 rhs[:, :P0]).reshape(
+                        B, P0, m, d).transpose(0, 2, 1, 3)
+                else:
+                    c0[..., :P0, :] = _lin_solve(np.ascontiguousarray(A[..., :P0, :P0]),
+                                                 rhs[..., :P0, :])
                 coef = np.concatenate([coef, c0], axis=1)
                 Y2 = np.concatenate([Yt, Yt], axis=1)
                 v2 = np.concatenate([valid, valid], axis=1)
@@ -757,10 +772,10 @@ def _whitener(
     rw = r * use[:, :, None, :]
     C = np.matmul(rw, r.transpose(0, 1, 3, 2)) / np.maximum(n, 1)[..., None, None]
     tr = np.trace(C, axis1=-2, axis2=-1) / d
-    C += (1e-6 * tr)[..., None, None] * np.eye(d)
+    C += (1e-6 * tr)[..., None, None] * _eye(d)
     good = (n >= 3 * d) & np.isfinite(C).all(axis=(-2, -1)) & (tr > 0)
     if not good.all():
-        C = np.where(good[..., None, None], C, np.eye(d))
+        C = np.where(good[..., None, None], C, _eye(d))
     if d == 2:
         # Closed form: C / sqrt(det C) has determinant 1, its square root S is
         # (C' + I) / sqrt(tr C' + 2), and S^-1 is the adjugate of S (det S = 1).
@@ -848,6 +863,13 @@ def _triangle(P: int) -> tuple[tuple[NDArray[np.intp], NDArray[np.intp]], NDArra
 
 
 @functools.lru_cache(maxsize=64)
+def _eye(P: int) -> NDArray[np.float64]:
+    eye = np.eye(P)
+    eye.flags.writeable = False
+    return eye
+
+
+@functools.lru_cache(maxsize=64)
 def _ridge(P: int, R: int) -> NDArray[np.float64]:
     eye = _RIDGE * max(R, 1) * np.eye(P)
     eye.flags.writeable = False
@@ -893,8 +915,7 @@ def resolve_model(model: str, est: MEstimator) -> str:
 def curvature_columns(dq: NDArray[np.float64]) -> NDArray[np.float64]:
     """The second-order regressors ``dq_i dq_j`` (i <= j) of joint differences (..., R, N):
     (..., R, N (N + 1) / 2)."""
-    N = dq.shape[-1]
-    iu = np.triu_indices(N)
+    iu = _triangle(dq.shape[-1])[0]
     return dq[..., iu[0]] * dq[..., iu[1]]
 
 
