@@ -610,13 +610,13 @@ def irls_fit(
                 if valid1 is not None:
                     new_labels &= valid1
                 w = w1
-                same = bool(np.array_equal(new_labels, labels1))
+                same = bool((new_labels == labels1).all())
                 if not same:
                     diff = new1 - coef1
                     flat = new1.ravel()
                     same = bool(diff.ravel() @ diff.ravel() <= tol2 * (flat @ flat))
                     if not same:
-                        se2 = np.einsum("jpd,jpq,jqd->j", diff, A1, diff)
+                        se2 = (np.matmul(A1, diff) * diff).sum(axis=(-2, -1))
                         same = bool((se2 <= se_lim * (sig1 * sig1)).all())
                 coef1, labels1 = new1, new_labels
                 if same or it == max_iter - 2:
@@ -657,7 +657,7 @@ def irls_fit(
                 diff = new - work.coef
                 step = np.einsum("bjpd,bjpd->b", diff, diff)
                 size = np.einsum("bjpd,bjpd->b", new, new)
-                se2 = np.einsum("bjpd,bjpq,bjqd->bj", diff, A_w, diff)
+                se2 = (np.matmul(A_w, diff) * diff).sum(axis=(-2, -1))
                 done = ((step <= tol2 * size) | (labels == work.labels).all(axis=(1, 2))
                         | (se2 <= se_lim * (sig * sig)).all(axis=1))
                 work.coef, work.e, work.sig, work.labels = new, e, sig, labels

@@ -250,7 +250,7 @@ def _local(
             terms = np.delete(np.arange(X.shape[-1]), N)
             coef = sol.coef[redo][:, :, terms, :]  # (b, m, P - 1, d)
             Xk = X[redo][:, :K][:, :, terms]  # (b, K, P - 1)
-            moved = np.einsum("bkp,bjpd->bkjd", Xk, coef).reshape(redo.size, K, M)
+            moved = Xk @ coef.transpose(0, 2, 1, 3).reshape(redo.size, len(terms), M)
             cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]
