@@ -699,21 +699,27 @@ def irls_fit(
             # The labels from the residuals of this final fit, with the scale of its inliers:
             # the IRLS estimate they came from is less efficient than this one, and on curved
             # neighbourhoods its residuals put clean far rows beyond the cut.
-            if r2 is not None and np.isfinite(coef).all():
-                e = np.sqrt(r2)  # the chosen fit's residual norms, from its PRESS
-            else:
+            if r2 is None or not np.isfinite(coef).all():
                 e = norms(np.nan_to_num(coef), Xt, Yt)
+                r2 = e * e
+            # (otherwise r2 holds the chosen fit's squared residual norms, from its PRESS)
             # The scale of the final fit: its residual variance over the inliers, per
             # coordinate, with the degrees of freedom of the fit taken out.
             n_in = inliers.sum(axis=-1)
-            ss = np.einsum("bjr,bjr->bj", e * e, inliers.astype(np.float64))
+            ss = (r2 * inliers).sum(axis=-1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 sig_in = np.fmax(np.sqrt(ss / (d * np.maximum(n_in - P_eff, 1))), floor)
-            new = valid & (e <= cut * sig_in[..., None])
+            lim = cut * sig_in
+            new = r2 <= (lim * lim)[..., None]
+            if not all_valid:
+                new &= valid
             keep = new.sum(axis=-1) >= P + 1
-            inliers = np.where(keep[..., None], new, inliers)
-            sigma = np.where(keep, sig_in, sigma)
-            w = np.where(keep[..., None], new, w > 0).astype(np.float64)
+            if keep.all():
+                inliers, sigma, w = new, sig_in, new.astype(np.float64)
+            else:
+                inliers = np.where(keep[..., None], new, inliers)
+                sigma = np.where(keep, sig_in, sigma)
+                w = np.where(keep[..., None], new, w > 0).astype(np.float64)
     n_iter += final
     if not robust:
         sigma = scale(norms(coef, Xt, Yt), vmask, floor)
@@ -770,7 +776,7 @@ def _whitener(
         use = (valid & (xv <= kth)).astype(np.float64)  # (B, m, R)
     n = use.sum(axis=-1)
     rw = r * use[:, :, None, :]
-    C = np.matmul(rw, r.transpose(0, 1, 3, 2)) / np.maximum(n, 1)[..., None, None]
+    C = np.matmul(rw, r.transpose(0, 1, 3, 2))  # n times the covariance: its shape is the same
     tr = np.trace(C, axis1=-2, axis2=-1) / d
     C += (1e-6 * tr)[..., None, None] * _eye(d)
     good = (n >= 3 * d) & np.isfinite(C).all(axis=(-2, -1)) & (tr > 0)
