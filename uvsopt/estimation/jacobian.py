@@ -777,25 +777,21 @@ def _whitener(
     n = use.sum(axis=-1)
     rw = r * use[:, :, None, :]
     C = np.matmul(rw, r.transpose(0, 1, 3, 2))  # n times the covariance: its shape is the same
-    tr = np.trace(C, axis1=-2, axis2=-1) / d
+    tr = _trace(C) * (1.0 / d)
     C += (1e-6 * tr)[..., None, None] * _eye(d)
     good = (n >= 3 * d) & np.isfinite(C).all(axis=(-2, -1)) & (tr > 0)
     if not good.all():
         C = np.where(good[..., None, None], C, _eye(d))
     if d == 2:
-        # Closed form: C / sqrt(det C) has determinant 1, its square root S is
-        # (C' + I) / sqrt(tr C' + 2), and S^-1 is the adjugate of S (det S = 1).
-        a, b, c = C[..., 0, 0], C[..., 0, 1], C[..., 1, 1]
-        root = np.sqrt(np.maximum(a * c - b * b, 1e-300))
-        k = 1.0 / np.sqrt((a + c) / root + 2.0)
-        W_inv = np.empty_like(C)
-        W_inv[..., 0, 0] = (a / root + 1.0) * k
-        W_inv[..., 0, 1] = W_inv[..., 1, 0] = (b / root) * k
-        W_inv[..., 1, 1] = (c / root + 1.0) * k
-        W = np.empty_like(C)
-        W[..., 0, 0] = W_inv[..., 1, 1]
-        W[..., 1, 1] = W_inv[..., 0, 0]
-        W[..., 0, 1] = W[..., 1, 0] = -W_inv[..., 0, 1]
+        # Closed form: C' = C / sqrt(det C) has determinant 1, its square root S is
+        # (C' + I) / sqrt(tr C' + 2), and S^-1 is the adjugate of S, (tr S) I - S (det S = 1).
+        det = C[..., 0, 0] * C[..., 1, 1] - C[..., 0, 1] * C[..., 1, 0]
+        C /= np.sqrt(np.maximum(det, 1e-300))[..., None, None]
+        k = 1.0 / np.sqrt(_trace(C) + 2.0)
+        C += _eye(2)
+        C *= k[..., None, None]
+        W_inv = C
+        W = _trace(W_inv)[..., None, None] * _eye(2) - W_inv
         return W, W_inv
     vals, vecs = np.linalg.eigh(C)
     vals = np.maximum(vals, 1e-300)
@@ -819,8 +815,8 @@ def _press(
     R = Xt.shape[-1]
     res = (coef.transpose(0, 1, 3, 2).reshape(B, m * d, P) @ Xt).reshape(B, m, d, R)
     np.subtract(Yt, res, out=res)
-    r2 = _norms_over_d(res, overwrite=True)
-    r2 *= r2
+    res *= res
+    r2 = res[..., 0, :] + res[..., 1, :] if d == 2 else res.sum(axis=-2)
     h = np.einsum("bjpr,bpr->bjr", np.matmul(A_inv, Xt[:, None]), Xt)
     h *= w
     one = np.maximum(1.0 - h, 1e-3)
@@ -841,14 +837,15 @@ def _choose_order(
     A0 = np.ascontiguousarray(A[..., :p0, :p0])
     A0_inv = _lin_inv(A0)
     coef0 = A0_inv @ rhs[..., :p0, :]
-    Xt0 = np.ascontiguousarray(Xt[:, :p0])
+    Xt0 = Xt[:, :p0]
     with np.errstate(invalid="ignore", over="ignore"):
         cond0 = _trace(A0) * _trace(A0_inv)
         press0, r2_0 = _press(A0_inv, coef0, Xt0, Yt, w)
         press1, r2_1 = _press(A_inv, coef, Xt, Yt, w)
         first = press0 <= press1
     # A second-order fit that is rank deficient (few rows, degenerate spread) is no choice.
-    first |= ~(cond < _MAX_COND) | ~np.isfinite(coef).all(axis=(-2, -1))
+    if not ((cond < _MAX_COND).all() and np.isfinite(coef).all()):
+        first |= ~(cond < _MAX_COND) | ~np.isfinite(coef).all(axis=(-2, -1))
     if curved is not None:
         first |= ~curved
     out = np.where(first[..., None, None], 0.0, coef)
