@@ -247,10 +247,10 @@ def _local(
         if replacement == "transfer":
             # s_k moved to q along the fitted model: s_k + J (q - q_k) (first order), minus
             # the second-order terms too where the model carries them.
-            terms = np.delete(np.arange(X.shape[-1]), N)
-            coef = sol.coef[redo][:, :, terms, :]  # (b, m, P - 1, d)
-            Xk = X[redo][:, :K][:, :, terms]  # (b, K, P - 1)
-            moved = Xk @ coef.transpose(0, 2, 1, 3).reshape(redo.size, len(terms), M)
+            coef = sol.coef[redo]  # (b, m, P, d), a copy: its offset row is left out
+            coef[:, :, N, :] = 0.0
+            P = coef.shape[2]
+            moved = X[redo, :K] @ coef.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
             cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]
