@@ -1,14 +1,16 @@
 """Time ``local_estimate`` (one query) and ``local_estimate_batch`` of two checkouts in one run.
 
     git worktree add /tmp/old <commit>
-    python benchmarks/compare_estimate_speed.py /tmp/old [--new .] [--queries 50] [--rounds 5]
+    python benchmarks/compare_estimate_speed.py /tmp/old [--new .] [--also /tmp/mid]
+        [--queries 50] [--rounds 5]
 
 The neighbourhoods are those of E5 (``outlier_replacement``, ±0.1 rad, K = 100, seed 1000),
 built once with the new checkout's simulator. Then each checkout's ``uvsopt.estimation`` is
 imported in turn (the other one's modules dropped) and timed, alternating round by round so both
 see the same machine load; CPU time, the best round of each. Reported: ms per query and queries
 per second of the batch, for the old checkout's default, the new one's default and the new one
-with ``model="auto"``, and the ratios to the old default.
+with ``model="auto"``, and the ratios to the old default. ``--also`` adds further checkouts
+(e.g. an intermediate commit), each timed with ``model="auto"``.
 """
 
 from __future__ import annotations
@@ -65,11 +67,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--new", type=Path, default=Path(__file__).resolve().parent.parent)
     p.add_argument("--queries", type=int, default=50)
     p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--also", type=Path, action="append", default=[],
+                   help="another checkout to time with model='auto' (repeatable)")
     args = p.parse_args(argv)
     nbs = neighbourhoods(args.new, args.queries)
     mods = {"old": _load(args.old), "new": _load(args.new)}
     cases = {"old default": ("old", {}), "new default": ("new", {}),
              "new model=auto": ("new", {"model": "auto"})}
+    for i, root in enumerate(args.also):
+        mods[f"also{i}"] = _load(root)
+        cases[f"{root.name} model=auto"] = (f"also{i}", {"model": "auto"})
     reps = 20
     Q = np.array([n[0] for n in nbs] * reps)
     S = np.array([n[1] for n in nbs] * reps)
@@ -90,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     base1, baseb = min(one["old default"]), min(batch["old default"])
     for name in cases:
         t1, tb = min(one[name]), min(batch[name])
-        print(f"{name:15s} single {t1 * 1e3:.3f} ms ({t1 / base1:.2f} x)   "
+        print(f"{name:22s} single {t1 * 1e3:.3f} ms ({t1 / base1:.2f} x)   "
               f"batch {1 / tb:,.0f} queries/s ({tb / baseb:.2f} x the time)")
     return 0
 

@@ -161,8 +161,10 @@ def _replacement_rows(m: dict[str, Any], est: str, repl: str) -> list[list[str]]
     for r in m["replacement"].values():
         if r["estimator"] != est or r["replacement"] != repl:
             continue
+        seen = r.get("detection_rate_well_seen", {})
         rows.append([f"{r['fraction']:.0%}", r["type"], f"{est} / {repl}",
                      f"{r['detection_rate']['mean']:.1%}",
+                     (f"{seen['mean']:.1%} ({seen['n']})" if seen.get("n") else "-"),
                      f"{r['false_positive_rate']['mean']:.1%}",
                      fmt(r["replacement_error_px"]["median"]),
                      fmt(r["normalized_error_orth"]["median"])])
@@ -170,6 +172,7 @@ def _replacement_rows(m: dict[str, Any], est: str, repl: str) -> list[list[str]]
 
 
 _REPL_HEAD = ["outliers", "type", "estimator / replacement", "detection (mean)",
+              "detection, points tracked in >= 30 rows (trials)",
               "false positives", "replacement error (median px)", "normalized J error"]
 
 

@@ -499,11 +499,10 @@ def irls_fit(
                 coef = np.concatenate([coef, c0], axis=1)
                 Y2 = np.concatenate([Yt, Yt], axis=1)
                 v2 = np.concatenate([valid, valid], axis=1)
-                fv2 = None if all_valid else v2.astype(np.float64)
                 h2 = np.concatenate([h, h], axis=1)
                 cm2 = None if cmask is None else np.concatenate([cmask, cmask], axis=1)
             else:
-                Y2, v2, fv2, h2, cm2 = Yt, valid, None, h, cmask
+                Y2, v2, h2, cm2 = Yt, valid, h, cmask
             r = residuals(coef, Xt, Y2)
             if offset_col is not None:
                 if all_valid:

@@ -306,7 +306,7 @@ def local_estimate(
         where every point has enough rows, chooses the order per point by leave-one-out error
         and replaces by second-order transfer: on curved (±0.3 rad) neighbourhoods a third of
         the false outliers and replacement errors of 0.3-0.7 px instead of 1.5-2 px, at about
-        3 x the time of a query (docs/estimation_choices.md).
+        2 x the time of a query (docs/estimation_choices.md).
 
     Returns
     -------

@@ -84,6 +84,11 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
+#: E5's detection is also reported over the queries whose corrupted points are tracked in at
+#: least this many of the K + 1 rows (six per unknown of a first-order point fit, N = 4).
+WELL_SEEN_ROWS = 30
+
+
 def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     """The experiment table merged onto :data:`DEFAULTS`, unknown keys and wrong types refused."""
     exp = merge_experiment(cfg["experiment"], DEFAULTS)
@@ -358,7 +363,7 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
         for f in fractions:
             for est in estimators:
                 for repl in replacements:
-                    det, fp, rep_err, norm, qdet = [], [], [], [], []
+                    det, fp, rep_err, norm, qdet, det_seen = [], [], [], [], [], []
                     for i, tr in enumerate(trials):
                         rng = np.random.default_rng([seed, i, OUTLIER_TYPES.index(kind),
                                                      int(round(1000 * f))])
@@ -373,6 +378,12 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                         tracked = np.isfinite(rows.reshape(len(rows), -1, 2)).all(axis=-1)
                         if truth.any():
                             det.append(float(labels[truth].mean()))
+                            # The same, where every corrupted point is tracked in enough rows
+                            # to be told from its outliers (a point seen by few neighbours
+                            # leaves its fit fewer clean rows than unknowns plus a margin).
+                            seen = tracked[:, truth.any(axis=0)].sum(axis=0).min()
+                            if seen >= WELL_SEEN_ROWS:
+                                det_seen.append(det[-1])
                         clean_pts = ~truth & tracked
                         if clean_pts.any():
                             fp.append(float(labels[clean_pts].mean()))
@@ -387,6 +398,7 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                         "estimator": est, "replacement": repl, "type": kind, "fraction": f,
                         "detection_rate": _summary(det),
                         "query_detection_rate": _summary(qdet),
+                        "detection_rate_well_seen": _summary(det_seen),
                         "false_positive_rate": _summary(fp),
                         "replacement_error_px": _summary(rep_err),
                         "normalized_error_orth": _summary(norm),
