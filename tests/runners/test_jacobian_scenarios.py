@@ -48,6 +48,8 @@ def test_e5_detection_and_replacement_at_30_percent(tmp_path):
     for kind in ("lost", "offset", "swap"):
         gm = r[f"gm|transfer|{kind}|0.3"]
         assert gm["detection_rate"]["mean"] >= 0.95, kind
+        # At ±0.1 rad every point is in view: the well-seen subset is every trial.
+        assert gm["detection_rate_well_seen"] == gm["detection_rate"], kind
         assert gm["false_positive_rate"]["mean"] <= 0.02, kind
         assert gm["replacement_error_px"]["median"] <= 2.0, kind
         assert r[f"ls|transfer|{kind}|0.3"]["detection_rate"]["mean"] <= 0.1, kind
@@ -97,6 +99,11 @@ def test_e5_wide_database_false_positives_counted_on_tracked_points(tmp_path):
     assert a["detection_rate"]["mean"] >= 0.98
     assert a["false_positive_rate"]["mean"] < b["false_positive_rate"]["mean"]
     assert a["replacement_error_px"]["median"] < b["replacement_error_px"]["median"]
+    # Detection over the queries whose corrupted points most neighbours track: a subset of
+    # the trials (some points are out of view in most neighbours), at least as well detected.
+    seen = a["detection_rate_well_seen"]
+    assert 0 < seen["n"] < a["detection_rate"]["n"]
+    assert seen["mean"] >= a["detection_rate"]["mean"]
 
 
 def test_unknown_experiment_model_is_refused(tmp_path):
