@@ -247,10 +247,10 @@ def _local(
         if replacement == "transfer":
             # s_k moved to q along the fitted model: s_k + J (q - q_k) (first order), minus
             # the second-order terms too where the model carries them.
-            terms = np.delete(np.arange(X.shape[-1]), N)
-            coef = sol.coef[redo][:, :, terms, :]  # (b, m, P - 1, d)
-            Xk = X[redo][:, :K][:, :, terms]  # (b, K, P - 1)
-            moved = np.einsum("bkp,bjpd->bkjd", Xk, coef).reshape(redo.size, K, M)
+            coef = sol.coef[redo]  # (b, m, P, d), a copy: its offset row is left out
+            coef[:, :, N, :] = 0.0
+            P = coef.shape[2]
+            moved = X[redo, :K] @ coef.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
             cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]
@@ -306,7 +306,7 @@ def local_estimate(
         where every point has enough rows, chooses the order per point by leave-one-out error
         and replaces by second-order transfer: on curved (±0.3 rad) neighbourhoods a third of
         the false outliers and replacement errors of 0.3-0.7 px instead of 1.5-2 px, at about
-        3 x the time of a query (docs/estimation_choices.md).
+        2 x the time of a query (docs/estimation_choices.md).
 
     Returns
     -------
