@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uvsopt._validation import as_array, check_choice
+from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import (
     CHUNK,
@@ -46,9 +46,14 @@ from uvsopt.estimation.jacobian import (
     resolve_model,
 )
 
-__all__ = ["LocalEstimate", "BatchEstimate", "local_estimate", "local_estimate_batch"]
+__all__ = ["LocalEstimate", "BatchEstimate", "PointNeighbourhoodEstimate", "local_estimate",
+           "local_estimate_batch", "point_neighbourhoods", "local_estimate_per_point"]
 
 REPLACEMENTS = ("transfer", "median")
+
+#: A point tracked in fewer of the K nearest samples than this gets its own neighbourhood in
+#: :func:`local_estimate_per_point`: six rows per unknown of a first-order point fit (N = 4).
+MIN_SEEN = 30
 
 
 @dataclass(frozen=True)
@@ -340,6 +345,185 @@ def local_estimate(
                       solve_time=time.perf_counter() - t0)
     return LocalEstimate(J=loc.J[0], s=loc.s[0], outlier_points=loc.outlier_points[0], fit=fit,
                          status=status)
+
+
+@dataclass(frozen=True)
+class PointNeighbourhoodEstimate:
+    """Robust local estimate at one query with a neighbourhood per point.
+
+    Attributes
+    ----------
+    J : ndarray, shape (M, N)
+        Jacobian at ``q``; a widened point's two rows from its own neighbourhood.
+    s : ndarray, shape (M,)
+        The query's features with its outlier points replaced.
+    outlier_points : ndarray of bool, shape (m,)
+        Points of the query labelled outliers.
+    inliers : ndarray of bool, shape (m, K + 1)
+        Each point's labels over its own rows (``rows``), the query last (K columns without a
+        query reading).
+    rows : ndarray of int, shape (m, K)
+        Each point's neighbourhood as indices into the pool, nearest first.
+    widened : ndarray of bool, shape (m,)
+        Points that got their own neighbourhood (the others use the K nearest samples).
+    shared : LocalEstimate
+        The fit on the K nearest samples, every point.
+    status : str
+        ``shared.status`` unless a widened point's fit failed (then its status).
+    """
+
+    J: NDArray[np.float64]
+    s: NDArray[np.float64]
+    outlier_points: NDArray[np.bool_]
+    inliers: NDArray[np.bool_]
+    rows: NDArray[np.intp]
+    widened: NDArray[np.bool_]
+    shared: LocalEstimate
+    status: str
+
+    @property
+    def ok(self) -> bool:
+        """Whether ``J`` and ``s`` are usable (``status`` is ``"ok"`` or ``"max_iter"``)."""
+        return self.status in ("ok", "max_iter")
+
+
+def point_neighbourhoods(
+    s_pool: ArrayLike, k: int, min_seen: int = MIN_SEEN
+) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """Each point's K rows of a pool of samples: the K nearest, or those that track it.
+
+    A point tracked (finite) in at least ``min_seen`` of the first ``k`` pool rows keeps them;
+    another gets the ``k`` nearest pool rows that track it (then the nearest that do not, if
+    the pool has fewer: those rows are left out of its fit as NaN).
+
+    Parameters
+    ----------
+    s_pool : array_like, shape (P, M)
+        Features of the pool, nearest to the query first (NaN = not tracked), M even.
+    k : int
+        Rows per neighbourhood, at most P.
+    min_seen : int
+        Tracked rows among the first ``k`` below which a point is widened.
+
+    Returns
+    -------
+    rows : ndarray of int, shape (m, k)
+        Indices into the pool, nearest first among the tracked rows.
+    widened : ndarray of bool, shape (m,)
+        Points whose rows are not the first ``k``.
+
+    Examples
+    --------
+    >>> S = np.array([[1.0, 1, np.nan, np.nan], [2, 2, 2, 2], [3, 3, np.nan, np.nan],
+    ...               [4, 4, 4, 4]])
+    >>> rows, widened = point_neighbourhoods(S, 2, min_seen=2)
+    >>> rows.tolist(), widened.tolist()
+    ([[0, 1], [1, 3]], [False, True])
+    """
+    s_pool = as_array(s_pool, "s_pool", shape=(None, None), allow_nan=True)
+    P, M = s_pool.shape
+    if M % 2:
+        raise InputError(f"s_pool must have an even number of columns (points), got {M}")
+    check_positive(k, "k", integer=True)
+    check_positive(min_seen, "min_seen", integer=True)
+    if k > P:
+        raise InputError(f"k must be at most the pool's {P} rows, got {k}")
+    tracked = np.isfinite(s_pool.reshape(P, M // 2, 2)).all(axis=-1)  # (P, m)
+    widened = tracked[:k].sum(axis=0) < min_seen
+    rows = np.broadcast_to(np.arange(k), (M // 2, k)).copy()
+    for p in np.flatnonzero(widened):
+        rows[p] = np.argsort(~tracked[:, p], kind="stable")[:k]
+    widened &= (rows != np.arange(k)).any(axis=1)
+    return rows, widened
+
+
+def local_estimate_per_point(
+    q: ArrayLike,
+    s: ArrayLike | None,
+    q_pool: ArrayLike,
+    s_pool: ArrayLike,
+    k: int,
+    *,
+    min_seen: int = MIN_SEEN,
+    estimator: Any = "gm",
+    replacement: str = "transfer",
+    **fit_kwargs: Any,
+) -> PointNeighbourhoodEstimate:
+    """:func:`local_estimate` (point-wise) with a neighbourhood per sparsely seen point.
+
+    The K+1 fit on the ``k`` nearest pool rows gives every point tracked in at least
+    ``min_seen`` of them its Jacobian rows, label and replacement, unchanged. A point seen in
+    fewer (out of view in most of the nearest samples) is fitted on the ``k`` nearest pool rows
+    that track it (:func:`point_neighbourhoods`), so its robust fit has as many rows as the
+    others'; the widened points are fitted together as one batch of single-point problems.
+
+    Parameters
+    ----------
+    q : array_like, shape (N,)
+        Query joints.
+    s : array_like, shape (M,), or None
+        Query features (NaN = not tracked).
+    q_pool : array_like, shape (P, N)
+        Stored joint vectors nearest to ``q``, nearest first (P >= k; a few times k so that a
+        sparsely seen point finds k rows that track it).
+    s_pool : array_like, shape (P, M)
+        Their features.
+    k : int
+        Rows per neighbourhood.
+    min_seen : int
+        See :func:`point_neighbourhoods`.
+    estimator, replacement, **fit_kwargs
+        As in :func:`local_estimate`.
+
+    Returns
+    -------
+    PointNeighbourhoodEstimate
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(2)
+    >>> J = rng.normal(size=(4, 2)) * 100
+    >>> q_pool = rng.normal(size=(120, 2)) * 0.05
+    >>> q_pool = q_pool[np.argsort(np.linalg.norm(q_pool, axis=1))]
+    >>> s_pool = 300 + q_pool @ J.T
+    >>> s_pool[:30, 2:] = np.nan  # point 1 out of view in the 30 nearest samples
+    >>> est = local_estimate_per_point(np.zeros(2), np.array([300.0, 300, 400, 300]), q_pool,
+    ...                                s_pool, 40, min_seen=20)
+    >>> est.widened.tolist(), est.outlier_points.tolist(), int(est.rows[1, 0])
+    ([False, True], [False, True], 30)
+    """
+    q = as_array(q, "q", shape=(None,))
+    N = q.shape[0]
+    q_pool = as_array(q_pool, "q_pool", shape=(None, N))
+    s_pool = as_array(s_pool, "s_pool", shape=(q_pool.shape[0], None), allow_nan=True)
+    s_arr = None if s is None else as_array(s, "s", shape=(s_pool.shape[1],), allow_nan=True)
+    rows, widened = point_neighbourhoods(s_pool, k, min_seen)
+    k = int(k)
+    shared = local_estimate(q, s_arr, q_pool[:k], s_pool[:k], estimator=estimator,
+                            replacement=replacement, pointwise=True, **fit_kwargs)
+    J, s_out = shared.J.copy(), shared.s.copy()
+    outlier_points = shared.outlier_points.copy()
+    inliers = shared.fit.inliers.T.copy()  # (m, R)
+    status = shared.status
+    w = np.flatnonzero(widened)
+    if w.size:
+        cols = np.stack([2 * w, 2 * w + 1], axis=1)  # (b, 2)
+        Q = np.broadcast_to(q, (w.size, N))
+        S = None if s_arr is None else s_arr[cols]
+        Q_nb = q_pool[rows[w]]  # (b, k, N)
+        S_nb = s_pool[rows[w][:, :, None], cols[:, None, :]]  # (b, k, 2)
+        loc = _local(Q, S, Q_nb, S_nb, estimator=estimator, replacement=replacement,
+                     pointwise=True, fit_kwargs=fit_kwargs)
+        J[cols.ravel()] = loc.J.reshape(-1, N)
+        s_out[cols.ravel()] = loc.s.ravel()
+        outlier_points[w] = loc.outlier_points[:, 0]
+        inliers[w] = loc.inliers[:, 0]
+        bad = [str(x) for x in loc.status if x not in ("ok", "max_iter")]
+        if bad and shared.ok:
+            status = bad[0]
+    return PointNeighbourhoodEstimate(J=J, s=s_out, outlier_points=outlier_points,
+                                      inliers=inliers, rows=rows, widened=widened,
+                                      shared=shared, status=status)
 
 
 def local_estimate_batch(

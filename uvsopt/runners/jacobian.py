@@ -42,7 +42,11 @@ import numpy as np
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.jacobian import MODELS
 from uvsopt.estimation.mestimators import ESTIMATORS
-from uvsopt.estimation.outliers import local_estimate, local_estimate_batch
+from uvsopt.estimation.outliers import (
+    local_estimate,
+    local_estimate_batch,
+    local_estimate_per_point,
+)
 from uvsopt.runners._settings import merge_experiment
 from uvsopt.sim.explore import explore
 from uvsopt.sim.setup import build_world
@@ -74,6 +78,13 @@ DEFAULTS: dict[str, Any] = {
     # The neighbourhood model of the robust fit (uvsopt.estimation.jacobian.MODELS): the
     # second-order model with the order chosen per point by cross-validation.
     "model": "auto",
+    # The replacement modes' neighbourhoods: "per_point" (a point tracked in fewer than
+    # ``min_seen`` of the K nearest samples is fitted on the K nearest that track it,
+    # uvsopt.estimation.outliers.local_estimate_per_point) or "shared" (the K nearest for all).
+    "neighbourhood": "per_point",
+    "min_seen": 30,
+    # Candidate samples per query for the per-point neighbourhoods, as a multiple of K.
+    "pool_factor": 10,
     # The bars of ``success`` (see judge_bars), for the reported (first) estimator.
     "bar_normalized_error": 1.5,
     "bar_fraction": 0.4,
@@ -87,6 +98,9 @@ DEFAULTS: dict[str, Any] = {
 #: E5's detection is also reported over the queries whose corrupted points are tracked in at
 #: least this many of the K + 1 rows (six per unknown of a first-order point fit, N = 4).
 WELL_SEEN_ROWS = 30
+
+#: experiment.neighbourhood choices.
+NEIGHBOURHOODS = ("per_point", "shared")
 
 
 def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -105,6 +119,12 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     if exp["model"] not in MODELS:
         raise ScenarioError(f"experiment.model must be one of {list(MODELS)}, got "
                             f"{exp['model']!r}")
+    if exp["neighbourhood"] not in NEIGHBOURHOODS:
+        raise ScenarioError(f"experiment.neighbourhood must be one of {list(NEIGHBOURHOODS)}, "
+                            f"got {exp['neighbourhood']!r}")
+    for key in ("min_seen", "pool_factor"):
+        if isinstance(exp[key], bool) or not isinstance(exp[key], int) or exp[key] < 1:
+            raise ScenarioError(f"experiment.{key} must be an integer >= 1, got {exp[key]!r}")
     if exp["trials"] < 1:
         raise ScenarioError(f"experiment.trials must be >= 1, got {exp['trials']}")
     return exp
@@ -117,15 +137,19 @@ class Trial:
     q: np.ndarray          # (N,)
     s: np.ndarray          # (M,) clean reading at q (tracker noise)
     s_true: np.ndarray     # (M,)
-    q_nb: np.ndarray       # (K_max, N) nearest first
-    s_nb: np.ndarray       # (K_max, M)
+    q_nb: np.ndarray       # (P, N) nearest first: K_max rows, or the per-point pool
+    s_nb: np.ndarray       # (P, M)
     J_true: np.ndarray     # (M, N)
     J_orth: np.ndarray     # (M, N) orthogonal exploratory motions, noisy readings
 
 
 def draw_trials(world: Any, db: Any, q0: np.ndarray, exp: dict[str, Any], k_max: int,
-                seed: int, progress: bool) -> list[Trial]:
-    """Query configurations inside the explored box, their neighbourhoods and references."""
+                seed: int, progress: bool, pool: int | None = None) -> list[Trial]:
+    """Query configurations inside the explored box, their neighbourhoods and references.
+
+    ``pool``: samples kept per query (nearest first), at least ``k_max``; default ``k_max``.
+    """
+    n_rows = k_max if pool is None else max(pool, k_max)
     trials = []
     r = exp["radius"] * exp["query_inside"]
     lo = np.maximum(q0 - r, world.robot.lower + 0.05)
@@ -139,7 +163,7 @@ def draw_trials(world: Any, db: Any, q0: np.ndarray, exp: dict[str, Any], k_max:
         rng = np.random.default_rng([seed, i])
         q = rng.uniform(lo, hi)
         reading = world.read(q, rng, outliers=False)
-        idx, _ = db.neighbours(q, k_max)
+        idx, _ = db.neighbours(q, n_rows)
         cols = []
         for j in range(world.n_joints):
             dqj = np.zeros(world.n_joints)
@@ -151,7 +175,8 @@ def draw_trials(world: Any, db: Any, q0: np.ndarray, exp: dict[str, Any], k_max:
 
 
 def _corrupt(tr: Trial, k: int, kind: str, fraction: float, rng: np.random.Generator,
-             query: bool, lv: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+             query: bool, lv: str, pool_rng: np.random.Generator | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Neighbours (k, M) and query (M,) with outliers; masks of the corrupted points.
 
     ``lv`` is how a lost point reads: the source's zeros (a tracker reporting (0, 0) looks
@@ -163,6 +188,10 @@ def _corrupt(tr: Trial, k: int, kind: str, fraction: float, rng: np.random.Gener
     are out of view; corrupting those would turn an absent reading into a "lost" one at
     (0, 0) and push the outlier share of a point that few neighbours see far above
     ``fraction``.
+
+    With ``pool_rng`` the rows of the pool beyond the first ``k`` are corrupted too, at the
+    same fraction and from that generator (so the first ``k`` rows and the query are those
+    without it): ``S`` and ``mask`` then have the pool's rows.
     """
     S = tr.s_nb[:k].copy()
     m = tr.s.size // 2
@@ -174,6 +203,11 @@ def _corrupt(tr: Trial, k: int, kind: str, fraction: float, rng: np.random.Gener
     if query:
         s1, m1 = _inject_tracked(s[None], kind, 1.0, rng, lv)
         s, qmask = s1[0], m1[0]
+    if pool_rng is not None and tr.s_nb.shape[0] > k:
+        rest, rest_mask = tr.s_nb[k:].copy(), np.zeros((tr.s_nb.shape[0] - k, m), bool)
+        if fraction > 0:
+            rest, rest_mask = _inject_tracked(rest, kind, fraction, pool_rng, lv)
+        S, mask = np.vstack([S, rest]), np.vstack([mask, rest_mask])
     return S, s, mask, qmask
 
 
@@ -356,25 +390,41 @@ def _peers(trials: list[Trial], k: int, fractions: Sequence[float], types: Seque
 
 def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types: Sequence[str],
                  estimators: Sequence[str], replacements: Sequence[str], seed: int,
-                 clean_nu: dict[str, float], lost_value: str, model: str = "auto"
-                 ) -> dict[str, Any]:
+                 clean_nu: dict[str, float], lost_value: str, model: str = "auto",
+                 per_point: bool = False, min_seen: int = WELL_SEEN_ROWS) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for kind in types:
         for f in fractions:
             for est in estimators:
                 for repl in replacements:
                     det, fp, rep_err, norm, qdet, det_seen = [], [], [], [], [], []
+                    widened = []
                     for i, tr in enumerate(trials):
-                        rng = np.random.default_rng([seed, i, OUTLIER_TYPES.index(kind),
-                                                     int(round(1000 * f))])
-                        S, s, mask, qmask = _corrupt(tr, k, kind, f, rng, True, lost_value)
-                        e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est,
-                                           replacement=repl, model=model)
-                        labels = ~e.fit.inliers  # (K+1, m): query last
-                        truth = np.vstack([mask, qmask[None]])
+                        key = [seed, i, OUTLIER_TYPES.index(kind), int(round(1000 * f))]
+                        rng = np.random.default_rng(key)
+                        pool_rng = np.random.default_rng([*key, 1]) if per_point else None
+                        S, s, mask, qmask = _corrupt(tr, k, kind, f, rng, True, lost_value,
+                                                     pool_rng)
+                        if per_point:
+                            e = local_estimate_per_point(tr.q, s, tr.q_nb[:len(S)], S, k,
+                                                         min_seen=min_seen, estimator=est,
+                                                         replacement=repl, model=model)
+                            # Each point over its own rows (m, k), then the query.
+                            sel = (e.rows, np.arange(mask.shape[1])[:, None])
+                            labels = ~e.inliers.T  # (k+1, m)
+                            truth = np.vstack([mask[sel].T, qmask[None]])
+                            own = S.reshape(len(S), -1, 2)[sel]  # (m, k, 2)
+                            rows = np.vstack([own.transpose(1, 0, 2).reshape(k, -1), s[None]])
+                            widened.append(float(e.widened.mean()))
+                        else:
+                            S = S[:k]
+                            e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est,
+                                               replacement=repl, model=model)
+                            labels = ~e.fit.inliers  # (K+1, m): query last
+                            truth = np.vstack([mask, qmask[None]])
+                            rows = np.vstack([S, s[None]])
                         # False positives among the points the tracker reported: an
                         # out-of-view (NaN) point has no reading to label.
-                        rows = np.vstack([S, s[None]])
                         tracked = np.isfinite(rows.reshape(len(rows), -1, 2)).all(axis=-1)
                         if truth.any():
                             det.append(float(labels[truth].mean()))
@@ -402,6 +452,7 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                         "false_positive_rate": _summary(fp),
                         "replacement_error_px": _summary(rep_err),
                         "normalized_error_orth": _summary(norm),
+                        "widened_points": _summary(widened),
                     }
     return out
 
@@ -476,7 +527,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     db, _ = exploration.databases()
     mode = exp["mode"]
     ks = sorted(set(exp["ks"])) if mode in ("vs_k", "timing") else [exp["k"]]
-    trials = draw_trials(world, db, q0, exp, max(ks), seed, progress)
+    per_point = mode == "replacement" and exp["neighbourhood"] == "per_point"
+    pool = exp["pool_factor"] * max(ks) if per_point else None
+    trials = draw_trials(world, db, q0, exp, max(ks), seed, progress, pool)
     metrics: dict[str, Any] = {"mode": mode, "trials": len(trials), "database_samples": len(db),
                                "explored_radius_rad": exp["radius"],
                                "lost_value": exp["lost_value"]}
@@ -494,7 +547,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         fr = [f for f in exp["fractions"] if f > 0]
         metrics["replacement"] = _replacement(trials, exp["k"], fr, exp["types"],
                                               exp["estimators"], exp["replacements"], seed,
-                                              clean_nu, exp["lost_value"], exp["model"])
+                                              clean_nu, exp["lost_value"], exp["model"],
+                                              per_point, exp["min_seen"])
         plots.replacement_figure(out_dir / "outlier_replacement", metrics["replacement"],
                                  exp["types"], fr, exp["estimators"][0], exp["replacements"],
                                  title=f"{cfg['name']}: outlier detection and replacement")
