@@ -26,8 +26,11 @@ from uvsopt.estimation.mestimators import (
 from uvsopt.estimation.outliers import (
     BatchEstimate,
     LocalEstimate,
+    PointNeighbourhoodEstimate,
     local_estimate,
     local_estimate_batch,
+    local_estimate_per_point,
+    point_neighbourhoods,
 )
 
 __all__ = [
@@ -42,13 +45,16 @@ __all__ = [
     "LeastSquares",
     "LocalEstimate",
     "MEstimator",
+    "PointNeighbourhoodEstimate",
     "TukeyBiweight",
     "broyden_update",
     "get_estimator",
     "jacobian_error",
     "local_estimate",
     "local_estimate_batch",
+    "local_estimate_per_point",
     "mad_scale",
     "orthogonal_jacobian",
+    "point_neighbourhoods",
     "robust_jacobian",
 ]
