@@ -596,6 +596,37 @@ def test_estimate_recovers_a_linear_visual_motor_map_and_replaces_an_offset_poin
     np.testing.assert_allclose(batch.J, np.broadcast_to(A, (3, 8, 4)), atol=1e-6)
 
 
+
+def test_estimate_per_point_widens_a_point_out_of_view_in_the_nearest_samples():
+    # s = A q + b; point 1 is out of view in every stored sample within 0.5 of the query but
+    # 3, so its K rows are the nearest samples that track it, and its offset query reading is
+    # labelled and replaced by its true value; the other points are estimate()'s.
+    rng = np.random.default_rng(6)
+    A = rng.normal(0.0, 100.0, (8, 4))
+    b = rng.uniform(100.0, 500.0, 8)
+    Q = rng.uniform(-1.0, 1.0, (3000, 4))
+    S = Q @ A.T + b
+    q = np.array([0.1, 0.2, -0.3, 0.05])
+    near = np.argsort(np.linalg.norm(Q - q, axis=1))
+    S[near[3:60], 2:4] = np.nan
+    db = VisualMotorDatabase(4, 8)
+    db.extend(Q, S)
+    s_true = A @ q + b
+    s_seen = s_true.copy()
+    s_seen[2:4] += 100.0
+    est = db.estimate_per_point(q, s_seen, k=50, min_seen=20)
+    assert est.widened.tolist() == [False, True, False, False]
+    assert est.rows.shape == (4, 50)
+    assert est.outlier_points.tolist() == [False, True, False, False]
+    np.testing.assert_allclose(est.s, s_true, atol=1e-6)
+    np.testing.assert_allclose(est.J, A, atol=1e-6)
+    ref = db.estimate(q, s_seen, k=50)
+    np.testing.assert_array_equal(est.J[[0, 1, 4, 5, 6, 7]], ref.J[[0, 1, 4, 5, 6, 7]])
+    # the shared K nearest hold 3 rows of point 1: too few to fit it
+    assert ref.status == "too_few_neighbours" and np.isnan(ref.J[2:4]).all()
+    assert est.status == "ok" and est.ok
+
+
 # --- magnitudes beyond the squares' range, sizes beyond memory, files that lie ---------------
 
 

@@ -34,10 +34,13 @@ from uvsopt._validation import as_array, check_positive
 from uvsopt.archive import as_path, read_npz, write_npz_atomic
 from uvsopt.errors import DatabaseFileError, InputError, InputTypeError
 from uvsopt.estimation.outliers import (
+    MIN_SEEN,
     BatchEstimate,
     LocalEstimate,
+    PointNeighbourhoodEstimate,
     estimate_in_chunks,
     local_estimate,
+    local_estimate_per_point,
 )
 
 __all__ = ["VisualMotorDatabase", "FORMAT_VERSION"]
@@ -730,6 +733,61 @@ class VisualMotorDatabase:
             estimator=estimator,
             pointwise=pointwise,
             **fit_kwargs,
+        )
+
+    def estimate_per_point(
+        self,
+        q: Any,
+        s: Any = None,
+        k: int = 100,
+        estimator: str = "gm",
+        *,
+        pool: int | None = None,
+        min_seen: int = MIN_SEEN,
+        replacement: str | None = None,
+        **fit_kwargs: Any,
+    ) -> PointNeighbourhoodEstimate:
+        """:meth:`estimate` with a neighbourhood per sparsely seen point.
+
+        A thin wrapper of :func:`uvsopt.estimation.outliers.local_estimate_per_point` on the
+        ``pool`` nearest stored samples: a point tracked in fewer than ``min_seen`` of the k
+        nearest is fitted on the k nearest samples that track it; the others' results are
+        those of :meth:`estimate` (point-wise).
+
+        Parameters
+        ----------
+        q : array_like, (N,)
+            Query joint vector.
+        s : array_like, (M,), optional
+            The query's features (NaN = untracked).
+        k : int
+            Rows per neighbourhood (all samples when ``k > len(self)``).
+        estimator : str
+            M-estimator, as in :meth:`estimate`.
+        pool : int, optional
+            Nearest samples searched for the per-point neighbourhoods; default ``10 k``.
+        min_seen : int
+            Tracked rows among the k nearest below which a point gets its own neighbourhood.
+        replacement : str, optional
+            How outlier points are replaced; None keeps the default.
+        **fit_kwargs
+            Passed on to the robust fit (``max_iter``, ``tol``, ``model``, ...).
+
+        Returns
+        -------
+        PointNeighbourhoodEstimate
+        """
+        q = as_array(q, "q", shape=(self._n_joints,))
+        check_positive(k, "k", integer=True)
+        if pool is None:
+            pool = 10 * int(k)
+        check_positive(pool, "pool", integer=True)
+        idx, _ = self._knn(q, max(int(pool), int(k)))
+        if replacement is not None:
+            fit_kwargs["replacement"] = replacement
+        return local_estimate_per_point(
+            q, s, self._q[idx], self._s[idx], min(int(k), idx.size), min_seen=min_seen,
+            estimator=estimator, **fit_kwargs,
         )
 
     def estimate_batch(

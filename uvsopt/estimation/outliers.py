@@ -369,7 +369,9 @@ class PointNeighbourhoodEstimate:
     shared : LocalEstimate
         The fit on the K nearest samples, every point.
     status : str
-        ``shared.status`` unless a widened point's fit failed (then its status).
+        ``"ok"`` or ``"max_iter"`` when every point was fitted (the shared fit's failure on a
+        widened point is mended); otherwise the failure of a widened point's fit, or else the
+        shared fit's.
     """
 
     J: NDArray[np.float64]
@@ -518,8 +520,11 @@ def local_estimate_per_point(
         s_out[cols.ravel()] = loc.s.ravel()
         outlier_points[w] = loc.outlier_points[:, 0]
         inliers[w] = loc.inliers[:, 0]
-        bad = [str(x) for x in loc.status if x not in ("ok", "max_iter")]
-        if bad and shared.ok:
+        statuses = [str(x) for x in loc.status]
+        bad = [x for x in statuses if x not in ("ok", "max_iter")]
+        if np.isfinite(J).all():  # the shared fit may have failed on a widened point only
+            status = "max_iter" if "max_iter" in [*statuses, status] else "ok"
+        elif bad:
             status = bad[0]
     return PointNeighbourhoodEstimate(J=J, s=s_out, outlier_points=outlier_points,
                                       inliers=inliers, rows=rows, widened=widened,
