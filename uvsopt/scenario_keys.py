@@ -234,7 +234,7 @@ def scenarios_markdown() -> str:
         "Kinds and their `[experiment]` settings: `jacobian` (E1-E6) takes the keys of",
         "`uvsopt.runners.jacobian.DEFAULTS` (`mode`, `trials`, `samples`, `radius`, `k`, `ks`,",
         "`fraction`, `fractions`, `types`, `estimators`, `replacements`, `delta`, `lost_value`,",
-        "`model`,",
+        "`model`, `neighbourhood`, `min_seen`, `pool_factor`,",
         "...); the other kinds document theirs in their runner module.",
         "",
     ]
