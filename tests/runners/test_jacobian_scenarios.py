@@ -90,7 +90,7 @@ def test_e5_wide_database_false_positives_counted_on_tracked_points(tmp_path):
     first-order model labels more clean points outliers."""
     args = ("experiment.radius=0.3", "experiment.fractions=[0.3]", "experiment.types=['offset']",
             "experiment.estimators=['gm']", "experiment.replacements=['transfer']",
-            "experiment.trials=20")
+            "experiment.trials=20", "experiment.neighbourhood='shared'")
     auto, _ = _run("outlier_replacement", tmp_path / "auto", *args)
     lin, _ = _run("outlier_replacement", tmp_path / "lin", *args, "experiment.model='linear'")
     key = "gm|transfer|offset|0.3"
@@ -104,6 +104,36 @@ def test_e5_wide_database_false_positives_counted_on_tracked_points(tmp_path):
     seen = a["detection_rate_well_seen"]
     assert 0 < seen["n"] < a["detection_rate"]["n"]
     assert seen["mean"] >= a["detection_rate"]["mean"]
+
+
+def test_e5_per_point_neighbourhoods_find_the_swaps_of_sparsely_seen_points(tmp_path):
+    """±0.3 rad, 40 % swaps: with the K nearest samples for every point the swapped point of a
+    few queries is tracked in a handful of rows and its swaps are missed; fitted on the K
+    nearest samples that track it, it is found, and every corrupted point is well seen."""
+    args = ("experiment.radius=0.3", "experiment.fractions=[0.4]", "experiment.types=['swap']",
+            "experiment.estimators=['gm']", "experiment.replacements=['transfer']",
+            "experiment.trials=20")
+    pp, _ = _run("outlier_replacement", tmp_path / "pp", *args)
+    sh, _ = _run("outlier_replacement", tmp_path / "sh", *args,
+                 "experiment.neighbourhood='shared'")
+    key = "gm|transfer|swap|0.4"
+    a, b = pp["replacement"][key], sh["replacement"][key]
+    assert a["detection_rate"]["mean"] >= 0.98
+    assert a["detection_rate"]["mean"] > b["detection_rate"]["mean"]
+    assert a["false_positive_rate"]["mean"] <= 0.05
+    assert a["replacement_error_px"]["median"] <= 1.0
+    assert a["detection_rate_well_seen"]["n"] == a["detection_rate"]["n"]
+    assert b["detection_rate_well_seen"]["n"] < b["detection_rate"]["n"]
+    assert 0 < a["widened_points"]["mean"] < 0.5
+
+
+def test_unknown_experiment_neighbourhood_is_refused(tmp_path):
+    from uvsopt.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="experiment.neighbourhood"):
+        _run("outlier_replacement", tmp_path, "experiment.neighbourhood='knn'")
+    with pytest.raises(ScenarioError, match="experiment.pool_factor"):
+        _run("outlier_replacement", tmp_path, "experiment.pool_factor=0")
 
 
 def test_unknown_experiment_model_is_refused(tmp_path):
