@@ -430,11 +430,23 @@ def point_neighbourhoods(
     check_positive(min_seen, "min_seen", integer=True)
     if k > P:
         raise InputError(f"k must be at most the pool's {P} rows, got {k}")
-    tracked = np.isfinite(s_pool.reshape(P, M // 2, 2)).all(axis=-1)  # (P, m)
-    widened = tracked[:k].sum(axis=0) < min_seen
-    rows = np.broadcast_to(np.arange(k), (M // 2, k)).copy()
-    for p in np.flatnonzero(widened):
-        rows[p] = np.argsort(~tracked[:, p], kind="stable")[:k]
+    return _point_rows(s_pool, int(k), int(min_seen))
+
+
+def _point_rows(
+    s_pool: NDArray[np.float64], k: int, min_seen: int
+) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """:func:`point_neighbourhoods` on checked input."""
+    P, M = s_pool.shape
+    m = M // 2
+    near = np.isfinite(s_pool[:k].reshape(k, m, 2)).all(axis=-1)  # (k, m)
+    widened = near.sum(axis=0) < min_seen
+    rows = np.broadcast_to(np.arange(k), (m, k)).copy()
+    if widened.any() and P > k:  # the rest of the pool only when a point needs it
+        w = np.flatnonzero(widened)
+        pts = s_pool[:, 2 * w[:, None] + np.arange(2)]  # (P, b, 2)
+        tracked = np.isfinite(pts).all(axis=-1)  # (P, b)
+        rows[w] = np.argsort(~tracked.T, axis=1, kind="stable")[:, :k]
     widened &= (rows != np.arange(k)).any(axis=1)
     return rows, widened
 
@@ -499,8 +511,15 @@ def local_estimate_per_point(
     q_pool = as_array(q_pool, "q_pool", shape=(None, N))
     s_pool = as_array(s_pool, "s_pool", shape=(q_pool.shape[0], None), allow_nan=True)
     s_arr = None if s is None else as_array(s, "s", shape=(s_pool.shape[1],), allow_nan=True)
-    rows, widened = point_neighbourhoods(s_pool, k, min_seen)
+    P, M = s_pool.shape
+    if M % 2:
+        raise InputError(f"s_pool must have an even number of columns (points), got {M}")
+    check_positive(k, "k", integer=True)
+    check_positive(min_seen, "min_seen", integer=True)
+    if k > P:
+        raise InputError(f"k must be at most the pool's {P} rows, got {k}")
     k = int(k)
+    rows, widened = _point_rows(s_pool, k, int(min_seen))
     shared = local_estimate(q, s_arr, q_pool[:k], s_pool[:k], estimator=estimator,
                             replacement=replacement, pointwise=True, **fit_kwargs)
     J, s_out = shared.J.copy(), shared.s.copy()
