@@ -43,6 +43,8 @@ from uvsopt.errors import ScenarioError
 from uvsopt.estimation.jacobian import MODELS
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import (
+    LocalEstimate,
+    PointNeighbourhoodEstimate,
     local_estimate,
     local_estimate_batch,
     local_estimate_per_point,
@@ -405,6 +407,7 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                         pool_rng = np.random.default_rng([*key, 1]) if per_point else None
                         S, s, mask, qmask = _corrupt(tr, k, kind, f, rng, True, lost_value,
                                                      pool_rng)
+                        e: LocalEstimate | PointNeighbourhoodEstimate
                         if per_point:
                             e = local_estimate_per_point(tr.q, s, tr.q_nb[:len(S)], S, k,
                                                          min_seen=min_seen, estimator=est,
@@ -418,9 +421,10 @@ def _replacement(trials: list[Trial], k: int, fractions: Sequence[float], types:
                             widened.append(float(e.widened.mean()))
                         else:
                             S = S[:k]
-                            e = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est,
-                                               replacement=repl, model=model)
-                            labels = ~e.fit.inliers  # (K+1, m): query last
+                            shared = local_estimate(tr.q, s, tr.q_nb[:k], S, estimator=est,
+                                                    replacement=repl, model=model)
+                            labels = ~shared.fit.inliers  # (K+1, m): query last
+                            e = shared
                             truth = np.vstack([mask, qmask[None]])
                             rows = np.vstack([S, s[None]])
                         # False positives among the points the tracker reported: an
