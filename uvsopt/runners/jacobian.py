@@ -98,7 +98,8 @@ DEFAULTS: dict[str, Any] = {
 
 
 #: E5's detection is also reported over the queries whose corrupted points are tracked in at
-#: least this many of the K + 1 rows (six per unknown of a first-order point fit, N = 4).
+#: least this many of their K + 1 rows (six per unknown of a first-order point fit, N = 4; with
+#: per-point neighbourhoods, of each point's own rows).
 WELL_SEEN_ROWS = 30
 
 #: experiment.neighbourhood choices.
