@@ -47,6 +47,7 @@ from uvsopt.control.loop import Arm, Camera, LoopResult, LoopSettings, qp_law, r
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.control.sources import JacobianEstimate, MemorySource
 from uvsopt.errors import InputTypeError
+from uvsopt.planning.detour import DetourSettings, detour
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, intermediate_goals
 from uvsopt.planning.obstacle_model import (
     ObstacleModel,
@@ -111,7 +112,10 @@ class ReplanSettings:
         ... and a re-plan keeps ``zeta_vov + plan_margin_px`` from it: a new plan is not
         found unsafe again by the next reading's refit (about a pixel of change).
     repair_time_limit : float
-        Seconds of the first try, a detour to a safe waypoint of the current plan.
+        Seconds of the UVSBiRRT search for a detour to a safe waypoint of the current plan
+        (tried when the local detour finds none).
+    detour : DetourSettings or None
+        The local detour tried first (its budget in state checks); None: not tried.
     blocked_radius : float
         The goal is declared blocked by a new obstacle only when the goal joints are within
         this (rad) of the current ones: farther, the local prediction cannot decide it (the
@@ -130,6 +134,7 @@ class ReplanSettings:
     hysteresis_px: float = 4.0
     plan_margin_px: float = 4.0
     repair_time_limit: float = 0.4
+    detour: DetourSettings | None = field(default_factory=DetourSettings)
 
     def __post_init__(self) -> None:
         check_positive(self.resolution, "resolution")
@@ -142,6 +147,9 @@ class ReplanSettings:
         check_positive(self.retry_steps, "retry_steps", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
                        allow_zero=True)
+        if self.detour is not None and not isinstance(self.detour, DetourSettings):
+            raise InputTypeError(f"detour must be a DetourSettings or None, got "
+                                 f"{type(self.detour).__name__}")
         if not isinstance(self.model, ObstacleModelSettings):
             raise InputTypeError(f"model must be an ObstacleModelSettings, got "
                                  f"{type(self.model).__name__}")
@@ -248,6 +256,8 @@ class ReplanSource:
         self.clock = clock
         self.use_velocity = bool(use_velocity)
         self.n_static = len(inner.obstacle_dbs)
+        #: The target image (M,) of the last estimate (lost points replaced), None before one.
+        self.last_s: Array | None = None
 
     def estimate(self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
                  ) -> JacobianEstimate:
@@ -268,6 +278,7 @@ class ReplanSource:
                 Jo.append(np.zeros((len(reading), len(q))))
                 ds.append(np.zeros(len(reading)))
         zeros = [np.zeros(len(x)) for x in est.s_obstacles]
+        self.last_s = np.asarray(est.s, float).copy()
         return dataclasses.replace(
             est, s_obstacles=(*est.s_obstacles, *so), J_obstacles=(*est.J_obstacles, *Jo),
             ds_obstacles=(*zeros, *ds))
@@ -306,11 +317,18 @@ class _Follower:
         self.replans = 0
         self.pending: str | None = None
         self.repair_goal: Array | None = None
+        #: Waypoints of the plan past its unsafe part that are free (the detour's rejoin
+        #: candidates, nearest first).
+        self.rejoin: list[int] = []
+        self.rest_from = 0
+        #: The image the servo sees now (M,) or None (set by :func:`follow_replanning`).
+        self.current_image: Callable[[], Array | None] | None = None
 
     def set_rest(self, the_plan: Plan, from_waypoint: int) -> None:
         """The part of the plan still to follow: waypoints from ``from_waypoint`` on."""
         self.rest_q = the_plan.q[from_waypoint:]
         self.rest_s = the_plan.s[from_waypoint:]
+        self.rest_from = int(from_waypoint)
 
     def checks(self, q_start: Array, s_start: Array) -> list[Callable[[Array, Array], bool]]:
         """The planner's checks of the new obstacles. Where the current state is already
@@ -344,9 +362,14 @@ class _Follower:
         if self.goal_blocked(q):
             return "goal"
         pts_q = [np.asarray(q, float)]
+        # The image now: the servo moves it toward the next waypoint's image, so the first
+        # segment's states pair the joints between with images between (None: not checked).
+        s_now = None if self.current_image is None else self.current_image()
+        if s_now is not None and not np.isfinite(s_now).all():
+            s_now = None
         pts_s = [None]
         for a, b, sa, sb in zip([q, *self.rest_q[:-1]], self.rest_q,
-                                [None, *self.rest_s[:-1]], self.rest_s, strict=True):
+                                [s_now, *self.rest_s[:-1]], self.rest_s, strict=True):
             n = max(1, int(np.ceil(np.max(np.abs(b - a)) / self.settings.resolution)))
             for u in np.linspace(0.0, 1.0, n + 1)[1:]:
                 pts_q.append(a + u * (b - a))
@@ -359,15 +382,17 @@ class _Follower:
         # The repair's local goal: the first remaining waypoint past the last unsafe state
         # that is free with the planner's margin (none: the goal itself).
         self.repair_goal = None
+        self.rejoin = []
         last = pts_q[bad[-1]]
         past = False
         zp = self.problem.zeta_vov + self.settings.plan_margin_px
-        for wq, ws in zip(self.rest_q[:-1], self.rest_s[:-1], strict=True):
+        for i, (wq, ws) in enumerate(zip(self.rest_q[:-1], self.rest_s[:-1], strict=True)):
             past = past or bool(np.allclose(wq, last)) or (
                 np.linalg.norm(wq - q) > np.linalg.norm(last - q) + self.settings.resolution)
             if past and all(m.free(wq, ws, zp) for m in ready):
-                self.repair_goal = wq.copy()
-                break
+                if self.repair_goal is None:
+                    self.repair_goal = wq.copy()
+                self.rejoin.append(self.rest_from + i)
         i = next(i for i, m in enumerate(ready) if not m.free(pts_q[bad[0]], pts_s[bad[0]], z))
         return (f"state {bad[0]} of the rest of the plan is predicted "
                 f"{ready[i].margin(pts_q[bad[0]], pts_s[bad[0]]):.3g} px from new obstacle {i}")
@@ -476,6 +501,7 @@ def follow_replanning(
     law = qp_law(servo)
     q_goal = None if the_plan.n_waypoints == 0 else the_plan.q[-1].copy()
     f = _Follower(problem, space, planner, settings, clock, camera, models, s_goal, q_goal, rng)
+    f.current_image = lambda: source.last_s
     monitor = _Monitor(f)
     seg_settings = LoopSettings(
         max_steps=follow.segment_steps, tol_px=follow.pass_px, settle_steps=1,
@@ -523,7 +549,7 @@ def follow_replanning(
             s_now = pred.s if pred.ok else res.s_used[-1]
             checked = space.with_checks(f.checks(q_now, s_now))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
-                          f.repair_goal, rng)
+                          f.repair_goal, f.rejoin, rng)
             dt = time.perf_counter() - t1
             f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
@@ -565,13 +591,18 @@ def follow_replanning(
 
 def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPlannerSettings,
             settings: ReplanSettings, current: Plan, q_now: Array, s_goal: Array,
-            q_goal: Array | None, local_goal: Array | None,
+            q_goal: Array | None, local_goal: Array | None, rejoin: Sequence[int],
             rng: np.random.Generator) -> Plan:
-    """A new plan from ``q_now``: first a detour to ``local_goal`` (a safe waypoint of the
-    current plan past its unsafe part) joined to the rest of the current plan, which is a short
-    search; else (or when it fails) a plan to the goal itself."""
+    """A new plan from ``q_now``: first the local detour (:func:`~uvsopt.planning.detour.
+    detour`, a bounded number of state checks) back onto a safe waypoint of the current plan
+    past its unsafe part (``rejoin``); else a short UVSBiRRT search to ``local_goal`` joined to
+    the rest of the current plan; else (or when it fails) a plan to the goal itself."""
     budget = settings.time_limit
     t0 = time.perf_counter()
+    if settings.detour is not None:
+        local = detour(space, current, q_now, rejoin, settings.detour, rng)
+        if local is not None:
+            return dataclasses.replace(local, total_time=time.perf_counter() - t0)
     if local_goal is not None:
         k = int(np.argmin(np.linalg.norm(current.q - local_goal, axis=1)))
         rest_ok = all(space.state(np.asarray(x, float)) is not None for x in current.q[k:])

@@ -163,14 +163,17 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     ``depth`` m along the ray through one target point's image at the plan's joint waypoint at
     ``fraction`` of its path length. Of the target points, the one whose placement keeps the
     largest true occlusion margin at the start and at the goal is taken; when that is below
-    ``clearance_px``, fractions 0.1 and 0.2 either side are tried too (the best is kept, and its
-    clearance reported: below ``zeta_vov`` the goal is truly blocked).
+    ``clearance_px``, fractions 0.1, 0.2 and 0.3 either side are tried too, in that order, until
+    one reaches it (the best is kept, and its clearance reported: below ``zeta_vov`` the goal
+    is truly blocked). The square is on the plan's way at any of these fractions; a goal
+    within a few pixels of the safety distance is one no servo can reach keeping it.
     """
     seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
     best: tuple[float, Obstacle, int, float] | None = None
     # The fraction given, and nearby ones when no point leaves the start and goal clear.
-    for f in (fraction, fraction - 0.1, fraction + 0.1, fraction - 0.2, fraction + 0.2):
+    for f in (fraction, fraction - 0.1, fraction + 0.1, fraction - 0.2, fraction + 0.2,
+              fraction - 0.3, fraction + 0.3):
         i = int(np.searchsorted(arc, min(max(f, 0.05), 0.95) * arc[-1]))
         T = world.camera_pose(plan_q[min(i, len(plan_q) - 1)])
         R_rel = T[:3, :3] @ start_rotation.T
