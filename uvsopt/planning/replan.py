@@ -116,6 +116,12 @@ class ReplanSettings:
         (tried when the local detour finds none).
     detour : DetourSettings or None
         The local detour tried first (its budget in state checks); None: not tried.
+    relax_radius : float
+        Joint distance (rad) from a start predicted inside the plan margin over which a
+        re-plan's margin grows from the start's to the full one (see ``_Follower.checks``).
+    warm_samples : int
+        When a new obstacle is first seen, the memory samples this near the current joints
+        are estimated (once, outside any re-plan; its time is ``ReplanResult.warm_time``).
     blocked_radius : float
         The goal is declared blocked by a new obstacle only when the goal joints are within
         this (rad) of the current ones: farther, the local prediction cannot decide it (the
@@ -135,16 +141,20 @@ class ReplanSettings:
     plan_margin_px: float = 4.0
     repair_time_limit: float = 0.4
     detour: DetourSettings | None = field(default_factory=DetourSettings)
+    warm_samples: int = 400
+    relax_radius: float = 0.05
 
     def __post_init__(self) -> None:
         check_positive(self.resolution, "resolution")
         check_positive(self.blocked_radius, "blocked_radius")
+        check_positive(self.relax_radius, "relax_radius")
         check_positive(self.hysteresis_px, "hysteresis_px", allow_zero=True)
         check_positive(self.plan_margin_px, "plan_margin_px", allow_zero=True)
         check_positive(self.repair_time_limit, "repair_time_limit")
         check_positive(self.time_limit, "time_limit")
         check_positive(self.max_replans, "max_replans", integer=True, allow_zero=True)
         check_positive(self.retry_steps, "retry_steps", integer=True, allow_zero=True)
+        check_positive(self.warm_samples, "warm_samples", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
                        allow_zero=True)
         if self.detour is not None and not isinstance(self.detour, DetourSettings):
@@ -173,6 +183,11 @@ class ReplanEvent:
         ``step - detected_step``: steps from detection to this re-plan.
     reason : str
         Why the plan was unsafe.
+    cpu_time : float
+        CPU seconds of the re-plan (this thread's: the wall clock counts the machine's load).
+    method : str
+        What found the plan (or tried last): ``"detour"`` (the local detour), ``"repair"``
+        (a UVSBiRRT detour to a waypoint of the plan) or ``"full"`` (UVSBiRRT to the goal).
     """
 
     step: int
@@ -181,6 +196,8 @@ class ReplanEvent:
     planning_time: float
     delay_steps: int
     reason: str
+    cpu_time: float = 0.0
+    method: str = "full"
 
 
 @dataclass(frozen=True)
@@ -203,6 +220,9 @@ class ReplanResult:
         Per new obstacle: the step at which all its vertices were first tracked.
     ready_steps : list of int or None
         Per new obstacle: the step of its first usable estimate.
+    warm_time : float
+        Seconds spent estimating the memory samples near the joints where a new obstacle was
+        first seen (:attr:`ReplanSettings.warm_samples`; not in any re-plan's time).
     """
 
     result: PlanAndServoResult
@@ -212,6 +232,7 @@ class ReplanResult:
     exploration_steps: int
     detected_steps: list[int | None]
     ready_steps: list[int | None]
+    warm_time: float = 0.0
 
     @property
     def status(self) -> str:
@@ -321,6 +342,8 @@ class _Follower:
         #: candidates, nearest first).
         self.rejoin: list[int] = []
         self.rest_from = 0
+        self.warmed = False
+        self.warm_time = 0.0
         #: The image the servo sees now (M,) or None (set by :func:`follow_replanning`).
         self.current_image: Callable[[], Array | None] | None = None
 
@@ -331,17 +354,28 @@ class _Follower:
         self.rest_from = int(from_waypoint)
 
     def checks(self, q_start: Array, s_start: Array) -> list[Callable[[Array, Array], bool]]:
-        """The planner's checks of the new obstacles. Where the current state is already
-        predicted inside the safety distance (the QP restores it), the re-plan keeps the
-        margin the start has, less 1 px, but at least ``zeta_vov / 2``: the trees grow from the
-        start outward, and the QP keeps ``zeta_vov`` while following."""
+        """The planner's checks of the new obstacles: ``zeta_vov + plan_margin_px`` from each.
+        Where the start is predicted nearer (the QP is holding the margin there), states
+        within ``relax_radius`` of it need only what the start has, less 2 px, growing
+        linearly to the full margin at that radius: a plan must leave the obstacle, not run
+        along it."""
         z = self.problem.zeta_vov + self.settings.plan_margin_px
+        r = self.settings.relax_radius
+        q0 = np.asarray(q_start, float).copy()
         out = []
         for m in self.models:
             if not m.ready:
                 continue
-            zm = min(z, max(m.margin(q_start, s_start) - 2.0, 0.5 * z))
-            out.append(lambda q, s, m=m, zm=zm: m.free(q, s, zm))
+            m0 = min(z, m.margin(q_start, s_start) - 2.0)
+            if m0 >= z:
+                out.append(lambda q, s, m=m: m.free(q, s, z))
+                continue
+
+            def check(q: Array, s: Array, m: ObstacleModel = m, m0: float = m0) -> bool:
+                u = min(float(np.linalg.norm(q - q0)) / r, 1.0)
+                return m.free(q, s, m0 + u * (z - m0))
+
+            out.append(check)
         return out
 
     def goal_blocked(self, q: Array) -> bool:
@@ -397,9 +431,22 @@ class _Follower:
         return (f"state {bad[0]} of the rest of the plan is predicted "
                 f"{ready[i].margin(pts_q[bad[0]], pts_s[bad[0]]):.3g} px from new obstacle {i}")
 
+    def warm(self, q: Array) -> None:
+        """Estimate the memory samples nearest ``q`` (the region a detour searches) once, when
+        a new obstacle is first seen: re-plans then find them estimated."""
+        n = min(self.settings.warm_samples, self.space.predictor.n_samples)
+        self.warmed = True
+        if n <= 0:
+            return
+        t0 = time.perf_counter()
+        self.space.predictor.sample_estimates(self.space.predictor.nearest_samples(q, n))
+        self.warm_time += time.perf_counter() - t0
+
     def check(self, q: Array) -> str | None:
         """The monitor's test at a reading: exploration due, or a re-plan due."""
         st = self.settings
+        if not self.warmed and any(m.seen for m in self.models):
+            self.warm(q)
         if st.max_exploration_steps > self.explored and any(
                 m.needs_exploration() for m in self.models):
             self.pending = "explore"
@@ -543,22 +590,23 @@ def follow_replanning(
                 status = "blocked_by_new_obstacle"
                 reason = "the goal image is predicted within zeta_vov of a new obstacle"
                 break
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.thread_time()
             # The start's margin as the planner sees it: the memory's image at q_now.
             pred = space.predictor.predict(q_now)
             s_now = pred.s if pred.ok else res.s_used[-1]
             checked = space.with_checks(f.checks(q_now, s_now))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
                           f.repair_goal, f.rejoin, rng)
-            dt = time.perf_counter() - t1
+            dt, cpu = time.perf_counter() - t1, time.thread_time() - c1
+            method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
             f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
                            default=clock.steps)
             events.append(ReplanEvent(clock.steps, detected, new.status, dt,
-                                      clock.steps - detected, res.reason))
-            logger.info("re-plan at step %d: %s (%.3f s; search %.3f s, shortcut %.3f s, %d "
-                        "iterations): %s", clock.steps, new.status, dt, new.search_time,
-                        new.shortcut_time, new.iterations, res.reason)
+                                      clock.steps - detected, res.reason, cpu, method))
+            logger.info("re-plan at step %d: %s by %s (%.3f s, CPU %.3f s; search %.3f s, "
+                        "shortcut %.3f s, %d iterations): %s", clock.steps, new.status, method,
+                        dt, cpu, new.search_time, new.shortcut_time, new.iterations, res.reason)
             if new.solved:
                 current = new
                 plans.append(new)
@@ -586,7 +634,8 @@ def follow_replanning(
         replan_status = "not_needed"
     out = _assemble(status, reason, the_plan, s_goal, segments, goals, skipped, t0)
     return ReplanResult(out, replan_status, plans, events, f.explored,
-                        [m.seen_step for m in models], [m.ready_step for m in models])
+                        [m.seen_step for m in models], [m.ready_step for m in models],
+                        f.warm_time)
 
 
 def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPlannerSettings,
@@ -611,8 +660,11 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
                         time_limit=settings.repair_time_limit, rng=rng, space=space)
             if head.solved:
                 joined = dataclasses.replace(
-                    head, q=np.vstack([head.q, current.q[k + 1:]]),
+                    head, planner="repair", q=np.vstack([head.q, current.q[k + 1:]]),
                     s=np.vstack([head.s, current.s[k + 1:]]),
+                    J=np.concatenate([head.J, current.J[k + 1:]]),
+                    J_obstacles=tuple(np.concatenate([a, b[k + 1:]]) for a, b in zip(
+                        head.J_obstacles, current.J_obstacles, strict=True)),
                     s_obstacles=tuple(np.vstack([a, b[k + 1:]]) for a, b in zip(
                         head.s_obstacles, current.s_obstacles, strict=True)),
                     total_time=time.perf_counter() - t0)

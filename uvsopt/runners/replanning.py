@@ -227,6 +227,7 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
     m = judge_servo(world, system.log, res.status, info, q_goal, constrained=True,
                     noise_px=noise)
     times = [e.planning_time for e in res.events]
+    cpu = [e.cpu_time for e in res.events]
     solved = [e for e in res.events if e.status == "exact_solution"]
     view = after_view_metrics(system, m["margin_bound_px"])
     first_new = solved[0].step if solved else None
@@ -241,12 +242,16 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
         "replan_time_s": times,
         "replan_time_median_s": float(np.median(times)) if times else None,
         "replan_time_max_s": float(np.max(times)) if times else None,
+        "replan_cpu_s": cpu,
+        "replan_cpu_median_s": float(np.median(cpu)) if cpu else None,
+        "replan_methods": [e.method for e in res.events],
         "detected_step": res.detected_steps[0] if res.detected_steps else None,
         "model_ready_step": res.ready_steps[0] if res.ready_steps else None,
         "detection_to_new_plan_steps": (solved[0].delay_steps if solved else None),
         "view_to_new_plan_steps": (None if first_new is None or view["obstacle_in_view_step"]
                                    is None else first_new - view["obstacle_in_view_step"]),
         "exploration_steps": res.exploration_steps,
+        "warm_time_s": res.warm_time,
         "steps": len(system.log) - 1,
         "skipped_goals": res.result.skipped_goals,
         **m,
