@@ -181,13 +181,14 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
              "--out", str(DATA / name)], name))
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
-    # its baseline on fresh seeds (20 for the WAM; 10 for the UR5 and the moving obstacle,
-    # which took the rest of the time on 2 shared cores).
+    # its baseline on 20 fresh seeds each (moving_obstacle's 1000-1009 were spent on an
+    # earlier version: it runs on 1020-1039).
     out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
-                       str(FRESH), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
+                       str(first), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
                       f"{sc}.json")
-                     for sc, n in (("replan_obstacle_appears", 20), ("replan_obstacle_ur5", 10),
-                                   ("moving_obstacle", 10))]
+                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH),
+                                          ("replan_obstacle_ur5", 20, FRESH),
+                                          ("moving_obstacle", 20, FRESH + 20))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]

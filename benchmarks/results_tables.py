@@ -495,11 +495,19 @@ def replan() -> str:
                          s["violation_after_view"], fmt(s["min_margin_after_view_px"], 1),
                          s["replanned"], s["blocked"], s["replans"],
                          fmt(s["median_replan_time_s"]), fmt(s["max_replan_time_s"]),
+                         fmt(s.get("median_replan_cpu_s")),
+                         methods(s.get("replans_by_method")),
                          fmt(s["median_delay_steps"], 0)])
     return table(["scenario", "seeds", "follower", "success", "seeds occluded after view",
                   "seeds below 8.5 px after view", "min true occlusion margin after view (px)",
                   "replanned", "blocked", "re-plans", "median re-plan time (s)",
-                  "max re-plan time (s)", "median detection-to-plan delay (steps)"], rows)
+                  "max re-plan time (s)", "median re-plan CPU (s)", "re-plans by method",
+                  "median detection-to-plan delay (steps)"], rows)
+
+
+def methods(counts: dict[str, int] | None) -> str:
+    """``detour 40, full 2`` from the sweep's counts (- for none)."""
+    return ", ".join(f"{k} {v}" for k, v in counts.items()) if counts else "-"
 
 
 # --------------------------------------------------------------------------- faults, bench

@@ -16,7 +16,11 @@ both judged by ground truth. The summary, per follower:
   10 - 3 sigma px then; ``min_margin_after_view_px``: the smallest such margin over seeds;
 - ``replanned`` / ``blocked``: seeds whose status says so; ``replans``: re-plans in all;
 - ``median_replan_time_s``: median over every re-plan of every seed (its time limit counts for
-  a re-plan that timed out); ``median_delay_steps``: median steps from the detection of the
+  a re-plan that timed out), wall clock, and ``median_replan_cpu_s`` the same in CPU seconds
+  of the follower's thread (on shared cores the wall clock counts the other processes);
+  ``replans_by_method``: re-plans by what found the plan (or tried last: ``detour``, the
+  local detour; ``repair``, a UVSBiRRT detour; ``full``, UVSBiRRT to the goal);
+  ``median_delay_steps``: median steps from the detection of the
   obstacle (all vertices tracked) to the first new plan.
 """
 
@@ -55,6 +59,8 @@ def _median(xs: Sequence[Any]) -> float | None:
 def summary(ms: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Counts and medians over seeds of one follower (see the module docstring)."""
     times = [t for m in ms for t in (m.get("replan_time_s") or [])]
+    cpu = [t for m in ms for t in (m.get("replan_cpu_s") or [])]
+    methods = [x for m in ms for x in (m.get("replan_methods") or [])]
     margins = [m.get("min_occlusion_margin_after_view_px") for m in ms]
     margins = [x for x in margins if x is not None]
     return {
@@ -70,6 +76,9 @@ def summary(ms: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "replans": int(sum(m.get("replans") or 0 for m in ms)),
         "median_replan_time_s": _median(times),
         "max_replan_time_s": float(max(times)) if times else None,
+        "median_replan_cpu_s": _median(cpu),
+        "max_replan_cpu_s": float(max(cpu)) if cpu else None,
+        "replans_by_method": {k: methods.count(k) for k in sorted(set(methods))},
         "median_delay_steps": _median([m.get("detection_to_new_plan_steps") for m in ms]),
         "median_exploration_steps": _median([m.get("exploration_steps") for m in ms]),
     }

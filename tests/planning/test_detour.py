@@ -47,7 +47,7 @@ def test_the_detour_avoids_the_new_obstacle_and_rejoins_the_plan(space):
     q_now = old.q[2]
     rejoin = [k for k in range(3, old.n_waypoints - 1) if checked.state(old.q[k]) is not None
               and old.q[k][0] > CENTRE[0] + RADIUS]
-    new = detour(checked, old, q_now, rejoin, DetourSettings(), rng=0)
+    new = detour(checked, old, q_now, rejoin, DetourSettings(max_checks=2000), rng=0)
     assert new is not None and new.solved and new.planner == "detour"
     assert np.allclose(new.q[0], q_now)
     assert np.allclose(new.q[-1], old.q[-1])  # the same goal
@@ -62,7 +62,7 @@ def test_the_detour_avoids_the_new_obstacle_and_rejoins_the_plan(space):
         st = checked.state(new.q[i])
         assert np.allclose(new.s[i], st.f[: len(new.s[i])])
         assert new.J.shape[1:] == old.J.shape[1:]
-    assert 0 < new.iterations <= DetourSettings().max_checks
+    assert 0 < new.iterations <= 2000
 
 
 def test_no_detour_within_the_budget_or_round_a_wall(space):
@@ -80,8 +80,8 @@ def test_no_detour_within_the_budget_or_round_a_wall(space):
 def test_the_search_is_deterministic_and_bounded_by_checks(space):
     old = straight_plan(space, np.array([-0.3, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]))
     checked = space.with_checks([ball_free])
-    a = detour(checked, old, old.q[2], [9], DetourSettings(), rng=3)
-    b = detour(checked, old, old.q[2], [9], DetourSettings(), rng=3)
+    a = detour(checked, old, old.q[2], [9], DetourSettings(max_checks=2000), rng=3)
+    b = detour(checked, old, old.q[2], [9], DetourSettings(max_checks=2000), rng=3)
     assert a is not None and b is not None
     assert np.array_equal(a.q, b.q) and a.iterations == b.iterations
 
@@ -91,3 +91,23 @@ def test_the_search_is_deterministic_and_bounded_by_checks(space):
 def test_bad_settings_are_refused(kw):
     with pytest.raises(ValueError):
         DetourSettings(**kw)
+
+
+def ball_screen(q, s):
+    return np.linalg.norm(q - CENTRE, axis=1) > RADIUS
+
+
+def test_the_screen_finds_the_same_kind_of_detour_with_fewer_exact_checks(space):
+    old = straight_plan(space, np.array([-0.3, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]))
+    checked = space.with_checks([ball_free])
+    plain = detour(checked, old, old.q[2], [9, 10], DetourSettings(max_checks=2000), rng=0)
+    screened = detour(checked, old, old.q[2], [9, 10], DetourSettings(max_checks=2000), rng=0,
+                      screen=ball_screen)
+    assert plain is not None and screened is not None
+    assert screened.iterations < plain.iterations
+    for a, b in zip(screened.q[:-1], screened.q[1:], strict=True):
+        for u in np.linspace(0, 1, 11):
+            assert np.linalg.norm(a + u * (b - a) - CENTRE) > RADIUS - 1e-9
+    # A screen that passes nothing leaves nothing to check.
+    assert detour(checked, old, old.q[2], [9, 10], rng=0,
+                  screen=lambda q, s: np.zeros(len(q), bool)) is None

@@ -96,3 +96,25 @@ def test_settings_refuse_bad_values():
         ObstacleModelSettings(trust_radius=0.0)
     with pytest.raises(InputError, match="shape"):
         ObstacleModel(3, 3).observe(0, np.zeros(3), np.zeros(4))
+
+
+def test_free_batch_agrees_with_free_for_a_still_obstacle():
+    # A square obstacle whose image moves 100 px/rad with joint 0 (exact readings).
+    from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings
+
+    sq = np.array([300.0, 200, 340, 200, 340, 240, 300, 240])
+    Jt = np.zeros((8, 2))
+    Jt[0::2, 0] = 100.0
+    m = ObstacleModel(2, 4, ObstacleModelSettings(velocity=False, trust_radius=0.3))
+    rng = np.random.default_rng(0)
+    for t in range(12):
+        q = rng.uniform(-0.05, 0.05, 2)
+        m.observe(t, q, sq + Jt @ q)
+    assert m.ready
+    Q = rng.uniform(-0.4, 0.4, (200, 2))
+    S = np.tile([320.0, 180.0, 360.0, 300.0], (200, 1)) + rng.normal(0, 30, (200, 4))
+    z = rng.uniform(0, 20, 200)
+    batch = m.free_batch(Q, S, z)
+    one = np.array([m.free(q, s, zz) for q, s, zz in zip(Q, S, z, strict=True)])
+    assert np.array_equal(batch, one)
+    assert (~batch).any() and batch.any()  # the test has both answers

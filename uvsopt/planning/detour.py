@@ -9,7 +9,9 @@ points are the straight line's midpoint pushed ``r`` rad along each direction or
 the line (both signs), ``r`` in ``radii``, then ``n_random`` random directions; candidates are
 tried shortest first, lazily (the via point, then the segments, each stopping at its first
 invalid state), and the search is bounded by ``max_checks`` state checks, not by the clock,
-so it gives the same answer on a busy machine.
+so it gives the same answer on a busy machine. With a ``screen`` (the new obstacles' checks
+of many states at once), all candidates are first screened in one batch with the features
+linearised at the current joints; only those that pass are checked exactly, state by state.
 
 The path is a :class:`~uvsopt.planning.result.Plan` whose waypoints are the detour's states
 followed by the rest of the old plan, with the space's predictions at the new states.
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +34,8 @@ from uvsopt.planning.space import State, VisualMotorSpace
 __all__ = ["DetourSettings", "detour"]
 
 Array = NDArray[np.float64]
+#: The new obstacles' checks of many states at once: ``(q (B, N), s (B, M)) -> bool (B,)``.
+Screen = Callable[[Array, Array], NDArray[np.bool_]]
 
 
 @dataclass(frozen=True)
@@ -52,9 +56,9 @@ class DetourSettings:
         Joint spacing (rad) of the states checked along each segment.
     """
 
-    radii: tuple[float, ...] = (0.03, 0.06, 0.1, 0.15)
-    n_random: int = 4
-    max_checks: int = 600
+    radii: tuple[float, ...] = (0.03, 0.06, 0.1, 0.15, 0.2)
+    n_random: int = 24
+    max_checks: int = 200
     max_rejoin: int = 3
     resolution: float = 0.02
 
@@ -112,7 +116,8 @@ def _directions(d: Array, n_random: int, rng: np.random.Generator) -> list[Array
 
 def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequence[int],
            settings: DetourSettings | None = None,
-           rng: np.random.Generator | int | None = None) -> Plan | None:
+           rng: np.random.Generator | int | None = None,
+           screen: Screen | None = None) -> Plan | None:
     """A detour from ``q_now`` (N,) rejoining ``current`` at one of the waypoints ``rejoin``.
 
     Parameters
@@ -130,6 +135,12 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
     settings : DetourSettings, optional
     rng : Generator, int or None
         Random offset directions.
+    screen : callable, optional
+        ``screen(q (B, N), s (B, M)) -> bool (B,)``: the new obstacles' checks of many states
+        at once. Given, every candidate's states are first screened at once with the
+        features linearised at ``q_now`` (the memory's prediction and Jacobian there) and
+        ``screen``; only candidates that pass are checked state by state (in ``space``,
+        exactly), shortest first.
 
     Returns
     -------
@@ -143,6 +154,7 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
     q_now = np.asarray(q_now, float)
     budget = _Budget(st.max_checks)
     budget.left -= 1
+    budget.used += 1
     start = space.state(q_now)
     if start is None:
         return None
@@ -164,13 +176,15 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
         d = qk - q_now
         cands.append((float(np.linalg.norm(d)), k, None))
         mid = q_now + 0.5 * d
-        for e in _directions(d, st.n_random, rng):
-            for r in st.radii:
-                via = mid + r * e
-                length = float(np.linalg.norm(via - q_now) + np.linalg.norm(qk - via))
-                cands.append((length, k, via))
+        vias = [mid + r * e for e in _directions(d, st.n_random, rng) for r in st.radii]
+        for via in vias:
+            length = float(np.linalg.norm(via - q_now) + np.linalg.norm(qk - via))
+            cands.append((length, k, via))
+    keep = np.ones(len(cands), dtype=bool)
+    if screen is not None:
+        keep = _screened(space, start, current, cands, st.resolution, screen)
     # Shortest first; ties keep the order built (the nearer rejoin point first).
-    order = sorted(range(len(cands)), key=lambda i: (cands[i][0], i))
+    order = sorted(np.flatnonzero(keep).tolist(), key=lambda i: (cands[i][0], i))
     for i in order:
         if budget.left <= 0:
             break
@@ -195,6 +209,29 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
         return _joined(space, current, [start, *states], k, budget.used,
                        time.perf_counter() - t0)
     return None
+
+
+def _screened(space: VisualMotorSpace, start: State, current: Plan,
+              cands: list[tuple[float, int, Array | None]], resolution: float,
+              screen: Screen) -> NDArray[np.bool_]:
+    """Which candidates pass with every feature linearised at the start (one batch)."""
+    rows: list[Array] = []
+    owner: list[NDArray[np.intp]] = []
+    for i, (_, k, via) in enumerate(cands):
+        pts = [start.q, current.q[k]] if via is None else [start.q, via, current.q[k]]
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
+            u = np.linspace(0.0, 1.0, n + 1)[1:, None]
+            rows.append(a + u * (b - a))
+            owner.append(np.full(n, i, dtype=np.intp))
+    Q = np.vstack(rows)
+    who = np.concatenate(owner)
+    F = start.f[None] + (Q - start.q) @ start.J.T
+    ok = space.free_batch(Q, F)
+    ok &= np.asarray(screen(Q, F[:, : space.predictor.n_features]), bool)
+    bad = np.zeros(len(cands), dtype=bool)
+    np.logical_or.at(bad, who, ~ok)
+    return ~bad
 
 
 def _joined(space: VisualMotorSpace, current: Plan, states: list[State], k: int,

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_positive
-from uvsopt.constraints import signed_distance_unchecked
+from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
 from uvsopt.errors import InputError
 
 __all__ = ["ObstacleModel", "ObstacleModelSettings", "exploration_motions", "swept_polygon"]
@@ -95,6 +95,11 @@ def exploration_motions(n_joints: int, delta: float) -> Array:
     return out
 
 
+def _cross(a: Array, b: Array) -> float:
+    """The z component of the cross product of two 2-vectors."""
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
 def swept_polygon(poly: Array, v: Array, steps: int) -> Array:
     """The convex hull (H, 2) of a polygon (V, 2) and of it moved by ``steps * v`` (2V,)."""
     if steps <= 0 or not np.any(v):
@@ -107,7 +112,7 @@ def swept_polygon(poly: Array, v: Array, steps: int) -> Array:
     def half(points: Array) -> list[Array]:
         out: list[Array] = []
         for p in points:
-            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 0:
+            while len(out) >= 2 and _cross(out[-1] - out[-2], p - out[-2]) <= 0:
                 out.pop()
             out.append(p)
         return out
@@ -298,6 +303,39 @@ class ObstacleModel:
             return True
         d = signed_distance_unchecked(pts, poly2).d
         return bool(np.all(d >= zeta))
+
+    def free_batch(self, q: Array, s_target: Array, zeta: Array | float) -> NDArray[np.bool_]:
+        """:meth:`free` of ``B`` states at once: joints ``q`` (B, N), target images
+        ``s_target`` (B, M), safety distances ``zeta`` (B,) or one. A moving obstacle's swept
+        image is the hull of the polygon and its shifted copy taken at the fit's joints, its
+        vertices then moved with each state's (a screen: :meth:`free` is exact)."""
+        q = np.asarray(q, float)
+        B = q.shape[0]
+        out = np.ones(B, dtype=bool)
+        if not self.ready or self.q_ref is None or self.a is None or self.J is None:
+            return out
+        dq = q - self.q_ref
+        inside = np.linalg.norm(dq, axis=1) <= self.settings.trust_radius
+        if not inside.any():
+            return out
+        V = self.n_vertices
+        poly = (self.a[None] + dq[inside] @ self.J.T).reshape(-1, V, 2)
+        steps = self.settings.horizon_steps if self.settings.velocity else 0
+        vel = self.velocity
+        if steps > 0 and np.any(vel):
+            moved = poly + steps * vel.reshape(1, V, 2)
+            both = np.concatenate([poly, moved], axis=1)            # (b, 2V, 2)
+            ref = np.vstack([self.a.reshape(V, 2), self.a.reshape(V, 2) + steps
+                             * vel.reshape(V, 2)])
+            hull = swept_polygon(self.a.reshape(V, 2), vel, steps)
+            idx = [int(np.argmin(np.linalg.norm(ref - h, axis=1))) for h in hull]
+            poly = both[:, idx]
+        pts = np.asarray(s_target, float)[inside].reshape(int(inside.sum()), -1, 2)
+        d = signed_distances_batch(pts, poly)
+        z = np.broadcast_to(np.asarray(zeta, float), (B,))[inside]
+        ok = np.where(np.isnan(d), True, d >= z[:, None]).all(axis=1)
+        out[inside] = ok
+        return out
 
     def margin(self, q: Array, s_target: Array) -> float:
         """Smallest predicted signed distance (px) of the target image to the obstacle's image

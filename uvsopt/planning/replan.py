@@ -378,6 +378,25 @@ class _Follower:
             out.append(check)
         return out
 
+    def screen(self, q_start: Array, s_start: Array) -> Callable[[Array, Array], Array]:
+        """:meth:`checks` of many states at once, ``(q (B, N), s (B, M)) -> bool (B,)``
+        (the detour's screen; a moving obstacle's swept image approximated, see
+        :meth:`ObstacleModel.free_batch`)."""
+        z = self.problem.zeta_vov + self.settings.plan_margin_px
+        r = self.settings.relax_radius
+        q0 = np.asarray(q_start, float).copy()
+        ready = [m for m in self.models if m.ready]
+        m0s = [min(z, m.margin(q_start, s_start) - 2.0) for m in ready]
+
+        def screen(q: Array, s: Array) -> Array:
+            u = np.minimum(np.linalg.norm(q - q0, axis=1) / r, 1.0)
+            ok = np.ones(len(q), dtype=bool)
+            for m, m0 in zip(ready, m0s, strict=True):
+                ok &= m.free_batch(q, s, m0 + u * (z - m0) if m0 < z else z)
+            return ok
+
+        return screen
+
     def goal_blocked(self, q: Array) -> bool:
         """Whether the goal image is predicted within ``zeta_vov`` of a new obstacle, the goal
         being near enough (``blocked_radius``) for the prediction to decide it."""
@@ -596,7 +615,7 @@ def follow_replanning(
             s_now = pred.s if pred.ok else res.s_used[-1]
             checked = space.with_checks(f.checks(q_now, s_now))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
-                          f.repair_goal, f.rejoin, rng)
+                          f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now))
             dt, cpu = time.perf_counter() - t1, time.thread_time() - c1
             method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
             f.replans += 1
@@ -641,7 +660,8 @@ def follow_replanning(
 def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPlannerSettings,
             settings: ReplanSettings, current: Plan, q_now: Array, s_goal: Array,
             q_goal: Array | None, local_goal: Array | None, rejoin: Sequence[int],
-            rng: np.random.Generator) -> Plan:
+            rng: np.random.Generator,
+            screen: Callable[[Array, Array], Array] | None = None) -> Plan:
     """A new plan from ``q_now``: first the local detour (:func:`~uvsopt.planning.detour.
     detour`, a bounded number of state checks) back onto a safe waypoint of the current plan
     past its unsafe part (``rejoin``); else a short UVSBiRRT search to ``local_goal`` joined to
@@ -649,7 +669,7 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
     budget = settings.time_limit
     t0 = time.perf_counter()
     if settings.detour is not None:
-        local = detour(space, current, q_now, rejoin, settings.detour, rng)
+        local = detour(space, current, q_now, rejoin, settings.detour, rng, screen)
         if local is not None:
             return dataclasses.replace(local, total_time=time.perf_counter() - t0)
     if local_goal is not None:
