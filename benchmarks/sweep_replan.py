@@ -59,7 +59,7 @@ def _median(xs: Sequence[Any]) -> float | None:
 def summary(ms: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Counts and medians over seeds of one follower (see the module docstring)."""
     times = [t for m in ms for t in (m.get("replan_time_s") or [])]
-    cpu = [t for m in ms for t in (m.get("replan_cpu_s") or [])]
+    cpu = [t for m in ms for t in (m.get("replan_cpu_time_s") or [])]
     methods = [x for m in ms for x in (m.get("replan_methods") or [])]
     margins = [m.get("min_occlusion_margin_after_view_px") for m in ms]
     margins = [x for x in margins if x is not None]

@@ -70,7 +70,7 @@ def test_no_detour_within_the_budget_or_round_a_wall(space):
     checked = space.with_checks([ball_free])
     rejoin = [9, 10]
     assert detour(checked, old, old.q[2], rejoin, DetourSettings(max_checks=3), rng=0) is None
-    # A wall across joint 0 that no offset up to 0.15 rad goes round.
+    # A wall across joint 0: every path from q0 < 0 to q0 > 0 crosses it.
     wall = space.with_checks([lambda q, s: abs(q[0]) > 0.05])
     assert detour(wall, old, old.q[2], rejoin, DetourSettings(), rng=0) is None
     # An invalid start has no detour.
@@ -97,14 +97,14 @@ def ball_screen(q, s):
     return np.linalg.norm(q - CENTRE, axis=1) > RADIUS
 
 
-def test_the_screen_finds_the_same_kind_of_detour_with_fewer_exact_checks(space):
+def test_the_batched_screen_gives_the_same_detour_as_the_checks_one_by_one(space):
     old = straight_plan(space, np.array([-0.3, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]))
     checked = space.with_checks([ball_free])
     plain = detour(checked, old, old.q[2], [9, 10], DetourSettings(max_checks=2000), rng=0)
     screened = detour(checked, old, old.q[2], [9, 10], DetourSettings(max_checks=2000), rng=0,
                       screen=ball_screen)
     assert plain is not None and screened is not None
-    assert screened.iterations < plain.iterations
+    assert np.array_equal(plain.q, screened.q) and plain.iterations == screened.iterations
     for a, b in zip(screened.q[:-1], screened.q[1:], strict=True):
         for u in np.linspace(0, 1, 11):
             assert np.linalg.norm(a + u * (b - a) - CENTRE) > RADIUS - 1e-9

@@ -6,12 +6,12 @@ q_k`` that rejoins the plan at one of its later waypoints ``k`` (the nearest fir
 last), every state on it (sampled every ``resolution`` rad) free in the planning space (the
 memories' checks and the new obstacles' :attr:`~VisualMotorSpace.extra_checks`). The via
 points are the straight line's midpoint pushed ``r`` rad along each direction orthogonal to
-the line (both signs), ``r`` in ``radii``, then ``n_random`` random directions; candidates are
-tried shortest first, lazily (the via point, then the segments, each stopping at its first
-invalid state), and the search is bounded by ``max_checks`` state checks, not by the clock,
-so it gives the same answer on a busy machine. With a ``screen`` (the new obstacles' checks
-of many states at once), all candidates are first screened in one batch with the features
-linearised at the current joints; only those that pass are checked exactly, state by state.
+the line (both signs), ``r`` in ``radii``, then ``n_random`` random directions. The checks are
+lazy: every via point first (in one batch), then the candidates whose via point is free,
+shortest first, each path's states in one batch (the memory's prediction of each state, then
+the constraints of all at once, and the new obstacles' ``screen``, their checks batched).
+The search is bounded by ``max_checks`` state predictions, not by the clock, so it gives the
+same answer on a busy machine.
 
 The path is a :class:`~uvsopt.planning.result.Plan` whose waypoints are the detour's states
 followed by the rest of the old plan, with the space's predictions at the new states.
@@ -49,18 +49,18 @@ class DetourSettings:
     n_random : int
         Random offset directions tried after the orthogonal ones (each at every radius).
     max_checks : int
-        State checks in all (the search's budget).
+        State predictions in all (the search's budget).
     max_rejoin : int
         Later waypoints of the plan tried as the rejoin point (the goal is always tried too).
     resolution : float
         Joint spacing (rad) of the states checked along each segment.
     """
 
-    radii: tuple[float, ...] = (0.03, 0.06, 0.1, 0.15, 0.2)
-    n_random: int = 24
-    max_checks: int = 200
+    radii: tuple[float, ...] = (0.04, 0.08, 0.12, 0.18)
+    n_random: int = 16
+    max_checks: int = 800
     max_rejoin: int = 3
-    resolution: float = 0.02
+    resolution: float = 0.03
 
     def __post_init__(self) -> None:
         if not self.radii:
@@ -79,21 +79,52 @@ class _Budget:
         self.used = 0
 
 
-def _segment(space: VisualMotorSpace, a: Array, b: Array, resolution: float,
-             budget: _Budget) -> list[State] | None:
-    """The valid states after ``a`` up to ``b`` (None: one is invalid, or the budget is out)."""
-    n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
-    out = []
-    for u in np.linspace(0.0, 1.0, n + 1)[1:]:
-        if budget.left <= 0:
+class _Checker:
+    """Exact checks of many states at once: the memory's prediction of each state (one at a
+    time), then the space's constraints and the new obstacles' checks in one batch."""
+
+    def __init__(self, space: VisualMotorSpace, screen: Screen | None, budget: _Budget) -> None:
+        self.space, self.screen, self.budget = space, screen, budget
+        self.m = space.predictor.n_features
+
+    def states(self, Q: Array) -> list[State | None]:
+        """The valid state at each row of ``Q`` (B, N) or None (also once the budget is out)."""
+        out: list[State | None] = [None] * len(Q)
+        rows, fs, Js = [], [], []
+        for i, q in enumerate(Q):
+            if self.budget.left <= 0:
+                break
+            self.budget.left -= 1
+            self.budget.used += 1
+            pred, _, _ = self.space.predictor.predict_unchecked(q)
+            if pred is not None:
+                rows.append(i)
+                fs.append(pred[0])
+                Js.append(pred[1])
+        if not rows:
+            return out
+        Qr, F = Q[rows], np.array(fs)
+        ok = self.space.free_batch(Qr, F)
+        if self.screen is not None:
+            ok &= np.asarray(self.screen(Qr, F[:, : self.m]), bool)
+        elif self.space.extra_checks:
+            ok &= np.array([bool(o) and all(c(q, f[: self.m]) for c in self.space.extra_checks)
+                            for q, f, o in zip(Qr, F, ok, strict=True)], dtype=bool)
+        for j, i in enumerate(rows):
+            if ok[j]:
+                out[i] = State(Qr[j], F[j], Js[j])
+        return out
+
+    def path(self, pts: Sequence[Array], resolution: float) -> list[State] | None:
+        """The states after ``pts[0]`` along the polyline ``pts`` (None: one is invalid)."""
+        Q = []
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
+            Q.append(a + np.linspace(0.0, 1.0, n + 1)[1:, None] * (b - a))
+        states = self.states(np.vstack(Q))
+        if any(s is None for s in states):
             return None
-        budget.left -= 1
-        budget.used += 1
-        st = space.state(a + u * (b - a))
-        if st is None:
-            return None
-        out.append(st)
-    return out
+        return [s for s in states if s is not None]
 
 
 def _directions(d: Array, n_random: int, rng: np.random.Generator) -> list[Array]:
@@ -103,8 +134,7 @@ def _directions(d: Array, n_random: int, rng: np.random.Generator) -> list[Array
     u = d / max(float(np.linalg.norm(d)), 1e-12)
     # The complement of u: the last N - 1 right singular vectors of u as a row.
     _, _, vt = np.linalg.svd(u[None, :])
-    basis = [vt[i] for i in range(1, N)]
-    out = [s * b for b in basis for s in (1.0, -1.0)]
+    out = [s * vt[i] for i in range(1, N) for s in (1.0, -1.0)]
     for _ in range(n_random):
         r = rng.standard_normal(N)
         r -= (r @ u) * u
@@ -137,25 +167,22 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
         Random offset directions.
     screen : callable, optional
         ``screen(q (B, N), s (B, M)) -> bool (B,)``: the new obstacles' checks of many states
-        at once. Given, every candidate's states are first screened at once with the
-        features linearised at ``q_now`` (the memory's prediction and Jacobian there) and
-        ``screen``; only candidates that pass are checked state by state (in ``space``,
-        exactly), shortest first.
+        at once, used instead of ``space.extra_checks`` one state at a time (the same checks,
+        batched; the memory's constraints are always the space's, batched too).
 
     Returns
     -------
     Plan or None
         ``status`` ``"exact_solution"``, ``planner`` ``"detour"``, ``iterations`` the state
-        checks made; None when no candidate is free within the budget.
+        predictions made; None when no candidate is free within the budget.
     """
     t0 = time.perf_counter()
     st = settings if settings is not None else DetourSettings()
     rng = np.random.default_rng(rng) if not isinstance(rng, np.random.Generator) else rng
     q_now = np.asarray(q_now, float)
     budget = _Budget(st.max_checks)
-    budget.left -= 1
-    budget.used += 1
-    start = space.state(q_now)
+    checker = _Checker(space, screen, budget)
+    start = checker.states(q_now[None])[0]
     if start is None:
         return None
     W = current.n_waypoints
@@ -176,62 +203,32 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
         d = qk - q_now
         cands.append((float(np.linalg.norm(d)), k, None))
         mid = q_now + 0.5 * d
-        vias = [mid + r * e for e in _directions(d, st.n_random, rng) for r in st.radii]
-        for via in vias:
-            length = float(np.linalg.norm(via - q_now) + np.linalg.norm(qk - via))
-            cands.append((length, k, via))
-    keep = np.ones(len(cands), dtype=bool)
-    if screen is not None:
-        keep = _screened(space, start, current, cands, st.resolution, screen)
-    # Shortest first; ties keep the order built (the nearer rejoin point first).
-    order = sorted(np.flatnonzero(keep).tolist(), key=lambda i: (cands[i][0], i))
+        for e in _directions(d, st.n_random, rng):
+            for r in st.radii:
+                via = mid + r * e
+                length = float(np.linalg.norm(via - q_now) + np.linalg.norm(qk - via))
+                cands.append((length, k, via))
+    # Shortest first; ties keep the order built (the nearer rejoin point first). The via
+    # points are checked first, all at once, in that order.
+    order = sorted(range(len(cands)), key=lambda i: (cands[i][0], i))
+    with_via = [i for i in order if cands[i][2] is not None]
+    via_ok = dict.fromkeys(order, True)
+    got = checker.states(np.array([cands[i][2] for i in with_via]))
+    via_ok.update({i: g is not None for i, g in zip(with_via, got, strict=True)})
     for i in order:
         if budget.left <= 0:
             break
         _, k, via = cands[i]
-        if not rest_free(k):
+        if not via_ok[i] or not rest_free(k):
             continue
-        states: list[State] = []
-        if via is not None:
-            budget.left -= 1
-            budget.used += 1
-            if space.state(via) is None:
-                continue
-            head = _segment(space, q_now, via, st.resolution, budget)
-            if head is None:
-                continue
-            states += head
-        tail = _segment(space, states[-1].q if states else q_now, current.q[k],
-                        st.resolution, budget)
-        if tail is None:
+        pts = [q_now, current.q[k]] if via is None else [q_now, via, current.q[k]]
+        states = checker.path(pts, st.resolution)
+        if states is None:
             continue
-        states += tail[:-1]  # the rejoin waypoint itself is the old plan's
-        return _joined(space, current, [start, *states], k, budget.used,
+        # The rejoin waypoint itself is the old plan's.
+        return _joined(space, current, [start, *states[:-1]], k, budget.used,
                        time.perf_counter() - t0)
     return None
-
-
-def _screened(space: VisualMotorSpace, start: State, current: Plan,
-              cands: list[tuple[float, int, Array | None]], resolution: float,
-              screen: Screen) -> NDArray[np.bool_]:
-    """Which candidates pass with every feature linearised at the start (one batch)."""
-    rows: list[Array] = []
-    owner: list[NDArray[np.intp]] = []
-    for i, (_, k, via) in enumerate(cands):
-        pts = [start.q, current.q[k]] if via is None else [start.q, via, current.q[k]]
-        for a, b in zip(pts[:-1], pts[1:], strict=True):
-            n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
-            u = np.linspace(0.0, 1.0, n + 1)[1:, None]
-            rows.append(a + u * (b - a))
-            owner.append(np.full(n, i, dtype=np.intp))
-    Q = np.vstack(rows)
-    who = np.concatenate(owner)
-    F = start.f[None] + (Q - start.q) @ start.J.T
-    ok = space.free_batch(Q, F)
-    ok &= np.asarray(screen(Q, F[:, : space.predictor.n_features]), bool)
-    bad = np.zeros(len(cands), dtype=bool)
-    np.logical_or.at(bad, who, ~ok)
-    return ~bad
 
 
 def _joined(space: VisualMotorSpace, current: Plan, states: list[State], k: int,
