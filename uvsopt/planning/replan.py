@@ -119,6 +119,9 @@ class ReplanSettings:
     relax_radius : float
         Joint distance (rad) from a start predicted inside the plan margin over which a
         re-plan's margin grows from the start's to the full one (see ``_Follower.checks``).
+    local_radius : float
+        States of the rest of the plan this near (rad) the current joints are left to the QP
+        by the monitor (0: every state is checked).
     warm_samples : int
         When a new obstacle is first seen, the memory samples this near the current joints
         are estimated (once, outside any re-plan; its time is ``ReplanResult.warm_time``).
@@ -143,11 +146,13 @@ class ReplanSettings:
     detour: DetourSettings | None = field(default_factory=DetourSettings)
     warm_samples: int = 400
     relax_radius: float = 0.05
+    local_radius: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive(self.resolution, "resolution")
         check_positive(self.blocked_radius, "blocked_radius")
         check_positive(self.relax_radius, "relax_radius")
+        check_positive(self.local_radius, "local_radius", allow_zero=True)
         check_positive(self.hysteresis_px, "hysteresis_px", allow_zero=True)
         check_positive(self.plan_margin_px, "plan_margin_px", allow_zero=True)
         check_positive(self.repair_time_limit, "repair_time_limit")
@@ -428,8 +433,12 @@ class _Follower:
                 pts_q.append(a + u * (b - a))
                 pts_s.append(sb if sa is None else sa + u * (sb - sa))
         z = self.problem.zeta_vov - self.settings.hysteresis_px
+        # Within ``local_radius`` of the joints the QP keeps the margin: the monitor looks at
+        # the plan beyond.
+        near = self.settings.local_radius
         bad = [k for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True))
-               if ss is not None and any(not m.free(qq, ss, z) for m in ready)]
+               if ss is not None and float(np.linalg.norm(qq - q)) > near
+               and any(not m.free(qq, ss, z) for m in ready)]
         if not bad:
             return None
         # The repair's local goal: the first remaining waypoint past the last unsafe state

@@ -68,6 +68,8 @@ DEFAULTS: dict[str, Any] = {
     "max_exploration_steps": 16,
     "model_k": 30,
     "check_resolution": 0.02,
+    # The monitor leaves states of the rest of the plan this near the joints to the QP (rad).
+    "local_radius": 0.0,
     # Put the first new obstacle, at the step it appears, where the first plan will be (sim
     # side): on the line of sight of a target point at this fraction of the plan's joint path,
     # at its table's depth (its centre's z), choosing the point that leaves the current and
@@ -127,7 +129,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
     return ReplanSettings(
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
-        max_replans=exp["max_replans"],
+        max_replans=exp["max_replans"], local_radius=exp["local_radius"],
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
