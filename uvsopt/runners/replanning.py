@@ -68,6 +68,9 @@ DEFAULTS: dict[str, Any] = {
     "max_exploration_steps": 16,
     "model_k": 30,
     "check_resolution": 0.02,
+    # The goal is declared blocked by a new obstacle only within this joint distance (rad),
+    # where the obstacle's model has readings near enough to decide it.
+    "blocked_radius": 0.1,
     # The monitor leaves states of the rest of the plan this near the joints to the QP (rad).
     "local_radius": 0.0,
     # Put the first new obstacle, at the step it appears, where the first plan will be (sim
@@ -85,7 +88,7 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     planning_runner.experiment_settings(
         {**cfg, "experiment": {**planning_keys, "direct_variants": [], "baselines": []}})
     for key in ("replan_time_limit", "repair_time_limit", "trust_radius", "explore_delta",
-                "check_resolution"):
+                "check_resolution", "blocked_radius"):
         if not exp[key] > 0:
             raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
     return exp
@@ -130,6 +133,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
         max_replans=exp["max_replans"], local_radius=exp["local_radius"],
+        blocked_radius=exp["blocked_radius"],
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
