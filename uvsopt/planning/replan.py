@@ -47,6 +47,7 @@ from uvsopt.control.loop import Arm, Camera, LoopResult, LoopSettings, qp_law, r
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.control.sources import JacobianEstimate, MemorySource
 from uvsopt.errors import InputTypeError
+from uvsopt.planning.detour import DetourSettings, detour
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, intermediate_goals
 from uvsopt.planning.obstacle_model import (
     ObstacleModel,
@@ -111,7 +112,19 @@ class ReplanSettings:
         ... and a re-plan keeps ``zeta_vov + plan_margin_px`` from it: a new plan is not
         found unsafe again by the next reading's refit (about a pixel of change).
     repair_time_limit : float
-        Seconds of the first try, a detour to a safe waypoint of the current plan.
+        Seconds of the UVSBiRRT search for a detour to a safe waypoint of the current plan
+        (tried when the local detour finds none).
+    detour : DetourSettings or None
+        The local detour tried first (its budget in state checks); None: not tried.
+    relax_radius : float
+        Joint distance (rad) from a start predicted inside the plan margin over which a
+        re-plan's margin grows from the start's to the full one (see ``_Follower.checks``).
+    local_radius : float
+        States of the rest of the plan this near (rad) the current joints are left to the QP
+        by the monitor (0: every state is checked).
+    warm_samples : int
+        When a new obstacle is first seen, the memory samples this near the current joints
+        are estimated (once, outside any re-plan; its time is ``ReplanResult.warm_time``).
     blocked_radius : float
         The goal is declared blocked by a new obstacle only when the goal joints are within
         this (rad) of the current ones: farther, the local prediction cannot decide it (the
@@ -130,18 +143,28 @@ class ReplanSettings:
     hysteresis_px: float = 4.0
     plan_margin_px: float = 4.0
     repair_time_limit: float = 0.4
+    detour: DetourSettings | None = field(default_factory=DetourSettings)
+    warm_samples: int = 400
+    relax_radius: float = 0.05
+    local_radius: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive(self.resolution, "resolution")
         check_positive(self.blocked_radius, "blocked_radius")
+        check_positive(self.relax_radius, "relax_radius")
+        check_positive(self.local_radius, "local_radius", allow_zero=True)
         check_positive(self.hysteresis_px, "hysteresis_px", allow_zero=True)
         check_positive(self.plan_margin_px, "plan_margin_px", allow_zero=True)
         check_positive(self.repair_time_limit, "repair_time_limit")
         check_positive(self.time_limit, "time_limit")
         check_positive(self.max_replans, "max_replans", integer=True, allow_zero=True)
         check_positive(self.retry_steps, "retry_steps", integer=True, allow_zero=True)
+        check_positive(self.warm_samples, "warm_samples", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
                        allow_zero=True)
+        if self.detour is not None and not isinstance(self.detour, DetourSettings):
+            raise InputTypeError(f"detour must be a DetourSettings or None, got "
+                                 f"{type(self.detour).__name__}")
         if not isinstance(self.model, ObstacleModelSettings):
             raise InputTypeError(f"model must be an ObstacleModelSettings, got "
                                  f"{type(self.model).__name__}")
@@ -165,6 +188,11 @@ class ReplanEvent:
         ``step - detected_step``: steps from detection to this re-plan.
     reason : str
         Why the plan was unsafe.
+    cpu_time : float
+        CPU seconds of the re-plan (this thread's: the wall clock counts the machine's load).
+    method : str
+        What found the plan (or tried last): ``"detour"`` (the local detour), ``"repair"``
+        (a UVSBiRRT detour to a waypoint of the plan) or ``"full"`` (UVSBiRRT to the goal).
     """
 
     step: int
@@ -173,6 +201,8 @@ class ReplanEvent:
     planning_time: float
     delay_steps: int
     reason: str
+    cpu_time: float = 0.0
+    method: str = "full"
 
 
 @dataclass(frozen=True)
@@ -195,6 +225,9 @@ class ReplanResult:
         Per new obstacle: the step at which all its vertices were first tracked.
     ready_steps : list of int or None
         Per new obstacle: the step of its first usable estimate.
+    warm_time : float
+        Seconds spent estimating the memory samples near the joints where a new obstacle was
+        first seen (:attr:`ReplanSettings.warm_samples`; not in any re-plan's time).
     """
 
     result: PlanAndServoResult
@@ -204,6 +237,7 @@ class ReplanResult:
     exploration_steps: int
     detected_steps: list[int | None]
     ready_steps: list[int | None]
+    warm_time: float = 0.0
 
     @property
     def status(self) -> str:
@@ -248,6 +282,8 @@ class ReplanSource:
         self.clock = clock
         self.use_velocity = bool(use_velocity)
         self.n_static = len(inner.obstacle_dbs)
+        #: The target image (M,) of the last estimate (lost points replaced), None before one.
+        self.last_s: Array | None = None
 
     def estimate(self, q: Array, s: Array, s_obstacles: tuple[Array, ...] = ()
                  ) -> JacobianEstimate:
@@ -268,6 +304,7 @@ class ReplanSource:
                 Jo.append(np.zeros((len(reading), len(q))))
                 ds.append(np.zeros(len(reading)))
         zeros = [np.zeros(len(x)) for x in est.s_obstacles]
+        self.last_s = np.asarray(est.s, float).copy()
         return dataclasses.replace(
             est, s_obstacles=(*est.s_obstacles, *so), J_obstacles=(*est.J_obstacles, *Jo),
             ds_obstacles=(*zeros, *ds))
@@ -306,25 +343,64 @@ class _Follower:
         self.replans = 0
         self.pending: str | None = None
         self.repair_goal: Array | None = None
+        #: Waypoints of the plan past its unsafe part that are free (the detour's rejoin
+        #: candidates, nearest first).
+        self.rejoin: list[int] = []
+        self.rest_from = 0
+        self.warmed = False
+        self.warm_time = 0.0
+        #: The image the servo sees now (M,) or None (set by :func:`follow_replanning`).
+        self.current_image: Callable[[], Array | None] | None = None
 
     def set_rest(self, the_plan: Plan, from_waypoint: int) -> None:
         """The part of the plan still to follow: waypoints from ``from_waypoint`` on."""
         self.rest_q = the_plan.q[from_waypoint:]
         self.rest_s = the_plan.s[from_waypoint:]
+        self.rest_from = int(from_waypoint)
 
     def checks(self, q_start: Array, s_start: Array) -> list[Callable[[Array, Array], bool]]:
-        """The planner's checks of the new obstacles. Where the current state is already
-        predicted inside the safety distance (the QP restores it), the re-plan keeps the
-        margin the start has, less 1 px, but at least ``zeta_vov / 2``: the trees grow from the
-        start outward, and the QP keeps ``zeta_vov`` while following."""
+        """The planner's checks of the new obstacles: ``zeta_vov + plan_margin_px`` from each.
+        Where the start is predicted nearer (the QP is holding the margin there), states
+        within ``relax_radius`` of it need only what the start has, less 2 px, growing
+        linearly to the full margin at that radius: a plan must leave the obstacle, not run
+        along it."""
         z = self.problem.zeta_vov + self.settings.plan_margin_px
+        r = self.settings.relax_radius
+        q0 = np.asarray(q_start, float).copy()
         out = []
         for m in self.models:
             if not m.ready:
                 continue
-            zm = min(z, max(m.margin(q_start, s_start) - 2.0, 0.5 * z))
-            out.append(lambda q, s, m=m, zm=zm: m.free(q, s, zm))
+            m0 = min(z, m.margin(q_start, s_start) - 2.0)
+            if m0 >= z:
+                out.append(lambda q, s, m=m: m.free(q, s, z))
+                continue
+
+            def check(q: Array, s: Array, m: ObstacleModel = m, m0: float = m0) -> bool:
+                u = min(float(np.linalg.norm(q - q0)) / r, 1.0)
+                return m.free(q, s, m0 + u * (z - m0))
+
+            out.append(check)
         return out
+
+    def screen(self, q_start: Array, s_start: Array) -> Callable[[Array, Array], Array]:
+        """:meth:`checks` of many states at once, ``(q (B, N), s (B, M)) -> bool (B,)``
+        (the detour's screen; a moving obstacle's swept image approximated, see
+        :meth:`ObstacleModel.free_batch`)."""
+        z = self.problem.zeta_vov + self.settings.plan_margin_px
+        r = self.settings.relax_radius
+        q0 = np.asarray(q_start, float).copy()
+        ready = [m for m in self.models if m.ready]
+        m0s = [min(z, m.margin(q_start, s_start) - 2.0) for m in ready]
+
+        def screen(q: Array, s: Array) -> Array:
+            u = np.minimum(np.linalg.norm(q - q0, axis=1) / r, 1.0)
+            ok = np.ones(len(q), dtype=bool)
+            for m, m0 in zip(ready, m0s, strict=True):
+                ok &= m.free_batch(q, s, m0 + u * (z - m0) if m0 < z else z)
+            return ok
+
+        return screen
 
     def goal_blocked(self, q: Array) -> bool:
         """Whether the goal image is predicted within ``zeta_vov`` of a new obstacle, the goal
@@ -344,37 +420,61 @@ class _Follower:
         if self.goal_blocked(q):
             return "goal"
         pts_q = [np.asarray(q, float)]
+        # The image now: the servo moves it toward the next waypoint's image, so the first
+        # segment's states pair the joints between with images between (None: not checked).
+        s_now = None if self.current_image is None else self.current_image()
+        if s_now is not None and not np.isfinite(s_now).all():
+            s_now = None
         pts_s = [None]
         for a, b, sa, sb in zip([q, *self.rest_q[:-1]], self.rest_q,
-                                [None, *self.rest_s[:-1]], self.rest_s, strict=True):
+                                [s_now, *self.rest_s[:-1]], self.rest_s, strict=True):
             n = max(1, int(np.ceil(np.max(np.abs(b - a)) / self.settings.resolution)))
             for u in np.linspace(0.0, 1.0, n + 1)[1:]:
                 pts_q.append(a + u * (b - a))
                 pts_s.append(sb if sa is None else sa + u * (sb - sa))
         z = self.problem.zeta_vov - self.settings.hysteresis_px
+        # Within ``local_radius`` of the joints the QP keeps the margin: the monitor looks at
+        # the plan beyond.
+        near = self.settings.local_radius
         bad = [k for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True))
-               if ss is not None and any(not m.free(qq, ss, z) for m in ready)]
+               if ss is not None and float(np.linalg.norm(qq - q)) > near
+               and any(not m.free(qq, ss, z) for m in ready)]
         if not bad:
             return None
         # The repair's local goal: the first remaining waypoint past the last unsafe state
         # that is free with the planner's margin (none: the goal itself).
         self.repair_goal = None
+        self.rejoin = []
         last = pts_q[bad[-1]]
         past = False
         zp = self.problem.zeta_vov + self.settings.plan_margin_px
-        for wq, ws in zip(self.rest_q[:-1], self.rest_s[:-1], strict=True):
+        for i, (wq, ws) in enumerate(zip(self.rest_q[:-1], self.rest_s[:-1], strict=True)):
             past = past or bool(np.allclose(wq, last)) or (
                 np.linalg.norm(wq - q) > np.linalg.norm(last - q) + self.settings.resolution)
             if past and all(m.free(wq, ws, zp) for m in ready):
-                self.repair_goal = wq.copy()
-                break
+                if self.repair_goal is None:
+                    self.repair_goal = wq.copy()
+                self.rejoin.append(self.rest_from + i)
         i = next(i for i, m in enumerate(ready) if not m.free(pts_q[bad[0]], pts_s[bad[0]], z))
         return (f"state {bad[0]} of the rest of the plan is predicted "
                 f"{ready[i].margin(pts_q[bad[0]], pts_s[bad[0]]):.3g} px from new obstacle {i}")
 
+    def warm(self, q: Array) -> None:
+        """Estimate the memory samples nearest ``q`` (the region a detour searches) once, when
+        a new obstacle is first seen: re-plans then find them estimated."""
+        n = min(self.settings.warm_samples, self.space.predictor.n_samples)
+        self.warmed = True
+        if n <= 0:
+            return
+        t0 = time.perf_counter()
+        self.space.predictor.sample_estimates(self.space.predictor.nearest_samples(q, n))
+        self.warm_time += time.perf_counter() - t0
+
     def check(self, q: Array) -> str | None:
         """The monitor's test at a reading: exploration due, or a re-plan due."""
         st = self.settings
+        if not self.warmed and any(m.seen for m in self.models):
+            self.warm(q)
         if st.max_exploration_steps > self.explored and any(
                 m.needs_exploration() for m in self.models):
             self.pending = "explore"
@@ -476,6 +576,7 @@ def follow_replanning(
     law = qp_law(servo)
     q_goal = None if the_plan.n_waypoints == 0 else the_plan.q[-1].copy()
     f = _Follower(problem, space, planner, settings, clock, camera, models, s_goal, q_goal, rng)
+    f.current_image = lambda: source.last_s
     monitor = _Monitor(f)
     seg_settings = LoopSettings(
         max_steps=follow.segment_steps, tol_px=follow.pass_px, settle_steps=1,
@@ -517,22 +618,23 @@ def follow_replanning(
                 status = "blocked_by_new_obstacle"
                 reason = "the goal image is predicted within zeta_vov of a new obstacle"
                 break
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.thread_time()
             # The start's margin as the planner sees it: the memory's image at q_now.
             pred = space.predictor.predict(q_now)
             s_now = pred.s if pred.ok else res.s_used[-1]
             checked = space.with_checks(f.checks(q_now, s_now))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
-                          f.repair_goal, rng)
-            dt = time.perf_counter() - t1
+                          f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now))
+            dt, cpu = time.perf_counter() - t1, time.thread_time() - c1
+            method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
             f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
                            default=clock.steps)
             events.append(ReplanEvent(clock.steps, detected, new.status, dt,
-                                      clock.steps - detected, res.reason))
-            logger.info("re-plan at step %d: %s (%.3f s; search %.3f s, shortcut %.3f s, %d "
-                        "iterations): %s", clock.steps, new.status, dt, new.search_time,
-                        new.shortcut_time, new.iterations, res.reason)
+                                      clock.steps - detected, res.reason, cpu, method))
+            logger.info("re-plan at step %d: %s by %s (%.3f s, CPU %.3f s; search %.3f s, "
+                        "shortcut %.3f s, %d iterations): %s", clock.steps, new.status, method,
+                        dt, cpu, new.search_time, new.shortcut_time, new.iterations, res.reason)
             if new.solved:
                 current = new
                 plans.append(new)
@@ -560,18 +662,25 @@ def follow_replanning(
         replan_status = "not_needed"
     out = _assemble(status, reason, the_plan, s_goal, segments, goals, skipped, t0)
     return ReplanResult(out, replan_status, plans, events, f.explored,
-                        [m.seen_step for m in models], [m.ready_step for m in models])
+                        [m.seen_step for m in models], [m.ready_step for m in models],
+                        f.warm_time)
 
 
 def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPlannerSettings,
             settings: ReplanSettings, current: Plan, q_now: Array, s_goal: Array,
-            q_goal: Array | None, local_goal: Array | None,
-            rng: np.random.Generator) -> Plan:
-    """A new plan from ``q_now``: first a detour to ``local_goal`` (a safe waypoint of the
-    current plan past its unsafe part) joined to the rest of the current plan, which is a short
-    search; else (or when it fails) a plan to the goal itself."""
+            q_goal: Array | None, local_goal: Array | None, rejoin: Sequence[int],
+            rng: np.random.Generator,
+            screen: Callable[[Array, Array], Array] | None = None) -> Plan:
+    """A new plan from ``q_now``: first the local detour (:func:`~uvsopt.planning.detour.
+    detour`, a bounded number of state checks) back onto a safe waypoint of the current plan
+    past its unsafe part (``rejoin``); else a short UVSBiRRT search to ``local_goal`` joined to
+    the rest of the current plan; else (or when it fails) a plan to the goal itself."""
     budget = settings.time_limit
     t0 = time.perf_counter()
+    if settings.detour is not None:
+        local = detour(space, current, q_now, rejoin, settings.detour, rng, screen)
+        if local is not None:
+            return dataclasses.replace(local, total_time=time.perf_counter() - t0)
     if local_goal is not None:
         k = int(np.argmin(np.linalg.norm(current.q - local_goal, axis=1)))
         rest_ok = all(space.state(np.asarray(x, float)) is not None for x in current.q[k:])
@@ -580,8 +689,11 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
                         time_limit=settings.repair_time_limit, rng=rng, space=space)
             if head.solved:
                 joined = dataclasses.replace(
-                    head, q=np.vstack([head.q, current.q[k + 1:]]),
+                    head, planner="repair", q=np.vstack([head.q, current.q[k + 1:]]),
                     s=np.vstack([head.s, current.s[k + 1:]]),
+                    J=np.concatenate([head.J, current.J[k + 1:]]),
+                    J_obstacles=tuple(np.concatenate([a, b[k + 1:]]) for a, b in zip(
+                        head.J_obstacles, current.J_obstacles, strict=True)),
                     s_obstacles=tuple(np.vstack([a, b[k + 1:]]) for a, b in zip(
                         head.s_obstacles, current.s_obstacles, strict=True)),
                     total_time=time.perf_counter() - t0)

@@ -68,6 +68,11 @@ DEFAULTS: dict[str, Any] = {
     "max_exploration_steps": 16,
     "model_k": 30,
     "check_resolution": 0.02,
+    # The goal is declared blocked by a new obstacle only within this joint distance (rad),
+    # where the obstacle's model has readings near enough to decide it.
+    "blocked_radius": 0.1,
+    # The monitor leaves states of the rest of the plan this near the joints to the QP (rad).
+    "local_radius": 0.0,
     # Put the first new obstacle, at the step it appears, where the first plan will be (sim
     # side): on the line of sight of a target point at this fraction of the plan's joint path,
     # at its table's depth (its centre's z), choosing the point that leaves the current and
@@ -83,7 +88,7 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     planning_runner.experiment_settings(
         {**cfg, "experiment": {**planning_keys, "direct_variants": [], "baselines": []}})
     for key in ("replan_time_limit", "repair_time_limit", "trust_radius", "explore_delta",
-                "check_resolution"):
+                "check_resolution", "blocked_radius"):
         if not exp[key] > 0:
             raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
     return exp
@@ -127,7 +132,8 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
     return ReplanSettings(
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
-        max_replans=exp["max_replans"],
+        max_replans=exp["max_replans"], local_radius=exp["local_radius"],
+        blocked_radius=exp["blocked_radius"],
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
@@ -163,14 +169,17 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     ``depth`` m along the ray through one target point's image at the plan's joint waypoint at
     ``fraction`` of its path length. Of the target points, the one whose placement keeps the
     largest true occlusion margin at the start and at the goal is taken; when that is below
-    ``clearance_px``, fractions 0.1 and 0.2 either side are tried too (the best is kept, and its
-    clearance reported: below ``zeta_vov`` the goal is truly blocked).
+    ``clearance_px``, fractions 0.1, 0.2 and 0.3 either side are tried too, in that order, until
+    one reaches it (the best is kept, and its clearance reported: below ``zeta_vov`` the goal
+    is truly blocked). The square is on the plan's way at any of these fractions; a goal
+    within a few pixels of the safety distance is one no servo can reach keeping it.
     """
     seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
     best: tuple[float, Obstacle, int, float] | None = None
     # The fraction given, and nearby ones when no point leaves the start and goal clear.
-    for f in (fraction, fraction - 0.1, fraction + 0.1, fraction - 0.2, fraction + 0.2):
+    for f in (fraction, fraction - 0.1, fraction + 0.1, fraction - 0.2, fraction + 0.2,
+              fraction - 0.3, fraction + 0.3):
         i = int(np.searchsorted(arc, min(max(f, 0.05), 0.95) * arc[-1]))
         T = world.camera_pose(plan_q[min(i, len(plan_q) - 1)])
         R_rel = T[:3, :3] @ start_rotation.T
@@ -224,6 +233,7 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
     m = judge_servo(world, system.log, res.status, info, q_goal, constrained=True,
                     noise_px=noise)
     times = [e.planning_time for e in res.events]
+    cpu = [e.cpu_time for e in res.events]
     solved = [e for e in res.events if e.status == "exact_solution"]
     view = after_view_metrics(system, m["margin_bound_px"])
     first_new = solved[0].step if solved else None
@@ -238,12 +248,16 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
         "replan_time_s": times,
         "replan_time_median_s": float(np.median(times)) if times else None,
         "replan_time_max_s": float(np.max(times)) if times else None,
+        "replan_cpu_time_s": cpu,
+        "replan_cpu_time_median_s": float(np.median(cpu)) if cpu else None,
+        "replan_methods": [e.method for e in res.events],
         "detected_step": res.detected_steps[0] if res.detected_steps else None,
         "model_ready_step": res.ready_steps[0] if res.ready_steps else None,
         "detection_to_new_plan_steps": (solved[0].delay_steps if solved else None),
         "view_to_new_plan_steps": (None if first_new is None or view["obstacle_in_view_step"]
                                    is None else first_new - view["obstacle_in_view_step"]),
         "exploration_steps": res.exploration_steps,
+        "warm_time_s": res.warm_time,
         "steps": len(system.log) - 1,
         "skipped_goals": res.result.skipped_goals,
         **m,
