@@ -117,13 +117,20 @@ EXPERIMENT_KEYS: dict[str, Any] = {
     "orb_ratio": 0.8,
     "ransac_threshold_px": 1.5,
     "texture_px": 512,
+    "orb_servo": False,
+    "orb_max_points": 80,
+    "orb_inlier_px": 2.0,
+    "orb_fundamental_px": 1.0,
+    "orb_min_inliers": 10,
+    "orb_renderer": "auto",
+    "orb_sheet_frames": 4,
 }
 
 
 # --------------------------------------------------------------------------- settings
 
 
-def _experiment(cfg: dict[str, Any]) -> dict[str, Any]:
+def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     """The [experiment] table checked against :data:`EXPERIMENT_KEYS`."""
     given = dict(cfg.get("experiment") or {})
     unknown = sorted(set(given) - set(EXPERIMENT_KEYS))
@@ -141,6 +148,9 @@ def _experiment(cfg: dict[str, Any]) -> dict[str, Any]:
                     isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
                 raise ScenarioError(f"{name} must be an array of 3 numbers, got {value!r}")
             value = [float(v) for v in value]
+        elif isinstance(default, str):
+            if value not in ("auto", "mujoco", "opencv"):
+                raise ScenarioError(f"{name} must be 'auto', 'mujoco' or 'opencv', got {value!r}")
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ScenarioError(f"{name} must be a boolean, got {value!r}")
@@ -172,7 +182,7 @@ def _servo_settings(cfg: dict[str, Any], exp: dict[str, Any]) -> TrifocalSetting
         raise ScenarioError(f"trifocal settings: {e}") from e
 
 
-def _bars(cfg: dict[str, Any], exp: dict[str, Any]) -> tuple[float, float]:
+def success_bars(cfg: dict[str, Any], exp: dict[str, Any]) -> tuple[float, float]:
     noisy = cfg["tracker"]["noise_px"] > 0
     pos = exp["success_position_mm"] if exp["success_position_mm"] is not None else (
         5.0 if noisy else 1.0)
@@ -260,7 +270,7 @@ class _Subset:
 
 
 @dataclass
-class _Setup:
+class TrifocalSetup:
     """What every controller of one run shares: world, start, goal and exploration."""
 
     world: World
@@ -273,7 +283,7 @@ class _Setup:
 
 
 def _prepare(cfg: dict[str, Any], world: World, q0: Array, q_goal: Array,
-             seed: int) -> _Setup:
+             seed: int) -> TrifocalSetup:
     rng = np.random.default_rng([seed, 7])
     frames = cfg["task"]["goal_frames"]
     # The robot rests at the start and was shown the goal for a few frames each; the
@@ -288,10 +298,10 @@ def _prepare(cfg: dict[str, Any], world: World, q0: Array, q_goal: Array,
     exp = explore_start(explorer, explorer, d["samples"], d["radius"],
                         max_step=cfg["controller"]["max_step"],
                         rng=np.random.default_rng([seed, 3]))
-    return _Setup(world, q0, q_goal, s_start, s_goal, exp.q, exp.s)
+    return TrifocalSetup(world, q0, q_goal, s_start, s_goal, exp.q, exp.s)
 
 
-def _task(setup: _Setup, exp: dict[str, Any], points: int | None) -> tuple[TensorTask, int]:
+def _task(setup: TrifocalSetup, exp: dict[str, Any], points: int | None) -> tuple[TensorTask, int]:
     n = 2 * points if points else len(setup.s_start)
     task = tensor_task(setup.s_start[:n], setup.s_goal[:n], explored=setup.explored_s[:, :n])
     tensors = np.array([task.tensor(s) for s in setup.explored_s[:, :n]])
@@ -307,7 +317,7 @@ def _task(setup: _Setup, exp: dict[str, Any], points: int | None) -> tuple[Tenso
 
 
 def run_trifocal(
-    cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any], seed: int,
+    cfg: dict[str, Any], setup: TrifocalSetup, exp: dict[str, Any], seed: int,
     points: int | None = None,
 ) -> tuple[TrifocalResult, list[Any], TensorTask]:
     """The trifocal servo from the shared setup; returns its result, step log and task."""
@@ -326,7 +336,7 @@ def run_trifocal(
     return result, system.log, task
 
 
-def run_ibvs(cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any],
+def run_ibvs(cfg: dict[str, Any], setup: TrifocalSetup, exp: dict[str, Any],
              seed: int) -> tuple[str, list[Any]]:
     """Classical IBVS (docs/method.md section 1) with true depths, intrinsics and kinematics."""
     world, ctl = setup.world, cfg["controller"]
@@ -366,7 +376,7 @@ def run_ibvs(cfg: dict[str, Any], setup: _Setup, exp: dict[str, Any],
 
 
 
-def run_uvs_points(cfg: dict[str, Any], setup: _Setup, seed: int,
+def run_uvs_points(cfg: dict[str, Any], setup: TrifocalSetup, seed: int,
                    dither: float = 0.0) -> tuple[str, list[Any], int]:
     """Uncalibrated point-feature servoing on a robust memory of the same exploration, with
     the same dither as the trifocal servo; returns the status, the step log and the number of
@@ -458,10 +468,15 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         The metrics (see the module docstring).
     """
     t0 = time.perf_counter()
-    exp = _experiment(cfg)
+    exp = experiment_settings(cfg)
+    if exp["orb_servo"]:
+        from uvsopt.runners.trifocal_orb import run_orb_servo
+
+        return run_orb_servo(cfg, exp, seed=seed, out_dir=out_dir, figures=figures,
+                             baselines=baselines)
     if exp["orb"]:
         return run_orb(cfg, exp, seed=seed, out_dir=out_dir, figures=figures)
-    bars = _bars(cfg, exp)
+    bars = success_bars(cfg, exp)
     world, q0, q_goal = _world_and_goal(cfg, exp)
     setup = _prepare(cfg, world, q0, q_goal, seed)
     s_goal_true = world.true_features(q_goal)
@@ -489,7 +504,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         setup_q = _prepare(quiet, world_q, q0, q_goal, seed)
         res_q, rec_q, _ = run_trifocal(quiet, setup_q, exp, seed)
         metrics["noise_free"] = judge_run(world_q, rec_q, q_goal, s_goal_true,
-                                          _bars(quiet, exp), res_q.status, 0.0)
+                                          success_bars(quiet, exp), res_q.status, 0.0)
     runs: dict[str, list[Any]] = {"trifocal": records}
     if baselines:
         base: dict[str, Any] = {}
@@ -519,7 +534,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     return metrics
 
 
-def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: _Setup,
+def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: TrifocalSetup,
              result: TrifocalResult, runs: dict[str, list[Any]], seed: int) -> None:
     from uvsopt.viz.trifocal_plots import retreat_figure, trifocal_figure
 
@@ -531,7 +546,7 @@ def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: _Setup,
         world.camera_pose(setup.q0), T_goal, world.scene.target,
         np.array([r.s_true for r in records]), world.true_features(setup.q_goal),
         world.camera.image_size, result.normalized_error, np.array([r.q for r in records]),
-        title=f"{cfg['name']}: trifocal servo (beta {_experiment(cfg)['beta']:g}), seed {seed}",
+        title=f"{cfg['name']}: trifocal servo (beta {experiment_settings(cfg)['beta']:g}), seed {seed}",
     )
     d = {name: _distance_to_target(world, np.array([r.camera_pose for r in rec]))
          for name, rec in runs.items()}
