@@ -293,6 +293,10 @@ class OrbTrifocalTracker:
     def _to_norm(self, x: Array) -> Array:
         return x * self._T2[0, 0] + self._T2[:2, 2]
 
+    def transfer(self, P: Array) -> Array:
+        """Every task point's trifocal transfer (n, 2) into the frame of camera ``P``."""
+        return self._project(P, np.arange(self.points.n_points))
+
     def _project(self, P: Array, idx: NDArray[np.int_]) -> Array:
         z = self._X[idx] @ P.T
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -327,8 +331,34 @@ class OrbTrifocalTracker:
         return (np.array(point, int), np.array(px, float).reshape(-1, 2),
                 np.array(agree, bool), len(kc))
 
-    def _fit(self, point: NDArray[np.int_], px: Array, agree: NDArray[np.bool_]
-             ) -> tuple[Array | None, NDArray[np.bool_]]:
+    def fit_transfer(self, point: Any, px: Any, agree: Any = None
+                     ) -> tuple[Array | None, NDArray[np.bool_]]:
+        """RANSAC fit of the current camera to candidates; which candidates are inliers.
+
+        Parameters
+        ----------
+        point : array_like (c,) int
+            Each candidate's task point.
+        px : array_like (c, 2)
+            Each candidate's pixel in the frame.
+        agree : array_like (c,) bool, optional
+            Candidates both matches found; samples are drawn from these when there are at
+            least 12 of them (default: none).
+
+        Returns
+        -------
+        P : ndarray (3, 4) or None
+            The current camera in the task's normalised frame (None: no fit).
+        inliers : ndarray (c,) bool
+            At most one per task point, each within ``inlier_px`` of its transfer.
+        """
+        point = np.asarray(point, int).reshape(-1)
+        px = np.asarray(px, float).reshape(len(point), 2)
+        agree = (np.zeros(len(point), bool) if agree is None
+                 else np.asarray(agree, bool).reshape(len(point)))
+        if len(point) and (point.min() < 0 or point.max() >= self.points.n_points):
+            raise InputError(f"point must index the {self.points.n_points} task points, got "
+                             f"values in [{point.min()}, {point.max()}]")
         st = self.settings
         y = self._to_norm(px)
         best: tuple[float, Array | None, NDArray[np.bool_]] = (np.inf, None,
@@ -388,7 +418,7 @@ class OrbTrifocalTracker:
         n = self.points.n_points
         point, px, agree, n_kp = self.candidates(image)
         s = np.full((n, 2), np.nan)
-        P, inl = self._fit(point, px, agree) if len(point) else (None, np.zeros(0, bool))
+        P, inl = self.fit_transfer(point, px, agree) if len(point) else (None, np.zeros(0, bool))
         transfer = np.full((n, 2), np.nan)
         residual = float("nan")
         if P is not None and inl.sum() >= self.settings.min_inliers:
