@@ -18,7 +18,7 @@ Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-104
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
 planning_wam3 and planning_line_obstacle; 1000-1019 for occlusion_demo_pixels), 1000-1009
-for the three-view scenarios, campaign
+for the three-view scenarios (beside them 0-9 for the ORB-driven ones), campaign
 seed 1000 (20 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
@@ -123,6 +123,14 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
                          "--first-seed", str(FRESH), "--jobs", "1", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
+    # The trifocal servo through ORB matches on rendered views (about 2 min a seed under
+    # load, two at a time): fresh seeds, and the seeds it was tuned on.
+    for section, first, tag in (("trifocal_orb", FRESH, ""), ("trifocal_orb_tuning", 0,
+                                                               "_tuning")):
+        out[section] = [([PY, _bench("sweep_trifocal"), "trifocal_orb_servo",
+                          "trifocal_orb_servo_t2", "--seeds", "10", "--first-seed", str(first),
+                          "--jobs", "2", "--out", str(DATA / f"trifocal_orb_servo{tag}.json")],
+                         f"trifocal_orb_servo{tag}.json")]
     # The planner comparisons keep the oracle (the unfiltered sweep needs it goal by goal);
     # the single-tree UVSRRT is left to benchmarks/bench_planner.py (time on 2 shared cores).
     oracle_only = ["--set", 'experiment.baselines=["rrtconnect"]']

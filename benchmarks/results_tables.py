@@ -317,6 +317,54 @@ def trifocal() -> str:
             + base_text)
 
 
+@renderer("trifocal_orb_servo")
+def trifocal_orb_servo() -> str:
+    """T1 and T2 through ORB matches: fresh seeds, the tuning seeds beside them."""
+    rows = []
+    for data in ("trifocal_orb_servo.json", "trifocal_orb_servo_tuning.json"):
+        r = load(data)
+        if r is None:
+            continue
+        for name, sc in r["scenarios"].items():
+            ms = [res["trifocal"] for res in sc["per_seed"].values()]
+            conv = sum(bool(m["success"]) for m in ms)
+            budget = sum(bool(m["within_bars_at_budget"]) for m in ms)
+            task = "T2" if name.endswith("_t2") else "T1"
+            te_max = [m["transfer_error_max_px"] for m in ms
+                      if m["transfer_error_max_px"] is not None]
+            rows.append([
+                f"{task} (`{name}`)", seeds_label(r["seeds"]),
+                f"{conv} / {budget} / {len(ms) - conv - budget}",
+                f"{fmt(med(m['final_position_error_m'] for m in ms) * 1e3)} mm / "
+                f"{fmt(med(m['final_rotation_error_deg'] for m in ms), 3)}°",
+                fmt(med(m["steps"] for m in ms), 0),
+                f"{fmt(med(m['task_points_genuine'] for m in ms), 0)} of "
+                f"{fmt(med(m['task_points'] for m in ms), 0)}",
+                f"{fmt(med(m['matches_median'] for m in ms), 0)} / "
+                f"{fmt(med(m['inliers_median'] for m in ms), 0)} "
+                f"(min {fmt(min(m['inliers_min'] for m in ms), 0)})",
+                f"{fmt(med(m['transfer_error_median_px'] for m in ms))} / "
+                f"{fmt(max(te_max) if te_max else None)}",
+                str(sum(int(m.get("image_outliers_genuine", 0)) for m in ms)),
+                str(sum(m["fov_exit_steps"] > 0 for m in ms)),
+                ", ".join(sorted({m["renderer"] for m in ms})),
+            ])
+    if not rows:
+        raise KeyError("trifocal_orb_servo.json")
+    return ("Each cell of the third column counts converged (the servo's own `converged` and the "
+            "final pose within 5 mm and 0.5°) / within the bars when the step budget ran out "
+            "(not a success) / failed. Per run the medians over its servo steps are taken, then "
+            "the median over seeds; the transfer error is each genuine task point's trifocal "
+            "transfer (the fitted current camera on the start-goal structure) against its true "
+            "projection:\n\n"
+            + table(["task", "seeds", "converged / at budget / failed", "median final error",
+                     "median steps", "genuine task points (median)",
+                     "matches / inliers per step (median)",
+                     "transfer error: median / largest (px)",
+                     "reported genuine points > 3 px off (all steps, all seeds)",
+                     "runs with a point out of the image", "renderer"], rows))
+
+
 # --------------------------------------------------------------------------- planning
 
 

@@ -14,7 +14,10 @@ table counts:
 - ``failed``: every other run;
 - the median final position / rotation error and steps, and the seeds with a step whose true
   FOV margin fell below 10 px - 3 tracker sigma (``margin_viol``; not required: the trifocal
-  servo keeps no image margin).
+  servo keeps no image margin);
+- for the servo through ORB matches (``experiment.orb_servo``): the medians over seeds of the
+  per-run median matches, inliers and transfer error against the truth, the largest transfer
+  error, and the reported points of genuine task points more than 3 px from the truth.
 """
 
 from __future__ import annotations
@@ -77,6 +80,26 @@ def table(per_seed: dict[int, dict[str, dict[str, Any]]]) -> dict[str, dict[str,
             "statuses": {s: sum(m["status"] == s for m in ms)
                          for s in sorted({m["status"] for m in ms})},
         }
+        if all("inliers_median" in m for m in ms):  # through ORB matches (orb_servo)
+            def med(key: str, ms: list[dict[str, Any]] = ms) -> float | None:
+                xs = [m[key] for m in ms if m.get(key) is not None]
+                return float(np.median(xs)) if xs else None
+
+            rows[name].update({
+                "renderer": sorted({m["renderer"] for m in ms}),
+                "median_task_points_genuine": med("task_points_genuine"),
+                "median_task_points": med("task_points"),
+                "median_matches": med("matches_median"),
+                "median_inliers": med("inliers_median"),
+                "min_inliers": float(min(m["inliers_min"] for m in ms)),
+                "median_transfer_error_px": med("transfer_error_median_px"),
+                "max_transfer_error_px": max((m["transfer_error_max_px"] for m in ms
+                                              if m["transfer_error_max_px"] is not None),
+                                             default=None),
+                "median_tracked_error_px": med("tracked_error_median_px"),
+                "genuine_outliers": int(sum(m["image_outliers_genuine"] for m in ms)),
+                "median_frames": med("frames_rendered"),
+            })
     return rows
 
 

@@ -546,7 +546,8 @@ def _figures(cfg: dict[str, Any], out_dir: Path, world: World, setup: TrifocalSe
         world.camera_pose(setup.q0), T_goal, world.scene.target,
         np.array([r.s_true for r in records]), world.true_features(setup.q_goal),
         world.camera.image_size, result.normalized_error, np.array([r.q for r in records]),
-        title=f"{cfg['name']}: trifocal servo (beta {experiment_settings(cfg)['beta']:g}), seed {seed}",
+        title=(f"{cfg['name']}: trifocal servo (beta {experiment_settings(cfg)['beta']:g}), "
+               f"seed {seed}"),
     )
     d = {name: _distance_to_target(world, np.array([r.camera_pose for r in rec]))
          for name, rec in runs.items()}

@@ -89,7 +89,7 @@ def _step_stats(world: TrackedViewsWorld, records: list[Any], stats: list[Any],
     """Per step: matches, inliers, outliers among the reported points, transfer errors."""
     n = len(records)
     out = {k: np.full(n, np.nan) for k in (
-        "matches", "agreeing", "inliers", "outliers", "transfer_median_px",
+        "matches", "agreeing", "inliers", "outliers", "outliers_genuine", "transfer_median_px",
         "transfer_max_px", "tracked_median_px")}
     for i, (r, st) in enumerate(zip(records, stats, strict=True)):
         st_true = r.s_true.reshape(-1, 2)
@@ -97,6 +97,7 @@ def _step_stats(world: TrackedViewsWorld, records: list[Any], stats: list[Any],
         seen = np.isfinite(err)
         out["inliers"][i] = seen.sum()
         out["outliers"][i] = (err[seen] > TRUE_PX).sum()
+        out["outliers_genuine"][i] = (err[seen & genuine] > TRUE_PX).sum()
         if seen.any():
             out["tracked_median_px"][i] = np.median(err[seen])
         if st is None:
@@ -121,9 +122,10 @@ def contact_sheet(images: list[Array], points: OrbTaskPoints, tracks: list[tuple
                   s_true: list[Array], genuine: Array, labels: list[str]) -> Array:
     """Rows of (start | current | goal) at half size with each reported point's match drawn.
 
-    A line joins a task point's pixel in the start image, its tracked pixel in the current
-    image and its pixel in the goal image: green when the tracked pixel is within 3 px of the
-    truth, red otherwise; grey crosses: task points not reported in the frame.
+    Circles mark each reported task point's pixel in the start image, its tracked pixel in the
+    current image and its pixel in the goal image, lines join them (for a third of the points,
+    and every wrong one): green when the tracked pixel is within 3 px of the truth and the
+    task point is genuine, red otherwise; grey crosses: task points not reported.
     """
     start, goal = images[0], images[-1]
     h, w = start.shape[:2]
@@ -142,8 +144,9 @@ def contact_sheet(images: list[Array], points: OrbTaskPoints, tracks: list[tuple
             b = x[i] + (w, 0)
             colour = (0, 200, 0) if err[i] <= TRUE_PX and genuine[i] else (0, 0, 255)
             pts = [tuple(int(v) for v in np.round(p)) for p in (a, b, c)]
-            cv2.line(row, pts[0], pts[1], colour, 1, cv2.LINE_AA)
-            cv2.line(row, pts[1], pts[2], colour, 1, cv2.LINE_AA)
+            if i % 3 == 0 or colour[2]:  # a third of the matches' lines, every wrong one
+                cv2.line(row, pts[0], pts[1], colour, 2, cv2.LINE_AA)
+                cv2.line(row, pts[1], pts[2], colour, 2, cv2.LINE_AA)
             for p in pts:
                 cv2.circle(row, p, 3, colour, 1, cv2.LINE_AA)
         cv2.putText(row, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
@@ -243,6 +246,7 @@ def _run(cfg: dict[str, Any], exp: dict[str, Any], seed: int, out_dir: Path, fig
         "inliers_min": float(np.nanmin(per_step["inliers"])),
         "image_outliers": int(np.nansum(outliers)),
         "image_outlier_steps": int(np.nansum(outliers > 0)),
+        "image_outliers_genuine": int(np.nansum(per_step["outliers_genuine"])),
         "tracked_error_median_px": _summary(per_step["tracked_median_px"]),
         "transfer_error_median_px": _summary(per_step["transfer_median_px"]),
         "transfer_error_max_px": float(np.nanmax(per_step["transfer_max_px"]))
