@@ -4,9 +4,9 @@ Sim side. The scene is the scenario's textured quads (``target`` points, four co
 quad, as for ``trifocal_orb``); every camera reading is a rendered frame
 (:class:`~uvsopt.sim.textured_views.TexturedQuadsRenderer`: MuJoCo offscreen, or OpenCV
 homographies without GL). The controller is given two images, the start and the goal (teach by
-showing), and chooses its points from them (:func:`uvsopt.trifocal.orb_tracker.orb_task_points`);
+showing), and chooses its points from them (:func:`uvsopt.vision.orb_tracker.orb_task_points`);
 at every step, in the exploration around the start and in the servo, the frame is matched
-against both (:class:`~uvsopt.trifocal.orb_tracker.OrbTrifocalTracker`: ratio test, cross-check,
+against both (:class:`~uvsopt.vision.orb_tracker.OrbTrifocalTracker`: ratio test, cross-check,
 RANSAC on the trifocal transfer). No projected point reaches the decision side; the servo is the
 same :class:`~uvsopt.trifocal.servo.TrifocalServo` as T1-T5, judged by the same
 :func:`~uvsopt.runners.trifocal.judge_run` (final pose against the goal, the bars, the servo's
@@ -23,7 +23,7 @@ current camera applied to the start-goal structure) and its true projection.
 
 Extra ``[experiment]`` keys: ``orb_servo`` (this runner), ``orb_features``, ``orb_ratio``,
 ``orb_max_points``, ``orb_fundamental_px``, ``orb_inlier_px``, ``orb_min_inliers``
-(:class:`~uvsopt.trifocal.orb_tracker.OrbTrackerSettings`), ``texture_px`` (texture side of
+(:class:`~uvsopt.vision.orb_tracker.OrbTrackerSettings`), ``texture_px`` (texture side of
 each quad), ``orb_renderer`` ("auto", "mujoco", "opencv"), ``orb_sheet_frames`` (rows of the
 contact sheet).
 """
@@ -57,7 +57,7 @@ from uvsopt.sim.textured_views import (
     scene_quads,
 )
 from uvsopt.sim.world import SimulatedSystem
-from uvsopt.trifocal.orb_tracker import (
+from uvsopt.vision.orb_tracker import (
     OrbTaskPoints,
     OrbTrackerSettings,
     OrbTrifocalTracker,

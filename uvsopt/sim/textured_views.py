@@ -242,7 +242,7 @@ class TrackedViewsWorld(World):
     """A world whose readings are rendered textured views run through a tracker.
 
     ``read(q)`` renders the frame at q and hands it to ``tracker.track`` (the decision side's
-    front end, e.g. :class:`uvsopt.trifocal.orb_tracker.OrbTrifocalTracker`); nothing is
+    front end, e.g. :class:`uvsopt.vision.orb_tracker.OrbTrifocalTracker`); nothing is
     projected or injected into s. The scene's target points are the judge's: the true surface
     points of the tracked features, for ``s_true``, the FOV margins and the transfer error.
     Each read appends the tracker's ``last`` statistics (when it has them) to ``track_log``.

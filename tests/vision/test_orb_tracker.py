@@ -15,7 +15,7 @@ from uvsopt.sim.camera import PinholeCamera
 from uvsopt.sim.poses import goal_pose
 from uvsopt.sim.render import make_texture
 from uvsopt.sim.textured_views import front_hits, render_view_camera
-from uvsopt.trifocal.orb_tracker import (
+from uvsopt.vision.orb_tracker import (
     OrbTrackerSettings,
     OrbTrifocalTracker,
     orb_task_points,
