@@ -102,6 +102,7 @@ FIGURES: dict[str, list[tuple[str, str]]] = {
     "figure_planning_wam4": [("planning_image.png", "planning_wam4_image.png"),
                              ("planning_trees.png", "planning_wam4_trees.png")],
     "figure_trifocal_t1": [("trifocal.png", "trifocal_t1.png")],
+    "figure_trifocal_orb_servo": [("orb_frames.png", "trifocal_orb_servo_frames.png")],
     "figure_trifocal_t5": [("trifocal.png", "trifocal_t5.png"),
                            ("retreat.png", "trifocal_t5_retreat.png")],
 }
@@ -214,7 +215,7 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     # The figures the docs show: one run of each, at the first fresh seed.
     out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")
                       for sc in (*SERVO, "occlusion_demo", "planning_wam4",
-                                 "trifocal_t1", "trifocal_t5")]
+                                 "trifocal_t1", "trifocal_t5", "trifocal_orb_servo")]
     # Quick mode (smaller problems, fewer repetitions): the full suite takes longer than 2
     # shared cores allow here; drop --quick for the full table.
     # The servo step as the scenarios run it, over the fresh seeds, one process at a time.
