@@ -119,6 +119,7 @@ EXPERIMENT_KEYS: dict[str, Any] = {
     "texture_px": 512,
     "orb_servo": False,
     "orb_max_points": 80,
+    "orb_border_px": 0.0,
     "orb_inlier_px": 2.0,
     "orb_fundamental_px": 1.0,
     "orb_min_inliers": 10,

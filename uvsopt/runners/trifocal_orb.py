@@ -22,7 +22,8 @@ each reported point to its true projection (an image-born outlier beyond 3 px), 
 current camera applied to the start-goal structure) and its true projection.
 
 Extra ``[experiment]`` keys: ``orb_servo`` (this runner), ``orb_features``, ``orb_ratio``,
-``orb_max_points``, ``orb_fundamental_px``, ``orb_inlier_px``, ``orb_min_inliers``
+``orb_max_points``, ``orb_border_px``, ``orb_fundamental_px``, ``orb_inlier_px``,
+``orb_min_inliers``
 (:class:`~uvsopt.vision.orb_tracker.OrbTrackerSettings`), ``texture_px`` (texture side of
 each quad), ``orb_renderer`` ("auto", "mujoco", "opencv"), ``orb_sheet_frames`` (rows of the
 contact sheet).
@@ -57,13 +58,13 @@ from uvsopt.sim.textured_views import (
     scene_quads,
 )
 from uvsopt.sim.world import SimulatedSystem
+from uvsopt.trifocal.servo import explore_start
 from uvsopt.vision.orb_tracker import (
     OrbTaskPoints,
     OrbTrackerSettings,
     OrbTrifocalTracker,
     orb_task_points,
 )
-from uvsopt.trifocal.servo import explore_start
 
 __all__ = ["run_orb_servo"]
 
@@ -77,7 +78,8 @@ def _tracker_settings(exp: dict[str, Any]) -> OrbTrackerSettings:
     try:
         return OrbTrackerSettings(
             n_features=int(exp["orb_features"]), ratio=float(exp["orb_ratio"]),
-            max_points=int(exp["orb_max_points"]), fundamental_px=float(exp["orb_fundamental_px"]),
+            max_points=int(exp["orb_max_points"]), border_px=float(exp["orb_border_px"]),
+            fundamental_px=float(exp["orb_fundamental_px"]),
             inlier_px=float(exp["orb_inlier_px"]), min_inliers=int(exp["orb_min_inliers"]),
         )
     except ValueError as e:

@@ -58,6 +58,10 @@ class OrbTrackerSettings:
         Most task points (spread over a ``grid`` x ``grid`` bucketing of the start image).
     grid : int
         Buckets per image side for spreading the task points.
+    border_px : float
+        Task points keep at least this distance (pixels) from the image border in both the
+        start and the goal image, so that a path that strays (a roll about the optical axis
+        on the way moves the image's periphery most) keeps them in view.
     fundamental_px : float
         RANSAC threshold (pixels, the point-to-epipolar-line distance) of the start-goal
         fundamental matrix.
@@ -73,6 +77,7 @@ class OrbTrackerSettings:
     ratio: float = 0.8
     max_points: int = 80
     grid: int = 8
+    border_px: float = 0.0
     fundamental_px: float = 1.0
     inlier_px: float = 2.0
     min_inliers: int = 10
@@ -83,6 +88,7 @@ class OrbTrackerSettings:
             check_positive(getattr(self, name), name, integer=True)
         for name in ("fundamental_px", "inlier_px"):
             check_positive(getattr(self, name), name)
+        check_positive(self.border_px, "border_px", allow_zero=True)
         if not 0.0 < self.ratio <= 1.0:
             raise InputError(f"ratio must be in (0, 1], got {self.ratio!r}")
         if self.min_inliers < _SAMPLE or self.max_points < 8:
@@ -193,6 +199,18 @@ def orb_task_points(
             f"only {int(ok.sum())} start-goal ORB matches agree on a fundamental matrix, need 8"
         )
     h, w = np.asarray(start_image).shape[:2]
+    b = st.border_px
+
+    def inside(x: Array) -> NDArray[np.bool_]:
+        return ((x[:, 0] >= b) & (x[:, 1] >= b) & (x[:, 0] <= w - 1 - b)
+                & (x[:, 1] <= h - 1 - b))
+
+    ok &= inside(pa) & inside(pb)
+    if ok.sum() < 8:
+        raise InputError(
+            f"only {int(ok.sum())} consistent start-goal ORB matches lie {b:g} px inside both "
+            f"images, need 8 (border_px)"
+        )
     good = np.flatnonzero(ok)
     pick = good[_spread(pa[good], np.maximum(ka.octave[pairs[good, 0]],
                                              kb.octave[pairs[good, 1]]),
