@@ -62,6 +62,14 @@ def test_task_points_are_true_start_goal_correspondences(task):
     assert task.fundamental_inliers <= task.matches
 
 
+def test_task_points_keep_the_border():
+    pts = orb_task_points(view(START), view(GOAL), OrbTrackerSettings(border_px=100.0))
+    for x in (pts.x_start, pts.x_goal):
+        assert x.min() >= 100.0 and np.all(x.max(axis=0) <= [539.0, 379.0])
+    with pytest.raises(InputError, match="border_px"):
+        orb_task_points(view(START), view(GOAL), OrbTrackerSettings(border_px=300.0))
+
+
 def test_tracker_finds_the_task_points_and_transfers_them(task):
     tracker = OrbTrifocalTracker(task, rng=0)
     s = tracker.track(view(MID)).reshape(-1, 2)
