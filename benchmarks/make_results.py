@@ -18,7 +18,7 @@ Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-104
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
 planning_wam3 and planning_line_obstacle; 1000-1019 for occlusion_demo_pixels), 1000-1009
-for the three-view scenarios, campaign
+for the three-view scenarios (beside them 0-9 for the ORB-driven ones), campaign
 seed 1000 (20 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
 0-19, on which the safety distance (14 px) and the robust dampers' tolerance (3 px) were tuned.
@@ -102,6 +102,7 @@ FIGURES: dict[str, list[tuple[str, str]]] = {
     "figure_planning_wam4": [("planning_image.png", "planning_wam4_image.png"),
                              ("planning_trees.png", "planning_wam4_trees.png")],
     "figure_trifocal_t1": [("trifocal.png", "trifocal_t1.png")],
+    "figure_trifocal_orb_servo": [("orb_frames.png", "trifocal_orb_servo_frames.png")],
     "figure_trifocal_t5": [("trifocal.png", "trifocal_t5.png"),
                            ("retreat.png", "trifocal_t5_retreat.png")],
 }
@@ -123,6 +124,14 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["trifocal"] = [([PY, _bench("sweep_trifocal"), *TRIFOCAL, "--seeds", "10",
                          "--first-seed", str(FRESH), "--jobs", "1", "--out",
                          str(DATA / "trifocal.json")], "trifocal.json")]
+    # The trifocal servo through ORB matches on rendered views (about 2 min a seed under
+    # load, two at a time): fresh seeds, and the seeds it was tuned on.
+    for section, first, tag in (("trifocal_orb", FRESH, ""), ("trifocal_orb_tuning", 0,
+                                                               "_tuning")):
+        out[section] = [([PY, _bench("sweep_trifocal"), "trifocal_orb_servo",
+                          "trifocal_orb_servo_t2", "--seeds", "10", "--first-seed", str(first),
+                          "--jobs", "2", "--out", str(DATA / f"trifocal_orb_servo{tag}.json")],
+                         f"trifocal_orb_servo{tag}.json")]
     # The planner comparisons keep the oracle (the unfiltered sweep needs it goal by goal);
     # the single-tree UVSRRT is left to benchmarks/bench_planner.py (time on 2 shared cores).
     oracle_only = ["--set", 'experiment.baselines=["rrtconnect"]']
@@ -208,7 +217,7 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     # The figures the docs show: one run of each, at the first fresh seed.
     out["figures"] = [(_uvsopt_run(sc, f"figure_{sc}"), f"figure_{sc}.json")
                       for sc in (*SERVO, "occlusion_demo", "planning_wam4",
-                                 "trifocal_t1", "trifocal_t5")]
+                                 "trifocal_t1", "trifocal_t5", "trifocal_orb_servo")]
     # Quick mode (smaller problems, fewer repetitions): the full suite takes longer than 2
     # shared cores allow here; drop --quick for the full table.
     # The servo step as the scenarios run it, over the fresh seeds, one process at a time.
