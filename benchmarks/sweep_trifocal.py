@@ -42,7 +42,7 @@ from uvsopt.sweep import one_blas_thread
 def run_seed(scenario: str, overrides: Sequence[str], seed: int,
              baselines: bool = True) -> dict[str, Any]:
     """The metrics of one seed: ``{controller: metrics}`` (``trifocal`` first)."""
-    from uvsopt.runners.trifocal import run
+    from uvsopt.runners.trifocal_kind import run
 
     cfg = load_scenario(scenario, list(overrides))
     with tempfile.TemporaryDirectory() as tmp, one_blas_thread():

@@ -13,7 +13,7 @@ import pytest
 
 import uvsopt.runners
 from uvsopt.errors import ScenarioError
-from uvsopt.runners.trifocal import run
+from uvsopt.runners.trifocal_kind import run
 from uvsopt.scenario import load_scenario
 
 QUICK = {"experiment.orb_renderer": "opencv", "database.samples": 80,

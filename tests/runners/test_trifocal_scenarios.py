@@ -15,7 +15,7 @@ import pytest
 
 import uvsopt.runners
 from uvsopt.errors import ScenarioError
-from uvsopt.runners.trifocal import run
+from uvsopt.runners.trifocal_kind import run
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.ibvs import interaction_matrix
 from uvsopt.sim.poses import goal_pose, rotation_zyx

@@ -19,7 +19,7 @@ _REGISTRY: dict[str, str] = {
     "servo": "servo:run",
     "jacobian": "jacobian:run",
     "planning": "planning:run",
-    "trifocal": "trifocal:run",
+    "trifocal": "trifocal_kind:run",
     "fault_campaign": "faults:run",
     "video": "video:run",
     "replanning": "replanning:run",

@@ -471,10 +471,10 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     t0 = time.perf_counter()
     exp = experiment_settings(cfg)
     if exp["orb_servo"]:
-        from uvsopt.runners.trifocal_orb import run_orb_servo
-
-        return run_orb_servo(cfg, exp, seed=seed, out_dir=out_dir, figures=figures,
-                             baselines=baselines)
+        raise ScenarioError(
+            "experiment.orb_servo runs through uvsopt.runners.trifocal_kind.run (what `uvsopt "
+            "run` calls for kind 'trifocal'), not uvsopt.runners.trifocal.run"
+        )
     if exp["orb"]:
         return run_orb(cfg, exp, seed=seed, out_dir=out_dir, figures=figures)
     bars = success_bars(cfg, exp)
