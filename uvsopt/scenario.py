@@ -150,6 +150,7 @@ SCHEMA: dict[str, Any] = {
         "distractors": [[0.0]],
         "distractor_ids": [0],
         "cover": [[0.0]],
+        "clutter_from_step": 0,
     },
     # Time (uvsopt.sim.timing, uvsopt.control.timing, uvsopt.control.watchdog): all zero is a
     # run without timing, as before.

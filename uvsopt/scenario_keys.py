@@ -121,6 +121,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "pixels.distractor_ids": ("", "tag36h11 codes of the distractors (point i's tag is code i)"),
     "pixels.cover": ("m", "vertices of a polygon drawn in front of the target that no model "
                      "knows of (start-camera frame; empty: none): partial covering"),
+    "pixels.clutter_from_step": ("step", "the cover and distractors appear in a servo's frames "
+                                 "from this loop step on, and not in the memory's or the goal "
+                                 "image's (0: in every frame)"),
     "timing.frame_period_s": ("s", "camera frame period: one servo step per frame; a joint step "
                               "is the velocity step / period held over the frame"),
     "timing.latency_frames": ("frames", "the camera delivers the frame captured this many "

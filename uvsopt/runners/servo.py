@@ -43,15 +43,31 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     if any(parse_variant(v)[0] != "broyden" for v in variants):
         target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
         memory = (target_db, obstacle_dbs)
-    runs = [run_variant(cfg, world, q0, q_goal, s_goal, v, memory, seed) for v in variants]
+    pixels = hasattr(world, "report")  # a PixelWorld: frames rendered and tracked
+    if pixels:  # loaded only for the scenarios that see pixels (OpenCV, the renderer)
+        from uvsopt.sim.pixels import outlier_labels, pixel_errors
+    runs = []
+    for v in variants:
+        if pixels:
+            world.begin_servo()  # the clutter of pixels.clutter_from_step appears in this run
+        runs.append(run_variant(cfg, world, q0, q_goal, s_goal, v, memory, seed))
+        if pixels:
+            world.end_servo()
+            # the estimator's outlier labels (replaced points) against the image-born truth
+            runs[-1].metrics.update(outlier_labels(runs[-1].log, runs[-1].result.replaced,
+                                                   cfg["pixels"]["outlier_px"]))
     main = runs[0]
     metrics: dict[str, Any] = {"variant": main.name, **main.metrics, **mem_info}
     if len(runs) > 1:
         metrics["baselines"] = {r.name: r.metrics for r in runs[1:]}
-    if hasattr(world, "report"):  # a PixelWorld: errors of the tracked points, contact sheet
+    if pixels:  # errors of the tracked points, the contact sheet
         metrics.update(world.report(main.log, out_dir if figures else None, s_goal=s_goal))
     # The controller's own per-step log (what it saw and decided) beside the ground truth.
     loop_log = {f"loop_{k}": v for k, v in main.result.log_arrays().items()}
+    if pixels:  # per step and point: the image-born truth beside loop_replaced (the labels)
+        err, _ = pixel_errors(main.log, world.camera)
+        with np.errstate(invalid="ignore"):
+            loop_log["image_outlier"] = err > cfg["pixels"]["outlier_px"]
     save_trajectory(out_dir / "trajectory.npz", world, main.log, s_goal=s_goal, q_goal=q_goal,
                     error_px=main.result.error_px, **loop_log)
     if not figures:

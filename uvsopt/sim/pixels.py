@@ -16,7 +16,7 @@ The obstacles' tracked vertices are still read from their projection with the tr
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +34,8 @@ from uvsopt.sim.tracker import Tracker
 from uvsopt.sim.world import Reading, StepRecord, World
 from uvsopt.vision import AprilTagTracker, AprilTagTrackerSettings
 
-__all__ = ["PixelSettings", "PixelWorld", "pixel_world", "pixel_errors", "contact_sheet"]
+__all__ = ["PixelSettings", "PixelWorld", "pixel_world", "pixel_errors", "outlier_labels",
+           "contact_sheet"]
 
 Array = NDArray[np.float64]
 
@@ -63,6 +64,11 @@ class PixelSettings:
         controller know of (a cable, a hand): it covers tags, and the judge does not count it.
     seed : int
         Seed of the background texture.
+    clutter_from_step : int
+        0: the cover and distractors are in every frame. k > 0: they are absent from every
+        frame (the memory's exploration, the goal image) until :meth:`PixelWorld.begin_servo`,
+        and appear in a servo's frames from its k-th reading on (a cable swung in front of the
+        target, a look-alike held up beside it, while the arm moves).
     """
 
     renderer: str = "auto"
@@ -74,6 +80,7 @@ class PixelSettings:
     distractor_ids: tuple[int, ...] = ()
     cover: Array | None = None
     seed: int = 0
+    clutter_from_step: int = 0
 
     def __post_init__(self) -> None:
         check_choice(self.renderer, "pixels.renderer", RENDERERS)
@@ -81,6 +88,13 @@ class PixelSettings:
         check_positive(self.detect_every, "pixels.detect_every", integer=True)
         check_positive(self.gate_px, "pixels.gate_px")
         check_positive(self.outlier_px, "pixels.outlier_px")
+        check_positive(self.clutter_from_step, "pixels.clutter_from_step", integer=True,
+                       allow_zero=True)
+
+    @property
+    def has_clutter(self) -> bool:
+        """Whether a cover or a distractor is set."""
+        return self.cover is not None or bool(self.distractors)
 
 
 @dataclass
@@ -135,6 +149,15 @@ class PixelWorld(World):
             distractor_ids=pixels.distractor_ids, seed=pixels.seed,
         )
         self.renderer: Renderer = make_renderer(camera, self.pixel_scene, pixels.renderer)
+        # Without the cover and the distractors (the same plate): the frames before they appear.
+        self.clean_renderer: Renderer = self.renderer
+        if pixels.clutter_from_step > 0 and pixels.has_clutter:
+            n_obs = len(scene.obstacles)
+            clean = replace(self.pixel_scene,
+                            tags=self.pixel_scene.tags[: self.pixel_scene.n_target_tags],
+                            obstacles=self.pixel_scene.obstacles[:n_obs])
+            self.clean_renderer = make_renderer(camera, clean, pixels.renderer)
+        self.servo_frames: int | None = None
         self.vision = AprilTagTracker(
             [t.tag_id for t in self.pixel_scene.tags[: scene.n_points]],
             AprilTagTrackerSettings(detect_every=pixels.detect_every, gate_px=pixels.gate_px),
@@ -142,6 +165,21 @@ class PixelWorld(World):
         self.n_reads = 0
         self._writers: list[Any] = []
         self._recorded: list[Array] = []
+
+    def begin_servo(self) -> None:
+        """A servo run starts: its frames are counted, and the clutter appears from
+        ``pixels.clutter_from_step`` on (nothing changes when that is 0)."""
+        self.servo_frames = 0
+
+    def end_servo(self) -> None:
+        """Back to the frames without clutter (when ``clutter_from_step`` > 0)."""
+        self.servo_frames = None
+
+    @property
+    def clutter_shown(self) -> bool:
+        """Whether the next frame shows the cover and the distractors."""
+        k = self.pixels.clutter_from_step
+        return k == 0 or (self.servo_frames is not None and self.servo_frames >= k)
 
     def frame(self, q: Array) -> NDArray[np.uint8]:
         """The rendered camera image (H, W, 3) BGR at ``q`` (no tracking)."""
@@ -153,7 +191,10 @@ class PixelWorld(World):
         """Render the frame at ``q`` and track it; ``outliers`` is ignored (none injected)."""
         rng = as_rng(rng)
         gt = self.ground_truth(q)
-        image = self.renderer.render(gt.camera_pose).image
+        renderer = self.renderer if self.clutter_shown else self.clean_renderer
+        if self.servo_frames is not None:
+            self.servo_frames += 1
+        image = renderer.render(gt.camera_pose).image
         s = np.asarray(self.vision.track(image), float)
         err = np.linalg.norm((s - gt.s_true).reshape(-1, 2), axis=1)
         with np.errstate(invalid="ignore"):
@@ -240,8 +281,11 @@ class PixelWorld(World):
                                   .round().astype(int))
                 # the frames are rendered again from the logged poses: rendering is exact and
                 # deterministic, so nothing needs keeping while the run goes
+                # a log row is a servo step (the clutter's appearance is counted in them)
+                k = self.pixels.clutter_from_step
                 kept = [_Kept(int(i), np.asarray(cv2.resize(
-                    self.renderer.render(log[i].camera_pose).image, None, fx=0.5, fy=0.5,
+                    (self.renderer if i >= k else self.clean_renderer).render(
+                        log[i].camera_pose).image, None, fx=0.5, fy=0.5,
                     interpolation=cv2.INTER_AREA), np.uint8), log[i].s, log[i].s_true,
                     None if predict is None else np.asarray(predict(log[i].q), float))
                     for i in picks]
@@ -285,6 +329,7 @@ def pixel_world(
         detect_every=table["detect_every"], gate_px=table["gate_px"],
         outlier_px=table["outlier_px"], distractors=tuple(centres),
         distractor_ids=tuple(int(i) for i in table["distractor_ids"]), cover=cover,
+        clutter_from_step=table["clutter_from_step"],
     )
     return PixelWorld(robot, camera, scene, pixels=settings, viewpoint=start_camera[:3, 3],
                       mount=mount, tracker=tracker)
@@ -307,6 +352,60 @@ def pixel_errors(log: list[StepRecord], camera: PinholeCamera) -> tuple[Array, N
     inside = np.array([camera.in_image(x) for x in st])
     lost = ~np.isfinite(err) & inside & ~occluded
     return err, lost
+
+
+def outlier_labels(
+    log: list[StepRecord], labelled: NDArray[np.bool_], outlier_px: float = 3.0
+) -> dict[str, Any]:
+    """The estimator's per-step outlier labels scored against the image-born truth.
+
+    A tracked (finite) point farther than ``outlier_px`` from its true projection is a true
+    outlier; the estimator labels a tracked point when it replaces it (a lost point, NaN, is
+    replaced too, but needs no label: it is counted apart).
+
+    Parameters
+    ----------
+    log : list of StepRecord
+        The run's steps (readings and their ground truth), one per loop step from the first.
+    labelled : ndarray (T, m) bool
+        The loop's ``replaced`` flags (:class:`uvsopt.control.loop.LoopResult`); rows beyond
+        the shorter of the two are ignored.
+    outlier_px : float
+
+    Returns
+    -------
+    dict
+        ``image_outliers`` (true outlier point-steps), ``labelled_outliers`` (tracked
+        point-steps labelled), ``labelled_true_outliers`` (both), ``label_precision`` and
+        ``label_recall`` (None when undefined), ``lost_point_steps`` (NaN readings),
+        ``label_steps`` (T scored).
+    """
+    labelled = np.asarray(labelled, bool)
+    n = min(len(log), len(labelled))
+    if n == 0:
+        return {"image_outliers": 0, "labelled_outliers": 0, "labelled_true_outliers": 0,
+                "label_precision": None, "label_recall": None, "lost_point_steps": 0,
+                "label_steps": 0}
+    s = np.array([r.s for r in log[:n]]).reshape(n, -1, 2)
+    st = np.array([r.s_true for r in log[:n]]).reshape(n, -1, 2)
+    if labelled.shape[1] != s.shape[1]:
+        raise InputError(f"labelled must have one column per point ({s.shape[1]}), got shape "
+                         f"{labelled.shape}")
+    err = np.linalg.norm(s - st, axis=2)
+    tracked = np.isfinite(err)
+    with np.errstate(invalid="ignore"):
+        truth = tracked & (err > outlier_px)
+    said = tracked & labelled[:n]
+    tp = int((truth & said).sum())
+    return {
+        "image_outliers": int(truth.sum()),
+        "labelled_outliers": int(said.sum()),
+        "labelled_true_outliers": tp,
+        "label_precision": tp / int(said.sum()) if said.any() else None,
+        "label_recall": tp / int(truth.sum()) if truth.any() else None,
+        "lost_point_steps": int((~tracked).sum()),
+        "label_steps": n,
+    }
 
 
 def contact_sheet(frames: list[Any], s_goal: Array | None = None, columns: int = 4) -> Any:
