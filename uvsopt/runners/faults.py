@@ -120,6 +120,15 @@ DEFAULTS: dict[str, Any] = {
     "quick_memory_fraction": 0.4,
     # Tries of a shadow goal in the goal box (cheap ground-truth checks).
     "shadow_tries": 5000,
+    # Scenarios through pixels (every frame rendered and tracked) and the faults they run:
+    # the image faults (uvsopt.sim.image_faults) on the rendered frames, for min(pixel_seeds,
+    # seeds) seeds (a pixel run costs a rendered frame per step and per memory sample).
+    "pixel_scenarios": ["servo_pixels"],
+    "pixel_faults": ["none", "cover=30", "distractor=30", "image_noise=8", "blur=1.5",
+                     "exposure=0.4", "exposure=2", "image_drop=0.2"],
+    "pixel_seeds": 5,
+    # In quick mode the pixel scenarios run these faults only.
+    "quick_pixel_faults": ["none", "cover=30"],
 }
 
 
@@ -161,14 +170,17 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     if not 0 < exp["quick_memory_fraction"] <= 1:
         raise ScenarioError(f"experiment.quick_memory_fraction must be in (0, 1], got "
                             f"{exp['quick_memory_fraction']}")
-    if not exp["scenarios"]:
+    if not exp["scenarios"] and not exp["pixel_scenarios"]:
         raise ScenarioError("experiment.scenarios must name at least one servo scenario")
-    faults = [parse_fault(f) for f in exp["faults"]]
-    names = [f.name for f in faults]
-    if not faults or len(set(names)) != len(names):
-        raise ScenarioError(f"experiment.faults must be a non-empty list of distinct faults, "
-                            f"got {exp['faults']}")
-    exp["faults"] = names
+    if exp["pixel_seeds"] < 0:
+        raise ScenarioError(f"experiment.pixel_seeds must be >= 0, got {exp['pixel_seeds']}")
+    for key in ("faults", "pixel_faults", "quick_pixel_faults"):
+        faults = [parse_fault(f) for f in exp[key]]
+        names = [f.name for f in faults]
+        if (key == "faults" and not faults) or len(set(names)) != len(names):
+            raise ScenarioError(f"experiment.{key} must be a non-empty list of distinct "
+                                f"faults, got {exp[key]}")
+        exp[key] = names
     for v in exp["variants"]:
         try:
             parse_variant(v)
@@ -248,13 +260,35 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     )
     # A Broyden variant's initial exploratory motions see clean readings (on ``system``); the
     # fault's clock starts after.
+    pixels = hasattr(world, "image_faults")  # a PixelWorld: frames rendered and tracked
+    layer = None
+    if fault.on_image:
+        if not pixels:
+            raise ScenarioError(f"fault {fault.name!r} needs a scenario through pixels")
+        from uvsopt.sim.image_faults import ImageFaultLayer
+
+        m_points = world.n_features // 2
+        layer = ImageFaultLayer(
+            fault.kind, fault.value, start=start,
+            point=int(np.random.default_rng([task.seed, 6, *tag]).integers(m_points)),
+            rng=np.random.default_rng([task.seed, 2, *tag]))
+    if pixels:
+        world.begin_servo()
     source, law, settings, n_skip = controller_for(cfg, world, system, variant, memory)
     if fault.timing:
         model = replace(sim_timing(cfg), **fault.timing)
         faulty = TimedSystem(system, model, rng=np.random.default_rng([task.seed, 2, *tag]))
-    result = run_servo(faulty, faulty, s_goal, source, law, settings,
-                       q_limits=(world.robot.lower, world.robot.upper),
-                       timing=loop_timing(cfg), watchdog=watchdog_settings(cfg))
+    # the image fault's frames are the servo's (a Broyden's exploratory motions see clean ones)
+    if pixels:
+        world.image_faults = layer
+    try:
+        result = run_servo(faulty, faulty, s_goal, source, law, settings,
+                           q_limits=(world.robot.lower, world.robot.upper),
+                           timing=loop_timing(cfg), watchdog=watchdog_settings(cfg))
+    finally:
+        if pixels:
+            world.image_faults = None
+            world.end_servo()
     steps_log = system.log[n_skip:]
     m = judge_servo(world, steps_log, result.status, result.info, q_goal,
                     constrained=law_name == "qp", noise_px=cfg["tracker"]["noise_px"])
@@ -262,14 +296,22 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
     # success claimed on memory predictions alone has none.
     window = slice(max(len(result.s) - ctl["settle_steps"], 0), None)
     seen = np.isfinite(result.s[window].reshape(len(result.s[window]), -1, 2)).all(axis=2)
+    image: dict[str, Any] = {}
+    if pixels:  # what the image did to the tracked points, and what the estimator labelled
+        from uvsopt.sim.pixels import outlier_labels
+
+        image = {"pixels": True, **outlier_labels(steps_log, result.replaced,
+                                                   cfg["pixels"]["outlier_px"])}
     return {
         "status": result.status,
         "stop_reason": result.reason,
         "success": m.pop("success"),
         "steps": result.steps,
         **m,
-        "fault_start": start if fault.on_readings and fault.kind != "dropout" else None,
-        "faulted_frames": (faulty.faulted_frames if isinstance(faulty, FaultySystem)
+        "fault_start": start if (fault.on_readings and fault.kind != "dropout") or fault.kind
+        in ("cover", "distractor", "exposure") else None,
+        "faulted_frames": (layer.faulted_frames if layer is not None
+                           else faulty.faulted_frames if isinstance(faulty, FaultySystem)
                            else faulty.dropped_frames if fault.kind == "frame_drop"
                            else result.steps),
         **({"stale_steps": result.timing.get("stale_steps", 0),
@@ -281,6 +323,7 @@ def run_faulty(task: Task, variant: str, fault: Fault, exp: dict[str, Any], *,
         "constraint_events": len(result.constraint_events),
         "constraint_event_margins_px": [round(e["margin_px"], 2)
                                         for e in result.constraint_events],
+        **image,
     }
 
 
@@ -309,6 +352,9 @@ def _trial(item: tuple[str, dict[str, Any], int, int, dict[str, Any]]) -> dict[s
                 "skipped": [], "time_s": time.perf_counter() - t0}
     for fault in faults:
         extra: dict[str, Any] = {}
+        if fault.on_image and not hasattr(task.world, "image_faults"):
+            skipped.append({**base, "fault": fault.name, "reason": "not through pixels"})
+            continue
         try:
             if fault.kind == "database" and task.memory is not None:
                 rng = np.random.default_rng([seed, 3])
@@ -506,24 +552,37 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     exp = experiment_settings(cfg)
     overrides = [*exp["set"], *(exp["quick_set"] if exp["quick"] else [])]
     scenarios = {}
-    for name in exp["scenarios"]:
+    pixel_names = [n for n in exp["pixel_scenarios"] if n not in exp["scenarios"]]
+    for name in [*exp["scenarios"], *pixel_names]:
         sc = load_scenario(name, overrides)
         if sc["kind"] != "servo":
             raise ScenarioError(f"experiment.scenarios: {name!r} is of kind {sc['kind']!r}; the "
                                 f"campaign runs servo scenarios only")
+        if name in pixel_names and not sc["pixels"]["enabled"]:
+            raise ScenarioError(f"experiment.pixel_scenarios: {name!r} does not see pixels "
+                                f"(pixels.enabled = false)")
         if exp["quick"]:
             d = sc["database"]
             d["samples"] = max(1, round(exp["quick_memory_fraction"] * d["samples"]))
         scenarios[name] = sc
     seeds = seeded_items(seed, exp["seeds"])
-    items = [(name, sc, i, s, exp) for name, sc in scenarios.items() for i, s in enumerate(seeds)]
+    # the pixel scenarios run the pixel faults on the first min(pixel_seeds, seeds) seeds
+    if exp["quick"]:
+        exp["pixel_faults"] = exp["quick_pixel_faults"]
+    exp_pixels = dict(exp, faults=exp["pixel_faults"])
+    items = [(name, sc, i, s, exp_pixels if name in pixel_names else exp)
+             for name, sc in scenarios.items()
+             for i, s in enumerate(seeds[:exp["pixel_seeds"]] if name in pixel_names
+                                   else seeds)]
     sweep = dict(sweep or {})
     sweep.setdefault("progress", progress)
     results = map_trials(_trial, items, desc="fault campaign", **sweep)
-    faults = exp["faults"]
+    faults = list(dict.fromkeys([*exp["faults"], *(exp["pixel_faults"] if pixel_names
+                                                     else [])]))
     order = {f: i for i, f in enumerate(faults)}
+    names = list(scenarios)
     rows = sorted((r for res in results for r in res["rows"]),
-                  key=lambda r: (exp["scenarios"].index(r["scenario"]), order[r["fault"]],
+                  key=lambda r: (names.index(r["scenario"]), order[r["fault"]],
                                  r["seed_index"]))
     tab = table(rows, exp["honest_tol_px"])
     bad = verdict(rows, exp["honest_tol_px"])
@@ -560,6 +619,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         "table": tab,
         "not_applicable": [r for res in results for r in res["skipped"]],
         "settings": {k: exp[k] for k in ("scenarios", "faults", "variants", "seeds",
+                                         "pixel_scenarios", "pixel_faults", "pixel_seeds",
                                          "fault_start", "fault_start_max", "offset_px",
                                          "frozen_px",
                                          "obstacles_too", "honest_tol_px", "quick")}

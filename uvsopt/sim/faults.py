@@ -5,7 +5,8 @@ The simulator side of the fault campaign (:mod:`uvsopt.runners.faults` runs it):
 and corrupts their readings frame by frame, :func:`corrupt_memory` corrupts a fraction of a
 memory's samples, :func:`shadow_goal` draws a goal with a target point hidden by an obstacle.
 Timing faults (:data:`TIMING_FAULTS`: camera latency, joint lag, dropped frames, jitter) are
-run through :class:`uvsopt.sim.timing.TimedSystem` instead.
+run through :class:`uvsopt.sim.timing.TimedSystem` instead, and image faults
+(:data:`uvsopt.sim.image_faults.IMAGE_FAULTS`) on the rendered frames of a world through pixels.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_rng
 from uvsopt.errors import InputError, ScenarioError
 from uvsopt.memory import VisualMotorDatabase
+from uvsopt.sim.image_faults import IMAGE_FAULTS
 from uvsopt.sim.tracker import OUTLIER_TYPES, corrupt_point
 from uvsopt.sim.world import SimulatedSystem, World
 
@@ -43,6 +45,8 @@ FAULT_KINDS: dict[str, str] = {
     "joint_lag": "s",
     "frame_drop": "rate",
     "jitter": "s",
+    # On the rendered frames of a scenario through pixels (uvsopt.sim.image_faults).
+    **IMAGE_FAULTS,
 }
 
 #: Timing faults: kind -> the :class:`~uvsopt.sim.timing.TimingModel` field its value sets.
@@ -69,6 +73,11 @@ class Fault:
     def on_readings(self) -> bool:
         """Whether the fault corrupts the tracker's readings (else: memory, joints or goal)."""
         return self.kind in ("dropout", "burst", "frozen", "offset", "swap", "exchange")
+
+    @property
+    def on_image(self) -> bool:
+        """Whether the fault changes the rendered frames (a scenario through pixels only)."""
+        return self.kind in IMAGE_FAULTS
 
     @property
     def timing(self) -> dict[str, float | int]:
@@ -102,7 +111,7 @@ def parse_fault(text: str) -> Fault:
             f"'{kind}=<{what}>'"
         ) from None
     bounds = {"rate": (0.0, 1.0), "fraction": (0.0, 1.0)}.get(what, (0.0, np.inf))
-    if kind == "frame_drop":
+    if kind in ("frame_drop", "image_drop"):
         bounds = (0.0, 0.99)
     if not (bounds[0] <= value <= bounds[1]) or (what == "frames" and value != int(value)):
         raise ScenarioError(

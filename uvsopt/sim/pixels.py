@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_rng, check_choice, check_positive
 from uvsopt.errors import InputError
 from uvsopt.sim.camera import CameraMount, PinholeCamera
+from uvsopt.sim.image_faults import ImageFaultLayer
 from uvsopt.sim.renderer import RENDERERS, PixelScene, Renderer, make_renderer, pixel_scene
 from uvsopt.sim.robot import Robot
 from uvsopt.sim.scene import Scene
@@ -158,6 +159,8 @@ class PixelWorld(World):
                             obstacles=self.pixel_scene.obstacles[:n_obs])
             self.clean_renderer = make_renderer(camera, clean, pixels.renderer)
         self.servo_frames: int | None = None
+        #: A fault on the rendered frames before they are tracked (the fault campaign's).
+        self.image_faults: ImageFaultLayer | None = None
         self.vision = AprilTagTracker(
             [t.tag_id for t in self.pixel_scene.tags[: scene.n_points]],
             AprilTagTrackerSettings(detect_every=pixels.detect_every, gate_px=pixels.gate_px),
@@ -195,6 +198,11 @@ class PixelWorld(World):
         if self.servo_frames is not None:
             self.servo_frames += 1
         image = renderer.render(gt.camera_pose).image
+        if self.image_faults is not None:
+            tags = self.pixel_scene.tags[: self.pixel_scene.n_target_tags]
+            corners = np.array([self.camera.project_world(t.corners, gt.camera_pose)
+                                .reshape(4, 2) for t in tags])
+            image = self.image_faults.apply(image, corners)
         s = np.asarray(self.vision.track(image), float)
         err = np.linalg.norm((s - gt.s_true).reshape(-1, 2), axis=1)
         with np.errstate(invalid="ignore"):
