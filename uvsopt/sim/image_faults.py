@@ -133,13 +133,13 @@ class ImageFaultLayer:
                 changed = True
         elif kind == "image_noise" and self.value > 0:
             noise = rng.normal(0.0, self.value, image.shape)
-            out = np.clip(image.astype(np.float64) + noise, 0, 255).astype(np.uint8)
+            out = np.clip(np.rint(image + noise), 0, 255).astype(np.uint8)
             changed = True
         elif kind == "blur" and self.value > 0:
             out = cv2.GaussianBlur(image, (0, 0), self.value)
             changed = True
         elif kind == "exposure" and self.frames >= self.start and self.value != 1:
-            out = np.clip(image.astype(np.float64) * self.value, 0, 255).astype(np.uint8)
+            out = np.clip(np.rint(image * self.value), 0, 255).astype(np.uint8)
             changed = True
         elif kind == "image_drop" and self._last is not None and rng.random() < self.value:
             out = self._last
