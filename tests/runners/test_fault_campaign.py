@@ -211,8 +211,13 @@ def test_bad_experiment_settings_are_refused_by_name(experiment, match):
 def test_every_fault_kind_is_in_the_shipped_campaign(campaign_kind):
     cfg = load_scenario("fault_campaign")
     exp = experiment_settings(cfg)
-    assert {parse_fault(f).kind for f in exp["faults"]} == set(FAULT_KINDS)
+    kinds = {parse_fault(f).kind for f in exp["faults"] + exp["pixel_faults"]}
+    assert kinds == set(FAULT_KINDS)
     assert exp["faults"] == [parse_fault(f).name for f in DEFAULTS["faults"]]
+    assert exp["pixel_faults"] == [parse_fault(f).name for f in DEFAULTS["pixel_faults"]]
+    # the image faults are the pixel runs' (a scenario that does not see pixels skips them)
+    assert all(parse_fault(f).on_image or f == "none" for f in exp["pixel_faults"])
+    assert not any(parse_fault(f).on_image for f in exp["faults"])
 
 
 # --- the memory fault and the verdict -----------------------------------------------------
@@ -340,12 +345,20 @@ def test_quick_campaign_covers_every_scenario_fault_and_variant(quick):
     skipped = {(r["scenario"], r["fault"]) for r in metrics["not_applicable"]}
     # The shadow goal needs an obstacle: only servo_occlusion_local has one.
     assert skipped == {("servo_outliers", "shadow_goal"), ("servo_fov", "shadow_goal")}
-    assert len(keys) == sum(n * len(exp["faults"]) for n in n_variants.values()) - 2 * 2
+    # Through pixels (quick mode): servo_pixels, one variant, the quick pixel faults, one seed.
+    assert exp["pixel_scenarios"] == ["servo_pixels"] and exp["pixel_faults"] == [
+        "none", "cover=30"]
+    pixel_keys = {k for k in keys if k[0] == "servo_pixels"}
+    assert pixel_keys == {("servo_pixels", f, "gm+qp") for f in exp["pixel_faults"]}
+    assert len(keys) == (sum(n * len(exp["faults"]) for n in n_variants.values()) - 2 * 2
+                         + len(pixel_keys))
     assert metrics["summary"]["runs"] == len(metrics["runs"]) == len(keys)
     # Every fault on the readings really hit them.
     for r in metrics["runs"]:
-        if parse_fault(r["fault"]).on_readings:
+        if parse_fault(r["fault"]).on_readings or parse_fault(r["fault"]).on_image:
             assert r["faulted_frames"] > 0, (r["scenario"], r["fault"], r["variant"])
+        # the pixel runs count what the image did and what the estimator labelled
+        assert ("image_outliers" in r) == (r["scenario"] == "servo_pixels")
     assert (out / "fault_campaign.png").stat().st_size > 10_000
     assert (out / "fault_campaign.md").read_text().count("\n") == len(keys) + 2
 
