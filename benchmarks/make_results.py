@@ -17,7 +17,8 @@ written by hand and says what the tables show.
 Seeds. The reported seeds are fresh: 1000-1019 for the servo scenarios (1000-1049 for
 servo_small_memory), 1000-1049 for the
 planning sweeps (``planning_more``: 1000-1019 with outliers in the memories, 1000-1009 for
-planning_wam3 and planning_line_obstacle; 1000-1019 for occlusion_demo_pixels), 1000-1009
+planning_wam3 and planning_line_obstacle; 1000-1019 for occlusion_demo_pixels and
+servo_outliers_pixels), 1000-1009
 for the three-view scenarios, campaign
 seed 1000 (20 seeds drawn from it) for the fault campaign and seed 1000 for the Jacobian
 experiments. The servo tables show beside them seeds
@@ -158,6 +159,12 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                        "--first-seed", str(FRESH), "--jobs", "2", "--out",
                        str(DATA / "occlusion_demo_pixels.json")], "occlusion_demo_pixels.json")]
     out["planning_more"] = sweep(more)
+    # E8 through pixels: outliers born in the images (a strip over a tag's corner, a
+    # look-alike tag), fresh seeds and the tuning seeds beside them, two at a time.
+    out["pixels_outliers"] = [
+        ([PY, _bench("sweep_servo"), "servo_outliers_pixels", "--seeds", "20", "--first-seed",
+          str(first), "--jobs", "2", "--out", str(DATA / f"servo_outliers_pixels{tag}.json")],
+         f"servo_outliers_pixels{tag}.json") for first, tag in ((FRESH, ""), (0, "_tuning"))]
     # Starts inside a margin: the camera's intrinsics and mount perturbed per seed (sim side),
     # the flagship and planning_wam4 on 20 fresh seeds; no planner comparisons (time).
     perturbed = [a for kv in PERTURBED for a in ("--set", kv)]
@@ -195,6 +202,12 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     timing_faults = ('experiment.faults=["none","latency=1","latency=2","latency=3",'
                      '"joint_lag=0.05","joint_lag=0.1","frame_drop=0.1","frame_drop=0.2",'
                      '"jitter=0.005"]')
+    # The campaign's pixel runs alone (servo_pixels under the image faults, the first
+    # pixel_seeds seeds drawn from the campaign seed).
+    out["faults_pixels"] = [(_uvsopt_run("fault_campaign", "fault_campaign_pixels",
+                                         ["experiment.scenarios=[]"],
+                                         extra=["--workers", "2"]),
+                             "fault_campaign_pixels.json")]
     out["faults_timing"] = [(_uvsopt_run("fault_campaign", "fault_campaign_timing",
                                          [timing_faults, "experiment.seeds=5"],
                                          extra=["--workers", "1"]),

@@ -432,6 +432,68 @@ def pixels_planning() -> str:
               f"off (image-born outliers), {lost} point-steps lost while visible.\n")
 
 
+_PIX_HEAD = ["seeds", "variant", "success", "statuses", "runs with image-born outliers",
+             "image-born outlier point-steps (> 3 px)", "tracked point-steps labelled",
+             "labelled and true", "label precision", "label recall", "lost point-steps",
+             "smallest true FOV margin (px)", "median steps"]
+
+
+def _pixel_outlier_rows(x: dict[str, Any]) -> list[list[Any]]:
+    rows = []
+    for v, r in x["table"].items():
+        ms = [x["per_seed"][s][v] for s in sorted(x["per_seed"], key=int)]
+        true = sum(m["image_outliers"] for m in ms)
+        said = sum(m["labelled_outliers"] for m in ms)
+        tp = sum(m["labelled_true_outliers"] for m in ms)
+        rows.append([seeds_label(x["seeds"]), v, f"**{r['success']}/{r['seeds']}**",
+                     statuses(r["statuses"]), sum(m["image_outliers"] > 0 for m in ms), true,
+                     said, tp, fmt(tp / said if said else None), fmt(tp / true if true else None),
+                     sum(m["lost_point_steps"] for m in ms), fmt(r["min_fov"], 1),
+                     fmt(r["median_steps"], 1)])
+    return rows
+
+
+@renderer("pixels_outliers")
+def pixels_outliers() -> str:
+    x, tune = load("servo_outliers_pixels.json"), load("servo_outliers_pixels_tuning.json")
+    rows = _pixel_outlier_rows(x) + ([] if tune is None else _pixel_outlier_rows(tune))
+    return ("Fresh seeds first, then the seeds the scene was tuned on; a point-step is one "
+            "target point at one loop step (4 points per step):\n\n"
+            + table(_PIX_HEAD, rows))
+
+
+@renderer("faults_pixels")
+def faults_pixels() -> str:
+    x = load("fault_campaign_pixels.json")
+    s = x["summary"]
+    head = ["scenario", "fault", "variant", "success", "statuses", "frames faulted",
+            "image-born outlier point-steps", "labelled and true / labelled", "lost point-steps",
+            "false successes", "violations in reported successes"]
+    rows = []
+    by = {}
+    for r in x["runs"]:
+        by.setdefault((r["scenario"], r["fault"], r["variant"]), []).append(r)
+    for (sc, f, v), rs in by.items():
+        ok = [r for r in rs if r["status"] != "crash"]
+        t = next(row for row in x["table"] if (row["scenario"], row["fault"], row["variant"])
+                 == (sc, f, v))
+        rows.append([f"`{sc}`", f"`{f}`", v, f"**{t['successes']}/{t['runs']}**",
+                     statuses({st: sum(r["status"] == st for r in rs)
+                               for st in {r["status"] for r in rs}}),
+                     sum(r.get("faulted_frames") or 0 for r in ok),
+                     sum(r.get("image_outliers", 0) for r in ok),
+                     f"{sum(r.get('labelled_true_outliers', 0) for r in ok)} / "
+                     f"{sum(r.get('labelled_outliers', 0) for r in ok)}",
+                     sum(r.get("lost_point_steps", 0) for r in ok), t["false_successes"],
+                     t["occluded_steps_in_reported_successes"]
+                     + t["fov_exit_steps_in_reported_successes"]
+                     + t["margin_violation_steps_in_reported_successes"]])
+    return (f"Campaign seed {x['settings'].get('campaign_seed', 1000)}, "
+            f"{x['settings']['pixel_seeds']} seeds; {s['runs']} runs, {s['crashes']} crashes, "
+            f"{s['false_successes']} false successes, {s['unreported_violations']} unreported "
+            f"violations:\n\n" + table(head, rows))
+
+
 def _oracle_beside_ours(u: dict[str, Any]) -> str:
     """UVSBiRRT + QP and the oracle on the same unfiltered goals, goal by goal."""
     c = next(iter(u["conditions"].values()))

@@ -151,6 +151,8 @@ SCHEMA: dict[str, Any] = {
         "distractor_ids": [0],
         "cover": [[0.0]],
         "clutter_from_step": 0,
+        "hand": [[0.0]],
+        "hand_frames": 3,
     },
     # Time (uvsopt.sim.timing, uvsopt.control.timing, uvsopt.control.watchdog): all zero is a
     # run without timing, as before.
@@ -262,6 +264,7 @@ def scenario_defaults() -> dict[str, Any]:
     d["pixels"]["distractors"] = []
     d["pixels"]["distractor_ids"] = []
     d["pixels"]["cover"] = []
+    d["pixels"]["hand"] = []
     return d
 
 

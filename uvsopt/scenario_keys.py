@@ -124,6 +124,10 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "pixels.clutter_from_step": ("step", "the cover and distractors appear in a servo's frames "
                                  "from this loop step on, and not in the memory's or the goal "
                                  "image's (0: in every frame)"),
+    "pixels.hand": ("m", "vertices of a polygon in front of the target shown in the first "
+                    "`hand_frames` frames of the clutter (the hand that lays it; start-camera "
+                    "frame; empty: none)"),
+    "pixels.hand_frames": ("frames", "how many frames the hand is in view"),
     "timing.frame_period_s": ("s", "camera frame period: one servo step per frame; a joint step "
                               "is the velocity step / period held over the frame"),
     "timing.latency_frames": ("frames", "the camera delivers the frame captured this many "

@@ -68,8 +68,14 @@ class PixelSettings:
     clutter_from_step : int
         0: the cover and distractors are in every frame. k > 0: they are absent from every
         frame (the memory's exploration, the goal image) until :meth:`PixelWorld.begin_servo`,
-        and appear in a servo's frames from its k-th reading on (a cable swung in front of the
-        target, a look-alike held up beside it, while the arm moves).
+        and appear in a servo's frames from its k-th reading on (a strip stuck on the target, a
+        look-alike laid beside it, while the arm moves).
+    hand : array (V, 3) or None
+        A world polygon in front of the target shown in the ``hand_frames`` frames from the
+        clutter's appearance on (the hand that lays the strip and the look-alike: it covers a
+        tag while it passes, so that the tracker has to find that tag again); needs
+        ``clutter_from_step`` > 0.
+    hand_frames : int
     """
 
     renderer: str = "auto"
@@ -82,6 +88,8 @@ class PixelSettings:
     cover: Array | None = None
     seed: int = 0
     clutter_from_step: int = 0
+    hand: Array | None = None
+    hand_frames: int = 3
 
     def __post_init__(self) -> None:
         check_choice(self.renderer, "pixels.renderer", RENDERERS)
@@ -91,6 +99,11 @@ class PixelSettings:
         check_positive(self.outlier_px, "pixels.outlier_px")
         check_positive(self.clutter_from_step, "pixels.clutter_from_step", integer=True,
                        allow_zero=True)
+        check_positive(self.hand_frames, "pixels.hand_frames", integer=True, allow_zero=True)
+        if self.hand is not None and self.clutter_from_step == 0:
+            raise InputError("pixels.hand needs pixels.clutter_from_step > 0 (the hand passes "
+                             f"when the clutter appears), got clutter_from_step = "
+                             f"{self.clutter_from_step}")
 
     @property
     def has_clutter(self) -> bool:
@@ -158,6 +171,11 @@ class PixelWorld(World):
                             tags=self.pixel_scene.tags[: self.pixel_scene.n_target_tags],
                             obstacles=self.pixel_scene.obstacles[:n_obs])
             self.clean_renderer = make_renderer(camera, clean, pixels.renderer)
+        self.hand_renderer: Renderer | None = None
+        if pixels.hand is not None and pixels.hand_frames > 0:
+            handed = replace(self.pixel_scene,
+                             obstacles=(*self.pixel_scene.obstacles, pixels.hand))
+            self.hand_renderer = make_renderer(camera, handed, pixels.renderer)
         self.servo_frames: int | None = None
         #: A fault on the rendered frames before they are tracked (the fault campaign's).
         self.image_faults: ImageFaultLayer | None = None
@@ -184,6 +202,17 @@ class PixelWorld(World):
         k = self.pixels.clutter_from_step
         return k == 0 or (self.servo_frames is not None and self.servo_frames >= k)
 
+    def _renderer_at(self, step: int | None) -> Renderer:
+        """The renderer of servo frame ``step`` (None: outside a servo)."""
+        k = self.pixels.clutter_from_step
+        if k == 0:
+            return self.renderer
+        if step is None or step < k:
+            return self.clean_renderer
+        if self.hand_renderer is not None and step < k + self.pixels.hand_frames:
+            return self.hand_renderer
+        return self.renderer
+
     def frame(self, q: Array) -> NDArray[np.uint8]:
         """The rendered camera image (H, W, 3) BGR at ``q`` (no tracking)."""
         return self.renderer.render(self.camera_pose(q)).image
@@ -194,7 +223,7 @@ class PixelWorld(World):
         """Render the frame at ``q`` and track it; ``outliers`` is ignored (none injected)."""
         rng = as_rng(rng)
         gt = self.ground_truth(q)
-        renderer = self.renderer if self.clutter_shown else self.clean_renderer
+        renderer = self._renderer_at(self.servo_frames)
         if self.servo_frames is not None:
             self.servo_frames += 1
         image = renderer.render(gt.camera_pose).image
@@ -290,9 +319,8 @@ class PixelWorld(World):
                 # the frames are rendered again from the logged poses: rendering is exact and
                 # deterministic, so nothing needs keeping while the run goes
                 # a log row is a servo step (the clutter's appearance is counted in them)
-                k = self.pixels.clutter_from_step
                 kept = [_Kept(int(i), np.asarray(cv2.resize(
-                    (self.renderer if i >= k else self.clean_renderer).render(
+                    self._renderer_at(int(i)).render(
                         log[i].camera_pose).image, None, fx=0.5, fy=0.5,
                     interpolation=cv2.INTER_AREA), np.uint8), log[i].s, log[i].s_true,
                     None if predict is None else np.asarray(predict(log[i].q), float))
@@ -326,18 +354,22 @@ def pixel_world(
             f"pixels.distractor_ids must give one code per distractor ({len(centres)}), got "
             f"{table['distractor_ids']}"
         )
-    cover = None
-    if table["cover"]:
-        P = np.asarray(table["cover"], float)
-        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2:
-            raise ScenarioError(f"pixels.cover must be >= 2 points [x, y, z], got {table['cover']}")
-        cover = P @ R.T + t
+    polygons = {}
+    for key in ("cover", "hand"):
+        polygons[key] = None
+        if table[key]:
+            P = np.asarray(table[key], float)
+            if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2:
+                raise ScenarioError(f"pixels.{key} must be >= 2 points [x, y, z], got "
+                                    f"{table[key]}")
+            polygons[key] = P @ R.T + t
     settings = PixelSettings(
         renderer=table["renderer"], tag_size=table["tag_size"],
         detect_every=table["detect_every"], gate_px=table["gate_px"],
         outlier_px=table["outlier_px"], distractors=tuple(centres),
-        distractor_ids=tuple(int(i) for i in table["distractor_ids"]), cover=cover,
-        clutter_from_step=table["clutter_from_step"],
+        distractor_ids=tuple(int(i) for i in table["distractor_ids"]),
+        cover=polygons["cover"], clutter_from_step=table["clutter_from_step"],
+        hand=polygons["hand"], hand_frames=table["hand_frames"],
     )
     return PixelWorld(robot, camera, scene, pixels=settings, viewpoint=start_camera[:3, 3],
                       mount=mount, tracker=tracker)
