@@ -34,16 +34,29 @@ def test_the_clutter_is_absent_until_the_servo_and_appears_at_its_step(world_q0)
     for _ in range(3):  # the memory's and the goal image's frames: no strip, no look-alike
         assert point_errors(world, q0).max() < 0.5
     world.begin_servo()
-    before = [point_errors(world, q0) for _ in range(3)]
-    assert max(e.max() for e in before) < 0.5
-    world.vision.reset()  # a fresh tracker: the strip hides tag 1's corner, its look-alike is
-    after = point_errors(world, q0)  # the only tag with code 1 left
+    errors = [point_errors(world, q0) for _ in range(10)]
     world.end_servo()
-    # the look-alike is the square's bottom-middle tag: 0.06 m (72 px at 0.5 m) from point 1
-    assert after[1] == pytest.approx(72.0, abs=1.0)
-    assert np.all(after[[0, 2, 3]] < 0.5)
+    # frames 0-2 clean; 3-6 the hand hides tag 1 (the strip over its corner and its look-alike
+    # laid meanwhile); the tracker, looking for tag 1 again, finds the only code 1 left: the
+    # look-alike, the square's bottom-middle tag 0.06 m (72 px at 0.5 m) from point 1
+    assert max(e.max() for e in errors[:3]) < 0.5
+    for e in errors[3:]:
+        assert e[1] == pytest.approx(72.0, abs=1.0)
+        assert np.all(e[[0, 2, 3]] < 0.5)
     world.vision.reset()
     assert point_errors(world, q0).max() < 0.5  # the servo is over: no clutter again
+
+
+def test_without_the_hand_the_tracker_keeps_the_covered_tag(world_q0):
+    # the strip alone is on the plate and moves with it: the flow keeps tag 1's corners
+    world, q0 = world_q0
+    other, _ = build_world(load_scenario("servo_outliers_pixels", [
+        "pixels.renderer=opencv", "pixels.clutter_from_step=3", "pixels.hand=[]"]))
+    other.vision.reset()
+    other.begin_servo()
+    errors = [point_errors(other, q0) for _ in range(8)]
+    other.end_servo()
+    assert max(e.max() for e in errors) < 0.5
 
 
 def test_an_image_fault_reaches_the_tracker(world_q0):
@@ -61,6 +74,8 @@ def test_an_image_fault_reaches_the_tracker(world_q0):
 def test_clutter_from_step_must_be_a_whole_number_at_least_zero():
     with pytest.raises(InputError, match="clutter_from_step"):
         PixelSettings(clutter_from_step=-1)
+    with pytest.raises(InputError, match="hand needs pixels.clutter_from_step > 0"):
+        PixelSettings(hand=np.zeros((3, 3)))
 
 
 def _log(s, s_true):
