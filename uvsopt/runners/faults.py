@@ -32,6 +32,12 @@ A fault is a short spec string, ``kind`` or ``kind=value``:
 ``jitter=x``        each frame interval jittered by ``x`` s (standard deviation)
 ==================  ==========================================================================
 
+A scenario through pixels (``pixel_scenarios``) runs ``pixel_faults`` instead: ``none`` and the
+image faults of :mod:`uvsopt.sim.image_faults` (``cover=n``, ``distractor=n``,
+``image_noise=x``, ``blur=x``, ``exposure=g``, ``image_drop=r``), applied to its rendered
+frames before the tracker sees them, on the first ``pixel_seeds`` seeds; its rows also count the
+image-born outliers and the estimator's labels (:func:`uvsopt.sim.pixels.outlier_labels`).
+
 The timing faults run the loop on :class:`~uvsopt.sim.timing.TimedSystem` (the scenario's
 ``[timing]`` table, with the fault's setting on top), with the scenario's latency-aware
 controller (``timing.latency_aware``).
