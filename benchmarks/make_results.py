@@ -161,10 +161,12 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["planning_more"] = sweep(more)
     # E8 through pixels: outliers born in the images (a strip over a tag's corner, a
     # look-alike tag), fresh seeds and the tuning seeds beside them, two at a time.
+    # (Tuning seeds 0-9 only: the tuning stopped there so that the fresh seeds could run.)
     out["pixels_outliers"] = [
-        ([PY, _bench("sweep_servo"), "servo_outliers_pixels", "--seeds", "20", "--first-seed",
-          str(first), "--jobs", "2", "--out", str(DATA / f"servo_outliers_pixels{tag}.json")],
-         f"servo_outliers_pixels{tag}.json") for first, tag in ((FRESH, ""), (0, "_tuning"))]
+        ([PY, _bench("sweep_servo"), "servo_outliers_pixels", "--seeds", str(n),
+          "--first-seed", str(first), "--jobs", "2", "--out",
+          str(DATA / f"servo_outliers_pixels{tag}.json")], f"servo_outliers_pixels{tag}.json")
+        for first, n, tag in ((FRESH, 20, ""), (0, 10, "_tuning"))]
     # Starts inside a margin: the camera's intrinsics and mount perturbed per seed (sim side),
     # the flagship and planning_wam4 on 20 fresh seeds; no planner comparisons (time).
     perturbed = [a for kv in PERTURBED for a in ("--set", kv)]

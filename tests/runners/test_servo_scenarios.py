@@ -87,3 +87,22 @@ def test_an_experiment_key_the_servo_kind_would_ignore_is_refused(tmp_path):
 
     with pytest.raises(ScenarioError, match="experiment.trials"):
         run_scenario("broyden_wam4", out=tmp_path, overrides=["experiment.trials=3"])
+
+
+def test_e8_through_pixels_irls_labels_the_look_alike_that_lls_takes(tmp_path):
+    # the outliers are born in the images: from step 30 tag 1 reads its look-alike, 72 px off
+    # (the shipped memory and renderer; a 60-step budget: the outliers start at step 30)
+    m = run_quick("servo_outliers_pixels", 0, tmp_path,
+                  **{"controller.max_steps": 60, "task.goal_frames": 2})
+    irls, lls = m["gm+qp"], m["ls+qp"]
+    for r in (irls, lls):
+        assert r["image_outliers"] >= 25  # point 1 off in every step from 30 to the end
+    # IRLS labels exactly the image-born outliers; LLS labels none of them
+    assert irls["labelled_true_outliers"] == irls["image_outliers"]
+    assert irls["label_precision"] == 1.0 and irls["label_recall"] == 1.0
+    assert lls["labelled_true_outliers"] == 0
+    with np.load(tmp_path / "trajectory.npz") as z:
+        truth, labels = z["loop_image_outlier"], z["loop_replaced"]
+    n = min(len(truth), len(labels))
+    assert truth[:30].sum() == 0 and truth[30:n, 1].all()  # only point 1, only from step 30
+    assert np.array_equal(truth[:n] & labels[:n], truth[:n])
