@@ -204,10 +204,10 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     timing_faults = ('experiment.faults=["none","latency=1","latency=2","latency=3",'
                      '"joint_lag=0.05","joint_lag=0.1","frame_drop=0.1","frame_drop=0.2",'
                      '"jitter=0.005"]')
-    # The campaign's pixel runs alone (servo_pixels under the image faults, the first
-    # pixel_seeds seeds drawn from the campaign seed).
+    # The campaign's pixel runs alone (servo_pixels under the image faults, the first 4 seeds
+    # drawn from the campaign seed: two rounds of the two workers).
     out["faults_pixels"] = [(_uvsopt_run("fault_campaign", "fault_campaign_pixels",
-                                         ["experiment.scenarios=[]"],
+                                         ["experiment.scenarios=[]", "experiment.pixel_seeds=4"],
                                          extra=["--workers", "2"]),
                              "fault_campaign_pixels.json")]
     out["faults_timing"] = [(_uvsopt_run("fault_campaign", "fault_campaign_timing",

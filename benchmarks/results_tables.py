@@ -488,7 +488,7 @@ def faults_pixels() -> str:
                      t["occluded_steps_in_reported_successes"]
                      + t["fov_exit_steps_in_reported_successes"]
                      + t["margin_violation_steps_in_reported_successes"]])
-    return (f"Campaign seed {x['settings'].get('campaign_seed', 1000)}, "
+    return (f"Campaign seed {x['seed']}, "
             f"{x['settings']['pixel_seeds']} seeds; {s['runs']} runs, {s['crashes']} crashes, "
             f"{s['false_successes']} false successes, {s['unreported_violations']} unreported "
             f"violations:\n\n" + table(head, rows))
