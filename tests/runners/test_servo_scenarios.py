@@ -102,7 +102,7 @@ def test_e8_through_pixels_irls_labels_the_look_alike_that_lls_takes(tmp_path):
     assert irls["label_precision"] == 1.0 and irls["label_recall"] == 1.0
     assert lls["labelled_true_outliers"] == 0
     with np.load(tmp_path / "trajectory.npz") as z:
-        truth, labels = z["loop_image_outlier"], z["loop_replaced"]
+        truth, labels = z["image_outlier"], z["loop_replaced"]
     n = min(len(truth), len(labels))
     assert truth[:30].sum() == 0 and truth[30:n, 1].all()  # only point 1, only from step 30
     assert np.array_equal(truth[:n] & labels[:n], truth[:n])
