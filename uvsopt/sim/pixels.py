@@ -16,7 +16,7 @@ The obstacles' tracked vertices are still read from their projection with the tr
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_rng, check_choice, check_positive
 from uvsopt.errors import InputError
 from uvsopt.sim.camera import CameraMount, PinholeCamera
+from uvsopt.sim.image_faults import ImageFaultLayer
 from uvsopt.sim.renderer import RENDERERS, PixelScene, Renderer, make_renderer, pixel_scene
 from uvsopt.sim.robot import Robot
 from uvsopt.sim.scene import Scene
@@ -34,7 +35,8 @@ from uvsopt.sim.tracker import Tracker
 from uvsopt.sim.world import Reading, StepRecord, World
 from uvsopt.vision import AprilTagTracker, AprilTagTrackerSettings
 
-__all__ = ["PixelSettings", "PixelWorld", "pixel_world", "pixel_errors", "contact_sheet"]
+__all__ = ["PixelSettings", "PixelWorld", "pixel_world", "pixel_errors", "outlier_labels",
+           "contact_sheet"]
 
 Array = NDArray[np.float64]
 
@@ -66,6 +68,17 @@ class PixelSettings:
     obstacle_tag_size : float
         Side (m) of a tag stuck on each tracked obstacle vertex; the tag tracker's centre of it
         is that vertex's reading. 0: the vertices' projections plus the tracker's noise.
+    clutter_from_step : int
+        0: the cover and distractors are in every frame. k > 0: they are absent from every
+        frame (the memory's exploration, the goal image) until :meth:`PixelWorld.begin_servo`,
+        and appear in a servo's frames from its k-th reading on (a strip stuck on the target, a
+        look-alike laid beside it, while the arm moves).
+    hand : array (V, 3) or None
+        A world polygon in front of the target shown in the ``hand_frames`` frames from the
+        clutter's appearance on (the hand that lays the strip and the look-alike: it covers a
+        tag while it passes, so that the tracker has to find that tag again); needs
+        ``clutter_from_step`` > 0.
+    hand_frames : int
     """
 
     renderer: str = "auto"
@@ -78,6 +91,9 @@ class PixelSettings:
     cover: Array | None = None
     seed: int = 0
     obstacle_tag_size: float = 0.0
+    clutter_from_step: int = 0
+    hand: Array | None = None
+    hand_frames: int = 3
 
     def __post_init__(self) -> None:
         check_choice(self.renderer, "pixels.renderer", RENDERERS)
@@ -86,6 +102,18 @@ class PixelSettings:
         check_positive(self.gate_px, "pixels.gate_px")
         check_positive(self.outlier_px, "pixels.outlier_px")
         check_positive(self.obstacle_tag_size, "pixels.obstacle_tag_size", allow_zero=True)
+        check_positive(self.clutter_from_step, "pixels.clutter_from_step", integer=True,
+                       allow_zero=True)
+        check_positive(self.hand_frames, "pixels.hand_frames", integer=True, allow_zero=True)
+        if self.hand is not None and self.clutter_from_step == 0:
+            raise InputError("pixels.hand needs pixels.clutter_from_step > 0 (the hand passes "
+                             f"when the clutter appears), got clutter_from_step = "
+                             f"{self.clutter_from_step}")
+
+    @property
+    def has_clutter(self) -> bool:
+        """Whether a cover or a distractor is set."""
+        return self.cover is not None or bool(self.distractors)
 
 
 @dataclass
@@ -142,6 +170,22 @@ class PixelWorld(World):
             obstacle_tracked=tuple(o.tracked for o in scene.obstacles),
         )
         self.renderer: Renderer = make_renderer(camera, self.pixel_scene, pixels.renderer)
+        # Without the cover and the distractors (the same plate): the frames before they appear.
+        self.clean_renderer: Renderer = self.renderer
+        if pixels.clutter_from_step > 0 and pixels.has_clutter:
+            n_obs = len(scene.obstacles)
+            clean = replace(self.pixel_scene,
+                            tags=self.pixel_scene.tags[: self.pixel_scene.n_target_tags],
+                            obstacles=self.pixel_scene.obstacles[:n_obs])
+            self.clean_renderer = make_renderer(camera, clean, pixels.renderer)
+        self.hand_renderer: Renderer | None = None
+        if pixels.hand is not None and pixels.hand_frames > 0:
+            handed = replace(self.pixel_scene,
+                             obstacles=(*self.pixel_scene.obstacles, pixels.hand))
+            self.hand_renderer = make_renderer(camera, handed, pixels.renderer)
+        self.servo_frames: int | None = None
+        #: A fault on the rendered frames before they are tracked (the fault campaign's).
+        self.image_faults: ImageFaultLayer | None = None
         self.vision = AprilTagTracker(
             [t.tag_id for t in self.pixel_scene.tags[: scene.n_points]],
             AprilTagTrackerSettings(detect_every=pixels.detect_every, gate_px=pixels.gate_px),
@@ -161,6 +205,32 @@ class PixelWorld(World):
         self._writers: list[Any] = []
         self._recorded: list[Array] = []
 
+    def begin_servo(self) -> None:
+        """A servo run starts: its frames are counted, and the clutter appears from
+        ``pixels.clutter_from_step`` on (nothing changes when that is 0)."""
+        self.servo_frames = 0
+
+    def end_servo(self) -> None:
+        """Back to the frames without clutter (when ``clutter_from_step`` > 0)."""
+        self.servo_frames = None
+
+    @property
+    def clutter_shown(self) -> bool:
+        """Whether the next frame shows the cover and the distractors."""
+        k = self.pixels.clutter_from_step
+        return k == 0 or (self.servo_frames is not None and self.servo_frames >= k)
+
+    def _renderer_at(self, step: int | None) -> Renderer:
+        """The renderer of servo frame ``step`` (None: outside a servo)."""
+        k = self.pixels.clutter_from_step
+        if k == 0:
+            return self.renderer
+        if step is None or step < k:
+            return self.clean_renderer
+        if self.hand_renderer is not None and step < k + self.pixels.hand_frames:
+            return self.hand_renderer
+        return self.renderer
+
     def frame(self, q: Array) -> NDArray[np.uint8]:
         """The rendered camera image (H, W, 3) BGR at ``q`` (no tracking)."""
         return self.renderer.render(self.camera_pose(q)).image
@@ -171,7 +241,15 @@ class PixelWorld(World):
         """Render the frame at ``q`` and track it; ``outliers`` is ignored (none injected)."""
         rng = as_rng(rng)
         gt = self.ground_truth(q)
-        image = self.renderer.render(gt.camera_pose).image
+        renderer = self._renderer_at(self.servo_frames)
+        if self.servo_frames is not None:
+            self.servo_frames += 1
+        image = renderer.render(gt.camera_pose).image
+        if self.image_faults is not None:
+            tags = self.pixel_scene.tags[: self.pixel_scene.n_target_tags]
+            corners = np.array([self.camera.project_world(t.corners, gt.camera_pose)
+                                .reshape(4, 2) for t in tags])
+            image = self.image_faults.apply(image, corners)
         s = np.asarray(self.vision.track(image), float)
         err = np.linalg.norm((s - gt.s_true).reshape(-1, 2), axis=1)
         with np.errstate(invalid="ignore"):
@@ -281,8 +359,10 @@ class PixelWorld(World):
                                   .round().astype(int))
                 # the frames are rendered again from the logged poses: rendering is exact and
                 # deterministic, so nothing needs keeping while the run goes
+                # a log row is a servo step (the clutter's appearance is counted in them)
                 kept = [_Kept(int(i), np.asarray(cv2.resize(
-                    self.renderer.render(log[i].camera_pose).image, None, fx=0.5, fy=0.5,
+                    self._renderer_at(int(i)).render(
+                        log[i].camera_pose).image, None, fx=0.5, fy=0.5,
                     interpolation=cv2.INTER_AREA), np.uint8), log[i].s, log[i].s_true,
                     None if predict is None else np.asarray(predict(log[i].q), float))
                     for i in picks]
@@ -315,17 +395,22 @@ def pixel_world(
             f"pixels.distractor_ids must give one code per distractor ({len(centres)}), got "
             f"{table['distractor_ids']}"
         )
-    cover = None
-    if table["cover"]:
-        P = np.asarray(table["cover"], float)
-        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2:
-            raise ScenarioError(f"pixels.cover must be >= 2 points [x, y, z], got {table['cover']}")
-        cover = P @ R.T + t
+    polygons = {}
+    for key in ("cover", "hand"):
+        polygons[key] = None
+        if table[key]:
+            P = np.asarray(table[key], float)
+            if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2:
+                raise ScenarioError(f"pixels.{key} must be >= 2 points [x, y, z], got "
+                                    f"{table[key]}")
+            polygons[key] = P @ R.T + t
     settings = PixelSettings(
         renderer=table["renderer"], tag_size=table["tag_size"],
         detect_every=table["detect_every"], gate_px=table["gate_px"],
         outlier_px=table["outlier_px"], distractors=tuple(centres),
-        distractor_ids=tuple(int(i) for i in table["distractor_ids"]), cover=cover,
+        distractor_ids=tuple(int(i) for i in table["distractor_ids"]),
+        cover=polygons["cover"], clutter_from_step=table["clutter_from_step"],
+        hand=polygons["hand"], hand_frames=table["hand_frames"],
         obstacle_tag_size=table["obstacle_tag_size"],
     )
     return PixelWorld(robot, camera, scene, pixels=settings, viewpoint=start_camera[:3, 3],
@@ -349,6 +434,60 @@ def pixel_errors(log: list[StepRecord], camera: PinholeCamera) -> tuple[Array, N
     inside = np.array([camera.in_image(x) for x in st])
     lost = ~np.isfinite(err) & inside & ~occluded
     return err, lost
+
+
+def outlier_labels(
+    log: list[StepRecord], labelled: NDArray[np.bool_], outlier_px: float = 3.0
+) -> dict[str, Any]:
+    """The estimator's per-step outlier labels scored against the image-born truth.
+
+    A tracked (finite) point farther than ``outlier_px`` from its true projection is a true
+    outlier; the estimator labels a tracked point when it replaces it (a lost point, NaN, is
+    replaced too, but needs no label: it is counted apart).
+
+    Parameters
+    ----------
+    log : list of StepRecord
+        The run's steps (readings and their ground truth), one per loop step from the first.
+    labelled : ndarray (T, m) bool
+        The loop's ``replaced`` flags (:class:`uvsopt.control.loop.LoopResult`); rows beyond
+        the shorter of the two are ignored.
+    outlier_px : float
+
+    Returns
+    -------
+    dict
+        ``image_outliers`` (true outlier point-steps), ``labelled_outliers`` (tracked
+        point-steps labelled), ``labelled_true_outliers`` (both), ``label_precision`` and
+        ``label_recall`` (None when undefined), ``lost_point_steps`` (NaN readings),
+        ``label_steps`` (T scored).
+    """
+    labelled = np.asarray(labelled, bool)
+    n = min(len(log), len(labelled))
+    if n == 0:
+        return {"image_outliers": 0, "labelled_outliers": 0, "labelled_true_outliers": 0,
+                "label_precision": None, "label_recall": None, "lost_point_steps": 0,
+                "label_steps": 0}
+    s = np.array([r.s for r in log[:n]]).reshape(n, -1, 2)
+    st = np.array([r.s_true for r in log[:n]]).reshape(n, -1, 2)
+    if labelled.shape[1] != s.shape[1]:
+        raise InputError(f"labelled must have one column per point ({s.shape[1]}), got shape "
+                         f"{labelled.shape}")
+    err = np.linalg.norm(s - st, axis=2)
+    tracked = np.isfinite(err)
+    with np.errstate(invalid="ignore"):
+        truth = tracked & (err > outlier_px)
+    said = tracked & labelled[:n]
+    tp = int((truth & said).sum())
+    return {
+        "image_outliers": int(truth.sum()),
+        "labelled_outliers": int(said.sum()),
+        "labelled_true_outliers": tp,
+        "label_precision": tp / int(said.sum()) if said.any() else None,
+        "label_recall": tp / int(truth.sum()) if truth.any() else None,
+        "lost_point_steps": int((~tracked).sum()),
+        "label_steps": n,
+    }
 
 
 def contact_sheet(frames: list[Any], s_goal: Array | None = None, columns: int = 4) -> Any:
