@@ -180,3 +180,19 @@ def test_a_frame_of_another_size_says_to_reset():
     tracker.track(np.zeros((48, 64), np.uint8))
     with pytest.raises(InputError, match="reset"):
         tracker.track(np.zeros((40, 64), np.uint8))
+
+
+def test_a_tag_whose_flow_drifted_off_it_is_found_again_by_its_code(scene):
+    # Optical flow can keep following some of a tag's corners after they slid onto the
+    # background (the rest lost). Such a tag is no longer tracked: its unique detection,
+    # however far from the drifted corners, identifies it again.
+    r = OpenCVRenderer(CAMERA, scene)
+    tracker = AprilTagTracker([0, 1, 2, 3], AprilTagTrackerSettings(detect_every=50))
+    tracker.track(r.render(pose()).image)
+    drifted = tracker.corners_.copy()
+    drifted[0, :2] = drifted[1, :2]  # two corners slid onto tag 1's, beyond the 30 px gate
+    drifted[0, 2:] = np.nan          # and two lost
+    tracker.corners_ = drifted
+    s = tracker.track(r.render(pose(0.001)).image)
+    assert tracker.detected_  # a lost corner calls the detector
+    np.testing.assert_allclose(s, true_centres(pose(0.001)), atol=0.3)

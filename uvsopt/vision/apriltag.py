@@ -175,8 +175,10 @@ class AprilTagTracker:
                 continue
             centres = np.array([c.mean(axis=0) for c in cands])
             gate = self.settings.gate_px
-            if np.isfinite(predicted[k]).any():
-                # tracked: only a detection inside the gate may replace the flow's corners
+            if np.isfinite(predicted[k]).all(axis=1).sum() >= 3:
+                # tracked (the flow carried three or four corners): only a detection inside the
+                # gate may replace them. With one or two corners left the tag is not tracked any
+                # more (they may have slid off it): it is found again as a lost one is.
                 dist = np.linalg.norm(centres - np.nanmean(predicted[k], axis=0), axis=1)
                 if dist.min() <= gate:
                     out[k] = cands[int(np.argmin(dist))]
