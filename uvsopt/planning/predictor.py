@@ -401,3 +401,60 @@ class FeaturePredictor:
         J[~(tot > 0)] = np.nan
         return (f, J), d1, "ok"
 
+    def predict_batch_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """:meth:`predict_unchecked` at ``B`` float64 joint vectors at once (no input checks).
+
+        One k-d tree query and one batch of robust fits for the whole batch; the rows of the
+        common case (every blended sample fitted, no sample at distance 0) are blended in one
+        pass, the others one by one with :meth:`predict_unchecked`.
+
+        Parameters
+        ----------
+        q : ndarray, shape (B, N)
+
+        Returns
+        -------
+        f : ndarray, shape (B, M + sum M_k)
+            Predicted features (NaN rows where nothing is predicted).
+        J : ndarray, shape (B, M + sum M_k, N)
+        ok : ndarray of bool, shape (B,)
+            Whether row ``b`` was predicted (:meth:`predict_unchecked`'s status ``"ok"``).
+        """
+        B = q.shape[0]
+        M_all = self._raw.shape[1]
+        f = np.full((B, M_all), np.nan)
+        J = np.full((B, M_all, self._N), np.nan)
+        ok = np.zeros(B, dtype=bool)
+        if B == 0:
+            return f, J, ok
+        d, idx = self._kdtree.query(q, k=self._n_query)
+        d, idx = d.reshape(B, -1), idx.reshape(B, -1)
+        inside = d[:, 0] <= self._radius
+        if not inside.any():
+            return f, J, ok
+        self._ensure(idx[inside].ravel())
+        n = self._n_use
+        use, du = idx[:, :n], d[:, :n]
+        R = d[:, -1] if d.shape[1] > n else d[:, -1] * (1.0 + 1e-9) + 1e-300
+        common = inside & (du[:, 0] > 0.0) & self._ok[use].all(axis=1)
+        rows = np.flatnonzero(common)
+        if rows.size:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = ((R[rows, None] - du[rows]) / (R[rows, None] * du[rows])) ** 2
+            u = use[rows]
+            Ju = self._J[u]  # (b, n, M_all, N)
+            Fu = self._s[u] + np.einsum("bjmn,bjn->bjm", Ju, q[rows, None, :] - self._q[u])
+            good = (w.min(axis=1) > 0.0) & np.isfinite(Fu).all(axis=(1, 2))
+            w = w[good] / w[good].sum(axis=1, keepdims=True)
+            g = rows[good]
+            f[g] = np.einsum("bj,bjm->bm", w, Fu[good])
+            J[g] = np.einsum("bj,bjmn->bmn", w, Ju[good])
+            ok[g] = True
+            common[rows[~good]] = False
+        for b in np.flatnonzero(inside & ~common):
+            out, _, _ = self.predict_unchecked(q[b])
+            if out is not None:
+                f[b], J[b] = out
+                ok[b] = True
+        return f, J, ok
+

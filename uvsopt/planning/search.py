@@ -34,6 +34,10 @@ _STALL_PX = 1e-3
 _STALL_STEPS = 5
 # Walk steps predicted ahead and checked in one batch (lazy validity checks).
 _CHECK_EVERY = 8
+# A shortcut segment holds at most this many states per waypoint it replaces, and its
+# spacing is refined at most this many times to meet the step bounds.
+_SEGMENT_GROWTH = 2.0
+_SEGMENT_REFINE = 4
 
 
 class SearchTree:
@@ -336,26 +340,76 @@ def _shortcut(
     should_stop: Callable[[], bool],
     key_scale: float,
 ) -> list[State]:
-    """Random shortcuts, each a checked UVS walk from waypoint i to waypoint j's image."""
-    M = space.predictor.n_features
+    """Random shortcuts, each a checked straight joint-space segment from waypoint i to j.
+
+    The segment's states are predicted in one batch (:func:`_segment`) and kept only when the
+    chain through them is shorter in the visual-motor metric and every one of them is free.
+    """
     for _ in range(settings.shortcut_attempts):
         if len(path) < 3 or should_stop():
             break
         i, j = sorted(int(x) for x in rng.choice(len(path), size=2, replace=False))
         if j - i < 2:
             continue
-        # Lazy: the walk is checked only when it reaches waypoint j on a shorter chain.
         old_length = _length(space, path[i : j + 1], key_scale)
-        outcome, states = _walk(space, path[i], path[j].f[:M], path[j].q, settings, j - i - 1,
-                                check_every=None, max_length=old_length * (1.0 + 1e-9),
-                                key_scale=key_scale)
-        if outcome != REACHED:
+        if _length(space, [path[i], path[j]], key_scale) >= old_length:
+            continue  # no chain between them is shorter than the straight line's ends
+        states = _segment(space, path[i], path[j], settings, _SEGMENT_GROWTH * (j - i))
+        if states is None:
             continue
-        new = [path[i], *states, path[j]]
-        if _length(space, new, key_scale) >= old_length:
+        if _length(space, [path[i], *states, path[j]], key_scale) >= old_length:
             continue
         if states and not space.free_batch(np.array([st.q for st in states]),
                                            np.array([st.f for st in states])).all():
             continue
         path = path[: i + 1] + states + path[j:]
     return path
+
+
+def _segment(
+    space: VisualMotorSpace, a: State, b: State, settings: UVSPlannerSettings, max_states: float,
+) -> list[State] | None:
+    """The states strictly between ``a`` and ``b`` on the straight joint-space segment.
+
+    Dense enough for the walk's step bounds (every joint at most ``max_step`` per step, every
+    predicted target point at most ``max_image_step``, relative to every obstacle vertex at
+    most ``2 max_image_step``), predicted in one batch; refined while a bound is exceeded.
+    None when a state cannot be predicted or the bounds need more than ``max_states`` states.
+    The states are not checked.
+    """
+    M = space.predictor.n_features
+    dq = b.q - a.q
+    ratio = max(float(np.abs(dq).max()) / settings.max_step,
+                _motion_ratio(b.f - a.f, M, settings.max_image_step))
+    n = max(1, int(np.ceil(ratio)))
+    for _ in range(_SEGMENT_REFINE):
+        if n - 1 > max_states:
+            return None
+        t = np.arange(1, n)[:, None] / n
+        q = a.q + t * dq
+        f, J, ok = space.predictor.predict_batch_unchecked(q)
+        if not ok.all():
+            return None
+        chain = np.vstack([a.f, f, b.f])
+        ratio = _motion_ratio(np.diff(chain, axis=0), M, settings.max_image_step)
+        if ratio <= 1.0 + 1e-9:
+            return [State(q[k], f[k], J[k]) for k in range(n - 1)]
+        n = int(np.ceil(n * ratio * 1.05))
+    return None
+
+
+def _motion_ratio(motion: Array, m: int, max_image_step: float) -> float:
+    """How many times the largest of the feature motions (B, M + sum M_k) (or (M + sum M_k,))
+    exceeds the step bounds: the largest 1 / :func:`_image_step_scale` (at least 1)."""
+    pts = np.atleast_2d(motion).reshape(np.atleast_2d(motion).shape[0], -1, 2)
+    target = pts[:, : m // 2]
+    ratio = float(np.sqrt(np.einsum("bij,bij->bi", target, target)).max()) / max_image_step
+    obstacle = pts[:, m // 2 :]
+    if obstacle.shape[1]:
+        rel = target[:, :, None, :] - obstacle[:, None, :, :]
+        with np.errstate(invalid="ignore"):
+            peak = np.sqrt(np.einsum("bijk,bijk->bij", rel, rel))
+        peak = peak[np.isfinite(peak)]
+        if peak.size:
+            ratio = max(ratio, float(peak.max()) / (2.0 * max_image_step))
+    return max(ratio, 1.0) if np.isfinite(ratio) else np.inf

@@ -237,7 +237,8 @@ class VisualMotorSpace:
         -------
         ndarray of bool, shape (B,)
             ``free_batch(q, f)[b]`` is ``check``'s verdict on ``(q[b], f[b])``: the same
-            constraints and margins as :func:`uvsopt.constraints.violations`, batched.
+            constraints and margins as :func:`uvsopt.constraints.violations`, batched, and
+            the :attr:`extra_checks` (of the states that pass the others).
         """
         m = self.predictor.n_features
         w, h = self.image_size
@@ -266,6 +267,9 @@ class VisualMotorSpace:
                 with np.errstate(invalid="ignore"):
                     near = known & (uu > -z) & (uu < w + z) & (vv > -z) & (vv < h + z)
                 bad |= part & near.any(axis=1)
+        if self.extra_checks:
+            for b in np.flatnonzero(~bad):
+                bad[b] = not self._extra_free(q[b], s[b])
         return ~bad
 
     def state(self, q: Array) -> State | None:
@@ -275,8 +279,6 @@ class VisualMotorSpace:
             return None
         f, J = out
         if not self.free_batch(q[None], f[None])[0]:
-            return None
-        if self.extra_checks and not self._extra_free(q, f[: self.predictor.n_features]):
             return None
         return State(q, f, J)
 
