@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt.planning.goal import GoalEstimate
+from uvsopt.planning.goal_side import GoalSide
 from uvsopt.planning.search import SearchOutcome
 from uvsopt.planning.space import VisualMotorSpace
 
@@ -56,6 +57,10 @@ class Plan:
     total_time : float
         Seconds of the whole call (goal estimation, setup and planning) for :func:`plan`;
         ``planning_time`` for a bare planner run.
+    goal_side : GoalSide or None
+        When the goal was predicted just inside a margin, the goal-side state the plan ends
+        at instead (:func:`uvsopt.planning.goal_side.goal_side_state`); the servo makes the
+        final approach onto the goal image.
     """
 
     status: str
@@ -75,6 +80,7 @@ class Plan:
     planner: str
     goal: GoalEstimate | None = None
     total_time: float = 0.0
+    goal_side: GoalSide | None = None
 
     @property
     def solved(self) -> bool:

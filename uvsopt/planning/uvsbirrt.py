@@ -53,6 +53,7 @@ from uvsopt.errors import InputError, InputTypeError, SolverError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning import ompl_adapter as oa
 from uvsopt.planning.goal import virtual_servo_goal
+from uvsopt.planning.goal_side import goal_side_state
 from uvsopt.planning.planners import UVSRRT, UVSBiRRT
 from uvsopt.planning.predictor import FeaturePredictor, Prediction
 from uvsopt.planning.result import Plan, make_plan
@@ -119,7 +120,11 @@ def plan(
     Returns
     -------
     Plan
-        ``plan.goal`` holds the goal estimate when ``q_goal`` was not given.
+        ``plan.goal`` holds the goal estimate when ``q_goal`` was not given. A goal predicted
+        just inside a FOV or occlusion margin (at most
+        :data:`~uvsopt.planning.goal_side.GOAL_TOLERANCE_PX`) is planned to through the
+        nearest goal-side state predicted free (``plan.goal_side``; the path ends there and
+        the servo makes the final approach); deeper inside, the plan is ``"invalid_goal"``.
 
     Notes
     -----
@@ -159,13 +164,21 @@ def plan(
     else:
         q_goal_arr = as_array(q_goal, "q_goal", shape=(N,))
     goal_ok = goal is None or goal.status == "converged"
-    if not goal_ok or not space.check_image(s_goal, q_goal_arr).valid:
+    side = None
+    if goal_ok and not (space.check_image(s_goal, q_goal_arr).valid
+                        and space.state(q_goal_arr) is not None):
+        # Predicted just inside a margin: plan to the nearest goal-side state predicted free.
+        side = goal_side_state(space, q_goal_arr, s_goal)
+        goal_ok = side is not None
+    if not goal_ok:
         out = SearchOutcome("invalid_goal", [], [], 0, 0, 0.0, 0.0)
         result = make_plan(space, out, q_goal_arr, cls._default_name)
         return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
 
-    result = _solve_in_simple_setup(space, cls, settings, q_start, q_goal_arr, time_limit, rng)
-    return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
+    q_planned = q_goal_arr if side is None else side.q
+    result = _solve_in_simple_setup(space, cls, settings, q_start, q_planned, time_limit, rng)
+    return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0,
+                               goal_side=side)
 
 
 def _legacy_plan_arguments(

@@ -350,6 +350,8 @@ def plan_metrics(p: Plan, q_goal_true: np.ndarray) -> dict[str, Any]:
         "waypoints": p.n_waypoints,
         "raw_waypoints": p.raw_waypoints,
         "path_length_rad": _length(p.q),
+        "goal_side": p.goal_side is not None,
+        "goal_side_distance_rad": p.goal_side.distance if p.goal_side is not None else 0.0,
     }
     if p.goal is not None:
         err = np.degrees(np.abs(p.goal.q_goal - q_goal_true))
