@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from uvsopt.planning import UVSPlannerSettings, VisualMotorSpace, plan
-from uvsopt.problem import VisualMotorProblem
 from uvsopt.planning import search as search_module
+from uvsopt.problem import VisualMotorProblem
 
 FAST = UVSPlannerSettings(k=30)
 
