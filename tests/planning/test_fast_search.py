@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from uvsopt.constraints import violations
 from uvsopt.planning import UVSPlannerSettings, VisualMotorSpace, plan
 from uvsopt.planning import search as search_module
 from uvsopt.problem import VisualMotorProblem
@@ -126,3 +127,41 @@ def test_batched_checks_apply_the_checks_of_unremembered_obstacles(space):
     assert base.sum() > got.sum() > 0
     assert [checked.check(q).valid for q in qs] == got.tolist()
     assert [checked.state(q) is not None for q in qs] == got.tolist()
+
+
+def _occupied_by_definition(space, p):
+    """A sample's label from its definition, one sample at a time with ``violations``."""
+    pred = space.predictor
+    m = pred.n_features
+    s_rob, _, ok = pred.sample_estimates(np.array([p]))
+    raw, q = pred.readings[p], pred.q[p]
+
+    def viol(f):
+        s, obs = pred.split(f)
+        return violations(s, obs, space.image_size, space.zeta_fov, space.zeta_vov, q=q,
+                          lower=space.q_lower, upper=space.q_upper,
+                          joint_margin=space.joint_margin)
+
+    if not ok[0] or np.isnan(raw[:m]).any() or viol(raw).any:
+        return True
+    v = viol(s_rob[0])
+    if v.n_untracked or v.any:
+        return True
+    w, h, z = space.image_size[0], space.image_size[1], space.zeta_vov
+    for s_o in pred.split(s_rob[0])[1]:
+        uv = s_o.reshape(-1, 2)
+        known = np.isfinite(uv).all(axis=1)
+        if not known.all() and ((uv[known, 0] > -z) & (uv[known, 0] < w + z)
+                                & (uv[known, 1] > -z) & (uv[known, 1] < h + z)).any():
+            return True
+    return False
+
+
+def test_batched_labels_are_the_definition_sample_by_sample(world):
+    dt, do = world.outliers
+    sp = VisualMotorSpace.from_databases(dt, [do], world.lower, world.upper, world.image, FAST)
+    idx = np.arange(0, sp.predictor.n_samples, 3)
+    got = sp.occupied(idx)
+    expected = [_occupied_by_definition(sp, int(p)) for p in idx]
+    assert got.tolist() == expected
+    assert 0.1 < got.mean() < 0.9

@@ -42,6 +42,8 @@ _RADIUS_FRACTION = 1.0
 _RADIUS_PROBES = 256
 # Nearest samples fitted together when a prediction needs a sample not yet fitted.
 _PREFETCH = 16
+# Steps ahead of a walk whose blended samples are fitted with the current one's.
+_PREFETCH_STEPS = 12
 
 
 @dataclass(frozen=True)
@@ -344,22 +346,32 @@ class FeaturePredictor:
             J_obstacles=tuple(Jo.T.copy() for Jo in J_obs), nearest_distance=d1, status=status,
         )
 
-    def predict_unchecked(self, q: Array) -> tuple[tuple[Array, Array] | None, float, str]:
+    def predict_unchecked(
+        self, q: Array, ahead: Array | None = None
+    ) -> tuple[tuple[Array, Array] | None, float, str]:
         """All features and Jacobians at a float64 ``q`` (N,), for hot loops: no input checks.
 
         Returns ``((f, J), nearest_distance, status)``: ``f`` (M + sum M_k,), ``J``
         (M + sum M_k, N), or ``(None, nearest_distance, status)`` when nothing is predicted.
+
+        ``ahead`` (N,), optional: the step a walk is taking. When samples must be fitted, the
+        ones the next steps along it will blend are fitted in the same batch (one batch of
+        robust fits costs about as much as four more samples in it); otherwise the nearest
+        ``_PREFETCH``. Only which samples are fitted when depends on it, not the prediction.
         """
         d, idx = self._kdtree.query(q, k=self._n_query)
         d, idx = np.atleast_1d(d), np.atleast_1d(idx)
         d1 = float(d[0])
         if d1 > self._radius:
             return None, d1, "outside"
-        if not self._done[idx].all():
-            # Walks move on to the neighbouring samples: fitting them in the same batch costs
-            # about half as much per sample as fitting them one at a time.
-            _, wide = self._kdtree.query(q, k=min(_PREFETCH, self._P))
-            self._ensure(np.concatenate([idx, np.atleast_1d(wide)]))
+        # Only the n_use nearest are blended; the next one gives R (its distance alone).
+        if not self._done[idx[: self._n_use]].all():
+            if ahead is not None:
+                steps = q + np.arange(_PREFETCH_STEPS)[:, None] * ahead
+                _, wide = self._kdtree.query(steps, k=self._n_use)
+            else:
+                _, wide = self._kdtree.query(q, k=min(_PREFETCH, self._P))
+            self._ensure(np.concatenate([idx[: self._n_use], np.ravel(wide)]))
         ok = self._ok[idx]
         if d1 == 0.0 and ok[0]:
             return (self._s[idx[0]].copy(), self._J[idx[0]].copy()), d1, "ok"

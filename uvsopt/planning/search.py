@@ -158,7 +158,7 @@ def _walk(
         if not np.abs(dq).max() > 1e-12:
             break
         q = st.q + dq
-        out, _, _ = predict(q)
+        out, _, _ = predict(q, dq)
         if out is None:
             return verified(TRAPPED)  # type: ignore[return-value]
         if max_length is not None:

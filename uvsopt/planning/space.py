@@ -240,6 +240,16 @@ class VisualMotorSpace:
             constraints and margins as :func:`uvsopt.constraints.violations`, batched, and
             the :attr:`extra_checks` (of the states that pass the others).
         """
+        bad = self._bad_batch(q, f, partly_seen=True)
+        if self.extra_checks:
+            s = f[:, : self.predictor.n_features]
+            for b in np.flatnonzero(~bad):
+                bad[b] = not self._extra_free(q[b], s[b])
+        return ~bad
+
+    def _bad_batch(self, q: Array, f: Array, partly_seen: bool) -> NDArray[np.bool_]:
+        """JLIM, FOV and VOV violations of ``B`` states (``Violations.any``, batched), a lost
+        target point, and with ``partly_seen`` an obstacle partly seen (see _partly_seen)."""
         m = self.predictor.n_features
         w, h = self.image_size
         s = f[:, :m]
@@ -262,15 +272,12 @@ class VisualMotorSpace:
                 d = signed_distances_batch(points[rows], uv[rows])
                 bad[rows] |= (d < z).any(axis=1)
             part = ~full
-            if part.any():
+            if partly_seen and part.any():
                 uu, vv = uv[..., 0], uv[..., 1]
                 with np.errstate(invalid="ignore"):
                     near = known & (uu > -z) & (uu < w + z) & (vv > -z) & (vv < h + z)
                 bad |= part & near.any(axis=1)
-        if self.extra_checks:
-            for b in np.flatnonzero(~bad):
-                bad[b] = not self._extra_free(q[b], s[b])
-        return ~bad
+        return bad
 
     def state(self, q: Array) -> State | None:
         """The valid state at a float64 ``q`` (N,), or None (the planner's hot path: no checks)."""
@@ -331,16 +338,12 @@ class VisualMotorSpace:
         s_rob, _, ok = pred.sample_estimates(todo)
         raw = pred.readings[todo]
         q = pred.q[todo]
-        for j, p in enumerate(todo):
-            occupied = (
-                not ok[j]
-                or bool(np.isnan(raw[j, :m]).any())
-                or self._violations(q[j], raw[j]).any
-                or self._reason(self._violations(q[j], s_rob[j]), pred.split(s_rob[j])[1])
-                != "free"
-                or (bool(self.extra_checks) and not self._extra_free(q[j], s_rob[j, :m]))
-            )
-            self._label[p] = 1 if occupied else 0
+        # The reading: any violation; its robust version: the planner's verdict (free_batch).
+        occupied = ~ok | np.isnan(raw[:, :m]).any(axis=1)
+        occupied |= self._bad_batch(q, raw, partly_seen=False)
+        rows = np.flatnonzero(~occupied)
+        occupied[rows] |= ~self.free_batch(q[rows], s_rob[rows])
+        self._label[todo] = occupied.astype(np.int8)
 
     def occupied(self, idx: Any = None) -> NDArray[np.bool_]:
         """Occupied labels of stored samples (all when ``idx`` is None), labelling as needed.
