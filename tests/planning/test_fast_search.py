@@ -165,3 +165,24 @@ def test_batched_labels_are_the_definition_sample_by_sample(world):
     expected = [_occupied_by_definition(sp, int(p)) for p in idx]
     assert got.tolist() == expected
     assert 0.1 < got.mean() < 0.9
+
+
+def test_the_walk_step_is_the_pseudo_inverse_step():
+    from uvsopt.control.law import uvs_step_unchecked
+
+    rng = np.random.default_rng(6)
+    for k in range(200):
+        J = rng.normal(0, 200, (8, 4))
+        if k % 4 == 1:
+            J[:, 3] = J[:, 2] * 2.0  # rank deficient: the pseudo-inverse's cut-off decides
+        s, s_t = rng.uniform(0, 640, 8), rng.uniform(0, 640, 8)
+        if k % 4 == 2:
+            s[3] = np.nan  # a lost point: its rows are left out
+        got = search_module._uvs_step(J, s, s_t, 0.5, 0.05)
+        ref = uvs_step_unchecked(J, s, s_t, 0.5, 0.05)
+        np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-12)
+        assert np.abs(got).max() <= 0.05 + 1e-15
+    small = rng.normal(0, 1, (8, 4))
+    np.testing.assert_allclose(search_module._uvs_step(small, np.ones(8), np.zeros(8), 0.5, 1e3),
+                               uvs_step_unchecked(small, np.ones(8), np.zeros(8), 0.5, 1e3),
+                               rtol=1e-8)

@@ -38,6 +38,8 @@ _CHECK_EVERY = 8
 # spacing is refined at most this many times to meet the step bounds.
 _SEGMENT_GROWTH = 2.0
 _SEGMENT_REFINE = 4
+# Largest cond(J) of a walk step solved by the normal equations (else by the SVD).
+_NORMAL_COND = 1e4
 
 
 class SearchTree:
@@ -153,7 +155,7 @@ def _walk(
             since += 1
             if since >= _STALL_STEPS:
                 break
-        dq = uvs_step_unchecked(J, s, s_target, settings.gain, settings.max_step)
+        dq = _uvs_step(J, s, s_target, settings.gain, settings.max_step)
         dq *= _image_step_scale(st.J @ dq, M, settings.max_image_step)
         if not np.abs(dq).max() > 1e-12:
             break
@@ -171,6 +173,27 @@ def _walk(
             if end is not None:
                 return end
     return verified(ADVANCED)  # type: ignore[return-value]
+
+
+def _uvs_step(J: Array, s: Array, s_target: Array, gain: float, max_step: float) -> Array:
+    """:func:`~uvsopt.control.law.uvs_step_unchecked`, by the normal equations when ``J`` is
+    finite and well conditioned (the pseudo-inverse's answer, about half the cost of its SVD).
+
+    The least-squares step of a full-column-rank ``J`` solves ``J^T J dq = J^T e``; with
+    ``cond(J)`` below ``_NORMAL_COND`` (checked from the eigenvalues of ``J^T J``) no singular
+    value is cut by the pseudo-inverse's cut-off, so both give the same step to rounding.
+    """
+    e = s - s_target
+    if J.shape[0] >= J.shape[1] and np.isfinite(e).all() and np.isfinite(J).all():
+        A = J.T @ J
+        ev, V = np.linalg.eigh(A)
+        if ev[0] > ev[-1] / _NORMAL_COND**2:
+            dq = (V @ ((V.T @ (J.T @ e)) / ev)) * -gain
+            peak = float(np.abs(dq).max())
+            if peak > max_step:
+                dq *= max_step / peak
+            return dq
+    return uvs_step_unchecked(J, s, s_target, gain, max_step)
 
 
 def _image_step_scale(motion: Array, m: int, max_image_step: float) -> float:
