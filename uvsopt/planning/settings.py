@@ -56,7 +56,8 @@ class UVSPlannerSettings:
     metric : str
         Nearest-node metric: ``"visual_motor"`` (default), ``"joint"`` or ``"image"``.
     shortcut : bool
-        Shorten the path after it is found; every shortcut is a checked UVS walk.
+        Shorten the path after it is found; every shortcut is a checked straight joint-space
+        segment between two waypoints, as dense as a walk's steps, kept when it is shorter.
     shortcut_attempts : int
         Random shortcuts tried.
     goal_bias : float
