@@ -393,9 +393,13 @@ def perturbed_camera() -> str:
             rec = s.get("recovery_statuses", {})
             margins = [v for v in s.get("recovery_final_predicted_min_occlusion_margin_px", [])
                        if v is not None]
+            per = c.get("per_seed", {}).values()
+            sides = [m for m in per if m.get("goal_side")]
             rows.append([
                 f"{sc}, seeds {seeds_label(x['seeds'])}", f"**{s['success']}/{n}**",
                 statuses(s["statuses"]), statuses(s["planning_statuses"]),
+                f"{len(sides)} ({sum(bool(m.get('success')) for m in sides)} succeeded)"
+                if sides else "0",
                 rec.get("recovered", 0), rec.get("unrecoverable", 0),
                 fmt(s.get("median_recovery_steps"), 0),
                 fmt(s.get("median_recovery_motion_rad"), 3),
@@ -403,7 +407,8 @@ def perturbed_camera() -> str:
                 s["occluded"], s["margin_violation"],
                 fmt(s["min_occlusion_margin_px"], 1), s.get("camera_perturbation_redraws", 0),
             ])
-    head = ["scenario", "success", "statuses", "planner statuses", "starts recovered",
+    head = ["scenario", "success", "statuses", "planner statuses",
+            "goals approached from the goal side", "starts recovered",
             "unrecoverable starts", "median recovery steps", "median recovery motion (rad)",
             "smallest predicted occlusion margin after recovery (px)", "occluded runs",
             "runs with a margin violation", "smallest true occlusion margin (px)",
