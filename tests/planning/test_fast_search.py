@@ -186,3 +186,20 @@ def test_the_walk_step_is_the_pseudo_inverse_step():
     np.testing.assert_allclose(search_module._uvs_step(small, np.ones(8), np.zeros(8), 0.5, 1e3),
                                uvs_step_unchecked(small, np.ones(8), np.zeros(8), 0.5, 1e3),
                                rtol=1e-8)
+
+
+def test_fitting_ahead_of_a_walk_changes_no_prediction(world):
+    dt, do = world.outliers
+    plain = VisualMotorSpace.from_databases(dt, [do], world.lower, world.upper, world.image,
+                                            FAST).predictor
+    ahead = VisualMotorSpace.from_databases(dt, [do], world.lower, world.upper, world.image,
+                                            FAST).predictor
+    step = np.array([0.02, -0.01, 0.015])
+    q = np.array([-0.6, 0.2, 0.0]) + np.arange(40)[:, None] * step
+    for x in q:
+        a, _, sa = plain.predict_unchecked(x)
+        b, _, sb = ahead.predict_unchecked(x, step)
+        assert sa == sb
+        if a is not None:
+            np.testing.assert_allclose(b[0], a[0], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b[1], a[1], rtol=0, atol=1e-9)
