@@ -203,3 +203,11 @@ def test_fitting_ahead_of_a_walk_changes_no_prediction(world):
         if a is not None:
             np.testing.assert_allclose(b[0], a[0], rtol=0, atol=1e-9)
             np.testing.assert_allclose(b[1], a[1], rtol=0, atol=1e-9)
+
+
+def test_empty_batches_are_answered(space):
+    N, M_all = 3, space.predictor.readings.shape[1]
+    assert space.free_batch(np.empty((0, N)), np.empty((0, M_all))).shape == (0,)
+    # Samples whose readings are all occupied: labelled without checking their robust version.
+    occupied = np.flatnonzero(space.occupied())
+    assert space.occupied(occupied[:5]).all()

@@ -260,11 +260,11 @@ class VisualMotorSpace:
         bad |= (v < zf).any(axis=1) | (h - v < zf).any(axis=1)
         bad |= ((q - (self.q_lower + self.joint_margin)) < 0.0).any(axis=1)
         bad |= (((self.q_upper - self.joint_margin) - q) < 0.0).any(axis=1)
-        points = s.reshape(s.shape[0], -1, 2)
+        points = s.reshape(s.shape[0], m // 2, 2)
         z = self.zeta_vov
         bounds = self.predictor.obstacle_bounds
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            uv = f[:, a:b].reshape(f.shape[0], -1, 2)
+            uv = f[:, a:b].reshape(f.shape[0], (b - a) // 2, 2)
             known = np.isfinite(uv).all(axis=2)
             full = known.all(axis=1)
             rows = np.flatnonzero(full & ~bad)
@@ -342,7 +342,8 @@ class VisualMotorSpace:
         occupied = ~ok | np.isnan(raw[:, :m]).any(axis=1)
         occupied |= self._bad_batch(q, raw, partly_seen=False)
         rows = np.flatnonzero(~occupied)
-        occupied[rows] |= ~self.free_batch(q[rows], s_rob[rows])
+        if rows.size:
+            occupied[rows] |= ~self.free_batch(q[rows], s_rob[rows])
         self._label[todo] = occupied.astype(np.int8)
 
     def occupied(self, idx: Any = None) -> NDArray[np.bool_]:
