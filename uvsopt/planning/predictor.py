@@ -42,6 +42,8 @@ _RADIUS_FRACTION = 1.0
 _RADIUS_PROBES = 256
 # Nearest samples fitted together when a prediction needs a sample not yet fitted.
 _PREFETCH = 16
+# Steps ahead of a walk whose blended samples are fitted with the current one's.
+_PREFETCH_STEPS = 12
 
 
 @dataclass(frozen=True)
@@ -344,22 +346,32 @@ class FeaturePredictor:
             J_obstacles=tuple(Jo.T.copy() for Jo in J_obs), nearest_distance=d1, status=status,
         )
 
-    def predict_unchecked(self, q: Array) -> tuple[tuple[Array, Array] | None, float, str]:
+    def predict_unchecked(
+        self, q: Array, ahead: Array | None = None
+    ) -> tuple[tuple[Array, Array] | None, float, str]:
         """All features and Jacobians at a float64 ``q`` (N,), for hot loops: no input checks.
 
         Returns ``((f, J), nearest_distance, status)``: ``f`` (M + sum M_k,), ``J``
         (M + sum M_k, N), or ``(None, nearest_distance, status)`` when nothing is predicted.
+
+        ``ahead`` (N,), optional: the step a walk is taking. When samples must be fitted, the
+        ones the next steps along it will blend are fitted in the same batch (one batch of
+        robust fits costs about as much as four more samples in it); otherwise the nearest
+        ``_PREFETCH``. Only which samples are fitted when depends on it, not the prediction.
         """
         d, idx = self._kdtree.query(q, k=self._n_query)
         d, idx = np.atleast_1d(d), np.atleast_1d(idx)
         d1 = float(d[0])
         if d1 > self._radius:
             return None, d1, "outside"
-        if not self._done[idx].all():
-            # Walks move on to the neighbouring samples: fitting them in the same batch costs
-            # about half as much per sample as fitting them one at a time.
-            _, wide = self._kdtree.query(q, k=min(_PREFETCH, self._P))
-            self._ensure(np.concatenate([idx, np.atleast_1d(wide)]))
+        # Only the n_use nearest are blended; the next one gives R (its distance alone).
+        if not self._done[idx[: self._n_use]].all():
+            if ahead is not None:
+                steps = q + np.arange(_PREFETCH_STEPS)[:, None] * ahead
+                _, wide = self._kdtree.query(steps, k=self._n_use)
+            else:
+                _, wide = self._kdtree.query(q, k=min(_PREFETCH, self._P))
+            self._ensure(np.concatenate([idx[: self._n_use], np.ravel(wide)]))
         ok = self._ok[idx]
         if d1 == 0.0 and ok[0]:
             return (self._s[idx[0]].copy(), self._J[idx[0]].copy()), d1, "ok"
@@ -400,4 +412,61 @@ class FeaturePredictor:
             J = np.einsum("jm,jmn->mn", Wf, np.nan_to_num(Ju)) / tot[:, None]
         J[~(tot > 0)] = np.nan
         return (f, J), d1, "ok"
+
+    def predict_batch_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """:meth:`predict_unchecked` at ``B`` float64 joint vectors at once (no input checks).
+
+        One k-d tree query and one batch of robust fits for the whole batch; the rows of the
+        common case (every blended sample fitted, no sample at distance 0) are blended in one
+        pass, the others one by one with :meth:`predict_unchecked`.
+
+        Parameters
+        ----------
+        q : ndarray, shape (B, N)
+
+        Returns
+        -------
+        f : ndarray, shape (B, M + sum M_k)
+            Predicted features (NaN rows where nothing is predicted).
+        J : ndarray, shape (B, M + sum M_k, N)
+        ok : ndarray of bool, shape (B,)
+            Whether row ``b`` was predicted (:meth:`predict_unchecked`'s status ``"ok"``).
+        """
+        B = q.shape[0]
+        M_all = self._raw.shape[1]
+        f = np.full((B, M_all), np.nan)
+        J = np.full((B, M_all, self._N), np.nan)
+        ok = np.zeros(B, dtype=bool)
+        if B == 0:
+            return f, J, ok
+        d, idx = self._kdtree.query(q, k=self._n_query)
+        d, idx = d.reshape(B, -1), idx.reshape(B, -1)
+        inside = d[:, 0] <= self._radius
+        if not inside.any():
+            return f, J, ok
+        self._ensure(idx[inside].ravel())
+        n = self._n_use
+        use, du = idx[:, :n], d[:, :n]
+        R = d[:, -1] if d.shape[1] > n else d[:, -1] * (1.0 + 1e-9) + 1e-300
+        common = inside & (du[:, 0] > 0.0) & self._ok[use].all(axis=1)
+        rows = np.flatnonzero(common)
+        if rows.size:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = ((R[rows, None] - du[rows]) / (R[rows, None] * du[rows])) ** 2
+            u = use[rows]
+            Ju = self._J[u]  # (b, n, M_all, N)
+            Fu = self._s[u] + np.einsum("bjmn,bjn->bjm", Ju, q[rows, None, :] - self._q[u])
+            good = (w.min(axis=1) > 0.0) & np.isfinite(Fu).all(axis=(1, 2))
+            w = w[good] / w[good].sum(axis=1, keepdims=True)
+            g = rows[good]
+            f[g] = np.einsum("bj,bjm->bm", w, Fu[good])
+            J[g] = np.einsum("bj,bjmn->bmn", w, Ju[good])
+            ok[g] = True
+            common[rows[~good]] = False
+        for b in np.flatnonzero(inside & ~common):
+            out, _, _ = self.predict_unchecked(q[b])
+            if out is not None:
+                f[b], J[b] = out
+                ok[b] = True
+        return f, J, ok
 

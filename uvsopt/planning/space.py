@@ -237,8 +237,19 @@ class VisualMotorSpace:
         -------
         ndarray of bool, shape (B,)
             ``free_batch(q, f)[b]`` is ``check``'s verdict on ``(q[b], f[b])``: the same
-            constraints and margins as :func:`uvsopt.constraints.violations`, batched.
+            constraints and margins as :func:`uvsopt.constraints.violations`, batched, and
+            the :attr:`extra_checks` (of the states that pass the others).
         """
+        bad = self._bad_batch(q, f, partly_seen=True)
+        if self.extra_checks:
+            s = f[:, : self.predictor.n_features]
+            for b in np.flatnonzero(~bad):
+                bad[b] = not self._extra_free(q[b], s[b])
+        return ~bad
+
+    def _bad_batch(self, q: Array, f: Array, partly_seen: bool) -> NDArray[np.bool_]:
+        """JLIM, FOV and VOV violations of ``B`` states (``Violations.any``, batched), a lost
+        target point, and with ``partly_seen`` an obstacle partly seen (see _partly_seen)."""
         m = self.predictor.n_features
         w, h = self.image_size
         s = f[:, :m]
@@ -249,11 +260,11 @@ class VisualMotorSpace:
         bad |= (v < zf).any(axis=1) | (h - v < zf).any(axis=1)
         bad |= ((q - (self.q_lower + self.joint_margin)) < 0.0).any(axis=1)
         bad |= (((self.q_upper - self.joint_margin) - q) < 0.0).any(axis=1)
-        points = s.reshape(s.shape[0], -1, 2)
+        points = s.reshape(s.shape[0], m // 2, 2)
         z = self.zeta_vov
         bounds = self.predictor.obstacle_bounds
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            uv = f[:, a:b].reshape(f.shape[0], -1, 2)
+            uv = f[:, a:b].reshape(f.shape[0], (b - a) // 2, 2)
             known = np.isfinite(uv).all(axis=2)
             full = known.all(axis=1)
             rows = np.flatnonzero(full & ~bad)
@@ -261,12 +272,12 @@ class VisualMotorSpace:
                 d = signed_distances_batch(points[rows], uv[rows])
                 bad[rows] |= (d < z).any(axis=1)
             part = ~full
-            if part.any():
+            if partly_seen and part.any():
                 uu, vv = uv[..., 0], uv[..., 1]
                 with np.errstate(invalid="ignore"):
                     near = known & (uu > -z) & (uu < w + z) & (vv > -z) & (vv < h + z)
                 bad |= part & near.any(axis=1)
-        return ~bad
+        return bad
 
     def state(self, q: Array) -> State | None:
         """The valid state at a float64 ``q`` (N,), or None (the planner's hot path: no checks)."""
@@ -275,8 +286,6 @@ class VisualMotorSpace:
             return None
         f, J = out
         if not self.free_batch(q[None], f[None])[0]:
-            return None
-        if self.extra_checks and not self._extra_free(q, f[: self.predictor.n_features]):
             return None
         return State(q, f, J)
 
@@ -329,16 +338,13 @@ class VisualMotorSpace:
         s_rob, _, ok = pred.sample_estimates(todo)
         raw = pred.readings[todo]
         q = pred.q[todo]
-        for j, p in enumerate(todo):
-            occupied = (
-                not ok[j]
-                or bool(np.isnan(raw[j, :m]).any())
-                or self._violations(q[j], raw[j]).any
-                or self._reason(self._violations(q[j], s_rob[j]), pred.split(s_rob[j])[1])
-                != "free"
-                or (bool(self.extra_checks) and not self._extra_free(q[j], s_rob[j, :m]))
-            )
-            self._label[p] = 1 if occupied else 0
+        # The reading: any violation; its robust version: the planner's verdict (free_batch).
+        occupied = ~ok | np.isnan(raw[:, :m]).any(axis=1)
+        occupied |= self._bad_batch(q, raw, partly_seen=False)
+        rows = np.flatnonzero(~occupied)
+        if rows.size:
+            occupied[rows] |= ~self.free_batch(q[rows], s_rob[rows])
+        self._label[todo] = occupied.astype(np.int8)
 
     def occupied(self, idx: Any = None) -> NDArray[np.bool_]:
         """Occupied labels of stored samples (all when ``idx`` is None), labelling as needed.
