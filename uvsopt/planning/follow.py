@@ -55,6 +55,11 @@ from uvsopt.control.timing import LoopTiming
 from uvsopt.control.watchdog import WatchdogSettings
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.memory import VisualMotorDatabase
+from uvsopt.planning.goal_recovery import (
+    GoalRecovery,
+    GoalRecoverySettings,
+    plan_with_goal_recovery,
+)
 from uvsopt.planning.recovery import (
     RecoverySettings,
     StartRecovery,
@@ -178,6 +183,9 @@ class PlanAndServoResult:
     recovery : StartRecovery or None
         The recovery of a start predicted inside a margin (its steps come before ``q``, which
         starts where it ended), or None when the start was checked safe or not checked.
+    goal_recovery : GoalRecovery or None
+        What became of a goal estimate predicted inside a margin (planned to the nearest state
+        predicted free instead), or None when the goal was not estimated with recovery.
     """
 
     status: str
@@ -196,6 +204,7 @@ class PlanAndServoResult:
     follow_time: float
     total_time: float
     recovery: StartRecovery | None = None
+    goal_recovery: GoalRecovery | None = None
 
     @property
     def converged(self) -> bool:
@@ -389,6 +398,8 @@ def plan_and_servo(
     callbacks: Sequence[Callable[[int, Array, Array], None]] = (),
     recovery: RecoverySettings | None = None,
     recover: bool = True,
+    goal_recovery: GoalRecoverySettings | None = None,
+    recover_goal: bool = False,
 ) -> PlanAndServoResult:
     """Plan an occlusion-, FOV- and joint-limit-free path to a goal image and servo along it.
 
@@ -428,6 +439,13 @@ def plan_and_servo(
         How a start predicted inside a margin is recovered.
     recover : bool
         Recover such a start (False: the planner answers ``"invalid_start"``, ``"no_plan"``).
+    goal_recovery : GoalRecoverySettings, optional
+        How a goal estimate predicted inside a margin is replaced by a safe state.
+    recover_goal : bool
+        When the goal joints are estimated (``q_goal`` None), plan to the nearest state
+        predicted free when the estimate is predicted inside a margin
+        (:func:`uvsopt.planning.goal_recovery.plan_with_goal_recovery`); the final servo still
+        goes to ``s_goal``. False: the planner answers ``"invalid_goal"``.
 
     Returns
     -------
@@ -487,8 +505,14 @@ def plan_and_servo(
                                       q_limits=problem.limits, callbacks=callbacks)
             logger.info("start predicted unsafe: %s (%s)", recovered.status, recovered.reason)
             q_start = as_array(arm.read_joints(), "arm.read_joints()", shape=(N,))
-    the_plan = plan(problem, q_start, s_goal, planner, q_goal=q_goal, algorithm=algorithm,
-                    time_limit=time_limit, rng=rng, space=space)
+    goal_rec: GoalRecovery | None = None
+    if recover_goal and q_goal is None:
+        the_plan, goal_rec = plan_with_goal_recovery(
+            problem, q_start, s_goal, planner, recovery=goal_recovery, algorithm=algorithm,
+            time_limit=time_limit, rng=rng, space=space)
+    else:
+        the_plan = plan(problem, q_start, s_goal, planner, q_goal=q_goal, algorithm=algorithm,
+                        time_limit=time_limit, rng=rng, space=space)
     planning_time = the_plan.total_time
     s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
     if not the_plan.solved:
@@ -505,14 +529,15 @@ def plan_and_servo(
             error_px=np.array([image_error_rms(s0, s_goal)]),
             segment=np.zeros(1, dtype=np.intp), skipped_goals=0,
             planning_time=planning_time, follow_time=0.0,
-            total_time=time.perf_counter() - t0, recovery=recovered,
+            total_time=time.perf_counter() - t0, recovery=recovered, goal_recovery=goal_rec,
         )
     servo = QPServo.from_problem(problem, qp)
     source = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
                           estimator=planner.estimator, grow=grow)
     result = follow_plan(arm, camera, the_plan, s_goal, source, servo, follow,
                          q_limits=problem.limits, callbacks=callbacks)
-    return dataclasses.replace(result, total_time=time.perf_counter() - t0, recovery=recovered)
+    return dataclasses.replace(result, total_time=time.perf_counter() - t0, recovery=recovered,
+                               goal_recovery=goal_rec)
 
 
 def _assemble(

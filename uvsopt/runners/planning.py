@@ -64,6 +64,9 @@ DEFAULTS: dict[str, Any] = {
     # Recover a start predicted inside a margin before planning (false: the planner answers
     # invalid_start and the run ends no_plan).
     "recover_start": True,
+    # When the goal estimate is predicted inside a margin, plan to the nearest state predicted
+    # free round it and let the final QP servo close the rest (false: invalid_goal, no_plan).
+    "recover_goal": False,
     "time_limit": 10.0,
     "oracle_time_limit": 10.0,
     # Joint-space resolution of the oracle's segment checks (rad).
@@ -397,6 +400,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         q_goal=q_goal if exp["known_goal"] else None,
         algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
         space=space, rng=np.random.default_rng([seed, 2]), recover=exp["recover_start"],
+        recover_goal=exp["recover_goal"],
     )
     p = result.plan
     m = judge_servo(world, system.log, result.status, result.info, q_goal, constrained=True,
@@ -431,6 +435,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     metrics.update(result.recovery.metrics() if result.recovery is not None
                    else {"recovery_status": "not_needed", "recovery_steps": 0,
                          "recovery_motion_rad": 0.0})
+    metrics.update(result.goal_recovery.metrics() if result.goal_recovery is not None
+                   else {"goal_recovery_status": "not_run"})
     perturbation = perturbed_camera(cfg["camera"], seed, draw)[2]
     if perturbation:
         metrics["camera_perturbation"] = perturbation
