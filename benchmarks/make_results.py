@@ -154,9 +154,10 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     plan = sweep(plan_runs)
     # Through pixels: every reading a rendered frame tracked by the AprilTag front end (about
     # 3 min a seed under load: the 1,200 frames of the exploration dominate), two at a time.
-    out["pixels"] = [([PY, _bench("sweep_planning"), "occlusion_demo_pixels", "--seeds", "20",
+    out["pixels"] = [([PY, _bench("sweep_planning"), sc, "--seeds", "20",
                        "--first-seed", str(FRESH), "--jobs", "2", "--out",
-                       str(DATA / "occlusion_demo_pixels.json")], "occlusion_demo_pixels.json")]
+                       str(DATA / f"{sc}.json")], f"{sc}.json")
+                     for sc in ("occlusion_demo_pixels", "occlusion_demo_ur5_pixels")]
     out["planning_more"] = sweep(more)
     # Starts inside a margin: the camera's intrinsics and mount perturbed per seed (sim side),
     # the flagship and planning_wam4 on 20 fresh seeds; no planner comparisons (time).

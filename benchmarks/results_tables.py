@@ -7,6 +7,7 @@ goes between the ``<!-- table:NAME -->`` markers. Nothing here runs an experimen
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -411,12 +412,15 @@ def perturbed_camera() -> str:
     return table(head, rows)
 
 
-@renderer("pixels_planning")
-def pixels_planning() -> str:
-    x = load("occlusion_demo_pixels.json")
+def _pixels_block(name: str) -> str:
+    """A pixel flagship's sweep: its planning row, what the recoveries did, the image errors."""
+    x = load(name)
+    if x is None:
+        return "(not run)\n"
     c = next(iter(x["conditions"].values()))
     s, per = c["summary"], c["per_seed"]
-    rows = [_plan_row(f"`occlusion_demo_pixels`, seeds {seeds_label(x['seeds'])}", s, per)]
+    sc = name.removesuffix(".json")
+    rows = [_plan_row(f"`{sc}`, seeds {seeds_label(x['seeds'])}", s, per)]
     ms = list(per.values())
     med_err = med(m.get("pixel_error_median_px") for m in ms)
     worst = max((m.get("pixel_error_max_px") or 0.0) for m in ms)
@@ -424,12 +428,27 @@ def pixels_planning() -> str:
     lost = sum(m.get("image_lost_points") or 0 for m in ms)
     frames = sum(m.get("pixel_frames") or 0 for m in ms)
     backends = sorted({str(m.get("pixel_renderer")) for m in ms})
+    starts = Counter(str(m.get("recovery_status", "not recorded")) for m in ms)
+    goals = Counter(str(m.get("goal_recovery_status", "not recorded")) for m in ms)
+    won = sum(1 for m in ms if m.get("goal_recovery_status") == "recovered" and m["success"])
     return (table(_PLAN_HEAD, rows)
             + f"\nEvery reading of these runs is a rendered frame ({frames} frames, renderer "
               f"{', '.join(backends)}) tracked by the AprilTag front end: tracked points a "
               f"median {fmt(med_err, 3)} px from their true projections (the seeds' medians' "
               f"median; largest {fmt(worst, 2)} px), {outl} tracked point-steps more than 3 px "
-              f"off (image-born outliers), {lost} point-steps lost while visible.\n")
+              f"off (image-born outliers), {lost} point-steps lost while visible. Starts: "
+              f"{statuses(dict(starts))}; goal estimates: {statuses(dict(goals))} "
+              f"({won} of the recovered goals reached).\n")
+
+
+@renderer("pixels_planning")
+def pixels_planning() -> str:
+    return _pixels_block("occlusion_demo_pixels.json")
+
+
+@renderer("pixels_planning_ur5")
+def pixels_planning_ur5() -> str:
+    return _pixels_block("occlusion_demo_ur5_pixels.json")
 
 
 def _oracle_beside_ours(u: dict[str, Any]) -> str:
