@@ -50,6 +50,7 @@ def test_e9_wam4_goes_round_where_the_direct_servo_covers_the_target(tmp_path):
     pinv = m["baselines"]["direct gm+pinv"]
     assert pinv["occluded_steps"] > 0 and pinv["min_occlusion_margin_px"] < 0.0
     assert isinstance(m["direct_servo_occluded"], bool)
+    assert m["goal_recovery_status"] == "not_run"  # off by default
     # The comparisons ran on the same problem and report success and time.
     oracle, single = m["baselines"]["oracle rrtconnect"], m["baselines"]["uvsrrt"]
     assert oracle["solved"] and oracle["planning_time_s"] > 0
@@ -161,6 +162,7 @@ def test_refused_goals_are_counted_per_filter(monkeypatch):
         ({"tree_axes": [0, 1, 2]}, "experiment.tree_axes must name two joints"),
         ({"time_limit": 0.0}, "experiment.time_limit must be > 0"),
         ({"known_goal": 1}, "experiment.known_goal must be of type bool"),
+        ({"recover_goal": "yes"}, "experiment.recover_goal must be of type bool"),
     ],
 )
 def test_bad_experiment_settings_name_the_key(experiment, match):
@@ -176,3 +178,9 @@ def test_experiment_defaults_are_the_planner_settings_of_the_runner():
     assert exp["baselines"] == ["rrtconnect", "uvsrrt"]
     assert exp["solvable_goals"] and exp["goal_obstacle_in_view"]
     assert exp["tree_axes"] == []
+    assert exp["recover_start"] and not exp["recover_goal"]
+
+
+@pytest.mark.parametrize("scenario", ["occlusion_demo_pixels", "occlusion_demo_ur5_pixels"])
+def test_the_pixel_flagships_recover_goal_estimates(scenario):
+    assert experiment_settings(load_scenario(scenario))["recover_goal"]
