@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import json
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -179,16 +180,26 @@ def format_summary(label: str, s: dict[str, Any]) -> str:
 
 
 def sweep(scenario: str, overrides: Sequence[str], seeds: Sequence[int],
-          jobs: int) -> dict[int, dict[str, Any]]:
+          jobs: int, partial: Path | None = None) -> dict[int, dict[str, Any]]:
+    """Every seed's metrics; with ``partial``, the seeds done so far are written there as each
+    one ends (a sweep of minutes-long runs that is cut short keeps what it finished)."""
     per_seed: dict[int, dict[str, Any]] = {}
+
+    def done(seed: int, m: dict[str, Any]) -> None:
+        per_seed[seed] = m
+        print(f"  done seed {seed}: {m['status']} (success {m['success']})", file=sys.stderr,
+              flush=True)
+        if partial is not None:
+            partial.write_text(json.dumps(jsonable(dict(sorted(per_seed.items()))), indent=1))
+
     if jobs == 1:
         for s in seeds:
-            per_seed[s] = run_seed(scenario, overrides, s)
+            done(s, run_seed(scenario, overrides, s))
     else:
         with concurrent.futures.ProcessPoolExecutor(jobs) as pool:
             futures = {pool.submit(run_seed, scenario, list(overrides), s): s for s in seeds}
             for fut in concurrent.futures.as_completed(futures):
-                per_seed[futures[fut]] = fut.result()
+                done(futures[fut], fut.result())
     return dict(sorted(per_seed.items()))
 
 
@@ -216,7 +227,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                               "conditions": {}}
     for label, overrides in conditions.items():
         t0 = time.perf_counter()
-        per_seed = sweep(args.scenario, overrides, seeds, args.jobs)
+        partial = (None if args.out is None
+                   else args.out.with_name(args.out.stem + ".partial.json"))
+        per_seed = sweep(args.scenario, overrides, seeds, args.jobs, partial)
         wall = time.perf_counter() - t0
         s = summary(per_seed, cfg["controller"]["zeta_fov"])
         print(format_summary(f"{cfg['name']}, {label} ({wall:.0f} s)", s))
