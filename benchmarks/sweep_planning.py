@@ -247,6 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                        "summary": s, "per_seed": per_seed}
     if args.out is not None:
         args.out.write_text(json.dumps(jsonable(report), indent=2) + "\n")
+        args.out.with_name(args.out.stem + ".partial.json").unlink(missing_ok=True)
     return 0
 
 
