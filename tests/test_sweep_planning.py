@@ -20,6 +20,6 @@ def test_a_sweep_writes_each_finished_seed_to_its_partial_file(tmp_path, monkeyp
 
     monkeypatch.setattr(sweep_planning, "run_seed", fake_run_seed)
     out = sweep_planning.sweep("planning_wam4", [], [5, 6, 7], jobs=1, partial=partial)
-    assert list(out) == [5, 6, 7] and out[6]["success"] is False
+    assert list(out) == [5, 6, 7] and out[7]["success"] is False
     assert [sorted(int(k) for k in s) for s in seen] == [[], [5], [5, 6]]
     assert sorted(int(k) for k in json.loads(partial.read_text())) == [5, 6, 7]
