@@ -86,6 +86,21 @@ def test_a_safe_goal_is_not_moved(world, space):
     np.testing.assert_array_equal(rec.q_goal, q_goal)
 
 
+def test_a_goal_image_that_passes_is_recovered_when_the_state_is_predicted_unsafe(world, space):
+    # The goal image is a safe one, but the estimate's own predicted image is not: the
+    # planner's validity check of the goal state would refuse it.
+    s_goal = world.target_features(world.q_goal)
+    for q in np.random.default_rng(5).uniform(-0.9, 0.9, (4000, 3)):
+        if space.check_image(s_goal, q).valid and space.check(q).reason in ("fov", "vov"):
+            break
+    else:
+        raise AssertionError("no such state in the test world")
+    rec = recover_goal(space, q, s_goal, rng=0)
+    assert rec.status != "not_needed" and rec.reason in ("fov", "vov")
+    if rec.status == "recovered":
+        assert space.check(rec.q_goal).valid
+
+
 def test_a_goal_deep_inside_with_a_tiny_radius_is_unrecoverable(world, space):
     q_goal = _goal(world, space, -40.0, -10.0)
     rec = recover_goal(space, q_goal, world.target_features(q_goal),

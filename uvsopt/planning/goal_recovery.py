@@ -161,8 +161,8 @@ def recover_goal(
     Returns
     -------
     GoalRecovery
-        ``"not_needed"`` when the goal image passes the planner's check at the estimate (the
-        plan goes to the estimate), ``"recovered"`` with the safe state, or
+        ``"not_needed"`` when the goal image and the estimate's predicted image pass the
+        planner's check at the estimate (the plan goes to the estimate), ``"recovered"`` with the safe state, or
         ``"unrecoverable"`` (``q_goal`` is then the estimate).
 
     Examples
@@ -180,7 +180,12 @@ def recover_goal(
     q_est = as_array(q_estimate, "q_estimate", shape=(N,))
     s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
     rng = np.random.default_rng(rng)
+    # The planner refuses a goal whose image fails the check with the obstacles predicted at
+    # the estimate, and also a goal state whose own predicted features fail it (OMPL checks
+    # the goal tree's root): both must pass.
     first = space.check_image(s_goal, q_est)
+    if first.valid:
+        first = space.check(q_est)
 
     def done(status: str, q: Array, candidates: int) -> GoalRecovery:
         pred = space.predictor.predict(q)
