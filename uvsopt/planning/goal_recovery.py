@@ -162,8 +162,8 @@ def recover_goal(
     -------
     GoalRecovery
         ``"not_needed"`` when the goal image and the estimate's predicted image pass the
-        planner's check at the estimate (the plan goes to the estimate), ``"recovered"`` with the safe state, or
-        ``"unrecoverable"`` (``q_goal`` is then the estimate).
+        planner's check at the estimate (the plan goes to the estimate), ``"recovered"`` with
+        the safe state, or ``"unrecoverable"`` (``q_goal`` is then the estimate).
 
     Examples
     --------
