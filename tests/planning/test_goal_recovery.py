@@ -110,7 +110,11 @@ def test_a_goal_deep_inside_with_a_tiny_radius_is_unrecoverable(world, space):
 
 
 def test_plan_with_goal_recovery_plans_where_plan_refuses(world, problem, space):
-    q_goal = _goal(world, space, 2.0, 8.0)
+    # deeper inside the 10 px occlusion margin than the planner's own goal-side tolerance,
+    # which plans a goal at most GOAL_TOLERANCE_PX inside through its nearest free state
+    from uvsopt.planning.goal_side import GOAL_TOLERANCE_PX
+
+    q_goal = _goal(world, space, 1.0, 10.0 - GOAL_TOLERANCE_PX - 0.5)
     s_goal = world.target_features(q_goal)
     refused = plan(problem, world.q_start, s_goal, FAST, rng=0, space=space)
     assert refused.status == "invalid_goal"
@@ -132,9 +136,12 @@ def test_plan_with_goal_recovery_on_a_safe_goal_is_plan(world, problem, space):
 
 
 def test_plan_and_servo_recovers_the_goal_only_when_asked(world, toy_arm, problem, space):
-    # A goal image 2-8 px from the obstacle: the servo cannot reach it inside the 10 px margin,
-    # but it gets there round the triangle and stops at the margin, never occluding.
-    q_goal = _goal(world, space, 2.0, 8.0)
+    # A goal image 1-5.5 px from the obstacle (deeper inside the 10 px margin than the
+    # planner's goal-side tolerance): the servo cannot reach it inside the margin, but it gets
+    # there round the triangle and stops at the margin, never occluding.
+    from uvsopt.planning.goal_side import GOAL_TOLERANCE_PX
+
+    q_goal = _goal(world, space, 1.0, 10.0 - GOAL_TOLERANCE_PX - 0.5)
     s_goal = world.target_features(q_goal)
     dt, do = world.clean
 
