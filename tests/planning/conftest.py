@@ -18,6 +18,8 @@ import pytest
 
 from uvsopt.constraints import violations
 from uvsopt.memory import VisualMotorDatabase
+from uvsopt.planning import UVSPlannerSettings, VisualMotorSpace
+from uvsopt.problem import VisualMotorProblem
 
 IMAGE = (640.0, 480.0)
 LOWER = np.array([-1.0, -1.0, -1.0])
@@ -161,3 +163,16 @@ class ToyArm:
 def toy_arm(world: World):
     """``toy_arm(q, seed=0, band=False)``: the world's arm and camera at joints ``q``."""
     return lambda q, seed=0, band=False: ToyArm(world, q, seed, band)
+
+
+@pytest.fixture(scope="module")
+def problem(world: World) -> VisualMotorProblem:
+    """The clean world as a planning problem (target, triangle, joint box, image)."""
+    dt, do = world.clean
+    return VisualMotorProblem(dt, [do], world.lower, world.upper, world.image)
+
+
+@pytest.fixture(scope="module")
+def space(problem: VisualMotorProblem) -> VisualMotorSpace:
+    """The planner's space on ``problem`` with the tests' small neighbourhoods (K = 30)."""
+    return VisualMotorSpace.from_problem(problem, UVSPlannerSettings(k=30))

@@ -8,7 +8,7 @@ import pytest
 
 from uvsopt.control.qp import QPSettings
 from uvsopt.errors import InputError, InputTypeError
-from uvsopt.planning import UVSPlannerSettings, VisualMotorSpace, plan
+from uvsopt.planning import UVSPlannerSettings, plan
 from uvsopt.planning.follow import plan_and_servo
 from uvsopt.planning.goal_recovery import (
     GoalRecoverySettings,
@@ -19,17 +19,6 @@ from uvsopt.problem import VisualMotorProblem
 
 FAST = UVSPlannerSettings(k=30)
 QP = QPSettings(lam=0.3, dq_max=0.05)
-
-
-@pytest.fixture(scope="module")
-def problem(world):
-    dt, do = world.clean
-    return VisualMotorProblem(dt, [do], world.lower, world.upper, world.image)
-
-
-@pytest.fixture(scope="module")
-def space(problem):
-    return VisualMotorSpace.from_problem(problem, FAST)
 
 
 def _goal(world, space, lo, hi, seed=0):

@@ -18,17 +18,6 @@ FAST = UVSPlannerSettings(k=30)
 QP = QPSettings(lam=0.3, dq_max=0.05)
 
 
-@pytest.fixture(scope="module")
-def problem(world):
-    dt, do = world.clean
-    return VisualMotorProblem(dt, [do], world.lower, world.upper, world.image)
-
-
-@pytest.fixture(scope="module")
-def space(problem):
-    return VisualMotorSpace.from_problem(problem, FAST)
-
-
 def _start(space, lo, hi, seed=0):
     """A joint vector whose predicted occlusion margin lies in [lo, hi) px (target outside)."""
     for q in np.random.default_rng(seed).uniform(-0.7, 0.7, (4000, 3)):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.trifocal.features import (
@@ -23,13 +24,8 @@ EYE = np.eye(3)
 
 
 def rotation(axis_angle) -> np.ndarray:
-    v = np.asarray(axis_angle, float)
-    theta = np.linalg.norm(v)
-    if theta == 0:
-        return np.eye(3)
-    k = v / theta
-    S = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * S + (1 - np.cos(theta)) * S @ S
+    """The rotation matrix of a rotation vector (SciPy's, independent of the package)."""
+    return Rotation.from_rotvec(np.asarray(axis_angle, float)).as_matrix()
 
 
 def rz(phi: float) -> np.ndarray:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from uvsopt.control.law import image_error_rms
 from uvsopt.errors import InputError, InputTypeError
@@ -29,14 +30,9 @@ from uvsopt.trifocal.tensor import tensor_from_cameras, tensor_to_vector
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 
 
-def rotation(r) -> np.ndarray:
-    r = np.asarray(r, float)
-    theta = np.linalg.norm(r)
-    if theta == 0:
-        return np.eye(3)
-    k = r / theta
-    S = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * S + (1 - np.cos(theta)) * S @ S
+def rotation(axis_angle) -> np.ndarray:
+    """The rotation matrix of a rotation vector (SciPy's, independent of the package)."""
+    return Rotation.from_rotvec(np.asarray(axis_angle, float)).as_matrix()
 
 
 def camera(q) -> np.ndarray:
