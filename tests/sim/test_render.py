@@ -17,7 +17,6 @@ from uvsopt.sim.render import (
 BG = np.array(RenderStyle().background)
 TARGET = np.array(RenderStyle().target_colour)
 OBST = np.array(RenderStyle().obstacle_colour)
-SIMILAR = (10, 205, 240)  # every channel within the tracker's default tolerance (40) of TARGET
 NO_DOTS = np.zeros((0, 2))
 
 

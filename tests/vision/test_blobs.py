@@ -14,10 +14,8 @@ from uvsopt.sim.render import (
 )
 from uvsopt.vision.blobs import BlobTracker, BlobTrackerSettings, detect_blobs
 
-BG = np.array(RenderStyle().background)
-TARGET = np.array(RenderStyle().target_colour)
-OBST = np.array(RenderStyle().obstacle_colour)
-SIMILAR = (10, 205, 240)  # every channel within the tracker's default tolerance (40) of TARGET
+# Every channel within the tracker's default tolerance (40) of the target's colour.
+SIMILAR = (10, 205, 240)
 NO_DOTS = np.zeros((0, 2))
 
 
@@ -28,9 +26,6 @@ def square(cx: float, cy: float, half: float) -> np.ndarray:
     )
 
 
-def coverage(img: np.ndarray, colour: np.ndarray) -> np.ndarray:
-    """Per-pixel fraction of ``colour`` over the background, read from the green channel."""
-    return (img[..., 1].astype(float) - BG[1]) / (colour[1] - BG[1])
 
 
 
