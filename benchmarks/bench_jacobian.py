@@ -260,13 +260,16 @@ def _result(name, value, unit, baseline, baseline_value, smaller_is_better=True)
 
 def run_benchmark(quick: bool) -> list[dict]:
     trials = 20 if quick else 100
-    slow_trials = 5 if quick else 20
+    slow_trials = 2 if quick else 20
+    # Peers that cost 10-100 ms a query run fewer trials (scikit-learn's always; statsmodels'
+    # too in the quick mode, which only checks that the comparison runs).
+    slow = ("sklearn", "statsmodels") if quick else ("sklearn",)
     nb = make_neighbourhoods(max(trials, 1000), seed=1)
     cases = outlier_cases(nb, (0.3,), seed=2)
     results = []
     table = {}
     for name, fn in PEERS.items():
-        n = slow_trials if name.startswith("sklearn") else trials
+        n = slow_trials if name.startswith(slow) else trials
         table[name] = evaluate(name, fn, nb, cases, n)
     ours = table["uvsopt GM point-wise (K+1)"]
 
