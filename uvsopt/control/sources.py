@@ -18,6 +18,7 @@ from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.control.protocols import Arm, Camera
 from uvsopt.errors import InputError
 from uvsopt.estimation.jacobian import MODELS, broyden_update, orthogonal_jacobian
+from uvsopt.estimation.locality import LOCALITIES
 from uvsopt.estimation.outliers import local_estimate
 
 __all__ = [
@@ -140,6 +141,13 @@ class MemorySource:
     model : str
         Neighbourhood model of the fit (``"linear"``, ``"auto"``, ``"quadratic"``; see
         :func:`uvsopt.estimation.jacobian.robust_jacobian`).
+    locality : {"adaptive", "fixed"}
+        How many of the K neighbours the first-order fit uses per point
+        (:func:`uvsopt.estimation.outliers.local_estimate`): ``"adaptive"`` fits the nearest
+        half or quarter of the inlier rows where cross-validation finds the map curved across
+        the K nearest (a sparse memory), ``"fixed"`` all of them. It applies to
+        ``model="linear"`` with a robust estimator; the other models and least squares always
+        use all rows.
     """
 
     def __init__(
@@ -152,6 +160,7 @@ class MemorySource:
         grow: bool = True,
         replacement: str | None = None,
         model: str = "linear",
+        locality: str = "adaptive",
     ) -> None:
         self.target_db = target_db
         self.obstacle_dbs = tuple(obstacle_dbs)
@@ -160,6 +169,7 @@ class MemorySource:
         self.grow = grow
         self.replacement = replacement
         self.model = check_choice(model, "model", MODELS)
+        self.locality = check_choice(locality, "locality", LOCALITIES)
         self._sizes = (target_db.n_features, *(db.n_features for db in self.obstacle_dbs))
         self._last_J: list[Array | None] = [None] * len(self._sizes)
         self._last_s: list[Array | None] = [None] * len(self._sizes)
@@ -172,6 +182,8 @@ class MemorySource:
     def _fits(self, q: Array, readings: list[Array | None]) -> list[Any]:
         """One LocalEstimate-like (J, s, outlier_points, status) per memory."""
         kw: dict[str, Any] = {"model": self.model}
+        if self.model == "linear" and self.estimator != "ls":
+            kw["locality"] = self.locality
         if self.replacement is not None:
             kw["replacement"] = self.replacement
         dbs = (self.target_db, *self.obstacle_dbs)

@@ -45,6 +45,7 @@ from uvsopt.estimation.jacobian import (
     masked_median,
     resolve_model,
 )
+from uvsopt.estimation.locality import LOCALITIES, adapt_locality
 
 __all__ = ["LocalEstimate", "BatchEstimate", "PointNeighbourhoodEstimate", "local_estimate",
            "local_estimate_batch", "point_neighbourhoods", "local_estimate_per_point"]
@@ -215,9 +216,11 @@ def _local(
     replacement: str,
     pointwise: bool,
     fit_kwargs: dict[str, Any],
+    locality: str = "fixed",
 ) -> _Local:
     """The batched K+1 fit and replacement; shapes as in :func:`local_estimate_batch`."""
     check_choice(replacement, "replacement", REPLACEMENTS)
+    check_choice(locality, "locality", LOCALITIES)
     unknown = set(fit_kwargs) - {"max_iter", "tol", "sigma_update", "init", "refine", "model"}
     if unknown:
         raise InputError(
@@ -229,13 +232,29 @@ def _local(
     check_choice(model, "model", MODELS)
     est, settings = fit_settings(estimator, **fit_kwargs)
     model = resolve_model(model, est)
+    if locality == "adaptive" and model != "linear":
+        raise InputError(
+            f"locality='adaptive' adapts the first-order fit; model must be 'linear', got "
+            f"{model!r}"
+        )
     B, K, N = Q_nb.shape
     M = S_nb.shape[-1]
     dq, X, Yt, valid = _affine_problem(Q, S, Q_nb, S_nb, pointwise)
     m, d = Yt.shape[1], Yt.shape[2]
     sol, X = _fit_model(X, Yt, valid, est, settings, model, N)
-    J = coef_to_jacobian(sol.coef, N)  # (B, M, N)
-    failed = np.isnan(sol.coef[:, :, 0, 0])  # (B, m)
+    coef, inliers, use = sol.coef, sol.inliers, sol.inliers
+    adapted = None
+    if locality == "adaptive" and est.robust:
+        loc = adapt_locality(X, Yt, sol.inliers, sol.coef, None if S is None else K)
+        adapted = loc.chosen > 0  # (B, m)
+        if adapted.any():
+            coef, use = loc.coef, loc.rows
+            if S is not None:
+                inliers = sol.inliers.copy()
+                inliers[:, :, K] = np.where(adapted, ~loc.query_outlier & valid[:, :, K],
+                                            sol.inliers[:, :, K])
+    J = coef_to_jacobian(coef, N)  # (B, M, N)
+    failed = np.isnan(coef[:, :, 0, 0])  # (B, m)
 
     if S is None:
         need = ~failed
@@ -244,7 +263,7 @@ def _local(
     else:
         query_nan = ~valid[:, :, K]
         # A failed fit labels nothing: its point keeps its reading (NaN if it had none).
-        query_out = np.where(failed, query_nan, ~sol.inliers[:, :, K])
+        query_out = np.where(failed, query_nan, ~inliers[:, :, K])
         need = query_out & ~failed
         s_out = S.copy()
     redo = np.flatnonzero(need.any(axis=1))  # only the queries with something to replace
@@ -252,16 +271,16 @@ def _local(
         if replacement == "transfer":
             # s_k moved to q along the fitted model: s_k + J (q - q_k) (first order), minus
             # the second-order terms too where the model carries them.
-            coef = sol.coef[redo]  # (b, m, P, d), a copy: its offset row is left out
-            coef[:, :, N, :] = 0.0
-            P = coef.shape[2]
-            moved = X[redo, :K] @ coef.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
+            c_r = coef[redo]  # (b, m, P, d), a copy: its offset row is left out
+            c_r[:, :, N, :] = 0.0
+            P = c_r.shape[2]
+            moved = X[redo, :K] @ c_r.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
             cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]
         cand = cand.reshape(redo.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
-        use = np.broadcast_to(sol.inliers[redo, :, None, :K], cand.shape)
-        repl = masked_median(cand, use).reshape(redo.size, M)  # NaN: no inlier neighbour
+        rows = np.broadcast_to(use[redo, :, None, :K], cand.shape)
+        repl = masked_median(cand, rows).reshape(redo.size, M)  # NaN: no inlier neighbour
         coords = np.repeat(need[redo], d, axis=1)
         s_sub = s_out[redo]
         s_sub[coords] = repl[coords]
@@ -270,7 +289,11 @@ def _local(
         outlier_points = query_out
     else:
         outlier_points = np.repeat(query_out, M // 2, axis=1)
-    return _Local(J, s_out, outlier_points, sol.weights, sol.inliers, sol.sigma, sol.n_iter,
+    weights = sol.weights
+    if inliers is not sol.inliers:  # the query's label changed with the locality
+        weights = weights.copy()
+        weights[:, :, K] = np.where(adapted, inliers[:, :, K], weights[:, :, K])
+    return _Local(J, s_out, outlier_points, weights, inliers, sol.sigma, sol.n_iter,
                   sol.status)
 
 
@@ -283,6 +306,7 @@ def local_estimate(
     estimator: Any = "gm",
     replacement: str = "transfer",
     pointwise: bool = True,
+    locality: str = "fixed",
     **fit_kwargs: Any,
 ) -> LocalEstimate:
     """Robust Jacobian at ``q``, outlier labels of the query's points, and their replacement.
@@ -304,6 +328,12 @@ def local_estimate(
         Robust location that replaces an outlier point of the query.
     pointwise : bool
         Point-wise fit (labels each point; M must be even). Otherwise one label per sample.
+    locality : {"fixed", "adaptive"}
+        ``"fixed"``: every point's fit uses all its inlier rows. ``"adaptive"`` (first-order
+        model, robust estimators): per point, the half or the quarter of the inlier rows
+        nearest the query where cross-validation says the map is curved across the
+        neighbourhood (:mod:`uvsopt.estimation.locality`); the query's point is then labelled
+        from that fit. On nearly linear neighbourhoods the result is the fixed one.
     **fit_kwargs
         ``max_iter``, ``tol``, ``sigma_update``, ``init``, ``refine`` and ``model`` of the fit
         (see :func:`~uvsopt.estimation.jacobian.robust_jacobian`). Here ``model`` defaults to
@@ -334,7 +364,8 @@ def local_estimate(
     s_nb = as_array(s_nb, "s_nb", shape=(q_nb.shape[0], None), allow_nan=True)
     S = None if s is None else as_array(s, "s", shape=(s_nb.shape[1],), allow_nan=True)[None]
     loc = _local(q[None], S, q_nb[None], s_nb[None], estimator=estimator,
-                 replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs)
+                 replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs,
+                 locality=locality)
     weights, inliers = loc.weights[0].T, loc.inliers[0].T
     sigma: float | NDArray[np.float64] = loc.sigma[0]
     if not pointwise:
@@ -559,6 +590,7 @@ def local_estimate_batch(
     estimator: Any = "gm",
     replacement: str = "transfer",
     pointwise: bool = True,
+    locality: str = "fixed",
     **fit_kwargs: Any,
 ) -> BatchEstimate:
     """:func:`local_estimate` at B queries at once, vectorised; the same numbers as a loop.
@@ -573,7 +605,7 @@ def local_estimate_batch(
         Each query's K neighbours' joints.
     S_nb : array_like, shape (B, K, M)
         Their features.
-    estimator, replacement, pointwise, **fit_kwargs
+    estimator, replacement, pointwise, locality, **fit_kwargs
         As in :func:`local_estimate`.
 
     Returns
@@ -588,7 +620,7 @@ def local_estimate_batch(
     S_arr = None if S is None else as_array(S, "S", shape=(B, S_nb.shape[2]), allow_nan=True)
     return estimate_in_chunks(
         Q, S_arr, lambda i, j: (Q_nb[i:j], S_nb[i:j]), t0=t0, estimator=estimator,
-        replacement=replacement, pointwise=pointwise, **fit_kwargs,
+        replacement=replacement, pointwise=pointwise, locality=locality, **fit_kwargs,
     )
 
 
@@ -601,6 +633,7 @@ def estimate_in_chunks(
     estimator: Any = "gm",
     replacement: str = "transfer",
     pointwise: bool = True,
+    locality: str = "fixed",
     **fit_kwargs: Any,
 ) -> BatchEstimate:
     """:func:`local_estimate_batch` on checked arrays, fetching the neighbours chunk by chunk.
@@ -615,7 +648,8 @@ def estimate_in_chunks(
         j = min(i + CHUNK, Q.shape[0])
         Q_nb, S_nb = neighbours(i, j)
         loc = _local(Q[i:j], None if S is None else S[i:j], Q_nb, S_nb, estimator=estimator,
-                     replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs)
+                     replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs,
+                     locality=locality)
         parts.append((loc.J, loc.s, loc.outlier_points, loc.status))
     J, s, outlier_points, status = (
         parts[0] if len(parts) == 1 else [np.concatenate(a) for a in zip(*parts, strict=True)]
