@@ -2,14 +2,15 @@
 
     git worktree add /tmp/old <commit>
     python benchmarks/compare_estimate_speed.py /tmp/old [--new .] [--also /tmp/mid]
-        [--queries 50] [--rounds 5]
+        [--queries 50] [--rounds 5] [--refit]
 
 The neighbourhoods are those of E5 (``outlier_replacement``, ±0.1 rad, K = 100, seed 1000),
 built once with the new checkout's simulator. Then each checkout's ``uvsopt.estimation`` is
 imported in turn (the other one's modules dropped) and timed, alternating round by round so both
 see the same machine load; CPU time, the best round of each. Reported: ms per query and queries
 per second of the batch, for the old checkout's default, the new one's default and the new one
-with ``model="auto"``, and the ratios to the old default. ``--also`` adds further checkouts
+with ``model="auto"`` (and with ``--refit``, ``curvature="refit"``, the servo memory's default),
+and the ratios to the old default. ``--also`` adds further checkouts
 (e.g. an intermediate commit), each timed with ``model="auto"``.
 """
 
@@ -69,11 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--also", type=Path, action="append", default=[],
                    help="another checkout to time with model='auto' (repeatable)")
+    p.add_argument("--refit", action="store_true",
+                   help="also time the new checkout with curvature='refit'")
     args = p.parse_args(argv)
     nbs = neighbourhoods(args.new, args.queries)
     mods = {"old": _load(args.old), "new": _load(args.new)}
     cases = {"old default": ("old", {}), "new default": ("new", {}),
              "new model=auto": ("new", {"model": "auto"})}
+    if args.refit:  # the servo's memory default: the first-order fit with the curvature refit
+        cases["new curvature=refit"] = ("new", {"curvature": "refit"})
     for i, root in enumerate(args.also):
         mods[f"also{i}"] = _load(root)
         cases[f"{root.name} model=auto"] = (f"also{i}", {"model": "auto"})

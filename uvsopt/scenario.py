@@ -126,7 +126,7 @@ SCHEMA: dict[str, Any] = {
         "min_step": 0.01,
         "estimator": "gm",
         "model": "linear",
-        "locality": "adaptive",
+        "curvature": "refit",
         "k": 100,
         "grow": True,
         "variants": [""],

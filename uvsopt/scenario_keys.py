@@ -91,9 +91,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "controller.model": ("", "neighbourhood model of the memory's robust fit: `linear` (first "
                          "order), `auto` (second order where rows suffice, order chosen per "
                          "point by cross-validation), `quadratic`"),
-    "controller.locality": ("", "rows of the first-order fit per point: `adaptive` (the nearest "
-                            "half or quarter of the K where cross-validation finds the map "
-                            "curved) or `fixed` (all K)"),
+    "controller.curvature": ("", "first-order fit (`controller.model = \"linear\"`): `refit` "
+                             "(its inliers refitted by second-order least squares, kept per "
+                             "point where leave-one-out error is smaller) or `none`"),
     "controller.grow": ("", "append every reading to the memory"),
     "controller.variants": ("", "`<jacobian>+<law>` runs on the same seed, e.g. `gm+qp`, `ls+qp`"),
     "controller.mu": ("px^2/rad^2", "QP damping of the joint step"),

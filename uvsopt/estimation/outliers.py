@@ -45,7 +45,7 @@ from uvsopt.estimation.jacobian import (
     masked_median,
     resolve_model,
 )
-from uvsopt.estimation.locality import LOCALITIES, adapt_locality
+from uvsopt.estimation.refit import CURVATURE, curvature_refit
 
 __all__ = ["LocalEstimate", "BatchEstimate", "PointNeighbourhoodEstimate", "local_estimate",
            "local_estimate_batch", "point_neighbourhoods", "local_estimate_per_point"]
@@ -216,11 +216,11 @@ def _local(
     replacement: str,
     pointwise: bool,
     fit_kwargs: dict[str, Any],
-    locality: str = "fixed",
+    curvature: str = "none",
 ) -> _Local:
     """The batched K+1 fit and replacement; shapes as in :func:`local_estimate_batch`."""
     check_choice(replacement, "replacement", REPLACEMENTS)
-    check_choice(locality, "locality", LOCALITIES)
+    check_choice(curvature, "curvature", CURVATURE)
     unknown = set(fit_kwargs) - {"max_iter", "tol", "sigma_update", "init", "refine", "model"}
     if unknown:
         raise InputError(
@@ -232,9 +232,9 @@ def _local(
     check_choice(model, "model", MODELS)
     est, settings = fit_settings(estimator, **fit_kwargs)
     model = resolve_model(model, est)
-    if locality == "adaptive" and model != "linear":
+    if curvature == "refit" and model != "linear":
         raise InputError(
-            f"locality='adaptive' adapts the first-order fit; model must be 'linear', got "
+            f"curvature='refit' refits a first-order fit; model must be 'linear', got "
             f"{model!r}"
         )
     B, K, N = Q_nb.shape
@@ -242,16 +242,14 @@ def _local(
     dq, X, Yt, valid = _affine_problem(Q, S, Q_nb, S_nb, pointwise)
     m, d = Yt.shape[1], Yt.shape[2]
     sol, X = _fit_model(X, Yt, valid, est, settings, model, N)
-    coef, inliers, use = sol.coef, sol.inliers, sol.inliers
-    adapted = None
-    if locality == "adaptive" and est.robust:
-        loc = adapt_locality(X, Yt, sol.inliers, sol.coef, None if S is None else K)
-        adapted = loc.chosen > 0  # (B, m)
-        if adapted.any():
-            coef, use = loc.coef, loc.rows
+    coef, inliers, adapted, ref = sol.coef, sol.inliers, None, None
+    if curvature == "refit" and est.robust:
+        ref = curvature_refit(X, Yt, sol.inliers, sol.coef, None if S is None else K)
+        if ref.second.any():
+            coef, adapted = ref.coef, ref.second
             if S is not None:
                 inliers = sol.inliers.copy()
-                inliers[:, :, K] = np.where(adapted, ~loc.query_outlier & valid[:, :, K],
+                inliers[:, :, K] = np.where(adapted, ~ref.query_outlier & valid[:, :, K],
                                             sol.inliers[:, :, K])
     J = coef_to_jacobian(coef, N)  # (B, M, N)
     failed = np.isnan(coef[:, :, 0, 0])  # (B, m)
@@ -275,11 +273,15 @@ def _local(
             c_r[:, :, N, :] = 0.0
             P = c_r.shape[2]
             moved = X[redo, :K] @ c_r.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
+            if adapted is not None and ref is not None:
+                # where the second-order refit was kept: its own prediction of the rows
+                am = ref.moved(redo, K).transpose(0, 3, 1, 2).reshape(redo.size, K, M)
+                moved = np.where(np.repeat(adapted[redo], d, axis=1)[:, None, :], am, moved)
             cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]
         cand = cand.reshape(redo.size, K, m, d).transpose(0, 2, 3, 1)  # (b, m, d, K)
-        rows = np.broadcast_to(use[redo, :, None, :K], cand.shape)
+        rows = np.broadcast_to(sol.inliers[redo, :, None, :K], cand.shape)
         repl = masked_median(cand, rows).reshape(redo.size, M)  # NaN: no inlier neighbour
         coords = np.repeat(need[redo], d, axis=1)
         s_sub = s_out[redo]
@@ -290,7 +292,7 @@ def _local(
     else:
         outlier_points = np.repeat(query_out, M // 2, axis=1)
     weights = sol.weights
-    if inliers is not sol.inliers:  # the query's label changed with the locality
+    if inliers is not sol.inliers:  # the query's label changed with the refit
         weights = weights.copy()
         weights[:, :, K] = np.where(adapted, inliers[:, :, K], weights[:, :, K])
     return _Local(J, s_out, outlier_points, weights, inliers, sol.sigma, sol.n_iter,
@@ -306,7 +308,7 @@ def local_estimate(
     estimator: Any = "gm",
     replacement: str = "transfer",
     pointwise: bool = True,
-    locality: str = "fixed",
+    curvature: str = "none",
     **fit_kwargs: Any,
 ) -> LocalEstimate:
     """Robust Jacobian at ``q``, outlier labels of the query's points, and their replacement.
@@ -328,12 +330,13 @@ def local_estimate(
         Robust location that replaces an outlier point of the query.
     pointwise : bool
         Point-wise fit (labels each point; M must be even). Otherwise one label per sample.
-    locality : {"fixed", "adaptive"}
-        ``"fixed"``: every point's fit uses all its inlier rows. ``"adaptive"`` (first-order
-        model, robust estimators): per point, the half or the quarter of the inlier rows
-        nearest the query where cross-validation says the map is curved across the
-        neighbourhood (:mod:`uvsopt.estimation.locality`); the query's point is then labelled
-        from that fit. On nearly linear neighbourhoods the result is the fixed one.
+    curvature : {"none", "refit"}
+        ``"refit"`` (first-order model, robust estimators): after the robust fit, its inlier
+        rows are refitted by second-order least squares, kept per point where its
+        leave-one-out error is smaller; there the query's point is labelled and replaced from
+        that fit (:mod:`uvsopt.estimation.refit`). On nearly linear neighbourhoods the result
+        is the first-order one; on curved ones most of the accuracy of ``model="auto"`` at
+        a fraction of its extra cost.
     **fit_kwargs
         ``max_iter``, ``tol``, ``sigma_update``, ``init``, ``refine`` and ``model`` of the fit
         (see :func:`~uvsopt.estimation.jacobian.robust_jacobian`). Here ``model`` defaults to
@@ -365,7 +368,7 @@ def local_estimate(
     S = None if s is None else as_array(s, "s", shape=(s_nb.shape[1],), allow_nan=True)[None]
     loc = _local(q[None], S, q_nb[None], s_nb[None], estimator=estimator,
                  replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs,
-                 locality=locality)
+                 curvature=curvature)
     weights, inliers = loc.weights[0].T, loc.inliers[0].T
     sigma: float | NDArray[np.float64] = loc.sigma[0]
     if not pointwise:
@@ -590,7 +593,7 @@ def local_estimate_batch(
     estimator: Any = "gm",
     replacement: str = "transfer",
     pointwise: bool = True,
-    locality: str = "fixed",
+    curvature: str = "none",
     **fit_kwargs: Any,
 ) -> BatchEstimate:
     """:func:`local_estimate` at B queries at once, vectorised; the same numbers as a loop.
@@ -605,7 +608,7 @@ def local_estimate_batch(
         Each query's K neighbours' joints.
     S_nb : array_like, shape (B, K, M)
         Their features.
-    estimator, replacement, pointwise, locality, **fit_kwargs
+    estimator, replacement, pointwise, curvature, **fit_kwargs
         As in :func:`local_estimate`.
 
     Returns
@@ -620,7 +623,7 @@ def local_estimate_batch(
     S_arr = None if S is None else as_array(S, "S", shape=(B, S_nb.shape[2]), allow_nan=True)
     return estimate_in_chunks(
         Q, S_arr, lambda i, j: (Q_nb[i:j], S_nb[i:j]), t0=t0, estimator=estimator,
-        replacement=replacement, pointwise=pointwise, locality=locality, **fit_kwargs,
+        replacement=replacement, pointwise=pointwise, curvature=curvature, **fit_kwargs,
     )
 
 
@@ -633,7 +636,7 @@ def estimate_in_chunks(
     estimator: Any = "gm",
     replacement: str = "transfer",
     pointwise: bool = True,
-    locality: str = "fixed",
+    curvature: str = "none",
     **fit_kwargs: Any,
 ) -> BatchEstimate:
     """:func:`local_estimate_batch` on checked arrays, fetching the neighbours chunk by chunk.
@@ -649,7 +652,7 @@ def estimate_in_chunks(
         Q_nb, S_nb = neighbours(i, j)
         loc = _local(Q[i:j], None if S is None else S[i:j], Q_nb, S_nb, estimator=estimator,
                      replacement=replacement, pointwise=pointwise, fit_kwargs=fit_kwargs,
-                     locality=locality)
+                     curvature=curvature)
         parts.append((loc.J, loc.s, loc.outlier_points, loc.status))
     J, s, outlier_points, status = (
         parts[0] if len(parts) == 1 else [np.concatenate(a) for a in zip(*parts, strict=True)]

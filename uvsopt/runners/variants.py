@@ -25,7 +25,7 @@ from uvsopt.control.loop import (
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.jacobian import MODELS
-from uvsopt.estimation.locality import LOCALITIES
+from uvsopt.estimation.refit import CURVATURE
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.runners.judge import judge_servo
 from uvsopt.runners.timing import loop_timing, timed_system, timing_metrics, watchdog_settings
@@ -130,12 +130,12 @@ def controller_for(
         if ctl["model"] not in MODELS:
             raise ScenarioError(f"controller.model must be one of {list(MODELS)}, got "
                                 f"{ctl['model']!r}")
-        if ctl["locality"] not in LOCALITIES:
-            raise ScenarioError(f"controller.locality must be one of {list(LOCALITIES)}, got "
-                                f"{ctl['locality']!r}")
+        if ctl["curvature"] not in CURVATURE:
+            raise ScenarioError(f"controller.curvature must be one of {list(CURVATURE)}, got "
+                                f"{ctl['curvature']!r}")
         source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
                               estimator=jac, grow=ctl["grow"], model=ctl["model"],
-                              locality=ctl["locality"])
+                              curvature=ctl["curvature"])
     if law_name == "qp":
         servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                         world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
