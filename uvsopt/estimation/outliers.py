@@ -248,9 +248,11 @@ def _local(
         if ref.second.any():
             coef, adapted = ref.coef, ref.second
             if S is not None:
-                inliers = sol.inliers.copy()
-                inliers[:, :, K] = np.where(adapted, ~ref.query_outlier & valid[:, :, K],
-                                            sol.inliers[:, :, K])
+                q_in = np.where(adapted, ~ref.query_outlier & valid[:, :, K],
+                                sol.inliers[:, :, K])
+                if not np.array_equal(q_in, sol.inliers[:, :, K]):
+                    inliers = sol.inliers.copy()
+                    inliers[:, :, K] = q_in
     J = coef_to_jacobian(coef, N)  # (B, M, N)
     failed = np.isnan(coef[:, :, 0, 0])  # (B, m)
 
@@ -269,14 +271,16 @@ def _local(
         if replacement == "transfer":
             # s_k moved to q along the fitted model: s_k + J (q - q_k) (first order), minus
             # the second-order terms too where the model carries them.
-            c_r = coef[redo]  # (b, m, P, d), a copy: its offset row is left out
-            c_r[:, :, N, :] = 0.0
-            P = c_r.shape[2]
-            moved = X[redo, :K] @ c_r.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
+            if adapted is None or ref is None or not adapted[redo].all():
+                c_r = coef[redo]  # (b, m, P, d), a copy: its offset row is left out
+                c_r[:, :, N, :] = 0.0
+                P = c_r.shape[2]
+                moved = X[redo, :K] @ c_r.transpose(0, 2, 1, 3).reshape(redo.size, P, M)
             if adapted is not None and ref is not None:
                 # where the second-order refit was kept: its own prediction of the rows
                 am = ref.moved(redo, K).transpose(0, 3, 1, 2).reshape(redo.size, K, M)
-                moved = np.where(np.repeat(adapted[redo], d, axis=1)[:, None, :], am, moved)
+                moved = am if adapted[redo].all() else np.where(
+                    np.repeat(adapted[redo], d, axis=1)[:, None, :], am, moved)
             cand = S_nb[redo] - moved
         else:
             cand = S_nb[redo]

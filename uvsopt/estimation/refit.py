@@ -40,7 +40,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from uvsopt.estimation.jacobian import curvature_columns
 
 #: Fewest inlier rows per unknown of the second-order fit of a point (P = N + 1 + N (N + 1) / 2
 #: unknowns per coordinate: 30 rows for N = 3, 45 for N = 4). Least squares on rows the robust
@@ -53,9 +52,6 @@ INLIER_QUANTILE = 0.9999
 
 #: ``"none"``: the first-order robust fit alone; ``"refit"``: with the second-order refit.
 CURVATURE = ("none", "refit")
-
-_RIDGE = 1e-12
-
 
 try:  # numpy's solve gufunc without the wrapper's checks (its overhead is most of the cost)
     from numpy.linalg import _umath_linalg
@@ -70,6 +66,12 @@ except ImportError:  # pragma: no cover - a numpy without the private module
     def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
         """Batched ``solve(A, b)``."""
         return np.linalg.solve(A, b)
+
+
+@functools.lru_cache(maxsize=8)
+def _upper(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Row and column indices of the upper triangle (i <= j) of an n x n matrix."""
+    return np.triu_indices(n)  # type: ignore[return-value]
 
 
 @functools.lru_cache(maxsize=8)
@@ -92,16 +94,16 @@ class Refit:
         The query row's label under the second-order refit (where ``second``, with a query
         row; False elsewhere).
     coef2 : ndarray, shape (B, m, Pq, d)
-        The second-order refit's coefficients, on the columns of ``X2``.
-    X2 : ndarray, shape (B, R, Pq)
-        Its regressors: the first-order ones, then ``dq_i dq_j`` (i <= j).
+        The second-order refit's coefficients, on the rows of ``X2t``.
+    X2t : ndarray, shape (B, Pq, R)
+        Its regressors, transposed: the first-order ones, then ``dq_i dq_j`` (i <= j).
     """
 
     coef: NDArray[np.float64]
     second: NDArray[np.bool_]
     query_outlier: NDArray[np.bool_]
     coef2: NDArray[np.float64]
-    X2: NDArray[np.float64]
+    X2t: NDArray[np.float64]
 
     def moved(self, idx: NDArray[np.intp], rows: int) -> NDArray[np.float64]:
         """What the second-order refit predicts the first ``rows`` rows of the queries ``idx``
@@ -110,7 +112,9 @@ class Refit:
         c = self.coef2[idx]  # a copy
         N = self.coef.shape[2] - 1
         c[:, :, N] = 0.0
-        return np.swapaxes(c, -1, -2) @ np.swapaxes(self.X2[idx, :rows], -1, -2)[:, None]
+        b, m, Pq, d = c.shape
+        return (np.swapaxes(c, -1, -2).reshape(b, m * d, Pq) @ self.X2t[idx, :, :rows]).reshape(
+            b, m, d, rows)
 
 
 def curvature_refit(
@@ -145,42 +149,51 @@ def curvature_refit(
     B, R, P = X.shape
     N = P - 1
     m, d = Yt.shape[1], Yt.shape[2]
-    Xq = np.concatenate([X, curvature_columns(X[..., :N])], axis=-1)  # (B, R, Pq)
-    Pq = Xq.shape[-1]
+    iu = _upper(N)
+    Pq = P + len(iu[0])
+    # The regressors transposed, (B, Pq, R): the first-order ones, then dq_i dq_j (i <= j).
+    XqT = np.empty((B, Pq, R))
+    XqT[:, :P] = np.swapaxes(X, -1, -2)
+    np.multiply(XqT[:, iu[0]], XqT[:, iu[1]], out=XqT[:, P:])
     w = inliers.astype(np.float64)  # (B, m, R)
-    XqT = np.swapaxes(Xq, -1, -2)[:, None]  # (B, 1, Pq, R)
-    Xw = XqT * w[:, :, None, :]  # (B, m, Pq, R)
+    Xw = XqT[:, None] * w[:, :, None, :]  # (B, m, Pq, R)
     # Normal equations with the query's unit offset vector as one more right-hand side: its
     # solution's offset entry is the query row's leverage (its regressors are that vector).
-    A = Xw @ Xq[:, None]  # (B, m, Pq, Pq)
-    diag = A.reshape(B, m, Pq * Pq)[..., :: Pq + 1]  # a view
-    diag += _RIDGE * diag.sum(axis=-1, keepdims=True)
-    rhs = np.empty((B, m, Pq, d + 1))
+    # (One product over the stacked points: a 4-d broadcast product is several times slower.)
+    A = (Xw.reshape(B, m * Pq, R) @ np.swapaxes(XqT, -1, -2)).reshape(B, m, Pq, Pq)
+    rhs = np.zeros((B, m, Pq, d + 1))
     np.matmul(Xw, np.swapaxes(Yt, -1, -2), out=rhs[..., :d])
-    rhs[..., d] = 0.0
     rhs[..., N, d] = 1.0
     n_in = inliers.sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        sol = _lin_solve(A, rhs)
-        c2, hq = sol[..., :d], sol[..., N, d]  # (B, m, Pq, d), (B, m)
-        r2 = Yt - np.swapaxes(c2, -1, -2) @ XqT  # (B, m, d, R)
-        e2 = (r2 * r2).sum(axis=-2)  # (B, m, R): squared residual norms
-        r1 = Yt - np.swapaxes(coef, -1, -2) @ np.ascontiguousarray(XqT[:, :, :P])
-        rss2 = (e2 * w).sum(axis=-1)
-        rss1 = np.einsum("bjdr,bjdr,bjr->bj", r1, r1, w)
+        sol = _lin_solve(A, rhs)  # NaN where A is singular
+        # Both orders' residuals in one product: the refit's coefficients beside the robust
+        # fit's (zero on the second-order columns).
+        both = np.zeros((B, m, Pq, 2 * d))
+        both[..., :d] = sol[..., :d]
+        both[..., :P, d:] = coef
+        r = np.repeat(Yt, 2, axis=-2) if d == 1 else np.concatenate([Yt, Yt], axis=-2)
+        r -= (np.swapaxes(both, -1, -2).reshape(B, m * 2 * d, Pq) @ XqT).reshape(
+            B, m, 2 * d, R)
+        r *= r
+        rss = (r @ w[..., None])[..., 0]  # (B, m, 2 d)
+        rss2, rss1 = rss[..., :d].sum(axis=-1), rss[..., d:].sum(axis=-1)
         # Leave-one-out error in its generalised (trace) form, rss / (n - P)^2 (the mean
         # leverage P / n in place of each row's): the second order where it is smaller.
         f2, f1 = np.maximum(n_in - Pq, 1), np.maximum(n_in - P, 1)
         second = (rss2 * (f1 * f1) < rss1 * (f2 * f2)) & (n_in >= ROWS_PER_UNKNOWN * Pq)
-    if not second.any():
-        return Refit(coef, second, second, c2, Xq)
-    second &= np.isfinite(c2.sum(axis=(-2, -1)))  # (rss1 < inf: coef finite)
+    c2, hq = sol[..., :d], sol[..., N, d]  # (B, m, Pq, d), (B, m)
+    if not second.any():  # (a NaN fit of either order compares False)
+        return Refit(coef, second, second, c2, XqT)
     coef_out = np.where(second[..., None, None], c2[:, :, :P], coef)
-    query_out = np.zeros((B, m), dtype=bool)
+    query_out = second
     if query_row is not None:
         # The query's residual, studentized by the refit's inlier scale: its variance is
         # sigma^2 (1 - h) in the fit, sigma^2 (1 + h) out of it.
         with np.errstate(invalid="ignore", divide="ignore"):
             var = rss2 / (d * f2) * np.where(inliers[..., query_row], 1.0 - hq, 1.0 + hq)
-            query_out = second & ~(e2[..., query_row] <= _cut2(d) * var)
-    return Refit(coef_out, second, query_out, c2, Xq)
+            e_q = r[..., :d, query_row].sum(axis=-1)  # the query's squared residual norm
+            query_out = second & ~(e_q <= _cut2(d) * var)
+    else:
+        query_out = np.zeros((B, m), dtype=bool)
+    return Refit(coef_out, second, query_out, c2, XqT)
