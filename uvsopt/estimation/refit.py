@@ -40,7 +40,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-
 #: Fewest inlier rows per unknown of the second-order fit of a point (P = N + 1 + N (N + 1) / 2
 #: unknowns per coordinate: 30 rows for N = 3, 45 for N = 4). Least squares on rows the robust
 #: fit has labelled needs fewer than the robust fit itself; leave-one-out error decides.

@@ -25,8 +25,8 @@ from uvsopt.control.loop import (
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.errors import ScenarioError
 from uvsopt.estimation.jacobian import MODELS
-from uvsopt.estimation.refit import CURVATURE
 from uvsopt.estimation.mestimators import ESTIMATORS
+from uvsopt.estimation.refit import CURVATURE
 from uvsopt.runners.judge import judge_servo
 from uvsopt.runners.timing import loop_timing, timed_system, timing_metrics, watchdog_settings
 from uvsopt.sim.explore import explore
