@@ -34,11 +34,35 @@ def test_second_order_model_reaches_the_servo_estimate():
     s = f(q)
     errs = {}
     for model in ("linear", "auto"):
-        src = MemorySource(target.copy(), [obstacle.copy()], k=100, grow=False, model=model)
+        src = MemorySource(target.copy(), [obstacle.copy()], k=100, grow=False, model=model,
+                           curvature="none")
         est = src.estimate(q, s, (np.full(6, np.nan),))
         assert est.ok
         errs[model] = np.linalg.norm(est.J - J_true)
     assert errs["auto"] < 0.5 * errs["linear"]
+
+
+def test_curvature_refit_is_the_servo_default_and_reaches_the_estimate():
+    """The default first-order source refits curvature (target and obstacle memories): far
+    closer to the true Jacobian than the first-order fit alone on a curved memory."""
+    target, obstacle, f, (A, H) = _curved_memories()
+    q = np.array([0.1, -0.05, 0.08])
+    J_true = A + 0.5 * np.einsum("mij,j->mi", H + H.transpose(0, 2, 1), q)
+    errs = {}
+    for curvature in ("none", "refit", None):
+        kw = {} if curvature is None else {"curvature": curvature}
+        src = MemorySource(target.copy(), [obstacle.copy()], k=100, grow=False, **kw)
+        est = src.estimate(q, f(q), (np.full(6, np.nan),))
+        assert est.ok
+        errs[curvature] = np.linalg.norm(est.J - J_true)
+    assert errs[None] == errs["refit"]
+    assert errs["refit"] < 0.5 * errs["none"]
+
+
+def test_unknown_curvature_is_refused():
+    target, obstacle, _, _ = _curved_memories(n=200)
+    with pytest.raises(InputError, match="curvature"):
+        MemorySource(target, [obstacle], curvature="cubic")
 
 
 def test_unknown_model_is_refused():

@@ -49,6 +49,10 @@ ROWS_PER_UNKNOWN = 3
 #: fit's own cut, docs/estimation_choices.md).
 INLIER_QUANTILE = 0.9999
 
+# The robust fit's scale floor, relative to the largest response: below it residuals are
+# rounding, whose ratios mean nothing.
+_SCALE_FLOOR = 1e-9
+
 #: ``"none"``: the first-order robust fit alone; ``"refit"``: with the second-order refit.
 CURVATURE = ("none", "refit")
 
@@ -190,7 +194,10 @@ def curvature_refit(
         # The query's residual, studentized by the refit's inlier scale: its variance is
         # sigma^2 (1 - h) in the fit, sigma^2 (1 + h) out of it.
         with np.errstate(invalid="ignore", divide="ignore"):
-            var = rss2 / (d * f2) * np.where(inliers[..., query_row], 1.0 - hq, 1.0 + hq)
+            # (A scale floor as the robust fit's: an exact fit's residuals are rounding.)
+            floor = _SCALE_FLOOR * np.fmax(np.abs(Yt).max(axis=(-2, -1)), 1.0)
+            var = np.fmax(rss2 / (d * f2), floor * floor) * np.where(
+                inliers[..., query_row], 1.0 - hq, 1.0 + hq)
             e_q = r[..., :d, query_row].sum(axis=-1)  # the query's squared residual norm
             query_out = second & ~(e_q <= _cut2(d) * var)
     else:
