@@ -296,7 +296,7 @@ def _local(
     else:
         outlier_points = np.repeat(query_out, M // 2, axis=1)
     weights = sol.weights
-    if inliers is not sol.inliers:  # the query's label changed with the refit
+    if inliers is not sol.inliers and adapted is not None:  # the query's label changed
         weights = weights.copy()
         weights[:, :, K] = np.where(adapted, inliers[:, :, K], weights[:, :, K])
     return _Local(J, s_out, outlier_points, weights, inliers, sol.sigma, sol.n_iter,

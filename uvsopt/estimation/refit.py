@@ -68,7 +68,7 @@ except ImportError:  # pragma: no cover - a numpy without the private module
 
     def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
         """Batched ``solve(A, b)``."""
-        return np.linalg.solve(A, b)
+        return np.asarray(np.linalg.solve(A, b), dtype=np.float64)
 
 
 @functools.lru_cache(maxsize=8)
