@@ -126,7 +126,7 @@ SCHEMA: dict[str, Any] = {
         "min_step": 0.01,
         "estimator": "gm",
         "model": "linear",
-        "curvature": "refit",
+        "curvature": "none",
         "k": 100,
         "grow": True,
         "variants": [""],

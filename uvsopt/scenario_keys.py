@@ -93,7 +93,7 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
                          "point by cross-validation), `quadratic`"),
     "controller.curvature": ("", "first-order fit (`controller.model = \"linear\"`): `refit` "
                              "(its inliers refitted by second-order least squares, kept per "
-                             "point where leave-one-out error is smaller) or `none`"),
+                             "point where leave-one-out error is smaller) or `none` (default)"),
     "controller.grow": ("", "append every reading to the memory"),
     "controller.variants": ("", "`<jacobian>+<law>` runs on the same seed, e.g. `gm+qp`, `ls+qp`"),
     "controller.mu": ("px^2/rad^2", "QP damping of the joint step"),

@@ -42,9 +42,9 @@ def test_second_order_model_reaches_the_servo_estimate():
     assert errs["auto"] < 0.5 * errs["linear"]
 
 
-def test_curvature_refit_is_the_servo_default_and_reaches_the_estimate():
-    """The default first-order source refits curvature (target and obstacle memories): far
-    closer to the true Jacobian than the first-order fit alone on a curved memory."""
+def test_curvature_refit_reaches_the_servo_estimate():
+    """``curvature="refit"`` (target and obstacle memories, one batched fit): far closer to the
+    true Jacobian than the first-order fit alone (the default) on a curved memory."""
     target, obstacle, f, (A, H) = _curved_memories()
     q = np.array([0.1, -0.05, 0.08])
     J_true = A + 0.5 * np.einsum("mij,j->mi", H + H.transpose(0, 2, 1), q)
@@ -55,7 +55,7 @@ def test_curvature_refit_is_the_servo_default_and_reaches_the_estimate():
         est = src.estimate(q, f(q), (np.full(6, np.nan),))
         assert est.ok
         errs[curvature] = np.linalg.norm(est.J - J_true)
-    assert errs[None] == errs["refit"]
+    assert errs[None] == errs["none"]
     assert errs["refit"] < 0.5 * errs["none"]
 
 
