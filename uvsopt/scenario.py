@@ -126,6 +126,7 @@ SCHEMA: dict[str, Any] = {
         "min_step": 0.01,
         "estimator": "gm",
         "model": "linear",
+        "curvature": "none",
         "k": 100,
         "grow": True,
         "variants": [""],
