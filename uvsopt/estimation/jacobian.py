@@ -160,6 +160,10 @@ try:  # numpy's solve gufunc without the wrapper's checks (5 us a call: the IRLS
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             return _umath_linalg.inv(A, signature="d->d")
 
+    # The same without the error-state switch, for callers that set it once.
+    _umath_solve = functools.partial(_umath_linalg.solve, signature="dd->d")
+    _umath_inv = functools.partial(_umath_linalg.inv, signature="d->d")
+
 except ImportError:  # pragma: no cover - a numpy without the private module
 
     def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -169,6 +173,8 @@ except ImportError:  # pragma: no cover - a numpy without the private module
     def _lin_inv(A: NDArray[np.float64]) -> NDArray[np.float64]:
         """Batched ``inv(A)``."""
         return np.linalg.inv(A)
+
+    _umath_solve, _umath_inv = np.linalg.solve, np.linalg.inv
 
 
 def _trace(A: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -279,6 +285,196 @@ class _Work:
         self.__dict__[name] = value
 
 
+def _fit_single(
+    X: NDArray[np.float64], Yt: NDArray[np.float64], valid: NDArray[np.bool_],
+    est: MEstimator, max_iter: int, tol: float, sigma_update: str, refine: str,
+    offset_col: int | None,
+) -> FitSolution | None:
+    """:func:`irls_fit` of one problem (B = 1) at first order, robust, from the LTS start,
+    without whitening or relabelling (the servo's query): the same arithmetic on arrays
+    without the batch axis, in fewer numpy calls (their overhead is most of the cost of a
+    problem this small). None when the problem needs the general path: a motionless or
+    non-finite column, or a group with too few usable rows.
+    """
+    _, R, P = X.shape
+    m, d = Yt.shape[1], Yt.shape[2]
+    v = valid[0]  # (m, R)
+    n_valid = v.sum(axis=-1)  # (m,)
+    if R == 0 or max_iter < 2 or int(n_valid.min()) <= P:
+        return None
+    colscale = _column_rms(X)[0]
+    if not (0 < colscale.min() and colscale.max() < np.inf):
+        return None
+    all_valid = int(n_valid.min()) == R
+    Y = Yt[0]  # (m, d, R); invalid entries are 0
+    Ym = Y.reshape(m * d, R)
+    Xs = X[0] / colscale  # (R, P)
+    Xt = np.ascontiguousarray(Xs.T)  # (P, R)
+    XXT = (Xs[:, :, None] * Xs[:, None, :]).reshape(R, P * P)  # rows' outer products
+    ridge = _ridge(P, R)
+    dof = 1.0 / _chi_quantile(d, 0.5)
+    half_dof = 0.5 * dof  # exact: (a + b) * half_dof == 0.5 * (a + b) * dof
+    cut = _chi_quantile(d, _INLIER_QUANTILE)
+    floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1)), 1.0)  # (m,)
+    solve = _umath_solve
+    if all_valid:
+        fv = None
+        lo = hi = None
+        k_med = ((R - 1) // 2, R // 2)
+    else:
+        fv = v.astype(np.float64)
+        inv = ~v
+        # The median plan of the valid mask: the flat positions of each group's middle
+        # entries once its invalid entries are sorted last as inf.
+        base = np.arange(m) * R
+        lo = base + (n_valid - 1) // 2
+        hi = base + n_valid // 2
+
+    def scale(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The robust scale (m,): the median over the valid rows of x (m, R), corrected."""
+        if fv is None:
+            srt = np.sort(x, axis=-1)
+            med = srt[:, k_med[0]] + srt[:, k_med[1]]
+        else:
+            srt = np.where(inv, np.inf, x)
+            srt.sort(axis=-1)
+            flat = srt.reshape(-1)
+            med = flat[lo] + flat[hi]
+        med *= half_dof
+        return np.fmax(med, floor, out=med)
+
+    def residual_norms(coef: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Residual norms (m, R) of coefficients (m, P, d)."""
+        r = coef.transpose(0, 2, 1).reshape(m * d, P) @ Xt
+        np.subtract(Ym, r, out=r)
+        r *= r
+        s = r[0::2] + r[1::2] if d == 2 else r.reshape(m, d, R).sum(axis=1)
+        return np.sqrt(s, out=s)
+
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        # --- start: least squares, then one concentration step (see irls_fit)
+        if all_valid:
+            A = Xt @ Xs
+            A += ridge
+            coef = solve(A, (Ym @ Xs).T).reshape(P, m, d).transpose(1, 0, 2)
+        else:
+            A = (fv @ XXT).reshape(m, P, P)
+            A += ridge
+            rhs = ((Y * fv[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
+            coef = solve(A, rhs.transpose(0, 2, 1))
+        r = coef.transpose(0, 2, 1).reshape(m * d, P) @ Xt
+        np.subtract(Ym, r, out=r)
+        if offset_col is not None:
+            if fv is None:
+                srt = np.sort(r, axis=-1)
+                loc = 0.5 * (srt[:, k_med[0]] + srt[:, k_med[1]])
+            else:
+                srt = np.where(np.repeat(inv, d, axis=0), np.inf, r)
+                srt.sort(axis=-1)
+                flat = srt.reshape(-1)
+                base_d = np.arange(m * d) * R
+                lo_d = base_d + np.repeat((n_valid - 1) // 2, d)
+                hi_d = base_d + np.repeat(n_valid // 2, d)
+                loc = 0.5 * (flat[lo_d] + flat[hi_d])
+            r -= loc[:, None]
+        r *= r
+        x = r[0::2] + r[1::2] if d == 2 else r.reshape(m, d, R).sum(axis=1)
+        x = np.sqrt(x, out=x)
+        h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
+        for _ in range(_C_STEPS):
+            if fv is None:
+                k = int(h[0]) - 1
+                trim = x <= np.partition(x, k, axis=-1)[:, k : k + 1]
+            else:
+                srt = np.where(inv, np.inf, x)
+                srt.sort(axis=-1)
+                trim = x <= srt.reshape(-1)[base + h - 1][:, None]
+                trim &= v
+            tw = trim.astype(np.float64)
+            A = (tw @ XXT).reshape(m, P, P)
+            A += ridge
+            rhs = ((Y * tw[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
+            coef = solve(A, rhs.transpose(0, 2, 1))
+            x = residual_norms(coef)
+        n_iter = 1 + _C_STEPS
+        sig = scale(x)
+        sigma_fixed = None if sigma_update == "mad" else sig
+        labels = x <= cut * sig[:, None]
+        if fv is not None:
+            labels &= v
+        converged = False
+
+        # --- IRLS (see irls_fit); stops when the labels or the coefficients stop changing
+        tol2 = tol * tol
+        se_lim = _SE_TOL * _SE_TOL * d
+        w = fv
+        bounded = est.bounded
+        weight = est.weight
+        for it in range(max_iter - 1):
+            w = weight(x / (sig if sigma_fixed is None else sigma_fixed)[:, None])
+            if fv is not None:
+                w *= fv
+            if not bounded:
+                w = _unit_max(w)
+            A = (w @ XXT).reshape(m, P, P)
+            A += ridge
+            rhs = ((Y * w[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
+            new = solve(A, rhs.transpose(0, 2, 1))  # (m, P, d)
+            x = residual_norms(new)
+            sig = scale(x)
+            new_labels = x <= cut * sig[:, None]
+            if fv is not None:
+                new_labels &= v
+            same = new_labels.tobytes() == labels.tobytes()  # (a fraction of == and all)
+            if not same:
+                diff = new - coef
+                dflat = diff.reshape(-1)
+                nflat = new.reshape(-1)
+                same = bool(dflat @ dflat <= tol2 * (nflat @ nflat))
+                if not same:
+                    se2 = (np.matmul(A, diff) * diff).sum(axis=(-2, -1))
+                    same = bool((se2 <= se_lim * (sig * sig)).all())
+            coef, labels = new, new_labels
+            if same or it == max_iter - 2:
+                n_iter += it + 1
+                converged = same
+                break
+        if refine == "ls":
+            enough = labels.sum(axis=-1) >= P + 1
+            w = labels if enough.all() else np.where(enough[:, None], labels, w)
+        else:
+            w = _unit_max(w)
+
+        # --- final solve by the inverse, which also bounds the condition number
+        w = np.asarray(w, dtype=np.float64)
+        A = (w @ XXT).reshape(m, P, P)
+        A += ridge
+        rhs = ((Y * w[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P).transpose(0, 2, 1)
+        A_inv = _umath_inv(A)
+        cond = _trace(A) * _trace(A_inv)
+        if refine == "ls":
+            coef = A_inv @ rhs
+            n_iter += 1
+        bad_cond = ~(cond < _MAX_COND)
+        too_few = (w > 0).sum(axis=-1) <= P
+        failed = bad_cond | too_few
+        if failed.any():
+            coef[failed] = np.nan
+        coef = coef / colscale[:, None]
+        if not np.isfinite(coef).all():
+            overflow = ~np.isfinite(coef).all(axis=(-2, -1)) & ~failed
+            bad_cond |= overflow
+            failed |= overflow
+            coef[failed] = np.nan
+    if failed.any():
+        code = int(np.where(too_few, 2, np.where(bad_cond, 3, 0)).max())
+        code = max(code, int(not converged))
+    else:
+        code = int(not converged)
+    return FitSolution(coef[None], w[None], labels[None], sig[None],
+                       np.array([n_iter], dtype=np.int64), _STATUS_ARRAY[[code]])
+
+
 def irls_fit(
     X: NDArray[np.float64],
     Yt: NDArray[np.float64],
@@ -340,6 +536,11 @@ def irls_fit(
         return FitSolution(np.full((B, m, P, d), np.nan), np.zeros((B, m, 0)),
                          np.zeros((B, m, 0), dtype=bool), np.full((B, m), np.nan),
                          np.zeros(B, dtype=np.int64), np.full(B, "too_few_neighbours"))
+    if B == 1 and first_order is None and est.robust and init == "lts" and not whiten \
+            and not relabel:
+        one = _fit_single(X, Yt, valid, est, max_iter, tol, sigma_update, refine, offset_col)
+        if one is not None:
+            return one
     n_valid = valid.sum(axis=-1)  # (B, m)
     all_valid = bool(n_valid.min(initial=R) == R)
     vmask = None if all_valid else valid
