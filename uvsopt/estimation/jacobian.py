@@ -199,12 +199,13 @@ class _MaskedMedian:
         self.valid = valid
         self.shape = valid.shape[:-1]
         R = valid.shape[-1]
-        n = np.count_nonzero(valid, axis=-1).reshape(-1)
-        self.all = bool(R) and bool((n == R).all())
+        n = valid.sum(axis=-1).reshape(-1)  # (np.count_nonzero along an axis costs 2 x)
+        n_min = int(n.min(initial=R))
+        self.all = bool(R) and n_min == R
         base = np.arange(n.size) * R
-        self.lo = base + np.maximum((n - 1) // 2, 0)
+        self.lo = base + np.maximum((n - 1) // 2, 0) if n_min == 0 else base + (n - 1) // 2
         self.hi = base + np.minimum(n // 2, max(R - 1, 0))
-        self.empty = n == 0 if R and (n == 0).any() else None
+        self.empty = n == 0 if R and n_min == 0 else None
         self.R = R
 
     def __call__(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -1089,7 +1090,10 @@ def fit_settings(
 ) -> tuple[MEstimator, dict[str, Any]]:
     """Check the fit settings; the estimator and the keyword arguments of :func:`irls_fit`."""
     est = get_estimator(estimator)
-    return est, _check_settings(max_iter, tol, sigma_update, init, refine)
+    try:  # the same few settings on every query: checked once
+        return est, dict(_checked_settings(max_iter, tol, sigma_update, init, refine))
+    except TypeError:  # an unhashable setting (or a wrong type, raised again below)
+        return est, _check_settings(max_iter, tol, sigma_update, init, refine)
 
 
 def _check_settings(
@@ -1104,6 +1108,9 @@ def _check_settings(
         max_iter=int(max_iter), tol=float(tol), sigma_update=sigma_update, init=init,
         refine=refine,
     )
+
+
+_checked_settings = functools.lru_cache(maxsize=256, typed=True)(_check_settings)
 
 
 def resolve_model(model: str, est: MEstimator) -> str:
@@ -1159,8 +1166,10 @@ def group_features(
     nan = np.isnan(Gt)
     if not nan.any():
         return Gt, np.ones(Gt.shape[:-2] + Gt.shape[-1:], dtype=bool)
-    valid: NDArray[np.bool_] = np.logical_not(nan.any(axis=-2))
-    np.copyto(Gt, 0.0, where=~valid[..., None, :])
+    # (an or of the two coordinates costs a fraction of a reduction over them)
+    lost = nan[..., 0, :] | nan[..., 1, :] if pointwise else nan.any(axis=-2)
+    np.copyto(Gt, 0.0, where=lost[..., None, :])
+    valid: NDArray[np.bool_] = ~lost
     return Gt, valid
 
 
