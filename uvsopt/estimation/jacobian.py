@@ -292,10 +292,13 @@ def _fit_single(
     offset_col: int | None,
 ) -> FitSolution | None:
     """:func:`irls_fit` of one problem (B = 1) at first order, robust, from the LTS start,
-    without whitening or relabelling (the servo's query): the same arithmetic on arrays
+    without whitening or relabelling (the servo's query): the same computation on arrays
     without the batch axis, in fewer numpy calls (their overhead is most of the cost of a
     problem this small). None when the problem needs the general path: a motionless or
     non-finite column, or a group with too few usable rows.
+
+    The residuals of invalid rows are +inf, so that they sort last for the medians and fail
+    every inlier test without a mask.
     """
     _, R, P = X.shape
     m, d = Yt.shape[1], Yt.shape[2]
@@ -307,47 +310,56 @@ def _fit_single(
     if not (0 < colscale.min() and colscale.max() < np.inf):
         return None
     all_valid = int(n_valid.min()) == R
-    Y = Yt[0]  # (m, d, R); invalid entries are 0
+    Y = Yt[0]  # (m, d, R)
     Ym = Y.reshape(m * d, R)
     Xs = X[0] / colscale  # (R, P)
     Xt = np.ascontiguousarray(Xs.T)  # (P, R)
-    XXT = (Xs[:, :, None] * Xs[:, None, :]).reshape(R, P * P)  # rows' outer products
+    PP = P * P
+    XXT = (Xs[:, :, None] * Xs[:, None, :]).reshape(R, PP)  # the rows' outer products
     ridge = _ridge(P, R)
     dof = 1.0 / _chi_quantile(d, 0.5)
     half_dof = 0.5 * dof  # exact: (a + b) * half_dof == 0.5 * (a + b) * dof
     cut = _chi_quantile(d, _INLIER_QUANTILE)
     floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1)), 1.0)  # (m,)
     solve = _umath_solve
+    k_med = ((R - 1) // 2, R // 2)
     if all_valid:
-        fv = None
-        lo = hi = None
-        k_med = ((R - 1) // 2, R // 2)
+        inv = None
+        Yr = Ym
     else:
-        fv = v.astype(np.float64)
         inv = ~v
-        # The median plan of the valid mask: the flat positions of each group's middle
-        # entries once its invalid entries are sorted last as inf.
+        Yr = np.where(np.repeat(inv, d, axis=0), np.inf, Ym)  # responses, +inf if invalid
+        # The flat positions of each group's middle entries once its invalid (inf) entries
+        # are sorted last.
         base = np.arange(m) * R
         lo = base + (n_valid - 1) // 2
         hi = base + n_valid // 2
 
+    def normal(w: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Weighted normal matrices (m, P, P) and right-hand sides (m, P, d) of w (m, R)."""
+        A = (w @ XXT).reshape(m, P, P)
+        A += ridge
+        rhs = ((Y * w[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
+        return A, rhs.transpose(0, 2, 1)
+
     def scale(x: NDArray[np.float64]) -> NDArray[np.float64]:
         """The robust scale (m,): the median over the valid rows of x (m, R), corrected."""
-        if fv is None:
-            srt = np.sort(x, axis=-1)
+        srt = np.sort(x, axis=-1)
+        if inv is None:
             med = srt[:, k_med[0]] + srt[:, k_med[1]]
         else:
-            srt = np.where(inv, np.inf, x)
-            srt.sort(axis=-1)
             flat = srt.reshape(-1)
             med = flat[lo] + flat[hi]
         med *= half_dof
         return np.fmax(med, floor, out=med)
 
-    def residual_norms(coef: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Residual norms (m, R) of coefficients (m, P, d)."""
+    def residuals(coef: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Residuals (m d, R) of coefficients (m, P, d); +inf on invalid rows."""
         r = coef.transpose(0, 2, 1).reshape(m * d, P) @ Xt
-        np.subtract(Ym, r, out=r)
+        return np.subtract(Yr, r, out=r)
+
+    def norms(r: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Norms (m, R) of residuals (m d, R), squaring them in place."""
         r *= r
         s = r[0::2] + r[1::2] if d == 2 else r.reshape(m, d, R).sum(axis=1)
         return np.sqrt(s, out=s)
@@ -359,73 +371,50 @@ def _fit_single(
             A += ridge
             coef = solve(A, (Ym @ Xs).T).reshape(P, m, d).transpose(1, 0, 2)
         else:
-            A = (fv @ XXT).reshape(m, P, P)
-            A += ridge
-            rhs = ((Y * fv[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
-            coef = solve(A, rhs.transpose(0, 2, 1))
-        r = coef.transpose(0, 2, 1).reshape(m * d, P) @ Xt
-        np.subtract(Ym, r, out=r)
+            coef = solve(*normal(v.astype(np.float64)))
+        r = residuals(coef)
         if offset_col is not None:
-            if fv is None:
-                srt = np.sort(r, axis=-1)
+            srt = np.sort(r, axis=-1)
+            if inv is None:
                 loc = 0.5 * (srt[:, k_med[0]] + srt[:, k_med[1]])
             else:
-                srt = np.where(np.repeat(inv, d, axis=0), np.inf, r)
-                srt.sort(axis=-1)
                 flat = srt.reshape(-1)
                 base_d = np.arange(m * d) * R
-                lo_d = base_d + np.repeat((n_valid - 1) // 2, d)
-                hi_d = base_d + np.repeat(n_valid // 2, d)
-                loc = 0.5 * (flat[lo_d] + flat[hi_d])
+                loc = 0.5 * (flat[base_d + np.repeat((n_valid - 1) // 2, d)]
+                             + flat[base_d + np.repeat(n_valid // 2, d)])
             r -= loc[:, None]
-        r *= r
-        x = r[0::2] + r[1::2] if d == 2 else r.reshape(m, d, R).sum(axis=1)
-        x = np.sqrt(x, out=x)
+        x = norms(r)
         h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
         for _ in range(_C_STEPS):
-            if fv is None:
+            if inv is None:
                 k = int(h[0]) - 1
                 trim = x <= np.partition(x, k, axis=-1)[:, k : k + 1]
             else:
-                srt = np.where(inv, np.inf, x)
-                srt.sort(axis=-1)
-                trim = x <= srt.reshape(-1)[base + h - 1][:, None]
-                trim &= v
-            tw = trim.astype(np.float64)
-            A = (tw @ XXT).reshape(m, P, P)
-            A += ridge
-            rhs = ((Y * tw[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
-            coef = solve(A, rhs.transpose(0, 2, 1))
-            x = residual_norms(coef)
+                trim = x <= np.sort(x, axis=-1).reshape(-1)[base + h - 1][:, None]
+            coef = solve(*normal(trim.astype(np.float64)))
+            x = norms(residuals(coef))
         n_iter = 1 + _C_STEPS
         sig = scale(x)
         sigma_fixed = None if sigma_update == "mad" else sig
         labels = x <= cut * sig[:, None]
-        if fv is not None:
-            labels &= v
         converged = False
 
         # --- IRLS (see irls_fit); stops when the labels or the coefficients stop changing
         tol2 = tol * tol
         se_lim = _SE_TOL * _SE_TOL * d
-        w = fv
         bounded = est.bounded
         weight = est.weight
         for it in range(max_iter - 1):
             w = weight(x / (sig if sigma_fixed is None else sigma_fixed)[:, None])
-            if fv is not None:
-                w *= fv
+            if inv is not None:
+                np.copyto(w, 0.0, where=inv)  # (whatever an estimator makes of inf)
             if not bounded:
                 w = _unit_max(w)
-            A = (w @ XXT).reshape(m, P, P)
-            A += ridge
-            rhs = ((Y * w[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
-            new = solve(A, rhs.transpose(0, 2, 1))  # (m, P, d)
-            x = residual_norms(new)
+            A, rhs = normal(w)
+            new = solve(A, rhs)  # (m, P, d)
+            x = norms(residuals(new))
             sig = scale(x)
             new_labels = x <= cut * sig[:, None]
-            if fv is not None:
-                new_labels &= v
             same = new_labels.tobytes() == labels.tobytes()  # (a fraction of == and all)
             if not same:
                 diff = new - coef
@@ -448,11 +437,11 @@ def _fit_single(
 
         # --- final solve by the inverse, which also bounds the condition number
         w = np.asarray(w, dtype=np.float64)
-        A = (w @ XXT).reshape(m, P, P)
-        A += ridge
-        rhs = ((Y * w[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P).transpose(0, 2, 1)
+        A, rhs = normal(w)
         A_inv = _umath_inv(A)
-        cond = _trace(A) * _trace(A_inv)
+        # (traces as sums of the diagonals: a fraction of einsum's cost)
+        cond = A.reshape(m, PP)[:, :: P + 1].sum(axis=1)
+        cond *= A_inv.reshape(m, PP)[:, :: P + 1].sum(axis=1)
         if refine == "ls":
             coef = A_inv @ rhs
             n_iter += 1
