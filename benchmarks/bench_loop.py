@@ -1,6 +1,7 @@
 """Speed of one closed-loop servo step, measured as the scenarios run it (the bar: 2 ms).
 
     python benchmarks/bench_loop.py [--quick] [--seeds N] [--first-seed S] [--out bench_loop.json]
+        [--baseline CHECKOUT]
 
 The step is timed where the scenarios time it: ``run_servo`` measures each step (estimate,
 law, guard and bookkeeping) in wall and CPU seconds, and the runners report the median of a
@@ -28,13 +29,23 @@ Measurements, each as a ratio against a baseline timed in the same run on the sa
 - baseline ``lls_pinv_step``: the bare numpy/scipy UVS step on the same readings --
   ``cKDTree`` query of the same K, one least-squares affine fit on the neighbours with every
   point tracked (no labelling), ``-lambda pinv(J) e``.
+
+``--baseline CHECKOUT`` (e.g. ``git worktree add /tmp/old <commit>``) times the scenario runs of
+that checkout's code beside this one's: every seed's run in a fresh interpreter of each, the two
+alternating seed by seed so that both see the same machine load (``loop_step_cpu <scenario>
+vs baseline``: the median over the runs of their median CPU step, against the baseline's, and
+the median of the per-seed ratios in the JSON). Both must have the same runners; a change that
+alters the trajectories shows as different step counts (reported).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -85,6 +96,38 @@ def scenario_runs(name: str, seeds: list[int]) -> dict[str, list[float]]:
         wall.append(m["median_step_time_ms"] * 1e-3)
         cpu.append(m["median_step_cpu_time_ms"] * 1e-3)
     return {"wall": wall, "cpu": cpu}
+
+
+def _worker(name: str, seed: int) -> None:
+    """One seed's run in this interpreter (whichever checkout it imports), as JSON on stdout."""
+    runner, overrides = SCENARIOS[name]
+    cfg = load_scenario(name, overrides)
+    with tempfile.TemporaryDirectory() as tmp:
+        m = runner.run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
+    print(json.dumps({k: m.get(k) for k in ("median_step_time_ms", "median_step_cpu_time_ms",
+                                            "steps", "status", "success")}))
+
+
+def _run_in(checkout: Path | None, name: str, seed: int) -> dict[str, Any]:
+    """:func:`_worker` in a fresh interpreter importing ``checkout`` (None: this one)."""
+    env = dict(os.environ)
+    root = checkout if checkout is not None else Path(__file__).resolve().parent.parent
+    env["PYTHONPATH"] = str(root)
+    out = subprocess.run([sys.executable, __file__, "--worker", name, str(seed)], env=env,
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def baseline_runs(checkout: Path, seeds: list[int]) -> dict[str, Any]:
+    """Each scenario's runs in ``checkout`` and in this checkout, alternating seed by seed."""
+    out: dict[str, Any] = {}
+    for name in SCENARIOS:
+        rows = []
+        for seed in seeds:
+            base, new = _run_in(checkout, name, seed), _run_in(None, name, seed)
+            rows.append({"seed": seed, "baseline": base, "new": new})
+        out[name] = rows
+    return out
 
 
 def driven_runs(seeds: list[int]) -> dict[str, Any]:
@@ -172,10 +215,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=None, help="runs per scenario (default 6)")
     parser.add_argument("--first-seed", type=int, default=1000)
     parser.add_argument("--out", help="write the results as JSON to this file")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="another checkout whose scenario runs are timed beside these")
+    parser.add_argument("--worker", nargs=2, metavar=("SCENARIO", "SEED"),
+                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.worker:
+        _worker(args.worker[0], int(args.worker[1]))
+        return 0
     n = args.seeds or (1 if args.quick else 6)
     repeat = 1 if args.quick else 3
     seeds = list(range(args.first_seed, args.first_seed + n))
+    if args.baseline is not None:
+        return compare_to(args.baseline, seeds, args.out)
 
     runs = {name: scenario_runs(name, seeds) for name in SCENARIOS}
     data = driven_runs(seeds)
@@ -217,6 +269,36 @@ def main(argv: list[str] | None = None) -> int:
                 "p90_driven_step_s": float(np.percentile(data["step"], 90)),
                 "rest_of_loop_step_s": rest}
         with open(args.out, "w") as fh:
+            json.dump({"results": results, "meta": meta}, fh, indent=2)
+    return 0
+
+
+def compare_to(checkout: Path, seeds: list[int], out: str | None) -> int:
+    """``--baseline``: this checkout's scenario runs against ``checkout``'s, seed by seed."""
+    runs = baseline_runs(checkout, seeds)
+    results = []
+    print(f"{len(seeds)} runs per scenario (seeds {seeds[0]}..{seeds[-1]}), each in a fresh "
+          f"interpreter, alternating with the baseline {checkout}")
+    print(f"{'measurement':<44} {'value':>10} {'baseline':>10} {'ratio':>6} {'per-seed':>9}")
+    for name, rows in runs.items():
+        rows = [r for r in rows if r["new"]["median_step_cpu_time_ms"] is not None
+                and r["baseline"]["median_step_cpu_time_ms"] is not None]
+        same = sum(r["new"]["steps"] == r["baseline"]["steps"] for r in rows)
+        for key, label in (("median_step_cpu_time_ms", "loop_step_cpu"),
+                           ("median_step_time_ms", "loop_step")):
+            new = np.array([r["new"][key] for r in rows]) * 1e-3
+            old = np.array([r["baseline"][key] for r in rows]) * 1e-3
+            v, b = float(np.median(new)), float(np.median(old))
+            results.append({"name": f"{label} {name} vs baseline", "value": v, "unit": "s",
+                            "baseline": str(checkout), "baseline_value": b, "ratio": v / b,
+                            "median_per_seed_ratio": float(np.median(new / old))})
+            print(f"{results[-1]['name']:<44} {v * 1e3:>7.3f} ms {b * 1e3:>7.3f} ms "
+                  f"{v / b:>6.3f} {results[-1]['median_per_seed_ratio']:>9.3f}")
+        print(f"  {name}: {len(rows)} runs, {same} with the baseline's step count")
+    if out:
+        meta = {"machine": platform.platform(), "python": platform.python_version(),
+                "seeds": seeds, "baseline": str(checkout), "runs": runs}
+        with open(out, "w") as fh:
             json.dump({"results": results, "meta": meta}, fh, indent=2)
     return 0
 

@@ -304,12 +304,14 @@ def _fit_single(
     m, d = Yt.shape[1], Yt.shape[2]
     v = valid[0]  # (m, R)
     n_valid = v.sum(axis=-1)  # (m,)
-    if R == 0 or max_iter < 2 or int(n_valid.min()) <= P:
+    n_min = int(n_valid.min()) if R else 0
+    if n_min <= P or max_iter < 2:
         return None
-    colscale = _column_rms(X)[0]
-    if not (0 < colscale.min() and colscale.max() < np.inf):
+    with np.errstate(over="ignore", under="ignore"):  # as _column_rms, its common case
+        colscale = np.sqrt(np.einsum("brp,brp->bp", X, X) * (1.0 / R))[0]
+    if not (1e-150 < colscale.min() and colscale.max() < 1e150):
         return None
-    all_valid = int(n_valid.min()) == R
+    all_valid = n_min == R
     Y = Yt[0]  # (m, d, R)
     Ym = Y.reshape(m * d, R)
     Xs = X[0] / colscale  # (R, P)
@@ -429,9 +431,13 @@ def _fit_single(
                 n_iter += it + 1
                 converged = same
                 break
+        too_few = None
         if refine == "ls":
             enough = labels.sum(axis=-1) >= P + 1
-            w = labels if enough.all() else np.where(enough[:, None], labels, w)
+            if enough.all():
+                w, too_few = labels, ~enough  # (the rows of the final solve: its labels)
+            else:
+                w = np.where(enough[:, None], labels, w)
         else:
             w = _unit_max(w)
 
@@ -446,9 +452,11 @@ def _fit_single(
             coef = A_inv @ rhs
             n_iter += 1
         bad_cond = ~(cond < _MAX_COND)
-        too_few = (w > 0).sum(axis=-1) <= P
+        if too_few is None:
+            too_few = (w > 0).sum(axis=-1) <= P
         failed = bad_cond | too_few
-        if failed.any():
+        any_failed = bool(failed.any())
+        if any_failed:
             coef[failed] = np.nan
         coef = coef / colscale[:, None]
         if not np.isfinite(coef).all():
@@ -456,7 +464,8 @@ def _fit_single(
             bad_cond |= overflow
             failed |= overflow
             coef[failed] = np.nan
-    if failed.any():
+            any_failed = bool(failed.any())
+    if any_failed:
         code = int(np.where(too_few, 2, np.where(bad_cond, 3, 0)).max())
         code = max(code, int(not converged))
     else:
