@@ -153,7 +153,12 @@ def border_distances(u: Array, v: Array, width: float, height: float) -> Array:
     Columns: ``u`` (left), ``width - u`` (right), ``v`` (top), ``height - v`` (bottom). The
     one formula behind :func:`fov_margins`, the QP's rows and the loop's measured margins.
     """
-    return np.stack([u, width - u, v, height - v], axis=1)
+    out = np.empty((len(u), 4))  # (np.stack's checks cost more than the arithmetic)
+    out[:, 0] = u
+    np.subtract(width, u, out=out[:, 1])
+    out[:, 2] = v
+    np.subtract(height, v, out=out[:, 3])
+    return out
 
 
 def smallest_margin(x: Array, *, empty: float = float("nan")) -> float:

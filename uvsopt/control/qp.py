@@ -548,6 +548,8 @@ class QPServo:
         # to and from DM at each call (a third of the solver call's wall time).
         self._sol = np.zeros(self._solve.size1_out(0))
         self._buffer, self._trigger = self._solve.buffer()
+        # The status string of a successful qpOASES solve, once seen (see step_unchecked).
+        self._ok_status: str | None = None
         self._buffer.set_arg(0, memoryview(self._p))
         self._buffer.set_res(0, memoryview(self._sol))
 
@@ -725,7 +727,16 @@ class QPServo:
         try:
             self._trigger()
             solve_time = time.perf_counter() - t0
-            stats = self._buffer.stats()
+            if self._ok_status is not None and self._buffer.ret() == 0:
+                # qpOASES: a zero return code is its one success status (the solver's stats,
+                # a dictionary built at every call, are read only when it failed).
+                success, solver_status = True, self._ok_status
+            else:
+                stats = self._buffer.stats()
+                success = bool(stats.get("success", False))
+                solver_status = str(stats.get("return_status", ""))
+                if success and st.solver == "qpoases" and self._buffer.ret() == 0:
+                    self._ok_status = solver_status
         except RuntimeError as err:
             logger.warning("QP solver %s raised, safe stop: %s", st.solver, err)
             p[o[6] :] = 0.0
@@ -735,8 +746,7 @@ class QPServo:
         sol = self._sol
         x = sol[: o[5] - o[4]]
         s0 = N + self._n_a
-        solver_status = str(stats.get("return_status", ""))
-        if not stats.get("success", False) or not np.isfinite(sol).all():
+        if not success or not np.isfinite(sol).all():
             logger.warning("QP solver %s failed (%s), safe stop", st.solver, solver_status)
             p[o[6] :] = 0.0
             return self._stop("solver_failed", m_all, solver_status, solve_time, engaged)
