@@ -74,6 +74,8 @@ class QPLaw:
         self.starts = (np.cumsum((self.m_pts, *self.sizes))[:-1] if self.sizes
                        else np.zeros(0, np.intp))
         self.obstacle_of = np.asarray(servo.constraint_obstacle, np.intp)
+        self._vov = self.obstacle_of >= 0  # occlusion rows, and their obstacles
+        self._vov_obstacle = self.obstacle_of[self._vov]
         # Which of a point's margins each constraint is: side 0-3 of FOV, 0 for occlusion.
         self.fov_side = np.maximum(np.asarray(servo.constraint_side, np.intp), 0)
         # What the last reading showed (constraint events) and the last step predicted (the
@@ -84,8 +86,8 @@ class QPLaw:
     def gradient_error(self, s: Array, est: JacobianEstimate) -> Array:
         """Per-constraint r (c,) from the last step's prediction errors (robust dampers)."""
         track = self.track
-        pos = np.concatenate([np.where(np.repeat(est.replaced, 2), np.nan, s),
-                              *est.s_obstacles]).reshape(-1, 2)
+        pos = self._positions(s, est)
+        track["now"] = (s, est, pos)  # (what :meth:`remember` keeps of this reading)
         r = 0.5 * track["r"]
         if "pos" in track:
             moved = (pos - track["pos"]) - track["pred"]
@@ -96,18 +98,23 @@ class QPLaw:
         track["r"] = r
         per_point = r[self.point_of]
         if self.sizes:
-            vov = self.obstacle_of >= 0
-            k = self.obstacle_of[vov]
             worst = np.array([r[a:a + n].max()
                               for a, n in zip(self.starts, self.sizes, strict=True)])
-            per_point[vov] += worst[k]
+            per_point[self._vov] += worst[self._vov_obstacle]
         return per_point
+
+    @staticmethod
+    def _positions(s: Array, est: JacobianEstimate) -> Array:
+        """The reading's measured positions (points, then obstacle vertices; NaN if not)."""
+        return np.concatenate([np.where(np.repeat(est.replaced, 2), np.nan, s),
+                               *est.s_obstacles]).reshape(-1, 2)
 
     def remember(self, est: JacobianEstimate, s: Array, dq: Array) -> None:
         """Keep the step's measured positions and predicted motion for the next step."""
         track = self.track
-        track["pos"] = np.concatenate([np.where(np.repeat(est.replaced, 2), np.nan, s),
-                                       *est.s_obstacles]).reshape(-1, 2)
+        now = track.pop("now", None)
+        track["pos"] = (now[2] if now is not None and now[0] is s and now[1] is est
+                        else self._positions(s, est))
         J_all = np.vstack([est.J, *est.J_obstacles]) if est.J_obstacles else est.J
         track["pred"] = (J_all @ dq).reshape(-1, 2)
         track["step"] = float(np.abs(dq).sum())

@@ -36,7 +36,12 @@ from scipy.stats import chi2
 
 from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError
-from uvsopt.estimation.mestimators import MAD_CONSISTENCY, MEstimator, get_estimator
+from uvsopt.estimation.mestimators import (
+    MAD_CONSISTENCY,
+    GemanMcClure,
+    MEstimator,
+    get_estimator,
+)
 
 __all__ = [
     "JacobianFit",
@@ -406,8 +411,16 @@ def _fit_single(
         se_lim = _SE_TOL * _SE_TOL * d
         bounded = est.bounded
         weight = est.weight
+        gm = type(est) is GemanMcClure and est.c == 1.0  # its weight inline, in place
         for it in range(max_iter - 1):
-            w = weight(x / (sig if sigma_fixed is None else sigma_fixed)[:, None])
+            if gm:
+                w = x / (sig if sigma_fixed is None else sigma_fixed)[:, None]
+                np.square(w, out=w)
+                w += 1.0
+                w *= w
+                np.divide(1.0, w, out=w)
+            else:
+                w = weight(x / (sig if sigma_fixed is None else sigma_fixed)[:, None])
             if inv is not None:
                 np.copyto(w, 0.0, where=inv)  # (whatever an estimator makes of inf)
             if not bounded:
@@ -419,13 +432,14 @@ def _fit_single(
             new_labels = x <= cut * sig[:, None]
             same = new_labels.tobytes() == labels.tobytes()  # (a fraction of == and all)
             if not same:
+                # (the standard-error test first: it is the one that usually ends the loop)
                 diff = new - coef
-                dflat = diff.reshape(-1)
-                nflat = new.reshape(-1)
-                same = bool(dflat @ dflat <= tol2 * (nflat @ nflat))
+                se2 = (np.matmul(A, diff) * diff).sum(axis=(-2, -1))
+                same = bool((se2 <= se_lim * (sig * sig)).all())
                 if not same:
-                    se2 = (np.matmul(A, diff) * diff).sum(axis=(-2, -1))
-                    same = bool((se2 <= se_lim * (sig * sig)).all())
+                    dflat = diff.reshape(-1)
+                    nflat = new.reshape(-1)
+                    same = bool(dflat @ dflat <= tol2 * (nflat @ nflat))
             coef, labels = new, new_labels
             if same or it == max_iter - 2:
                 n_iter += it + 1
