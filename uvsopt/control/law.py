@@ -87,4 +87,6 @@ def image_error_rms(s: Array, s_goal: Array) -> float:
     d = (np.asarray(s, float) - np.asarray(s_goal, float)).reshape(-1, 2)
     per_point = np.sqrt((d**2).sum(axis=1))
     per_point = per_point[np.isfinite(per_point)]
-    return float(np.sqrt(np.mean(per_point**2))) if len(per_point) else float("nan")
+    n = len(per_point)
+    # (the sum over n is np.mean's own arithmetic, without its dispatch)
+    return float(np.sqrt(np.add.reduce(per_point**2) / n)) if n else float("nan")

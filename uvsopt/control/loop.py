@@ -203,8 +203,9 @@ def _guard(dq: Array, q: Array, limits: tuple[Array, Array] | None) -> tuple[Arr
         dq = np.zeros_like(q)
     if limits is not None:
         lo, hi = limits
-        clipped = np.clip(dq, np.minimum(lo - q, 0.0), np.maximum(hi - q, 0.0))
-        if not np.array_equal(clipped, dq):
+        # (np.clip and np.array_equal cost several times their arithmetic on (N,) arrays)
+        clipped = np.minimum(np.maximum(dq, np.minimum(lo - q, 0.0)), np.maximum(hi - q, 0.0))
+        if not (clipped == dq).all():
             notes.append(_LIMIT_CLIP)
             dq = clipped
     return dq, notes
