@@ -462,3 +462,47 @@ def test_complex_differences_are_refused():
         robust_jacobian(GOOD_DQ + 1j, GOOD_DS)
     with pytest.raises(InputTypeError, match="ds must be real"):
         robust_jacobian(GOOD_DQ, GOOD_DS.astype(complex))
+
+
+@pytest.mark.parametrize("estimator", ROBUST)
+@pytest.mark.parametrize(
+    "case", ["clean", "lost_rows", "fixed_scale", "no_refine", "one_iteration", "no_offset"]
+)
+def test_one_problem_fits_as_in_a_batch(estimator, case):
+    """One problem (the servo's query, fitted on its own path) gives the numbers of the same
+    problem inside a batch: coefficients, weights, labels, scale, iterations and status."""
+    from uvsopt.estimation.jacobian import fit_settings, group_features, irls_fit
+
+    rng = np.random.default_rng(7)
+    K, N, m = 60, 3, 3
+    dq = rng.normal(scale=0.05, size=(K, N))
+    J = rng.normal(scale=300.0, size=(2 * m, N))
+    ds = dq @ J.T + 40.0 + rng.normal(scale=0.5, size=(K, 2 * m))
+    pts = ds.reshape(K, m, 2)
+    bad = rng.random((K, m)) < 0.25
+    pts[bad] += rng.normal(scale=60.0, size=(int(bad.sum()), 2))
+    if case == "lost_rows":
+        pts[rng.random((K, m)) < 0.2] = np.nan
+    X, offset = np.concatenate([dq, np.ones((K, 1))], axis=1), N
+    if case == "no_offset":
+        X, offset = dq, None
+    Yt, valid = group_features(ds[None], True, "ds")
+    est, kw = fit_settings(
+        estimator,
+        max_iter=2 if case == "one_iteration" else 20,
+        sigma_update="fixed" if case == "fixed_scale" else "mad",
+        refine="none" if case == "no_refine" else "ls",
+    )
+    one = irls_fit(X[None], Yt, valid, est, offset_col=offset, **kw)
+    two = irls_fit(np.stack([X, X]), np.concatenate([Yt, Yt]), np.concatenate([valid, valid]),
+                   est, offset_col=offset, **kw)
+    assert np.isfinite(one.coef).all()
+    np.testing.assert_allclose(one.coef[0], two.coef[0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(one.weights[0], two.weights[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(one.inliers[0], two.inliers[0])
+    np.testing.assert_allclose(one.sigma[0], two.sigma[0], rtol=1e-9)
+    assert one.n_iter[0] == two.n_iter[0] and one.status[0] == two.status[0]
+    if case == "one_iteration":
+        assert one.status[0] in ("max_iter", "ok") and one.n_iter[0] == 4
+    if offset is not None and estimator != "l1":  # (the model fits: the outliers are found)
+        assert not one.inliers[0][bad.T & valid[0]].any()
