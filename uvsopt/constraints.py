@@ -236,9 +236,17 @@ def _line_distance(p: Array, o1: Array, o2: Array) -> PolygonDistance:
     return PolygonDistance(d, grad_points, grad_polygon)
 
 
+@functools.lru_cache(maxsize=32)
+def _next_vertex(V: int) -> NDArray[np.intp]:
+    """Each vertex's successor around a polygon of V vertices (read-only)."""
+    nxt = np.arange(1, V + 1) % V
+    nxt.flags.writeable = False
+    return nxt
+
+
 def _polygon_distance(p: Array, poly: Array) -> PolygonDistance:
     m, V = p.shape[0], poly.shape[0]
-    nxt = np.arange(1, V + 1) % V
+    nxt = _next_vertex(V)
     au, av = poly[:, 0], poly[:, 1]
     bu, bv = au[nxt], av[nxt]
     Eu, Ev = bu - au, bv - av
@@ -258,7 +266,7 @@ def _polygon_distance(p: Array, poly: Array) -> PolygonDistance:
     straddles = (av > pv) != (bv > pv)
     dEv = np.where(Ev != 0, Ev, 1.0)
     crosses = straddles & (pu < au + (pv - av) * Eu / dEv)
-    inside = (crosses.sum(axis=1) % 2) == 1
+    inside = np.logical_xor.reduce(crosses, axis=1)  # an odd number of crossings
     sign = np.where(inside, -1.0, 1.0)
 
     on_boundary = r <= 1e-12

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uvsopt.constraints import border_distances, signed_distance_unchecked, smallest_margin
+from uvsopt.constraints import border_distances, signed_distance_unchecked
 from uvsopt.control.qp import QPServo
 from uvsopt.control.sources import JacobianEstimate
 from uvsopt.control.step import ConstraintEvent, StepReport
@@ -193,8 +193,8 @@ class QPLaw:
             self.remember(est, s, res.dq)
         # Margins of the points as servoed on (measured, or the memory's replacement).
         m = res.margins
-        self.last["margins"] = np.where(np.isfinite(m) & (np.abs(m) < 0.5 * abs(FAR_AWAY)),
-                                        m, np.inf)
+        # (|m| < bound is False for NaN and inf: no separate finiteness test)
+        self.last["margins"] = np.where(np.abs(m) < 0.5 * abs(FAR_AWAY), m, np.inf)
         return res.dq, report
 
 
@@ -253,4 +253,6 @@ def _drift(ds: Sequence[Array], unknown: list[int], n: int) -> list[Array] | Non
 
 def _real_margin(x: Array) -> float:
     """Smallest margin, leaving out those of obstacles put far away; NaN if none."""
-    return smallest_margin(x[np.abs(x) < 0.5 * abs(FAR_AWAY)])
+    # (the bound also leaves out NaN, so the smallest of what is left is smallest_margin's)
+    x = x[np.abs(x) < 0.5 * abs(FAR_AWAY)]
+    return float(x.min()) if x.size else float("nan")
