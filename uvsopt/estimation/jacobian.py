@@ -20,7 +20,10 @@ coordinate*, ``median_k e_k / sqrt(chi2_d.median)`` for the residual norms ``e_k
 about zero for ``d = 1``), and the M-estimators see ``u_k = e_k / sigma``.
 
 Every routine works on a batch of problems at once; the one-problem functions are batches of
-one, so looping and batching give the same numbers.
+one, so looping and batching give the same numbers. One problem at first order from the LTS start
+(the servo's query) is fitted by :func:`_fit_single`, the same computation without the batch
+axis in fewer numpy calls, whose overhead is most of the cost of a problem this small (a test
+holds it to the batched fit).
 """
 
 from __future__ import annotations
