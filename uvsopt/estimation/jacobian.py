@@ -20,7 +20,10 @@ coordinate*, ``median_k e_k / sqrt(chi2_d.median)`` for the residual norms ``e_k
 about zero for ``d = 1``), and the M-estimators see ``u_k = e_k / sigma``.
 
 Every routine works on a batch of problems at once; the one-problem functions are batches of
-one, so looping and batching give the same numbers.
+one, so looping and batching give the same numbers. One problem at first order from the LTS start
+(the servo's query) is fitted by :func:`_fit_single`, the same computation without the batch
+axis in fewer numpy calls, whose overhead is most of the cost of a problem this small (a test
+holds it to the batched fit).
 """
 
 from __future__ import annotations
@@ -36,7 +39,12 @@ from scipy.stats import chi2
 
 from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError
-from uvsopt.estimation.mestimators import MAD_CONSISTENCY, MEstimator, get_estimator
+from uvsopt.estimation.mestimators import (
+    MAD_CONSISTENCY,
+    GemanMcClure,
+    MEstimator,
+    get_estimator,
+)
 
 __all__ = [
     "JacobianFit",
@@ -160,6 +168,10 @@ try:  # numpy's solve gufunc without the wrapper's checks (5 us a call: the IRLS
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             return _umath_linalg.inv(A, signature="d->d")
 
+    # The same without the error-state switch, for callers that set it once.
+    _umath_solve = functools.partial(_umath_linalg.solve, signature="dd->d")
+    _umath_inv = functools.partial(_umath_linalg.inv, signature="d->d")
+
 except ImportError:  # pragma: no cover - a numpy without the private module
 
     def _lin_solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -169,6 +181,8 @@ except ImportError:  # pragma: no cover - a numpy without the private module
     def _lin_inv(A: NDArray[np.float64]) -> NDArray[np.float64]:
         """Batched ``inv(A)``."""
         return np.linalg.inv(A)
+
+    _umath_solve, _umath_inv = np.linalg.solve, np.linalg.inv
 
 
 def _trace(A: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -193,12 +207,13 @@ class _MaskedMedian:
         self.valid = valid
         self.shape = valid.shape[:-1]
         R = valid.shape[-1]
-        n = np.count_nonzero(valid, axis=-1).reshape(-1)
-        self.all = bool(R) and bool((n == R).all())
+        n = valid.sum(axis=-1).reshape(-1)  # (np.count_nonzero along an axis costs 2 x)
+        n_min = int(n.min(initial=R))
+        self.all = bool(R) and n_min == R
         base = np.arange(n.size) * R
-        self.lo = base + np.maximum((n - 1) // 2, 0)
+        self.lo = base + np.maximum((n - 1) // 2, 0) if n_min == 0 else base + (n - 1) // 2
         self.hi = base + np.minimum(n // 2, max(R - 1, 0))
-        self.empty = n == 0 if R and (n == 0).any() else None
+        self.empty = n == 0 if R and n_min == 0 else None
         self.R = R
 
     def __call__(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -279,6 +294,203 @@ class _Work:
         self.__dict__[name] = value
 
 
+def _fit_single(
+    X: NDArray[np.float64], Yt: NDArray[np.float64], valid: NDArray[np.bool_],
+    est: MEstimator, max_iter: int, tol: float, sigma_update: str, refine: str,
+    offset_col: int | None,
+) -> FitSolution | None:
+    """:func:`irls_fit` of one problem (B = 1) at first order, robust, from the LTS start,
+    without whitening or relabelling (the servo's query): the same computation on arrays
+    without the batch axis, in fewer numpy calls (their overhead is most of the cost of a
+    problem this small). None when the problem needs the general path: a motionless or
+    non-finite column, or a group with too few usable rows.
+
+    The residuals of invalid rows are +inf, so that they sort last for the medians and fail
+    every inlier test without a mask.
+    """
+    _, R, P = X.shape
+    m, d = Yt.shape[1], Yt.shape[2]
+    v = valid[0]  # (m, R)
+    n_valid = v.sum(axis=-1)  # (m,)
+    n_min = int(n_valid.min()) if R else 0
+    if n_min <= P or max_iter < 2:
+        return None
+    with np.errstate(over="ignore", under="ignore"):  # as _column_rms, its common case
+        colscale = np.sqrt(np.einsum("brp,brp->bp", X, X) * (1.0 / R))[0]
+    if not (1e-150 < colscale.min() and colscale.max() < 1e150):
+        return None
+    all_valid = n_min == R
+    Y = Yt[0]  # (m, d, R)
+    Ym = Y.reshape(m * d, R)
+    Xs = X[0] / colscale  # (R, P)
+    Xt = np.ascontiguousarray(Xs.T)  # (P, R)
+    PP = P * P
+    XXT = (Xs[:, :, None] * Xs[:, None, :]).reshape(R, PP)  # the rows' outer products
+    ridge = _ridge(P, R)
+    dof = 1.0 / _chi_quantile(d, 0.5)
+    half_dof = 0.5 * dof  # exact: (a + b) * half_dof == 0.5 * (a + b) * dof
+    cut = _chi_quantile(d, _INLIER_QUANTILE)
+    floor = _SCALE_FLOOR * np.fmax(np.abs(Y).max(axis=(-2, -1)), 1.0)  # (m,)
+    solve = _umath_solve
+    k_med = ((R - 1) // 2, R // 2)
+    if all_valid:
+        inv = None
+        Yr = Ym
+    else:
+        inv = ~v
+        Yr = np.where(np.repeat(inv, d, axis=0), np.inf, Ym)  # responses, +inf if invalid
+        # The flat positions of each group's middle entries once its invalid (inf) entries
+        # are sorted last.
+        base = np.arange(m) * R
+        lo = base + (n_valid - 1) // 2
+        hi = base + n_valid // 2
+
+    def normal(w: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Weighted normal matrices (m, P, P) and right-hand sides (m, P, d) of w (m, R)."""
+        A = (w @ XXT).reshape(m, P, P)
+        A += ridge
+        rhs = ((Y * w[:, None, :]).reshape(m * d, R) @ Xs).reshape(m, d, P)
+        return A, rhs.transpose(0, 2, 1)
+
+    def scale(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The robust scale (m,): the median over the valid rows of x (m, R), corrected."""
+        srt = np.sort(x, axis=-1)
+        if inv is None:
+            med = srt[:, k_med[0]] + srt[:, k_med[1]]
+        else:
+            flat = srt.reshape(-1)
+            med = flat[lo] + flat[hi]
+        med *= half_dof
+        return np.fmax(med, floor, out=med)
+
+    def residuals(coef: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Residuals (m d, R) of coefficients (m, P, d); +inf on invalid rows."""
+        r = coef.transpose(0, 2, 1).reshape(m * d, P) @ Xt
+        return np.subtract(Yr, r, out=r)
+
+    def norms(r: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Norms (m, R) of residuals (m d, R), squaring them in place."""
+        r *= r
+        s = r[0::2] + r[1::2] if d == 2 else r.reshape(m, d, R).sum(axis=1)
+        return np.sqrt(s, out=s)
+
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        # --- start: least squares, then one concentration step (see irls_fit)
+        if all_valid:
+            A = Xt @ Xs
+            A += ridge
+            coef = solve(A, (Ym @ Xs).T).reshape(P, m, d).transpose(1, 0, 2)
+        else:
+            coef = solve(*normal(v.astype(np.float64)))
+        r = residuals(coef)
+        if offset_col is not None:
+            srt = np.sort(r, axis=-1)
+            if inv is None:
+                loc = 0.5 * (srt[:, k_med[0]] + srt[:, k_med[1]])
+            else:
+                flat = srt.reshape(-1)
+                base_d = np.arange(m * d) * R
+                loc = 0.5 * (flat[base_d + np.repeat((n_valid - 1) // 2, d)]
+                             + flat[base_d + np.repeat(n_valid // 2, d)])
+            r -= loc[:, None]
+        x = norms(r)
+        h = np.minimum(np.maximum((n_valid + P + 1) // 2, P + 1), n_valid)
+        for _ in range(_C_STEPS):
+            if inv is None:
+                k = int(h[0]) - 1
+                trim = x <= np.partition(x, k, axis=-1)[:, k : k + 1]
+            else:
+                trim = x <= np.sort(x, axis=-1).reshape(-1)[base + h - 1][:, None]
+            coef = solve(*normal(trim.astype(np.float64)))
+            x = norms(residuals(coef))
+        n_iter = 1 + _C_STEPS
+        sig = scale(x)
+        sigma_fixed = None if sigma_update == "mad" else sig
+        labels = x <= cut * sig[:, None]
+        converged = False
+
+        # --- IRLS (see irls_fit); stops when the labels or the coefficients stop changing
+        tol2 = tol * tol
+        se_lim = _SE_TOL * _SE_TOL * d
+        bounded = est.bounded
+        weight = est.weight
+        gm = type(est) is GemanMcClure and est.c == 1.0  # its weight inline, in place
+        for it in range(max_iter - 1):
+            if gm:
+                w = x / (sig if sigma_fixed is None else sigma_fixed)[:, None]
+                np.square(w, out=w)
+                w += 1.0
+                w *= w
+                np.divide(1.0, w, out=w)
+            else:
+                w = weight(x / (sig if sigma_fixed is None else sigma_fixed)[:, None])
+            if inv is not None:
+                np.copyto(w, 0.0, where=inv)  # (whatever an estimator makes of inf)
+            if not bounded:
+                w = _unit_max(w)
+            A, rhs = normal(w)
+            new = solve(A, rhs)  # (m, P, d)
+            x = norms(residuals(new))
+            sig = scale(x)
+            new_labels = x <= cut * sig[:, None]
+            same = new_labels.tobytes() == labels.tobytes()  # (a fraction of == and all)
+            if not same:
+                # (the standard-error test first: it is the one that usually ends the loop)
+                diff = new - coef
+                se2 = (np.matmul(A, diff) * diff).sum(axis=(-2, -1))
+                same = bool((se2 <= se_lim * (sig * sig)).all())
+                if not same:
+                    dflat = diff.reshape(-1)
+                    nflat = new.reshape(-1)
+                    same = bool(dflat @ dflat <= tol2 * (nflat @ nflat))
+            coef, labels = new, new_labels
+            if same or it == max_iter - 2:
+                n_iter += it + 1
+                converged = same
+                break
+        too_few = None
+        if refine == "ls":
+            enough = labels.sum(axis=-1) >= P + 1
+            if enough.all():
+                w, too_few = labels, ~enough  # (the rows of the final solve: its labels)
+            else:
+                w = np.where(enough[:, None], labels, w)
+        else:
+            w = _unit_max(w)
+
+        # --- final solve by the inverse, which also bounds the condition number
+        w = np.asarray(w, dtype=np.float64)
+        A, rhs = normal(w)
+        A_inv = _umath_inv(A)
+        # (traces as sums of the diagonals: a fraction of einsum's cost)
+        cond = A.reshape(m, PP)[:, :: P + 1].sum(axis=1)
+        cond *= A_inv.reshape(m, PP)[:, :: P + 1].sum(axis=1)
+        if refine == "ls":
+            coef = A_inv @ rhs
+            n_iter += 1
+        bad_cond = ~(cond < _MAX_COND)
+        if too_few is None:
+            too_few = (w > 0).sum(axis=-1) <= P
+        failed = bad_cond | too_few
+        any_failed = bool(failed.any())
+        if any_failed:
+            coef[failed] = np.nan
+        coef = coef / colscale[:, None]
+        if not np.isfinite(coef).all():
+            overflow = ~np.isfinite(coef).all(axis=(-2, -1)) & ~failed
+            bad_cond |= overflow
+            failed |= overflow
+            coef[failed] = np.nan
+            any_failed = bool(failed.any())
+    if any_failed:
+        code = int(np.where(too_few, 2, np.where(bad_cond, 3, 0)).max())
+        code = max(code, int(not converged))
+    else:
+        code = int(not converged)
+    return FitSolution(coef[None], w[None], labels[None], sig[None],
+                       np.array([n_iter], dtype=np.int64), _STATUS_ARRAY[[code]])
+
+
 def irls_fit(
     X: NDArray[np.float64],
     Yt: NDArray[np.float64],
@@ -340,6 +552,11 @@ def irls_fit(
         return FitSolution(np.full((B, m, P, d), np.nan), np.zeros((B, m, 0)),
                          np.zeros((B, m, 0), dtype=bool), np.full((B, m), np.nan),
                          np.zeros(B, dtype=np.int64), np.full(B, "too_few_neighbours"))
+    if B == 1 and first_order is None and est.robust and init == "lts" and not whiten \
+            and not relabel:
+        one = _fit_single(X, Yt, valid, est, max_iter, tol, sigma_update, refine, offset_col)
+        if one is not None:
+            return one
     n_valid = valid.sum(axis=-1)  # (B, m)
     all_valid = bool(n_valid.min(initial=R) == R)
     vmask = None if all_valid else valid
@@ -888,7 +1105,10 @@ def fit_settings(
 ) -> tuple[MEstimator, dict[str, Any]]:
     """Check the fit settings; the estimator and the keyword arguments of :func:`irls_fit`."""
     est = get_estimator(estimator)
-    return est, _check_settings(max_iter, tol, sigma_update, init, refine)
+    try:  # the same few settings on every query: checked once
+        return est, dict(_checked_settings(max_iter, tol, sigma_update, init, refine))
+    except TypeError:  # an unhashable setting (or a wrong type, raised again below)
+        return est, _check_settings(max_iter, tol, sigma_update, init, refine)
 
 
 def _check_settings(
@@ -903,6 +1123,9 @@ def _check_settings(
         max_iter=int(max_iter), tol=float(tol), sigma_update=sigma_update, init=init,
         refine=refine,
     )
+
+
+_checked_settings = functools.lru_cache(maxsize=256, typed=True)(_check_settings)
 
 
 def resolve_model(model: str, est: MEstimator) -> str:
@@ -958,8 +1181,10 @@ def group_features(
     nan = np.isnan(Gt)
     if not nan.any():
         return Gt, np.ones(Gt.shape[:-2] + Gt.shape[-1:], dtype=bool)
-    valid: NDArray[np.bool_] = np.logical_not(nan.any(axis=-2))
-    np.copyto(Gt, 0.0, where=~valid[..., None, :])
+    # (an or of the two coordinates costs a fraction of a reduction over them)
+    lost = nan[..., 0, :] | nan[..., 1, :] if pointwise else nan.any(axis=-2)
+    np.copyto(Gt, 0.0, where=lost[..., None, :])
+    valid: NDArray[np.bool_] = ~lost
     return Gt, valid
 
 
