@@ -84,6 +84,38 @@ def test_a_goal_beyond_the_memory_snaps_and_does_not_converge():
     assert est.image_error > 50.0
 
 
+def two_islands() -> VisualMotorDatabase:
+    """A linear world explored in two islands 1.5 rad apart (nothing stored between them)."""
+    rng = np.random.default_rng(3)
+    Q = np.vstack([rng.uniform(-0.3, 0.3, (300, 2)), rng.uniform(1.2, 1.8, (300, 2))])
+    db = VisualMotorDatabase(2, 4)
+    db.extend(Q, OFFSET + Q @ A.T)
+    return db
+
+
+def test_a_goal_on_the_other_island_is_found_by_a_restart_only():
+    db = two_islands()
+    predictor = FeaturePredictor(db, k=20)
+    q_goal = np.array([1.55, 1.4])
+    s_goal = OFFSET + A @ q_goal
+    once = estimate_goal_state(db, [0.0, 0.0], s_goal, predictor=predictor,
+                               settings=GoalSettings(tol=1e-3))
+    assert not once.ok and once.restarts == 0
+    assert np.abs(once.q_goal).max() < 0.3 + predictor.exploration_radius  # stuck on island 1
+    again = estimate_goal_state(db, [0.0, 0.0], s_goal, predictor=predictor,
+                                settings=GoalSettings(tol=1e-3, restarts=2))
+    assert again.ok and again.restarts == 2
+    np.testing.assert_allclose(again.q_goal, q_goal, atol=1e-5)
+    assert again.iterations > once.iterations
+
+
+def test_a_converged_first_estimate_is_not_restarted():
+    est = estimate_goal_state(LINEAR, [0.0, 0.0], OFFSET + A @ np.array([0.3, -0.2]),
+                              settings=GoalSettings(tol=1e-3, restarts=5),
+                              predictor=LINEAR_PREDICTOR)
+    assert est.ok and est.restarts == 0
+
+
 def test_the_servo_stays_within_the_joint_limits():
     est = estimate_goal_state(LINEAR, [0.0, 0.0], OFFSET + A @ np.array([0.7, 0.0]),
                               q_lower=[-0.5, -0.5], q_upper=[0.5, 0.5],
@@ -119,7 +151,8 @@ def test_a_predictor_of_another_database_is_refused(world):
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"gain": 0.0}, "gain"), ({"max_iter": 0}, "max_iter"), ({"estimator": "x"}, "estimator")],
+    [({"gain": 0.0}, "gain"), ({"max_iter": 0}, "max_iter"), ({"estimator": "x"}, "estimator"),
+     ({"restarts": -1}, "restarts")],
 )
 def test_bad_goal_settings_name_the_setting(kwargs, match):
     with pytest.raises(InputError, match=match):

@@ -61,6 +61,14 @@ class GoalSettings:
         above it the goal image is not reachable in the memory.
     patience : int
         The servo stops after this many iterations without improvement.
+    restarts : int
+        When the servo from ``q_start`` does not converge, servo again from this many stored
+        joint vectors whose stored target readings are nearest the goal image (RMS over the
+        goal's tracked points) and keep the best estimate of all. A goal near the edge of the
+        explored region is where a servo from afar leaves the region, snaps to stored samples
+        and stalls; one started among the samples that saw the goal image does not travel
+        that far. Every restart runs (each costs at most ``max_iter`` predictions) and the
+        smallest image error wins. 0: no restart.
     k, estimator, n_transfer, exploration_radius
         Of the :class:`~uvsopt.planning.FeaturePredictor` built when none is passed to
         :func:`estimate_goal_state` (:func:`~uvsopt.planning.plan` shares its own).
@@ -71,6 +79,7 @@ class GoalSettings:
     max_iter: int = 300
     tol: float = 5.0
     patience: int = 20
+    restarts: int = 0
     k: int = 100
     estimator: str = "gm"
     n_transfer: int = 4
@@ -81,6 +90,7 @@ class GoalSettings:
             check_positive(getattr(self, name), name)
         for name in ("max_iter", "patience", "k", "n_transfer"):
             check_positive(getattr(self, name), name, integer=True)
+        check_positive(self.restarts, "restarts", integer=True, allow_zero=True)
         check_choice(self.estimator, "estimator", sorted(ESTIMATORS))
         if self.exploration_radius is not None:
             check_positive(self.exploration_radius, "exploration_radius")
@@ -101,8 +111,11 @@ class GoalEstimate:
     image_error : float
         RMS distance (pixels) between ``s`` and ``s_goal`` over the tracked points.
     iterations : int
+        Iterations of every servo run (the first and the restarts).
     n_snaps : int
         Steps that left the explored region and snapped to a stored joint vector.
+    restarts : int
+        Servo runs started from stored joint vectors after the first did not converge.
     status : str
         ``"converged"`` (``image_error <= tol``), else ``"stalled"`` (no improvement for
         ``patience`` iterations), ``"max_iter"``, or ``"no_estimate"`` (the memory could not
@@ -119,6 +132,7 @@ class GoalEstimate:
     n_snaps: int
     status: str
     solve_time: float
+    restarts: int = 0
 
     @property
     def ok(self) -> bool:
@@ -237,11 +251,67 @@ def virtual_servo_goal(
     """Virtual visual servoing on checked inputs (shared with :func:`uvsopt.planning.plan`)."""
     t0 = time.perf_counter()
     N, M = predictor.n_joints, predictor.n_features
-    cur = _state_at(predictor, q_start)
-    if cur is None:
+    run = _servo_from(predictor, q_start, s_goal, q_lower, q_upper, settings)
+    if run is None:
         nan = np.full(M, np.nan)
         return GoalEstimate(q_start.copy(), nan, np.full((M, N), np.nan), float("nan"), 0, 0,
                             "no_estimate", time.perf_counter() - t0)
+    best, best_err, iterations, n_snaps, status = run
+    restarts = 0
+    if not best_err <= settings.tol and settings.restarts:
+        for q0 in _nearest_in_image(predictor, s_goal, settings.restarts):
+            again = _servo_from(predictor, q0, s_goal, q_lower, q_upper, settings)
+            restarts += 1
+            if again is None:
+                continue
+            iterations += again[2]
+            n_snaps += again[3]
+            if again[1] < best_err:
+                best, best_err, status = again[0], again[1], again[4]
+    if best_err <= settings.tol:
+        status = "converged"
+    return GoalEstimate(
+        q_goal=np.array(best[0], dtype=np.float64),
+        s=np.array(best[1], dtype=np.float64),
+        J=np.array(best[2], dtype=np.float64),
+        image_error=float(best_err),
+        iterations=iterations,
+        n_snaps=n_snaps,
+        status=status,
+        solve_time=time.perf_counter() - t0,
+        restarts=restarts,
+    )
+
+
+def _nearest_in_image(predictor: FeaturePredictor, s_goal: Array, n: int) -> list[Array]:
+    """Up to ``n`` stored joint vectors (N,) whose target readings are nearest ``s_goal``.
+
+    RMS over the goal's tracked points; a stored reading that misses one of them is left out.
+    """
+    M = predictor.n_features
+    tracked = np.isfinite(s_goal)
+    R = predictor.readings[:, :M][:, tracked]
+    known = np.isfinite(R).all(axis=1)
+    if not known.any():
+        return []
+    d = ((R[known] - s_goal[tracked]) ** 2).sum(axis=1)
+    rows = np.flatnonzero(known)[np.argsort(d, kind="stable")[:n]]
+    return [predictor.q[i].copy() for i in rows]
+
+
+def _servo_from(
+    predictor: FeaturePredictor,
+    q_start: Array,
+    s_goal: Array,
+    q_lower: Array | None,
+    q_upper: Array | None,
+    settings: GoalSettings,
+) -> tuple[tuple[Array, Array, Array, bool], float, int, int, str] | None:
+    """One virtual servo run from ``q_start``: ``(best state, its error, iterations, snaps,
+    status)``, None when nothing is predicted at ``q_start``."""
+    cur = _state_at(predictor, q_start)
+    if cur is None:
+        return None
     n_snaps = int(cur[3])
     best, best_err = cur, image_error_rms(cur[1], s_goal)
     # uvs_step leaves out coordinates whose error is NaN but refuses a NaN goal: mark the
@@ -272,15 +342,4 @@ def virtual_servo_goal(
             if since >= settings.patience:
                 status = "stalled"
                 break
-    if best_err <= settings.tol:
-        status = "converged"
-    return GoalEstimate(
-        q_goal=np.array(best[0], dtype=np.float64),
-        s=np.array(best[1], dtype=np.float64),
-        J=np.array(best[2], dtype=np.float64),
-        image_error=float(best_err),
-        iterations=it,
-        n_snaps=n_snaps,
-        status=status,
-        solve_time=time.perf_counter() - t0,
-    )
+    return best, best_err, it, n_snaps, status

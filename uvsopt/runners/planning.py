@@ -84,6 +84,9 @@ DEFAULTS: dict[str, Any] = {
     "extend_steps": 40,
     "shortcut_attempts": 20,
     "goal_tol_px": 5.0,
+    # When the goal estimate from the start does not converge, estimate again from this many
+    # stored joint vectors whose readings are nearest the goal image (GoalSettings.restarts).
+    "goal_restarts": 0,
     # Plan to the true goal joints instead of estimating them from the goal image.
     "known_goal": False,
     "spacing_px": 15.0,
@@ -130,7 +133,8 @@ def planner_settings(cfg: dict[str, Any], exp: dict[str, Any]) -> UVSPlannerSett
         zeta_vov=ctl["zeta_vov"], joint_margin=ctl["joint_margin"], k=ctl["k"],
         estimator=ctl["estimator"], shortcut=exp["shortcut_attempts"] > 0,
         shortcut_attempts=exp["shortcut_attempts"],
-        goal=GoalSettings(k=ctl["k"], estimator=ctl["estimator"], tol=exp["goal_tol_px"]),
+        goal=GoalSettings(k=ctl["k"], estimator=ctl["estimator"], tol=exp["goal_tol_px"],
+                          restarts=exp["goal_restarts"]),
     )
 
 
