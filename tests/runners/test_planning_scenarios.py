@@ -16,7 +16,7 @@ import pytest
 
 from uvsopt.errors import ScenarioError
 from uvsopt.run import run_scenario
-from uvsopt.runners.planning import experiment_settings, run
+from uvsopt.runners.planning import experiment_settings, planner_settings, run
 from uvsopt.scenario import load_scenario
 
 #: A bar on the executed trajectory's true FOV margin: zeta_fov - 2 px.
@@ -163,6 +163,8 @@ def test_refused_goals_are_counted_per_filter(monkeypatch):
         ({"time_limit": 0.0}, "experiment.time_limit must be > 0"),
         ({"known_goal": 1}, "experiment.known_goal must be of type bool"),
         ({"recover_goal": "yes"}, "experiment.recover_goal must be of type bool"),
+        ({"goal_restarts": -1}, "experiment.goal_restarts must be >= 0"),
+        ({"goal_restarts": 1.5}, "experiment.goal_restarts must be of type int"),
     ],
 )
 def test_bad_experiment_settings_name_the_key(experiment, match):
@@ -184,3 +186,12 @@ def test_experiment_defaults_are_the_planner_settings_of_the_runner():
 @pytest.mark.parametrize("scenario", ["occlusion_demo_pixels", "occlusion_demo_ur5_pixels"])
 def test_the_pixel_flagships_recover_goal_estimates(scenario):
     assert experiment_settings(load_scenario(scenario))["recover_goal"]
+
+
+def test_goal_restarts_reach_the_goal_estimate_and_are_off_by_default():
+    for name, want in (("planning_wam4", 0), ("occlusion_demo_pixels", 0),
+                       ("occlusion_demo_ur5_pixels", 3)):
+        cfg = load_scenario(name)
+        assert planner_settings(cfg, experiment_settings(cfg)).goal.restarts == want
+    cfg = load_scenario("planning_wam4", ["experiment.goal_restarts=5"])
+    assert planner_settings(cfg, experiment_settings(cfg)).goal.restarts == 5

@@ -114,6 +114,8 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     if exp["tree_axes"] and len(exp["tree_axes"]) != 2:
         raise ScenarioError(f"experiment.tree_axes must name two joints (or be empty), got "
                             f"{exp['tree_axes']}")
+    if exp["goal_restarts"] < 0:
+        raise ScenarioError(f"experiment.goal_restarts must be >= 0, got {exp['goal_restarts']!r}")
     for key in ("time_limit", "oracle_time_limit", "oracle_resolution", "solvable_time_limit",
                 "planner_gain",
                 "planner_max_step", "max_image_step", "epsilon", "goal_tol_px", "spacing_px",
