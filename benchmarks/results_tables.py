@@ -504,7 +504,10 @@ def pixels_planning() -> str:
 
 @renderer("pixels_planning_ur5")
 def pixels_planning_ur5() -> str:
-    return _pixels_block("occlusion_demo_ur5_pixels.json")
+    # Fresh seeds (1020-1039) first, then 1000-1019, which were looked at before the file was
+    # last changed.
+    return (_pixels_block("occlusion_demo_ur5_pixels_1020.json") + "\n"
+            + _pixels_block("occlusion_demo_ur5_pixels.json"))
 
 
 _PIX_HEAD = ["seeds", "variant", "success", "statuses", "runs with image-born outliers",
