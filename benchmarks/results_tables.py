@@ -475,7 +475,7 @@ def _pixels_block(name: str) -> str:
         return "(not run)\n"
     c = next(iter(x["conditions"].values()))
     s, per = c["summary"], c["per_seed"]
-    sc = name.removesuffix(".json")
+    sc = x.get("scenario") or name.removesuffix(".json")
     rows = [_plan_row(f"`{sc}`, seeds {seeds_label(x['seeds'])}", s, per)]
     ms = list(per.values())
     med_err = med(m.get("pixel_error_median_px") for m in ms)
