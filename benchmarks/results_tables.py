@@ -475,7 +475,7 @@ def _pixels_block(name: str) -> str:
         return "(not run)\n"
     c = next(iter(x["conditions"].values()))
     s, per = c["summary"], c["per_seed"]
-    sc = name.removesuffix(".json")
+    sc = x.get("scenario") or name.removesuffix(".json")
     rows = [_plan_row(f"`{sc}`, seeds {seeds_label(x['seeds'])}", s, per)]
     ms = list(per.values())
     med_err = med(m.get("pixel_error_median_px") for m in ms)
@@ -504,7 +504,10 @@ def pixels_planning() -> str:
 
 @renderer("pixels_planning_ur5")
 def pixels_planning_ur5() -> str:
-    return _pixels_block("occlusion_demo_ur5_pixels.json")
+    # Fresh seeds (1020-1039) first, then 1000-1019, which were looked at before the file was
+    # last changed.
+    return (_pixels_block("occlusion_demo_ur5_pixels_1020.json") + "\n"
+            + _pixels_block("occlusion_demo_ur5_pixels.json"))
 
 
 _PIX_HEAD = ["seeds", "variant", "success", "statuses", "runs with image-born outliers",
