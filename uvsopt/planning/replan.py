@@ -46,7 +46,7 @@ from uvsopt.control.law import image_error_rms
 from uvsopt.control.loop import Arm, Camera, LoopResult, LoopSettings, qp_law, run_servo
 from uvsopt.control.qp import QPServo, QPSettings
 from uvsopt.control.sources import JacobianEstimate, MemorySource
-from uvsopt.errors import InputTypeError
+from uvsopt.errors import InputError, InputTypeError
 from uvsopt.planning.detour import DetourSettings, detour
 from uvsopt.planning.follow import FollowSettings, PlanAndServoResult, intermediate_goals
 from uvsopt.planning.obstacle_model import (
@@ -54,6 +54,7 @@ from uvsopt.planning.obstacle_model import (
     ObstacleModelSettings,
     exploration_motions,
 )
+from uvsopt.planning.projective_model import ProjectiveObstacleModel, memory_known_points
 from uvsopt.planning.result import Plan
 from uvsopt.planning.settings import UVSPlannerSettings
 from uvsopt.planning.space import VisualMotorSpace
@@ -122,6 +123,13 @@ class ReplanSettings:
     local_radius : float
         States of the rest of the plan this near (rad) the current joints are left to the QP
         by the monitor (0: every state is checked).
+    projective : bool
+        Predict each new obstacle by projective transfer through the camera the memory
+        implies (:class:`~uvsopt.planning.projective_model.ProjectiveObstacleModel`); False:
+        the local linear model (:class:`~uvsopt.planning.obstacle_model.ObstacleModel`).
+    structure_samples : int
+        Memory samples near the joints whose images fix the known points' projective
+        structure (the projective model).
     warm_samples : int
         When a new obstacle is first seen, the memory samples this near the current joints
         are estimated (once, outside any re-plan; its time is ``ReplanResult.warm_time``).
@@ -147,8 +155,13 @@ class ReplanSettings:
     warm_samples: int = 400
     relax_radius: float = 0.05
     local_radius: float = 0.0
+    projective: bool = False
+    structure_samples: int = 40
 
     def __post_init__(self) -> None:
+        check_positive(self.structure_samples, "structure_samples", integer=True)
+        if self.structure_samples < 3:
+            raise InputError(f"structure_samples must be >= 3, got {self.structure_samples!r}")
         check_positive(self.resolution, "resolution")
         check_positive(self.blocked_radius, "blocked_radius")
         check_positive(self.relax_radius, "relax_radius")
@@ -294,7 +307,12 @@ class ReplanSource:
             j = self.n_static + k
             reading = (np.asarray(s_obstacles[j], float) if j < len(s_obstacles)
                        else np.full(2 * model.n_vertices, np.nan))
-            model.observe(t, q, reading)
+            if isinstance(model, ProjectiveObstacleModel):
+                known = np.concatenate([np.asarray(s, float).ravel(), *(
+                    np.asarray(x, float).ravel() for x in s_obstacles[: self.n_static])])
+                model.observe(t, q, reading, known=known)
+            else:
+                model.observe(t, q, reading)
             if model.ready and model.J is not None:
                 so.append(model.current(reading))
                 Jo.append(model.J.copy())
@@ -565,7 +583,13 @@ def follow_replanning(
     M, N = problem.n_features, problem.n_joints
     s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
     clock = Clock(arm)
-    models = [ObstacleModel(N, int(v), settings.model) for v in new_obstacle_sizes]
+    if settings.projective:
+        known_batch, views = memory_known_points(space.predictor, settings.structure_samples)
+        models: list[ObstacleModel] = [
+            ProjectiveObstacleModel(N, int(v), known_batch, views, settings.model)
+            for v in new_obstacle_sizes]
+    else:
+        models = [ObstacleModel(N, int(v), settings.model) for v in new_obstacle_sizes]
     inner = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
                          estimator=planner.estimator, grow=grow)
     source = ReplanSource(inner, models, clock, use_velocity=settings.use_velocity)

@@ -73,6 +73,9 @@ DEFAULTS: dict[str, Any] = {
     "blocked_radius": 0.1,
     # The monitor leaves states of the rest of the plan this near the joints to the QP (rad).
     "local_radius": 0.0,
+    # How a new obstacle's image is predicted: "projective" (transfer through the camera the
+    # memory implies, planning/projective_model.py) or "linear" (the local affine model).
+    "obstacle_model": "projective",
     # Put the first new obstacle, at the step it appears, where the first plan will be (sim
     # side): on the line of sight of a target point at this fraction of the plan's joint path,
     # at its table's depth (its centre's z), choosing the point that leaves the current and
@@ -91,6 +94,9 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
                 "check_resolution", "blocked_radius"):
         if not exp[key] > 0:
             raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
+    if exp["obstacle_model"] not in ("projective", "linear"):
+        raise ScenarioError(f"experiment.obstacle_model must be 'projective' or 'linear', got "
+                            f"{exp['obstacle_model']!r}")
     return exp
 
 
@@ -133,7 +139,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
         max_replans=exp["max_replans"], local_radius=exp["local_radius"],
-        blocked_radius=exp["blocked_radius"],
+        blocked_radius=exp["blocked_radius"], projective=exp["obstacle_model"] == "projective",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 

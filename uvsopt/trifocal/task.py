@@ -22,6 +22,7 @@ from uvsopt.trifocal.features import (
     tensor_features,
 )
 from uvsopt.trifocal.geometry import CANONICAL_CAMERA
+from uvsopt.trifocal.projective import resection_residual, triangulate
 from uvsopt.trifocal.tensor import (
     SAMPLE_SIZE,
     cameras_from_tensor,
@@ -252,46 +253,6 @@ def _normalised(x: Array, T: Array) -> Array:
     return y[:, :2] / y[:, 2:]
 
 
-def _triangulate(Ps: list[Array], ys: list[Array]) -> Array:
-    """Linear triangulation (n, 4) of n points seen by every camera (3, 4) at ys (n, 2) each."""
-    n = len(ys[0])
-    X = np.empty((n, 4))
-    for i in range(n):
-        rows = []
-        for P, y in zip(Ps, ys, strict=True):
-            rows.append(y[i, 0] * P[2] - P[0])
-            rows.append(y[i, 1] * P[2] - P[1])
-        A = np.array(rows)
-        A /= np.linalg.norm(A, axis=1, keepdims=True)
-        X[i] = np.linalg.svd(A)[2][-1]
-    return X
-
-
-def _resect(X: Array, y: Array) -> Array | None:
-    """DLT camera (3, 4), unit norm, from points X (m, 4) and their images y (m, 2)."""
-    m = len(X)
-    A = np.zeros((2 * m, 12))
-    A[0::2, 0:4] = X
-    A[0::2, 8:12] = -y[:, :1] * X
-    A[1::2, 4:8] = X
-    A[1::2, 8:12] = -y[:, 1:2] * X
-    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
-    if len(sv) < 12 or sv[-2] <= 1e-9 * sv[0]:
-        return None
-    return Vt[-1].reshape(3, 4)
-
-
-def _resection_residual(X: Array, y: Array) -> float:
-    """RMS reprojection error (normalised units) of the DLT camera resected from X <-> y."""
-    P = _resect(X, y)
-    if P is None:
-        return np.inf
-    z = X @ P.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = z[:, :2] / z[:, 2:] - y
-    return float(np.sqrt(np.mean(r**2))) if np.isfinite(r).all() else np.inf
-
-
 def _six_point_structure(
     x1: Array, x3: Array, views: Array, norm: TensorNormalization
 ) -> TensorNormalization:
@@ -320,8 +281,8 @@ def _six_point_structure(
     for T in candidates:
         P2, P3 = cameras_from_tensor(T)
         Ps = [CANONICAL_CAMERA, P2, P3]
-        X6 = _triangulate(Ps, [y1, ys2[third], y3])
-        score = float(np.median([_resection_residual(X6, ys2[c]) for c in checks]))
+        X6 = triangulate(Ps, [y1, ys2[third], y3])
+        score = float(np.median([resection_residual(X6, ys2[c]) for c in checks]))
         if best is None or score < best[0]:
             best = (score, P3, X6)
     if best is None:

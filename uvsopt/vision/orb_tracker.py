@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_rng, check_positive
 from uvsopt.errors import InputError
 from uvsopt.trifocal.features import TensorNormalization, fixed_normalization
+from uvsopt.trifocal.projective import resect
 from uvsopt.vision.orb import OrbKeypoints, detect_orb, match_orb
 
 __all__ = [
@@ -254,20 +255,6 @@ class OrbTrackStats:
     transfer: Array
 
 
-def _dlt(X: Array, y: Array) -> Array | None:
-    """Camera (3, 4) resected from X (m, 4) <-> y (m, 2) by the DLT (None: degenerate)."""
-    m = len(X)
-    A = np.zeros((2 * m, 12))
-    A[0::2, 0:4] = X
-    A[0::2, 8:12] = -y[:, :1] * X
-    A[1::2, 4:8] = X
-    A[1::2, 8:12] = -y[:, 1:2] * X
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if len(s) < 11 or s[10] <= 1e-9 * s[0]:
-        return None
-    return Vt[-1].reshape(3, 4)
-
-
 class OrbTrifocalTracker:
     """Frames in, the task points' pixels out: ORB matching and RANSAC on the transfer.
 
@@ -391,7 +378,7 @@ class OrbTrifocalTracker:
             sample = self.rng.choice(pool, _SAMPLE, replace=False)
             if len(np.unique(point[sample])) < _SAMPLE:
                 continue
-            P = _dlt(self._X[point[sample]], y[sample])
+            P = resect(self._X[point[sample]], y[sample])
             if P is None:
                 continue
             e2 = np.sum((self._project(P, point) - px) ** 2, axis=1)
@@ -411,7 +398,7 @@ class OrbTrifocalTracker:
             if P is None or inl.sum() < _SAMPLE:
                 break
             inl = self._one_per_point(point, px, P, inl)
-            P2 = _dlt(self._X[point[inl]], y[inl])
+            P2 = resect(self._X[point[inl]], y[inl])
             if P2 is None:
                 break
             P = P2

@@ -1,0 +1,127 @@
+"""Prediction error of a new obstacle's image: the projective transfer beside the linear model.
+
+    python benchmarks/bench_obstacle_prediction.py [SCENARIO] [--seeds 5] [--first-seed 0]
+        [--walk 0] [--out result.json]
+
+Per seed, the scenario's world and memory are built as the re-planning runner builds them; the
+obstacle with no memory stands where its table puts it (in view at the start). The decision
+side's readings (tracker noise of the scenario) are the start, the exploratory motion (each
+joint ``+delta`` and back) and ``--walk`` further steps of 0.01 rad along a random direction;
+both models (:class:`uvsopt.planning.obstacle_model.ObstacleModel`, with the runner's settings,
+and :class:`uvsopt.planning.projective_model.ProjectiveObstacleModel`) learn from them. Their
+predictions of the obstacle's vertices at joints 0.05-0.3 rad from the last reading (random
+directions, within the memory) are compared with the simulator's true projections (ground
+truth is used here only, to judge). Printed: per distance, the median and 90th percentile over
+seeds and directions of the largest vertex error (px).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings
+from uvsopt.planning.projective_model import ProjectiveObstacleModel, memory_known_points
+from uvsopt.planning.replan import ReplanSettings
+from uvsopt.planning.space import VisualMotorSpace
+from uvsopt.problem import VisualMotorProblem
+from uvsopt.runners import planning as planning_runner
+from uvsopt.runners.replanning import experiment_settings, obstacle_motions
+from uvsopt.runners.variants import build_memory
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.dynamic import split_world
+from uvsopt.sim.setup import build_world
+
+DISTANCES = (0.05, 0.1, 0.2, 0.3)
+
+
+def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[str, list]:
+    cfg = load_scenario(scenario)
+    exp = experiment_settings(cfg)
+    rng = np.random.default_rng(seed)
+    full_world, q0 = build_world(cfg)
+    motions = obstacle_motions(cfg, full_world)
+    world, dyn_idx = split_world(full_world, motions)
+    k_new = dyn_idx[0]
+    target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
+    settings = planning_runner.planner_settings(cfg, exp)
+    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
+                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
+                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
+    space = VisualMotorSpace.from_problem(problem, settings)
+    noise = float(cfg["tracker"]["noise_px"])
+    N = len(q0)
+    ms = ObstacleModelSettings(k=exp["model_k"], delta=exp["explore_delta"], velocity=False,
+                               trust_radius=exp["trust_radius"])
+    V = len(full_world.scene.obstacles[k_new].tracked)
+    linear = ObstacleModel(N, V, ms)
+    kb, views = memory_known_points(space.predictor, ReplanSettings().structure_samples)
+    proj = ProjectiveObstacleModel(N, V, kb, views, ms)
+    steps = [np.zeros(N)]
+    for j in range(N):
+        e = np.zeros(N)
+        e[j] = exp["explore_delta"]
+        steps += [e, -e]
+    u = rng.normal(size=N)
+    u /= np.linalg.norm(u)
+    steps += [0.01 * u] * walk
+    q = q0.copy()
+    noisy = np.random.default_rng([seed, 7])
+    for t, dq in enumerate(steps):
+        q = q + dq
+        obs = full_world.true_obstacle_features(q)
+        s_new = obs[k_new] + noisy.normal(0, noise, obs[k_new].shape)
+        known = np.concatenate([full_world.true_features(q), *(
+            o for i, o in enumerate(obs) if i != k_new)])
+        known = known + noisy.normal(0, noise, known.shape)
+        linear.observe(t, q, s_new)
+        proj.observe(t, q, s_new, known=known)
+    out: dict[str, list] = {f"{m}_{d}": [] for m in ("linear", "projective") for d in DISTANCES}
+    if not (linear.ready and proj.ready):
+        return out
+    t_now = len(steps) - 1
+    for d in DISTANCES:
+        for _ in range(directions):
+            w = rng.normal(size=N)
+            qq = q + d * w / np.linalg.norm(w)
+            if not space.predictor.predict(qq).ok:
+                continue
+            truth = full_world.true_obstacle_features(qq)[k_new]
+            for name, model in (("linear", linear), ("projective", proj)):
+                p = model.predict_at(qq, t_now, clip=False)
+                err = np.linalg.norm((p - truth).reshape(-1, 2), axis=1).max()
+                out[f"{name}_{d}"].append(float(err))
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("scenario", nargs="?", default="replan_obstacle_appears")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--walk", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args()
+    allr: dict[str, list] = {}
+    for s in range(args.first_seed, args.first_seed + args.seeds):
+        r = run_seed(args.scenario, s, args.walk)
+        for k, v in r.items():
+            allr.setdefault(k, []).extend(v)
+    summary = {}
+    for k, v in allr.items():
+        summary[k] = {"n": len(v), "median_px": float(np.median(v)) if v else None,
+                      "p90_px": float(np.percentile(v, 90)) if v else None}
+        print(f"{k:18s} n={len(v):4d} median {summary[k]['median_px']:.2f} px, "
+              f"90% {summary[k]['p90_px']:.2f} px")
+    if args.out is not None:
+        args.out.write_text(json.dumps({"scenario": args.scenario, "seeds": args.seeds,
+                                        "first_seed": args.first_seed, "walk": args.walk,
+                                        "summary": summary}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
