@@ -52,6 +52,10 @@ _FD_STEP = 1e-3
 #: Reprojection residual (px) above which a reading of a vertex is left out of its
 #: triangulation (a gross tracking error).
 _GROSS_PX = 4.0
+#: The drift's ridge weight per row is this times ``settings.velocity_prior`` (the rows are
+#: unit-norm ray equations, the drift is per step: a far smaller scale than the linear
+#: model's velocity prior).
+_DRIFT_RIDGE = 1e-5
 #: Readings used in a fit (the most recent).
 _MAX_READINGS = 400
 
@@ -226,7 +230,7 @@ class ProjectiveObstacleModel(ObstacleModel):
             if moving:
                 B = np.hstack([Ak, T[keep, None] * Ak])
                 G = B.T @ B
-                G[4:, 4:] += st.velocity_prior * np.eye(4) * len(Ak)
+                G[4:, 4:] += _DRIFT_RIDGE * st.velocity_prior * np.eye(4) * len(Ak)
             else:
                 G = Ak.T @ Ak
             w, U = np.linalg.eigh(G)

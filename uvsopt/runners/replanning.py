@@ -75,7 +75,7 @@ DEFAULTS: dict[str, Any] = {
     "local_radius": 0.0,
     # How a new obstacle's image is predicted: "projective" (transfer through the camera the
     # memory implies, planning/projective_model.py) or "linear" (the local affine model).
-    "obstacle_model": "projective",
+    "obstacle_model": "linear",
     # Put the first new obstacle, at the step it appears, where the first plan will be (sim
     # side): on the line of sight of a target point at this fraction of the plan's joint path,
     # at its table's depth (its centre's z), choosing the point that leaves the current and
@@ -112,7 +112,7 @@ def obstacle_motions(cfg: dict[str, Any], world: Any) -> list[ObstacleMotion]:
                 continue
             if len(v) != 3:
                 raise ScenarioError(f"obstacles[{i}].{key} must have 3 numbers, got {v}")
-            R = np.eye(3) if o["frame"] == "world" else _start_rotation(cfg, world)
+            R = np.eye(3) if o["frame"] == "world" else start_rotation(cfg, world)
             vecs[key] = R @ np.asarray(v)
         if o["appear_step"] < 0 or o["slide_steps"] < 0:
             raise ScenarioError(f"obstacles[{i}].appear_step and slide_steps must be >= 0, got "
@@ -124,7 +124,8 @@ def obstacle_motions(cfg: dict[str, Any], world: Any) -> list[ObstacleMotion]:
     return out
 
 
-def _start_rotation(cfg: dict[str, Any], world: Any) -> np.ndarray:
+def start_rotation(cfg: dict[str, Any], world: Any) -> np.ndarray:
+    """The camera's rotation at the start joints (world frame): ``start_camera`` vectors."""
     q0 = np.asarray(cfg["robot"]["start"], float) if cfg["robot"]["start"] else (
         world.robot.neutral())
     return world.camera_pose(q0)[:3, :3]
@@ -311,7 +312,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     if exp["place_on_plan"] > 0:
         table = cfg["obstacles"][dyn_idx[0]]
         depth = float(table["center"][2]) if table["frame"] == "start_camera" else 0.3
-        original, rot = dyn[0], _start_rotation(cfg, world)
+        original, rot = dyn[0], start_rotation(cfg, world)
 
         def placer(q_now: np.ndarray) -> Obstacle:
             placed, info = place_on_plan(world, original, depth, first.q,

@@ -1,0 +1,113 @@
+"""Is the re-planning scenario's placed obstacle fair? A ground-truth path search per seed.
+
+    python benchmarks/replan_placement.py SCENARIO [--seeds 20] [--first-seed 0]
+        [--time-limit 10] [--out result.json]
+
+Per seed, the world, memory and first plan are built as the re-planning runner builds them,
+the new obstacle is placed as ``experiment.place_on_plan`` places it (clearances measured at
+the start joints), and OMPL's RRTConnect with the simulator's validity checker (the oracle:
+true features and margins; judging only) searches a path from the start to the goal joints
+over the whole joint range, keeping ``zeta_vov`` (the method's margin) and, separately, the
+judge's bound ``zeta_vov - 3 sigma`` (and, as a control, keeping ``zeta_vov`` without the
+new obstacle). Also reported: whether the (simplified) path found
+stays in the joint ranges the memory covers (the method plans nowhere else).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uvsopt.planning.space import VisualMotorSpace
+from uvsopt.planning.uvsbirrt import plan
+from uvsopt.problem import VisualMotorProblem
+from uvsopt.runners import planning as planning_runner
+from uvsopt.runners.replanning import (
+    experiment_settings,
+    obstacle_motions,
+    place_on_plan,
+    start_rotation,
+)
+from uvsopt.runners.variants import build_memory
+from uvsopt.scenario import load_scenario
+from uvsopt.sim.dynamic import split_world
+from uvsopt.sim.scene import Scene
+from uvsopt.sim.setup import build_world, goal_image
+from uvsopt.sim.world import World
+
+
+def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
+    cfg = load_scenario(scenario)
+    exp = experiment_settings(cfg)
+    rng = np.random.default_rng(seed)
+    full_world, q0 = build_world(cfg)
+    motions = obstacle_motions(cfg, full_world)
+    world, dyn_idx = split_world(full_world, motions)
+    dyn = full_world.scene.obstacles[dyn_idx[0]]
+    q_goal, _ = planning_runner.draw_goal(cfg, exp, world, q0, rng)
+    s_goal = goal_image(world, q_goal, cfg["task"], rng)
+    target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
+    settings = planning_runner.planner_settings(cfg, exp)
+    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
+                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
+                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
+    space = VisualMotorSpace.from_problem(problem, settings)
+    first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
+                 algorithm=exp["algorithm"], time_limit=exp["time_limit"],
+                 rng=np.random.default_rng([seed, 2]), space=space)
+    out: dict[str, Any] = {"seed": seed, "first_plan": first.status}
+    if not first.solved:
+        return out
+    table = cfg["obstacles"][dyn_idx[0]]
+    depth = float(table["center"][2]) if table["frame"] == "start_camera" else 0.3
+    placed, info = place_on_plan(world, dyn, depth, first.q, exp["place_on_plan"], q0, q_goal,
+                                 start_rotation(cfg, world))
+    out.update(info)
+    w = World(world.robot, world.camera,
+              Scene(world.scene.target, (*world.scene.obstacles, placed)),
+              mount=world.mount, tracker=world.tracker)
+    lo, hi = target_db.q.min(axis=0), target_db.q.max(axis=0)
+    bound = settings.zeta_vov - 3.0 * float(cfg["tracker"]["noise_px"])
+    r = planning_runner.oracle_rrtconnect(world, q0, q_goal, settings, time_limit, 0.01,
+                                          seed=seed)
+    out["oracle_without_new_obstacle"] = bool(r["solved"])
+    for name, zeta in (("zeta", settings.zeta_vov), ("bound", bound)):
+        s = dataclasses.replace(settings, zeta_vov=zeta)
+        r = planning_runner.oracle_rrtconnect(w, q0, q_goal, s, time_limit, 0.01, seed=seed)
+        out[f"oracle_{name}"] = bool(r["solved"])
+        path = np.asarray(r["q"])
+        if len(path):
+            # Does the path stay inside the memory's joint box (where the method can plan)?
+            out[f"oracle_{name}_in_memory_box"] = bool(
+                np.all(path >= lo - 1e-9) and np.all(path <= hi + 1e-9))
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("scenario")
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--time-limit", type=float, default=10.0)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args()
+    rows = []
+    for s in range(args.first_seed, args.first_seed + args.seeds):
+        r = run_seed(args.scenario, s, args.time_limit)
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+    keys = [k for k in rows[0] if k.startswith("oracle_")] if rows else []
+    for k in keys:
+        print(k, sum(bool(r.get(k)) for r in rows), "/", len(rows))
+    if args.out is not None:
+        args.out.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,126 @@
+"""The projective transfer model of a new obstacle, against a simulated pinhole camera.
+
+The decision side's callables (the memory's images of the 7 known points) are exact
+projections here, so the transfer must be exact up to the readings' noise, where the linear
+model is not.
+"""
+
+import numpy as np
+
+from uvsopt.planning.obstacle_model import (
+    ObstacleModel,
+    ObstacleModelSettings,
+    exploration_motions,
+)
+from uvsopt.planning.projective_model import ProjectiveObstacleModel
+
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+KNOWN = np.array([[-0.1, -0.1, 0.5], [0.1, -0.1, 0.5], [0.1, 0.1, 0.5], [-0.1, 0.1, 0.5],
+                  [0.0, -0.05, 0.2], [0.04, -0.02, 0.2], [-0.03, -0.01, 0.2]])
+NEW = np.array([[-0.02, 0.01, 0.3], [0.0, 0.01, 0.3], [0.0, 0.03, 0.3], [-0.02, 0.03, 0.3]])
+
+
+def rot(axis, a):
+    c, s = np.cos(a), np.sin(a)
+    i, j = [k for k in range(3) if k != axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def image(q, pts):
+    """Pixels (n, 2) of world points at joints q (3,): the camera turns and moves with q."""
+    R = rot(1, 0.4 * q[0]) @ rot(0, 0.3 * q[1]) @ rot(2, 0.5 * q[2])
+    C = 0.1 * np.array([q[0], q[1], 0.5 * q[2]])
+    x = (pts - C) @ R @ K.T
+    return x[:, :2] / x[:, 2:]
+
+
+def known_batch(Q):
+    return np.array([image(q, KNOWN) for q in np.atleast_2d(Q)])
+
+
+def structure_views(q):
+    rng = np.random.default_rng(0)
+    return np.array([image(q + rng.normal(0, 0.15, 3), KNOWN) for _ in range(20)])
+
+
+def feed(model, new_at, noise=0.0, walk=0):
+    """The exploration from q = 0 (and ``walk`` steps on), readings of the new points."""
+    rng = np.random.default_rng(1)
+    q, t = np.zeros(3), 0
+    steps = [np.zeros(3), *exploration_motions(3, model.settings.delta),
+             *[np.array([0.01, -0.005, 0.0])] * walk]
+    for dq in steps:
+        q = q + dq
+        s = image(q, new_at(t)).ravel() + rng.normal(0, noise, 8)
+        if isinstance(model, ProjectiveObstacleModel):
+            model.observe(t, q, s, known=image(q, KNOWN).ravel() + rng.normal(0, noise, 14))
+        else:
+            model.observe(t, q, s)
+        t += 1
+    return q, t - 1
+
+
+def test_transfer_of_a_still_obstacle_is_exact_far_from_the_readings():
+    st = ObstacleModelSettings(delta=0.01, velocity=False)
+    proj = ProjectiveObstacleModel(3, 4, known_batch, structure_views, st)
+    lin = ObstacleModel(3, 4, st)
+    q, t = feed(proj, lambda t: NEW)
+    feed(lin, lambda t: NEW)
+    assert proj.ready and lin.ready
+    rng = np.random.default_rng(2)
+    err_p, err_l = [], []
+    for _ in range(5):
+        d = rng.normal(size=3)
+        qq = q + 0.3 * d / np.linalg.norm(d)
+        truth = image(qq, NEW).ravel()
+        err_p.append(np.abs(proj.predict_at(qq, t, clip=False) - truth).max())
+        err_l.append(np.abs(lin.predict_at(qq, t, clip=False) - truth).max())
+    assert max(err_p) < 0.05
+    assert max(err_l) > 1.0  # the linear model's extrapolation is not exact
+    # Its Jacobian at the reading is the finite difference of the truth.
+    e = 1e-4
+    J = np.column_stack([(image(q + e * np.eye(3)[j], NEW) - image(q, NEW)).ravel() / e
+                         for j in range(3)])
+    assert np.allclose(proj.J, J, rtol=1e-2, atol=0.5)
+
+
+def test_noisy_readings_give_a_small_error():
+    st = ObstacleModelSettings(delta=0.01, velocity=False)
+    proj = ProjectiveObstacleModel(3, 4, known_batch, structure_views, st)
+    q, t = feed(proj, lambda t: NEW, noise=0.5, walk=10)
+    qq = q + np.array([0.1, 0.05, -0.05])
+    err = np.abs(proj.predict_at(qq, t, clip=False) - image(qq, NEW).ravel()).max()
+    assert err < 3.0
+
+
+def test_a_drifting_obstacle_is_predicted_ahead_in_time():
+    st = ObstacleModelSettings(delta=0.01, velocity=True, horizon_steps=10)
+    proj = ProjectiveObstacleModel(3, 4, known_batch, structure_views, st)
+    drift = np.array([0.0, -0.0005, 0.0])
+    q, t = feed(proj, lambda t: NEW + t * drift, walk=30)
+    assert np.any(proj.velocity)
+    qq = q + np.array([0.05, 0.0, 0.05])
+    truth = image(qq, NEW + (t + 20) * drift).ravel()
+    assert np.abs(proj.predict_at(qq, t + 20, clip=False) - truth).max() < 0.05
+    # The still model's image at t + 20 is off by the drift.
+    still = image(qq, NEW + t * drift).ravel()
+    assert np.abs(still - truth).max() > 1.0
+
+
+def test_batched_check_equals_the_one_at_a_time_check():
+    st = ObstacleModelSettings(delta=0.01, velocity=False, trust_radius=0.3)
+    proj = ProjectiveObstacleModel(3, 4, known_batch, structure_views, st)
+    q, t = feed(proj, lambda t: NEW)
+    rng = np.random.default_rng(3)
+    Q = q + rng.normal(0, 0.1, (30, 3))
+    S = np.array([image(x, KNOWN[:4]).ravel() for x in Q])
+    for zeta in (5.0, 40.0, 80.0):
+        batch = proj.free_batch(Q, S, zeta)
+        one = np.array([proj.free(x, s, zeta) for x, s in zip(Q, S, strict=True)])
+        assert np.array_equal(batch, one)
+    # Beyond the trust radius nothing is predicted: free.
+    far = q + np.array([0.5, 0.0, 0.0])
+    assert np.isnan(proj.predict_at(far, t)).all()
+    assert proj.free(far, image(far, KNOWN[:4]).ravel(), 1e6)
