@@ -9,8 +9,8 @@ the start joints), and OMPL's RRTConnect with the simulator's validity checker (
 true features and margins; judging only) searches a path from the start to the goal joints
 over the whole joint range, keeping ``zeta_vov`` (the method's margin) and, separately, the
 judge's bound ``zeta_vov - 3 sigma`` (and, as a control, keeping ``zeta_vov`` without the
-new obstacle). Also reported: whether the (simplified) path found
-stays in the joint ranges the memory covers (the method plans nowhere else).
+new obstacle); then the same two searches inside the joint ranges the memory covers (the
+method plans nowhere else).
 """
 
 from __future__ import annotations
@@ -39,6 +39,23 @@ from uvsopt.sim.dynamic import split_world
 from uvsopt.sim.scene import Scene
 from uvsopt.sim.setup import build_world, goal_image
 from uvsopt.sim.world import World
+
+
+class BoxRobot:
+    """The world's robot with its joint limits narrowed to a box (the memory's joint ranges):
+    the oracle then searches only where the method can plan."""
+
+    def __init__(self, robot: Any, lower: np.ndarray, upper: np.ndarray) -> None:
+        self._robot = robot
+        self.lower = np.maximum(robot.lower, lower)
+        self.upper = np.minimum(robot.upper, upper)
+
+    def within_limits(self, q: np.ndarray, margin: float = 0.0) -> bool:
+        return bool(self._robot.within_limits(q, margin) and np.all(q >= self.lower)
+                    and np.all(q <= self.upper))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._robot, name)
 
 
 def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
@@ -80,11 +97,10 @@ def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
         s = dataclasses.replace(settings, zeta_vov=zeta)
         r = planning_runner.oracle_rrtconnect(w, q0, q_goal, s, time_limit, 0.01, seed=seed)
         out[f"oracle_{name}"] = bool(r["solved"])
-        path = np.asarray(r["q"])
-        if len(path):
-            # Does the path stay inside the memory's joint box (where the method can plan)?
-            out[f"oracle_{name}_in_memory_box"] = bool(
-                np.all(path >= lo - 1e-9) and np.all(path <= hi + 1e-9))
+        wb = World(BoxRobot(world.robot, lo, hi), world.camera, w.scene, mount=world.mount,
+                   tracker=world.tracker)
+        r = planning_runner.oracle_rrtconnect(wb, q0, q_goal, s, time_limit, 0.01, seed=seed)
+        out[f"oracle_{name}_in_memory_box"] = bool(r["solved"])
     return out
 
 
