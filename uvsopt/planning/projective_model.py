@@ -3,7 +3,7 @@
 The memories predict the image of every point they hold (the target's, the known obstacles'
 vertices: at least 6 points, not coplanar) at any joints ``q`` they cover. The scene is still
 (an eye-in-hand camera), so those predicted images are views of one rigid set of points: a
-projective structure ``X_k`` (n, 4) of them (:func:`~uvsopt.trifocal.projective.
+projective structure ``X_k`` (n, 4) of them (:func:`~uvsopt.projective.
 projective_structure` of the memory's robust images at samples near the joints where the
 obstacle was first seen) gives the camera at ``q`` by resection,
 
@@ -41,7 +41,7 @@ from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
 from uvsopt.errors import InputError
 from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings, swept_polygon
 from uvsopt.planning.predictor import FeaturePredictor
-from uvsopt.trifocal.projective import project, projective_structure, resect, resect_batch
+from uvsopt.projective import project, projective_structure, resect, resect_batch
 
 __all__ = ["ProjectiveObstacleModel", "memory_known_points"]
 

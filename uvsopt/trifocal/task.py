@@ -22,7 +22,7 @@ from uvsopt.trifocal.features import (
     tensor_features,
 )
 from uvsopt.trifocal.geometry import CANONICAL_CAMERA
-from uvsopt.trifocal.projective import resection_residual, triangulate
+from uvsopt.projective import resection_residual, triangulate
 from uvsopt.trifocal.tensor import (
     SAMPLE_SIZE,
     cameras_from_tensor,

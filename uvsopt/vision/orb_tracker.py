@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from uvsopt._validation import as_rng, check_positive
 from uvsopt.errors import InputError
 from uvsopt.trifocal.features import TensorNormalization, fixed_normalization
-from uvsopt.trifocal.projective import resect
+from uvsopt.projective import resect
 from uvsopt.vision.orb import OrbKeypoints, detect_orb, match_orb
 
 __all__ = [

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from uvsopt.errors import InputError
-from uvsopt.trifocal.projective import (
+from uvsopt.projective import (
     project,
     projective_structure,
     resect,
