@@ -12,7 +12,8 @@ and :class:`uvsopt.planning.projective_model.ProjectiveObstacleModel`) learn fro
 predictions of the obstacle's vertices at joints 0.05-0.3 rad from the last reading (random
 directions, within the memory) are compared with the simulator's true projections (ground
 truth is used here only, to judge). Printed: per distance, the median and 90th percentile over
-seeds and directions of the largest vertex error (px).
+seeds and directions of the largest vertex error (px), and how many states the projective
+model could not predict (the memory's images of fewer than 6 known points there).
 """
 
 from __future__ import annotations
@@ -112,10 +113,14 @@ def main() -> int:
             allr.setdefault(k, []).extend(v)
     summary = {}
     for k, v in allr.items():
-        summary[k] = {"n": len(v), "median_px": float(np.median(v)) if v else None,
-                      "p90_px": float(np.percentile(v, 90)) if v else None}
-        print(f"{k:18s} n={len(v):4d} median {summary[k]['median_px']:.2f} px, "
-              f"90% {summary[k]['p90_px']:.2f} px")
+        a = np.asarray(v, float)
+        ok = a[np.isfinite(a)]
+        summary[k] = {"n": len(v), "not_predicted": int(len(a) - len(ok)),
+                      "median_px": float(np.median(ok)) if len(ok) else None,
+                      "p90_px": float(np.percentile(ok, 90)) if len(ok) else None}
+        if len(ok):
+            print(f"{k:18s} n={len(v):4d} (not predicted {len(a) - len(ok)}) median "
+                  f"{summary[k]['median_px']:.2f} px, 90% {summary[k]['p90_px']:.2f} px")
     if args.out is not None:
         args.out.write_text(json.dumps({"scenario": args.scenario, "seeds": args.seeds,
                                         "first_seed": args.first_seed, "walk": args.walk,
