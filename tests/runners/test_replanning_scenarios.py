@@ -53,3 +53,26 @@ def test_experiment_keys_are_checked():
     cfg = load_scenario("replan_obstacle_appears", {"experiment.trust_radius": 0.0})
     with pytest.raises(ScenarioError, match="trust_radius"):
         experiment_settings(cfg)
+
+
+def test_the_obstacle_model_key_is_checked_and_chooses_the_model():
+    from uvsopt.runners.replanning import replan_settings
+
+    cfg = load_scenario("replan_obstacle_appears", {"experiment.obstacle_model": "affine"})
+    with pytest.raises(ScenarioError, match="obstacle_model"):
+        experiment_settings(cfg)
+    for name, projective in (("linear", False), ("projective", True)):
+        exp = experiment_settings(load_scenario(
+            "replan_obstacle_appears", {"experiment.obstacle_model": name}))
+        assert replan_settings(exp, replan=True, velocity=True).projective is projective
+
+
+def test_replan_obstacle_appears_quick_with_the_projective_model(tmp_path):
+    cfg = load_scenario("replan_obstacle_appears",
+                        {**QUICK, "experiment.obstacle_model": "projective",
+                         "experiment.baseline": False})
+    m = run(cfg, seed=0, out_dir=tmp_path, figures=False)
+    assert m["planning_solved"]
+    # The same exploration, then a first estimate (the structure fixed from the memory).
+    assert m["exploration_steps"] == 8 and 20 < m["model_ready_step"] <= 28
+    assert m["replan_status"] in REPLAN_STATUSES and m["replans"] <= 1
