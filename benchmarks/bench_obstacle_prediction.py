@@ -11,7 +11,9 @@ both models (:class:`uvsopt.planning.obstacle_model.ObstacleModel`, with the run
 and :class:`uvsopt.planning.projective_model.ProjectiveObstacleModel`) learn from them. Their
 predictions of the obstacle's vertices at joints 0.05-0.3 rad from the last reading (random
 directions, within the memory) are compared with the simulator's true projections (ground
-truth is used here only, to judge). Printed: per distance, the median and 90th percentile over
+truth is used here only, to judge). ``projective_true_known`` is the projective model given the
+simulator's images of the known points instead of the memory's: what the transfer does when
+the memory's error is left out. Printed: per distance, the median and 90th percentile over
 seeds and directions of the largest vertex error (px), and how many states the projective
 model could not predict (the memory's images of fewer than 6 known points there).
 """
@@ -61,6 +63,19 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
     linear = ObstacleModel(N, V, ms)
     kb, views = memory_known_points(space.predictor, ReplanSettings().structure_samples)
     proj = ProjectiveObstacleModel(N, V, kb, views, ms)
+
+    def true_known(Q: np.ndarray) -> np.ndarray:
+        """The simulator's images of the known points (judging only: the memory's error
+        left out)."""
+        out = []
+        for q in np.atleast_2d(Q):
+            obs = full_world.true_obstacle_features(q)
+            out.append(np.concatenate([full_world.true_features(q), *(
+                o for i, o in enumerate(obs) if i != k_new)]).reshape(-1, 2))
+        return np.array(out)
+
+    near = space.predictor.q[space.predictor.nearest_samples(q0, 400)][::10]
+    exact = ProjectiveObstacleModel(N, V, true_known, lambda q: true_known(near), ms)
     steps = [np.zeros(N)]
     for j in range(N):
         e = np.zeros(N)
@@ -80,7 +95,9 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
         known = known + noisy.normal(0, noise, known.shape)
         linear.observe(t, q, s_new)
         proj.observe(t, q, s_new, known=known)
-    out: dict[str, list] = {f"{m}_{d}": [] for m in ("linear", "projective") for d in DISTANCES}
+        exact.observe(t, q, s_new, known=known)
+    names = ("linear", "projective", "projective_true_known")
+    out: dict[str, list] = {f"{m}_{d}": [] for m in names for d in DISTANCES}
     if not (linear.ready and proj.ready):
         return out
     t_now = len(steps) - 1
@@ -91,7 +108,8 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
             if not space.predictor.predict(qq).ok:
                 continue
             truth = full_world.true_obstacle_features(qq)[k_new]
-            for name, model in (("linear", linear), ("projective", proj)):
+            for name, model in (("linear", linear), ("projective", proj),
+                                ("projective_true_known", exact)):
                 p = model.predict_at(qq, t_now, clip=False)
                 err = np.linalg.norm((p - truth).reshape(-1, 2), axis=1).max()
                 out[f"{name}_{d}"].append(float(err))
@@ -119,7 +137,7 @@ def main() -> int:
                       "median_px": float(np.median(ok)) if len(ok) else None,
                       "p90_px": float(np.percentile(ok, 90)) if len(ok) else None}
         if len(ok):
-            print(f"{k:18s} n={len(v):4d} (not predicted {len(a) - len(ok)}) median "
+            print(f"{k:28s} n={len(v):4d} (not predicted {len(a) - len(ok)}) median "
                   f"{summary[k]['median_px']:.2f} px, 90% {summary[k]['p90_px']:.2f} px")
     if args.out is not None:
         args.out.write_text(json.dumps({"scenario": args.scenario, "seeds": args.seeds,

@@ -56,6 +56,10 @@ _GROSS_PX = 4.0
 #: unit-norm ray equations, the drift is per step: a far smaller scale than the linear
 #: model's velocity prior).
 _DRIFT_RIDGE = 1e-5
+#: Random subsets tried for the known points' structure, and the reprojection error (px)
+#: within which a view counts as explained by one.
+_STRUCTURE_TRIALS = 20
+_STRUCTURE_PX = 1.5
 #: Readings used in a fit (the most recent).
 _MAX_READINGS = 400
 
@@ -141,16 +145,30 @@ class ProjectiveObstacleModel(ObstacleModel):
         self.centre = pts.mean(axis=0)
         self.scale = float(np.sqrt(np.mean(np.sum((pts - self.centre) ** 2, axis=1)))) or 1.0
         y = (views - self.centre) / self.scale
-        for _ in range(3):  # the structure, then without the views it explains worst
+        # The memory's readings hold outliers (a point offset, two points swapped): the
+        # structure of random subsets of views, kept by how many views it explains within
+        # _STRUCTURE_PX (the views' cameras resected), then refitted on those.
+        rng = np.random.default_rng(0)
+        thr = _STRUCTURE_PX / self.scale
+        best: NDArray[np.bool_] | None = None
+        size = min(len(y), 8)
+        for _ in range(_STRUCTURE_TRIALS):
+            pick = rng.choice(len(y), size=size, replace=False)
             try:
-                X, P, rms = projective_structure(y)
+                Xs, _, _ = projective_structure(y[pick], iterations=10)
             except InputError:
-                return False
-            r = np.sqrt(np.mean(np.sum((project(P, X) - y) ** 2, axis=2), axis=1))
-            keep = r <= max(3.0 * float(np.median(r)), _GROSS_PX / 4.0 / self.scale)
-            if keep.all() or keep.sum() < 6:
-                break
-            y = y[keep]
+                continue
+            r = np.sqrt(np.mean(np.sum((project(resect_batch(Xs, y), Xs) - y) ** 2, axis=2),
+                                axis=1))
+            inl = r <= thr
+            if best is None or inl.sum() > best.sum():
+                best = inl
+        if best is None or best.sum() < 3:
+            return False
+        try:
+            X, _, rms = projective_structure(y[best])
+        except InputError:
+            return False
         self.X_known = X
         self.structure_rms = rms * self.scale
         return True
@@ -395,8 +413,8 @@ def memory_known_points(predictor: FeaturePredictor, n_views: int
     vertices), the two callables :class:`ProjectiveObstacleModel` takes: ``known_batch(Q
     (B, N)) -> (B, n, 2)`` (NaN rows where nothing is predicted) and ``structure_views(q) ->
     (n_views, n, 2)``, the readings of ``n_views`` samples spread evenly among the
-    ``10 n_views`` nearest ``q`` (with their outliers: the structure leaves out the views it
-    explains worst)."""
+    ``10 n_views`` nearest ``q`` (with their outliers: the structure keeps the views a structure of
+    random subsets of them explains best)."""
     check_positive(n_views, "n_views", integer=True)
 
     def known_batch(Q: Array) -> Array:
