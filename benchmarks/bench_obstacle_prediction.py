@@ -13,9 +13,12 @@ predictions of the obstacle's vertices at joints 0.05-0.3 rad from the last read
 directions, within the memory) are compared with the simulator's true projections (ground
 truth is used here only, to judge). ``projective_true_known`` is the projective model given the
 simulator's images of the known points instead of the memory's: what the transfer does when
-the memory's error is left out. Printed: per distance, the median and 90th percentile over
-seeds and directions of the largest vertex error (px), and how many states the projective
-model could not predict (the memory's images of fewer than 6 known points there).
+the memory's error is left out; ``memory_target`` and ``memory_known_obstacles`` are the
+memory's own errors there (largest over the target's points, over the known obstacles'
+vertices; not predicted: a vertex the memory predicts nothing for). Printed: per distance,
+the median and 90th percentile over seeds and directions of the largest vertex error (px),
+and how many states were not predicted (for the projective model: the memory's images of
+fewer than 6 known points there).
 """
 
 from __future__ import annotations
@@ -96,7 +99,8 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
         linear.observe(t, q, s_new)
         proj.observe(t, q, s_new, known=known)
         exact.observe(t, q, s_new, known=known)
-    names = ("linear", "projective", "projective_true_known")
+    names = ("linear", "projective", "projective_true_known", "memory_target",
+             "memory_known_obstacles")
     out: dict[str, list] = {f"{m}_{d}": [] for m in names for d in DISTANCES}
     if not (linear.ready and proj.ready):
         return out
@@ -108,6 +112,12 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
             if not space.predictor.predict(qq).ok:
                 continue
             truth = full_world.true_obstacle_features(qq)[k_new]
+            # The memory's own error at qq: the target's points, the known obstacles' vertices.
+            e_known = np.linalg.norm(kb(qq[None])[0] - true_known(qq)[0], axis=1)
+            m = len(full_world.true_features(qq)) // 2
+            out[f"memory_target_{d}"].append(float(np.nanmax(e_known[:m])))
+            out[f"memory_known_obstacles_{d}"].append(
+                float(np.max(e_known[m:])) if np.isfinite(e_known[m:]).all() else np.nan)
             for name, model in (("linear", linear), ("projective", proj),
                                 ("projective_true_known", exact)):
                 p = model.predict_at(qq, t_now, clip=False)
