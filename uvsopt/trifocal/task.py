@@ -16,13 +16,13 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array
 from uvsopt.errors import InputError
+from uvsopt.projective import resection_residual, triangulate
 from uvsopt.trifocal.features import (
     TensorNormalization,
     fixed_normalization,
     tensor_features,
 )
 from uvsopt.trifocal.geometry import CANONICAL_CAMERA
-from uvsopt.projective import resection_residual, triangulate
 from uvsopt.trifocal.tensor import (
     SAMPLE_SIZE,
     cameras_from_tensor,

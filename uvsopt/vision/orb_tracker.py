@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_rng, check_positive
 from uvsopt.errors import InputError
-from uvsopt.trifocal.features import TensorNormalization, fixed_normalization
 from uvsopt.projective import resect
+from uvsopt.trifocal.features import TensorNormalization, fixed_normalization
 from uvsopt.vision.orb import OrbKeypoints, detect_orb, match_orb
 
 __all__ = [
