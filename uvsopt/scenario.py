@@ -127,6 +127,7 @@ SCHEMA: dict[str, Any] = {
         "estimator": "gm",
         "model": "linear",
         "curvature": "none",
+        "continuity_px": 0.0,
         "k": 100,
         "grow": True,
         "variants": [""],

@@ -94,6 +94,9 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "controller.curvature": ("", "first-order fit (`controller.model = \"linear\"`): `refit` "
                              "(its inliers refitted by second-order least squares, kept per "
                              "point where leave-one-out error is smaller) or `none` (default)"),
+    "controller.continuity_px": ("px", "keep a reading the memory's fit labels an outlier "
+                                 "while it continues a trusted reading within this many px of "
+                                 "the motion its Jacobian explains; 0 (default): off"),
     "controller.grow": ("", "append every reading to the memory"),
     "controller.variants": ("", "`<jacobian>+<law>` runs on the same seed, e.g. `gm+qp`, `ls+qp`"),
     "controller.mu": ("px^2/rad^2", "QP damping of the joint step"),

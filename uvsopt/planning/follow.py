@@ -400,6 +400,8 @@ def plan_and_servo(
     recover: bool = True,
     goal_recovery: GoalRecoverySettings | None = None,
     recover_goal: bool = False,
+    curvature: str = "none",
+    continuity_px: float | None = None,
 ) -> PlanAndServoResult:
     """Plan an occlusion-, FOV- and joint-limit-free path to a goal image and servo along it.
 
@@ -446,6 +448,11 @@ def plan_and_servo(
         predicted free when the estimate is predicted inside a margin
         (:func:`uvsopt.planning.goal_recovery.plan_with_goal_recovery`); the final servo still
         goes to ``s_goal``. False: the planner answers ``"invalid_goal"``.
+    curvature : {"none", "refit"}
+        The servo's memory fit (see :class:`uvsopt.control.sources.MemorySource`).
+    continuity_px : float, optional
+        Keep readings that continue a trusted reading against the fit's outlier label
+        (see :class:`uvsopt.control.sources.MemorySource`); None: the labels alone.
 
     Returns
     -------
@@ -533,7 +540,8 @@ def plan_and_servo(
         )
     servo = QPServo.from_problem(problem, qp)
     source = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,
-                          estimator=planner.estimator, grow=grow)
+                          estimator=planner.estimator, grow=grow, curvature=curvature,
+                          continuity_px=continuity_px)
     result = follow_plan(arm, camera, the_plan, s_goal, source, servo, follow,
                          q_limits=problem.limits, callbacks=callbacks)
     return dataclasses.replace(result, total_time=time.perf_counter() - t0, recovery=recovered,

@@ -408,7 +408,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         q_goal=q_goal if exp["known_goal"] else None,
         algorithm=exp["algorithm"], time_limit=exp["time_limit"], grow=ctl["grow"],
         space=space, rng=np.random.default_rng([seed, 2]), recover=exp["recover_start"],
-        recover_goal=exp["recover_goal"],
+        recover_goal=exp["recover_goal"], curvature=ctl["curvature"],
+        continuity_px=ctl["continuity_px"] or None,
     )
     p = result.plan
     m = judge_servo(world, system.log, result.status, result.info, q_goal, constrained=True,
