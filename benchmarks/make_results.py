@@ -165,11 +165,13 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     # Through pixels: every reading a rendered frame tracked by the AprilTag front end (about
     # 3 min a seed under load: the 1,200 frames of the exploration dominate), two at a time.
     # The UR5's 1000-1019 were spent (its memory, goal-estimate restarts and goal filter were
-    # set after looking at them): its fresh seeds are 1020-1039, 1000-1019 run beside them.
+    # set after looking at them), then 1020-1039 (the continuity rule was set after looking at
+    # their failures): its fresh seeds are 1040-1059, the two earlier sets run beside them.
     out["pixels"] = [([PY, _bench("sweep_planning"), sc, "--seeds", "20",
                        "--first-seed", str(first), "--jobs", "2", "--out",
                        str(DATA / f"{sc}{tag}.json")], f"{sc}{tag}.json")
                      for sc, first, tag in (("occlusion_demo_pixels", FRESH, ""),
+                                            ("occlusion_demo_ur5_pixels", FRESH + 40, "_1040"),
                                             ("occlusion_demo_ur5_pixels", FRESH + 20, "_1020"),
                                             ("occlusion_demo_ur5_pixels", FRESH, ""))]
     out["planning_more"] = sweep(more)

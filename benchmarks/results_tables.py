@@ -504,9 +504,10 @@ def pixels_planning() -> str:
 
 @renderer("pixels_planning_ur5")
 def pixels_planning_ur5() -> str:
-    # Fresh seeds (1020-1039) first, then 1000-1019, which were looked at before the file was
-    # last changed.
-    return (_pixels_block("occlusion_demo_ur5_pixels_1020.json") + "\n"
+    # Fresh seeds (1040-1059, with the continuity rule) first, then 1020-1039 (before it, and
+    # looked at for it) and 1000-1019 (before the memory and goal-estimate changes).
+    return (_pixels_block("occlusion_demo_ur5_pixels_1040.json") + "\n"
+            + _pixels_block("occlusion_demo_ur5_pixels_1020.json") + "\n"
             + _pixels_block("occlusion_demo_ur5_pixels.json"))
 
 
