@@ -32,10 +32,7 @@ import numpy as np
 from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings
 from uvsopt.planning.projective_model import ProjectiveObstacleModel, memory_known_points
 from uvsopt.planning.replan import ReplanSettings
-from uvsopt.planning.space import VisualMotorSpace
-from uvsopt.problem import VisualMotorProblem
-from uvsopt.runners import planning as planning_runner
-from uvsopt.runners.replanning import experiment_settings, obstacle_motions
+from uvsopt.runners.replanning import experiment_settings, obstacle_motions, planning_problem
 from uvsopt.runners.variants import build_memory
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.dynamic import split_world
@@ -53,11 +50,7 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
     world, dyn_idx = split_world(full_world, motions)
     k_new = dyn_idx[0]
     target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
-    settings = planning_runner.planner_settings(cfg, exp)
-    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
-                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
-                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
-    space = VisualMotorSpace.from_problem(problem, settings)
+    settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)
     noise = float(cfg["tracker"]["noise_px"])
     N = len(q0)
     ms = ObstacleModelSettings(k=exp["model_k"], delta=exp["explore_delta"], velocity=False,

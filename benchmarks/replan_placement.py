@@ -23,14 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from uvsopt.planning.space import VisualMotorSpace
 from uvsopt.planning.uvsbirrt import plan
-from uvsopt.problem import VisualMotorProblem
 from uvsopt.runners import planning as planning_runner
 from uvsopt.runners.replanning import (
     experiment_settings,
     obstacle_motions,
     place_on_plan,
+    planning_problem,
     start_rotation,
 )
 from uvsopt.runners.variants import build_memory
@@ -69,11 +68,7 @@ def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
     q_goal, _ = planning_runner.draw_goal(cfg, exp, world, q0, rng)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
-    settings = planning_runner.planner_settings(cfg, exp)
-    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
-                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
-                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
-    space = VisualMotorSpace.from_problem(problem, settings)
+    settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)
     first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
                  algorithm=exp["algorithm"], time_limit=exp["time_limit"],
                  rng=np.random.default_rng([seed, 2]), space=space)

@@ -144,6 +144,17 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
+def planning_problem(cfg: dict[str, Any], exp: dict[str, Any], world: Any, target_db: Any,
+                     obstacle_dbs: list[Any]) -> tuple[Any, VisualMotorProblem, VisualMotorSpace]:
+    """The planner's settings, the problem on the memories (with the planner's margins) and its
+    planning space, as a re-planning run builds them before its first plan."""
+    settings = planning_runner.planner_settings(cfg, exp)
+    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
+                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
+                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
+    return settings, problem, VisualMotorSpace.from_problem(problem, settings)
+
+
 def after_view_metrics(system: ChangingSystem, bound_px: float) -> dict[str, Any]:
     """Ground truth after the new obstacles are fully in view (from one frame after)."""
     views = [system.fully_in_view_step(k) for k in range(len(system.dynamic_obstacles))]
@@ -293,11 +304,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
     q_goal, refused = planning_runner.draw_goal(cfg, exp, world, q0, rng)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)
     target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
-    settings = planning_runner.planner_settings(cfg, exp)
-    problem = VisualMotorProblem(target_db, obstacle_dbs, world.robot.lower, world.robot.upper,
-                                 world.camera.image_size, zeta_fov=settings.zeta_fov,
-                                 zeta_vov=settings.zeta_vov, joint_margin=settings.joint_margin)
-    space = VisualMotorSpace.from_problem(problem, settings)
+    settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)
     first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
                  algorithm=exp["algorithm"], time_limit=exp["time_limit"],
                  rng=np.random.default_rng([seed, 2]), space=space)
