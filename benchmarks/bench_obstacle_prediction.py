@@ -32,11 +32,13 @@ import numpy as np
 from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings
 from uvsopt.planning.projective_model import ProjectiveObstacleModel, memory_known_points
 from uvsopt.planning.replan import ReplanSettings
-from uvsopt.runners.replanning import experiment_settings, obstacle_motions, planning_problem
+from uvsopt.runners.replanning import (
+    changing_world,
+    experiment_settings,
+    planning_problem,
+)
 from uvsopt.runners.variants import build_memory
 from uvsopt.scenario import load_scenario
-from uvsopt.sim.dynamic import split_world
-from uvsopt.sim.setup import build_world
 
 DISTANCES = (0.05, 0.1, 0.2, 0.3)
 
@@ -45,9 +47,7 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
     cfg = load_scenario(scenario)
     exp = experiment_settings(cfg)
     rng = np.random.default_rng(seed)
-    full_world, q0 = build_world(cfg)
-    motions = obstacle_motions(cfg, full_world)
-    world, dyn_idx = split_world(full_world, motions)
+    full_world, q0, motions, world, dyn_idx = changing_world(cfg)
     k_new = dyn_idx[0]
     target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
     settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)

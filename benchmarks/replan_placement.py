@@ -26,17 +26,16 @@ import numpy as np
 from uvsopt.planning.uvsbirrt import plan
 from uvsopt.runners import planning as planning_runner
 from uvsopt.runners.replanning import (
+    changing_world,
     experiment_settings,
-    obstacle_motions,
     place_on_plan,
     planning_problem,
     start_rotation,
 )
 from uvsopt.runners.variants import build_memory
 from uvsopt.scenario import load_scenario
-from uvsopt.sim.dynamic import split_world
 from uvsopt.sim.scene import Scene
-from uvsopt.sim.setup import build_world, goal_image
+from uvsopt.sim.setup import goal_image
 from uvsopt.sim.world import World
 
 
@@ -61,9 +60,7 @@ def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
     cfg = load_scenario(scenario)
     exp = experiment_settings(cfg)
     rng = np.random.default_rng(seed)
-    full_world, q0 = build_world(cfg)
-    motions = obstacle_motions(cfg, full_world)
-    world, dyn_idx = split_world(full_world, motions)
+    full_world, q0, motions, world, dyn_idx = changing_world(cfg)
     dyn = full_world.scene.obstacles[dyn_idx[0]]
     q_goal, _ = planning_runner.draw_goal(cfg, exp, world, q0, rng)
     s_goal = goal_image(world, q_goal, cfg["task"], rng)

@@ -144,6 +144,16 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
+def changing_world(cfg: dict[str, Any]) -> tuple[World, np.ndarray, list[ObstacleMotion], World,
+                                                 list[int]]:
+    """The scenario's full world, its start joints, every obstacle's motion, the world without
+    the obstacles that appear or move, and those obstacles' indices in the full world."""
+    full_world, q0 = build_world(cfg)
+    motions = obstacle_motions(cfg, full_world)
+    world, dyn_idx = split_world(full_world, motions)
+    return full_world, q0, motions, world, dyn_idx
+
+
 def planning_problem(cfg: dict[str, Any], exp: dict[str, Any], world: Any, target_db: Any,
                      obstacle_dbs: list[Any]) -> tuple[Any, VisualMotorProblem, VisualMotorSpace]:
     """The planner's settings, the problem on the memories (with the planner's margins) and its
@@ -293,9 +303,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         raise ScenarioError("kind 'replanning' runs on the geometric world (pixels.enabled = "
                             "false)")
     rng = np.random.default_rng(seed)
-    full_world, q0 = build_world(cfg)
-    motions = obstacle_motions(cfg, full_world)
-    world, dyn_idx = split_world(full_world, motions)
+    full_world, q0, motions, world, dyn_idx = changing_world(cfg)
     if not dyn_idx:
         raise ScenarioError("kind 'replanning' needs an obstacle with appear_step, slide_from "
                             "or velocity")
