@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError, InputTypeError
+from uvsopt.projective import resect
 from uvsopt.trifocal.geometry import (
     CANONICAL_CAMERA,
     MIN_TRIPLETS,
@@ -286,21 +287,14 @@ def tensor_features(
 
 def _resected(P3: Array, X: Array, y2: Array, refine: bool) -> CandidateFit | None:
     """The tensor of ([I | 0], P2, P3) with P2 resected from X ↔ y2 (DLT, 6 or more points)."""
-    m = len(X)
-    if m < SAMPLE_SIZE:
+    if len(X) < SAMPLE_SIZE:
         return None
     # Columns of X scaled to unit RMS: the projective frame can leave rho far from 1.
     scale = np.sqrt(np.mean(X**2, axis=0))
-    Xs = X / scale
-    A = np.zeros((2 * m, 12))
-    A[0::2, 0:4] = Xs
-    A[0::2, 8:12] = -y2[:, :1] * Xs
-    A[1::2, 4:8] = Xs
-    A[1::2, 8:12] = -y2[:, 1:2] * Xs
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if len(s) < 12 or s[-2] <= 1e-9 * s[0]:
+    P2 = resect(X / scale, y2)
+    if P2 is None:
         return None
-    P2 = Vt[-1].reshape(3, 4) / scale
+    P2 = P2 / scale
     if refine:
         P2 = _refine_camera(P2, X, y2)
     e2, e3 = P2[:, 3], P3[:, 3]
