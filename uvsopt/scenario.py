@@ -128,6 +128,7 @@ SCHEMA: dict[str, Any] = {
         "model": "linear",
         "curvature": "none",
         "continuity_px": 0.0,
+        "extrapolation_sd": 0.0,
         "k": 100,
         "grow": True,
         "variants": [""],

@@ -97,6 +97,10 @@ KEY_DOCS: dict[str, tuple[str, str]] = {
     "controller.continuity_px": ("px", "keep a reading the memory's fit labels an outlier "
                                  "while it continues a trusted reading within this many px of "
                                  "the motion its Jacobian explains; 0 (default): off"),
+    "controller.extrapolation_sd": ("sd", "keep a reading the memory's fit labels an outlier "
+                                    "where the neighbours that tracked the point lie beyond "
+                                    "this many standard deviations to one side of the query "
+                                    "(the fit extrapolates); 0 (default): off"),
     "controller.grow": ("", "append every reading to the memory"),
     "controller.variants": ("", "`<jacobian>+<law>` runs on the same seed, e.g. `gm+qp`, `ls+qp`"),
     "controller.mu": ("px^2/rad^2", "QP damping of the joint step"),

@@ -136,7 +136,8 @@ def controller_for(
         source = MemorySource(target_db.copy(), [db.copy() for db in obstacle_dbs], k=ctl["k"],
                               estimator=jac, grow=ctl["grow"], model=ctl["model"],
                               curvature=ctl["curvature"],
-                              continuity_px=ctl["continuity_px"] or None)
+                              continuity_px=ctl["continuity_px"] or None,
+                              extrapolation_sd=ctl["extrapolation_sd"] or None)
     if law_name == "qp":
         servo = QPServo(world.n_joints, world.n_features, world.robot.lower, world.robot.upper,
                         world.camera.image_size, obstacle_sizes=world.obstacle_sizes,
