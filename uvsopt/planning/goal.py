@@ -26,6 +26,7 @@ from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.control.law import image_error_rms, uvs_step_unchecked
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.estimation.mestimators import ESTIMATORS
+from uvsopt.estimation.refit import CURVATURE
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning.predictor import FeaturePredictor
 
@@ -69,7 +70,7 @@ class GoalSettings:
         and stalls; one started among the samples that saw the goal image does not travel
         that far. Every restart runs (each costs at most ``max_iter`` predictions) and the
         smallest image error wins. 0: no restart.
-    k, estimator, n_transfer, exploration_radius
+    k, estimator, n_transfer, exploration_radius, curvature
         Of the :class:`~uvsopt.planning.FeaturePredictor` built when none is passed to
         :func:`estimate_goal_state` (:func:`~uvsopt.planning.plan` shares its own).
     """
@@ -84,6 +85,7 @@ class GoalSettings:
     estimator: str = "gm"
     n_transfer: int = 4
     exploration_radius: float | None = None
+    curvature: str = "none"
 
     def __post_init__(self) -> None:
         for name in ("gain", "max_step", "tol"):
@@ -92,6 +94,7 @@ class GoalSettings:
             check_positive(getattr(self, name), name, integer=True)
         check_positive(self.restarts, "restarts", integer=True, allow_zero=True)
         check_choice(self.estimator, "estimator", sorted(ESTIMATORS))
+        check_choice(self.curvature, "curvature", CURVATURE)
         if self.exploration_radius is not None:
             check_positive(self.exploration_radius, "exploration_radius")
 
@@ -194,6 +197,7 @@ def estimate_goal_state(
         predictor = FeaturePredictor(
             target_db, k=settings.k, estimator=settings.estimator,
             n_transfer=settings.n_transfer, exploration_radius=settings.exploration_radius,
+            curvature=settings.curvature,
         )
     elif not isinstance(predictor, FeaturePredictor):
         raise InputTypeError(

@@ -24,6 +24,7 @@ from uvsopt._validation import as_array, check_choice, check_positive
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.estimation.mestimators import ESTIMATORS
 from uvsopt.estimation.outliers import local_estimate_batch
+from uvsopt.estimation.refit import CURVATURE
 from uvsopt.memory import VisualMotorDatabase
 
 __all__ = ["FeaturePredictor", "Prediction", "check_databases"]
@@ -146,6 +147,11 @@ class FeaturePredictor:
         Nearest samples blended by the first-order transfer.
     exploration_radius : float or None
         Refusal distance (radians); None: the median K-neighbourhood radius.
+    curvature : {"none", "refit"}
+        The per-sample fits' curvature refit (:func:`~uvsopt.estimation.outliers.
+        local_estimate`): ``"refit"`` refits each fit's inliers at second order where
+        leave-one-out error prefers it, so a sample's outlier labels, replacements and
+        Jacobian rows account for a curved neighbourhood; ``"none"`` (default): first order.
 
     Examples
     --------
@@ -169,8 +175,10 @@ class FeaturePredictor:
         estimator: str = "gm",
         n_transfer: int = 4,
         exploration_radius: float | None = None,
+        curvature: str = "none",
     ) -> None:
         target_db, obstacles = check_databases(target_db, obstacle_dbs)
+        check_choice(curvature, "curvature", CURVATURE)
         check_positive(k, "k", integer=True)
         check_choice(estimator, "estimator", sorted(ESTIMATORS))
         check_positive(n_transfer, "n_transfer", integer=True)
@@ -184,6 +192,7 @@ class FeaturePredictor:
         self._P, self._N = self._q.shape
         self._k = int(min(k, self._P - 1))
         self._estimator = estimator
+        self._curvature = curvature
         self._n_query = int(min(n_transfer + 1, self._P))
         self._n_use = int(min(n_transfer, self._P))
         self._kdtree = cKDTree(self._q)
@@ -317,7 +326,7 @@ class FeaturePredictor:
         nb = nb[keep].reshape(B, k)
         est = local_estimate_batch(
             self._q[idx], self._raw[idx], self._q[nb], self._raw[nb],
-            estimator=self._estimator, pointwise=True,
+            estimator=self._estimator, pointwise=True, curvature=self._curvature,
         )
         # The fit's status is its worst point's, and a failed point's rows are NaN. A sample is
         # usable when every *target* point was fitted; an obstacle point that (almost) no

@@ -8,6 +8,7 @@ from typing import Any
 from uvsopt._validation import check_choice, check_positive
 from uvsopt.errors import InputError, InputTypeError
 from uvsopt.estimation.mestimators import ESTIMATORS
+from uvsopt.estimation.refit import CURVATURE
 from uvsopt.planning.goal import GoalSettings
 
 __all__ = ["ALGORITHMS", "METRICS", "PLAN_STATUSES", "UVSPlannerSettings", "check_settings"]
@@ -49,6 +50,9 @@ class UVSPlannerSettings:
         ``"ls"``).
     n_transfer : int
         Nearest samples blended by the first-order transfer that predicts features.
+    curvature : {"none", "refit"}
+        The curvature refit of the predictor's per-sample fits (see
+        :class:`~uvsopt.planning.FeaturePredictor`); ``"none"`` (default): first order.
     exploration_radius : float or None
         Prediction farther than this (radians, Euclidean) from every stored q is refused and
         the state counts as occupied. None: the median radius of the K-neighbourhoods (the
@@ -78,6 +82,7 @@ class UVSPlannerSettings:
     k: int = 100
     estimator: str = "gm"
     n_transfer: int = 4
+    curvature: str = "none"
     exploration_radius: float | None = None
     metric: str = "visual_motor"
     shortcut: bool = True
@@ -96,6 +101,7 @@ class UVSPlannerSettings:
         if self.exploration_radius is not None:
             check_positive(self.exploration_radius, "exploration_radius")
         check_choice(self.estimator, "estimator", sorted(ESTIMATORS))
+        check_choice(self.curvature, "curvature", CURVATURE)
         check_choice(self.metric, "metric", METRICS)
         if not isinstance(self.shortcut, bool):
             raise InputTypeError(f"shortcut must be a bool, got {type(self.shortcut).__name__}")

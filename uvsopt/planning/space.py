@@ -169,6 +169,7 @@ class VisualMotorSpace:
         predictor = FeaturePredictor(
             problem.target_db, problem.obstacle_dbs, k=settings.k, estimator=settings.estimator,
             n_transfer=settings.n_transfer, exploration_radius=settings.exploration_radius,
+            curvature=settings.curvature,
         )
         return cls(
             predictor, problem.q_lower, problem.q_upper, problem.image_size,

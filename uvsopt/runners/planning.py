@@ -133,10 +133,11 @@ def planner_settings(cfg: dict[str, Any], exp: dict[str, Any]) -> UVSPlannerSett
         max_step=exp["planner_max_step"], max_image_step=exp["max_image_step"],
         extend_steps=exp["extend_steps"], epsilon=exp["epsilon"], zeta_fov=ctl["zeta_fov"],
         zeta_vov=ctl["zeta_vov"], joint_margin=ctl["joint_margin"], k=ctl["k"],
-        estimator=ctl["estimator"], shortcut=exp["shortcut_attempts"] > 0,
+        estimator=ctl["estimator"], curvature=ctl["curvature"],
+        shortcut=exp["shortcut_attempts"] > 0,
         shortcut_attempts=exp["shortcut_attempts"],
         goal=GoalSettings(k=ctl["k"], estimator=ctl["estimator"], tol=exp["goal_tol_px"],
-                          restarts=exp["goal_restarts"]),
+                          restarts=exp["goal_restarts"], curvature=ctl["curvature"]),
     )
 
 
