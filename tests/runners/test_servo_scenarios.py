@@ -56,8 +56,9 @@ def test_occlusion_qp_goes_around_where_pinv_occludes(seed, tmp_path):
 
 
 def test_the_run_saves_the_controllers_per_step_log(tmp_path):
-    run_quick("servo_occlusion_local", 0, tmp_path, **{"database.samples": 1500})
-    with np.load(tmp_path / "trajectory.npz") as z:
+    out = tmp_path / "not" / "made"  # the run makes its folder
+    run_quick("servo_occlusion_local", 0, out, **{"database.samples": 1500})
+    with np.load(out / "trajectory.npz") as z:
         T = len(z["q"])
         for key in ("loop_q", "loop_error_px", "loop_replaced", "loop_min_fov_margin_px",
                     "loop_min_occlusion_margin_px", "loop_n_active", "loop_active",

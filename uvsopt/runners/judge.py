@@ -38,7 +38,9 @@ def judge(world: Any, log: list[Any], s_goal: np.ndarray, q_goal: np.ndarray) ->
 
 
 def save_trajectory(path: Path, world: Any, log: list[Any], **extra: np.ndarray) -> None:
-    """Write trajectory.npz: everything needed to re-judge a run without the package."""
+    """Write trajectory.npz: everything needed to re-judge a run without the package (its
+    folder is made if missing)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     obstacles = world.scene.obstacles
     n_v = max((len(o.polygon) for o in obstacles), default=0)
     obs = np.full((len(obstacles), n_v, 3), np.nan)
