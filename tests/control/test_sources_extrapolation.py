@@ -19,16 +19,26 @@ from uvsopt.memory import VisualMotorDatabase
 RNG = np.random.default_rng(7)
 A = RNG.normal(0.0, 200.0, (8, 3))
 B = np.array([300.0, 200.0, 340.0, 200.0, 340.0, 240.0, 300.0, 240.0])
+STEP = np.array([0.005, 0.0, 0.0])
 
 
 def world(q: np.ndarray) -> np.ndarray:
     return np.asarray(q, float) @ A.T + B
 
 
+def bent(q: np.ndarray) -> np.ndarray:
+    """The world with point 1 bending away beyond the border (6 px at q0 = 0.02), where the
+    memory never saw it: a curved map as a first-order fit from one side sees it."""
+    s = world(q)
+    s[2] += 15000.0 * max(float(q[0]), 0.0) ** 2
+    return s
+
+
 @dataclass
 class Fit:
-    """The field of a fit that the extrapolation rule reads."""
+    """The fields of a fit that the extrapolation rule reads."""
 
+    J: np.ndarray
     outlier_points: np.ndarray
 
 
@@ -43,24 +53,40 @@ def memory(n: int = 3000, border: bool = True) -> VisualMotorDatabase:
     return db
 
 
+def primed(sd: float, q: np.ndarray, db: VisualMotorDatabase | None = None) -> MemorySource:
+    """A source that has seen one clean reading a step before ``q`` (every point trusted)."""
+    src = MemorySource(memory() if db is None else db, k=60, grow=False, extrapolation_sd=sd)
+    est = src.estimate(q - STEP, world(q - STEP))
+    assert not est.replaced.any()
+    return src
+
+
 def test_only_the_point_whose_tracked_neighbours_lie_to_one_side_is_kept():
-    src = MemorySource(memory(), k=60, grow=False, extrapolation_sd=1.5)
     every = np.ones(4, bool)
-    # inside: every point's tracked neighbours surround the query
-    inside = src.extrapolation_keep(np.array([-0.08, 0.0, 0.0]), [Fit(every)],
-                                    [world(np.array([-0.08, 0.0, 0.0]))])[0]
-    assert not inside.any()
+    q = np.array([-0.08, 0.0, 0.0])  # inside: every point's tracked neighbours surround it
+    assert not primed(1.5, q).extrapolation_keep(q, [Fit(A, every)], [world(q)])[0].any()
     # beyond the border (q0 = 0.02, the K = 60 ball about 0.05 wide): point 1's tracked
     # neighbours (q0 <= 0, 14 of 60) lie to one side
     q = np.array([0.02, 0.0, 0.0])
-    beyond = src.extrapolation_keep(q, [Fit(every)], [world(q)])[0]
-    assert beyond.tolist() == [False, True, False, False]
+    src = primed(1.5, q)
+    assert src.extrapolation_keep(q, [Fit(A, every)], [world(q)])[0].tolist() == [
+        False, True, False, False]
     # only labelled, tracked points are ever kept
     lab = np.array([True, False, True, True])
-    assert not src.extrapolation_keep(q, [Fit(lab)], [world(q)])[0].any()
+    assert not src.extrapolation_keep(q, [Fit(A, lab)], [world(q)])[0].any()
     s = world(q)
     s[2:4] = np.nan
-    assert not src.extrapolation_keep(q, [Fit(every)], [s])[0].any()
+    assert not src.extrapolation_keep(q, [Fit(A, every)], [s])[0].any()
+
+
+def test_a_reading_that_jumps_is_not_kept():
+    every = np.ones(4, bool)
+    q = np.array([0.02, 0.0, 0.0])
+    src = primed(1.5, q)
+    for jump, kept in ((5.0, True), (7.0, False), (30.0, False)):  # the gate: 6 px
+        s = world(q)
+        s[2] += jump
+        assert bool(src.extrapolation_keep(q, [Fit(A, every)], [s])[0][1]) is kept, jump
 
 
 def test_the_distance_is_the_mahalanobis_one_of_the_tracked_neighbours():
@@ -76,32 +102,36 @@ def test_the_distance_is_the_mahalanobis_one_of_the_tracked_neighbours():
     assert 1.0 < dist < 5.0  # a query just beyond the border
     every = np.ones(4, bool)
     for sd, kept in ((0.95 * dist, True), (1.05 * dist, False)):
-        src = MemorySource(db, k=60, grow=False, extrapolation_sd=sd)
-        assert bool(src.extrapolation_keep(q, [Fit(every)], [world(q)])[0][1]) is kept
+        src = primed(sd, q, db)
+        assert bool(src.extrapolation_keep(q, [Fit(A, every)], [world(q)])[0][1]) is kept
 
 
-def test_the_estimate_keeps_and_stores_a_reading_the_fit_extrapolates():
-    """A reading of point 1 offset 6 px beyond the border (a curved map's bend, as the fit
-    sees it): replaced (and stored as NaN) without the rule, kept and stored with it; the
-    same offset on point 0, which the memory surrounds, is replaced either way."""
-    q = np.array([0.02, 0.0, 0.0])
-    out = {}
+def test_the_servo_keeps_and_stores_a_bending_point_and_replaces_its_jump():
+    """Walking past the border on the bent world: without the rule point 1 is replaced by
+    the memory's straight extrapolation (several px off the truth) and not stored; with it
+    the reading is used and stored, until a 15 px jump (a tracker fault), which is replaced."""
+    qs = [np.array([q0, 0.0, 0.0]) for q0 in np.arange(-0.03, 0.0301, 0.005)]
+    runs = {}
     for sd in (None, 1.5):
         db = memory()
         n0 = len(db)
         src = MemorySource(db, k=60, grow=True, extrapolation_sd=sd)
-        s = world(q)
-        s[2] += 6.0
-        s[0] += 6.0
-        est = src.estimate(q, s)
-        out[sd] = (est.replaced.tolist(), est.s, db.s[n0:])
-    replaced, s_used, stored = out[None]
-    assert replaced == [True, True, False, False]
-    assert np.isnan(stored[0, 0:4]).all()
-    replaced, s_used, stored = out[1.5]
-    assert replaced == [True, False, False, False]
-    assert s_used[2] == pytest.approx(world(q)[2] + 6.0)
-    assert stored[0, 2] == pytest.approx(world(q)[2] + 6.0) and np.isnan(stored[0, 0])
+        out = []
+        for t, q in enumerate(qs):
+            s = bent(q)
+            if t == len(qs) - 1:
+                s[2] += 15.0
+            est = src.estimate(q, s)
+            out.append((bool(est.replaced[1]), est.s[2] - bent(q)[2]))
+        runs[sd] = (out, db.s[n0:, 2] - np.array([bent(q)[2] for q in db.q[n0:]]))
+    out, stored = runs[None]
+    assert any(r for r, _ in out[:-1])
+    assert max(abs(e) for r, e in out[:-1] if r) > 3.0  # the straight extrapolation's error
+    out, stored = runs[1.5]
+    assert not any(r for r, _ in out[:-1])
+    assert all(abs(e) < 1e-9 for _, e in out[:-1])  # the reading itself
+    assert np.isfinite(stored[:-1]).all() and np.abs(stored[:-1]).max() < 1e-9  # learnt
+    assert out[-1][0] and np.isnan(stored[-1])  # the jump: replaced, not stored
 
 
 def test_without_labels_or_one_sided_neighbours_the_rule_changes_nothing():
@@ -121,6 +151,8 @@ def test_bad_settings_are_refused():
     db = memory(n=50)
     with pytest.raises(InputError, match="extrapolation_sd"):
         MemorySource(db, extrapolation_sd=0.0)
+    with pytest.raises(InputError, match="extrapolation_jump_px"):
+        MemorySource(db, extrapolation_sd=2.0, extrapolation_jump_px=-1.0)
     with pytest.raises(InputError, match="extrapolation_sd"):
-        MemorySource(db).extrapolation_keep(np.zeros(3), [Fit(np.ones(4, bool))],
+        MemorySource(db).extrapolation_keep(np.zeros(3), [Fit(A, np.ones(4, bool))],
                                             [world(np.zeros(3))])
