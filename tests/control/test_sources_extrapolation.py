@@ -83,7 +83,7 @@ def test_a_reading_that_jumps_is_not_kept():
     every = np.ones(4, bool)
     q = np.array([0.02, 0.0, 0.0])
     src = primed(1.5, q)
-    for jump, kept in ((5.0, True), (7.0, False), (30.0, False)):  # the gate: 6 px
+    for jump, kept in ((5.0, True), (19.0, True), (21.0, False), (100.0, False)):  # gate 20 px
         s = world(q)
         s[2] += jump
         assert bool(src.extrapolation_keep(q, [Fit(A, every)], [s])[0][1]) is kept, jump
