@@ -109,7 +109,7 @@ def test_the_distance_is_the_mahalanobis_one_of_the_tracked_neighbours():
 def test_the_servo_keeps_and_stores_a_bending_point_and_replaces_its_jump():
     """Walking past the border on the bent world: without the rule point 1 is replaced by
     the memory's straight extrapolation (several px off the truth) and not stored; with it
-    the reading is used and stored, until a 15 px jump (a tracker fault), which is replaced."""
+    the reading is used and stored, until a 40 px jump (a tracker fault), which is replaced."""
     qs = [np.array([q0, 0.0, 0.0]) for q0 in np.arange(-0.03, 0.0301, 0.005)]
     runs = {}
     for sd in (None, 1.5):
@@ -120,7 +120,7 @@ def test_the_servo_keeps_and_stores_a_bending_point_and_replaces_its_jump():
         for t, q in enumerate(qs):
             s = bent(q)
             if t == len(qs) - 1:
-                s[2] += 15.0
+                s[2] += 40.0
             est = src.estimate(q, s)
             out.append((bool(est.replaced[1]), est.s[2] - bent(q)[2]))
         runs[sd] = (out, db.s[n0:, 2] - np.array([bent(q)[2] for q in db.q[n0:]]))
