@@ -88,28 +88,22 @@ class _Checker:
         self.m = space.predictor.n_features
 
     def states(self, Q: Array) -> list[State | None]:
-        """The valid state at each row of ``Q`` (B, N) or None (also once the budget is out)."""
+        """The valid state at each row of ``Q`` (B, N) or None (also once the budget is out:
+        the first ``budget.left`` rows are predicted, in one batch)."""
         out: list[State | None] = [None] * len(Q)
-        rows, fs, Js = [], [], []
-        for i, q in enumerate(Q):
-            if self.budget.left <= 0:
-                break
-            self.budget.left -= 1
-            self.budget.used += 1
-            pred, _, _ = self.space.predictor.predict_unchecked(q)
-            if pred is not None:
-                rows.append(i)
-                fs.append(pred[0])
-                Js.append(pred[1])
-        if not rows:
+        n = max(0, min(len(Q), self.budget.left))
+        self.budget.left -= n
+        self.budget.used += n
+        if n == 0:
             return out
-        Qr, F = Q[rows], np.array(fs)
+        Fa, Ja, pred = self.space.predictor.predict_batch_unchecked(np.asarray(Q[:n], float))
+        rows = np.flatnonzero(pred)
+        if not rows.size:
+            return out
+        Qr, F, Js = Q[rows], Fa[rows], Ja[rows]
         ok = self.space.free_batch(Qr, F)
         if self.screen is not None:
             ok &= np.asarray(self.screen(Qr, F[:, : self.m]), bool)
-        elif self.space.extra_checks:
-            ok &= np.array([bool(o) and all(c(q, f[: self.m]) for c in self.space.extra_checks)
-                            for q, f, o in zip(Qr, F, ok, strict=True)], dtype=bool)
         for j, i in enumerate(rows):
             if ok[j]:
                 out[i] = State(Qr[j], F[j], Js[j])
@@ -189,13 +183,14 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
     ks = [int(k) for k in rejoin if 0 <= int(k) < W][: st.max_rejoin]
     if W - 1 not in ks:
         ks.append(W - 1)
-    free_rest: dict[int, bool] = {}
+    first = min(ks)
+    free_from: list[NDArray[np.bool_]] = []
 
     def rest_free(k: int) -> bool:
-        if k not in free_rest:
-            free_rest[k] = all(space.state(np.asarray(x, float)) is not None
-                               for x in current.q[k:])
-        return free_rest[k]
+        # Every waypoint from the first candidate on, checked once (one batch).
+        if not free_from:
+            free_from.append(space.states_batch(np.asarray(current.q[first:], float))[2])
+        return bool(free_from[0][k - first:].all())
 
     cands: list[tuple[float, int, Array | None]] = []
     for k in ks:

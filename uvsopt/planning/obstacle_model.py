@@ -164,6 +164,14 @@ class ObstacleModel:
         return self.seen_step is not None
 
     @property
+    def sweeps(self) -> bool:
+        """Whether :meth:`free` checks a swept image (a moving obstacle: ``ds/dt`` estimated,
+        a horizon, a velocity above ``min_speed``); otherwise :meth:`free_batch` gives
+        :meth:`free`'s verdicts, batched."""
+        return bool(self.settings.velocity and self.settings.horizon_steps > 0
+                    and np.any(self.velocity))
+
+    @property
     def velocity(self) -> Array:
         """The image velocity (2V,) px per step used: zero below ``min_speed``."""
         speed = np.sqrt((self.v.reshape(-1, 2) ** 2).sum(axis=1)).max(initial=0.0)

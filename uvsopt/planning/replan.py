@@ -401,10 +401,14 @@ class _Follower:
             out.append(check)
         return out
 
-    def screen(self, q_start: Array, s_start: Array) -> Callable[[Array, Array], Array]:
-        """:meth:`checks` of many states at once, ``(q (B, N), s (B, M)) -> bool (B,)``
-        (the detour's screen; a moving obstacle's swept image approximated, see
-        :meth:`ObstacleModel.free_batch`)."""
+    def screen(self, q_start: Array, s_start: Array, *, exact: bool = False
+               ) -> Callable[[Array, Array], Array]:
+        """:meth:`checks` of many states at once, ``(q (B, N), s (B, M)) -> bool (B,)``.
+
+        ``exact=False``: the detour's screen (a moving obstacle's swept image approximated,
+        see :meth:`ObstacleModel.free_batch`). ``exact=True``: the verdicts of
+        :meth:`checks`, batched where they can be (an obstacle whose image is not swept) and
+        state by state otherwise (the planning space's batched form of the checks)."""
         z = self.problem.zeta_vov + self.settings.plan_margin_px
         r = self.settings.relax_radius
         q0 = np.asarray(q_start, float).copy()
@@ -412,10 +416,18 @@ class _Follower:
         m0s = [min(z, m.margin(q_start, s_start) - 2.0) for m in ready]
 
         def screen(q: Array, s: Array) -> Array:
-            u = np.minimum(np.linalg.norm(q - q0, axis=1) / r, 1.0)
             ok = np.ones(len(q), dtype=bool)
+            if not len(q):
+                return ok
+            d = np.array([float(np.linalg.norm(x - q0)) for x in q])
+            u = np.minimum(d / r, 1.0)
             for m, m0 in zip(ready, m0s, strict=True):
-                ok &= m.free_batch(q, s, m0 + u * (z - m0) if m0 < z else z)
+                zeta = m0 + u * (z - m0) if m0 < z else np.full(len(q), z)
+                if exact and m.sweeps:
+                    rows = np.flatnonzero(ok)
+                    ok[rows] = [m.free(q[b], s[b], float(zeta[b])) for b in rows]
+                else:
+                    ok &= m.free_batch(q, s, zeta)
             return ok
 
         return screen
@@ -646,7 +658,8 @@ def follow_replanning(
             # The start's margin as the planner sees it: the memory's image at q_now.
             pred = space.predictor.predict(q_now)
             s_now = pred.s if pred.ok else res.s_used[-1]
-            checked = space.with_checks(f.checks(q_now, s_now))
+            checked = space.with_checks(f.checks(q_now, s_now),
+                                        f.screen(q_now, s_now, exact=True))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
                           f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now))
             dt, cpu = time.perf_counter() - t1, time.thread_time() - c1
@@ -707,7 +720,7 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
             return dataclasses.replace(local, total_time=time.perf_counter() - t0)
     if local_goal is not None:
         k = int(np.argmin(np.linalg.norm(current.q - local_goal, axis=1)))
-        rest_ok = all(space.state(np.asarray(x, float)) is not None for x in current.q[k:])
+        rest_ok = bool(space.states_batch(np.asarray(current.q[k:], float))[2].all())
         if rest_ok:
             head = plan(problem, q_now, current.s[k], planner, q_goal=current.q[k],
                         time_limit=settings.repair_time_limit, rng=rng, space=space)

@@ -17,10 +17,12 @@ from uvsopt.planning.predictor import FeaturePredictor, Prediction
 from uvsopt.planning.settings import UVSPlannerSettings, check_settings
 from uvsopt.problem import VisualMotorProblem
 
-__all__ = ["State", "StateCheck", "VisualMotorSpace"]
+__all__ = ["BatchCheck", "State", "StateCheck", "VisualMotorSpace"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.intp]
+#: Checks of many states at once: ``(q (B, N), s_target (B, M)) -> bool (B,)`` (True: free).
+BatchCheck = Callable[[Array, Array], NDArray[np.bool_]]
 
 # Samples drawn (and estimated in one batch) per refill of the random-state queue.
 _DRAW_BATCH = 32
@@ -113,29 +115,55 @@ class VisualMotorSpace:
                 f"joint_margin must be less than half of every joint's range, got "
                 f"{self.joint_margin!r}"
             )
-        # Free/occupied label of every stored sample: -1 unknown, 0 free, 1 occupied.
-        self._label = np.full(predictor.n_samples, -1, dtype=np.int8)
+        # Free/occupied label of every stored sample: -1 unknown, 0 free, 1 occupied; the
+        # memory's own verdict (shared by the spaces :meth:`with_checks` makes: it does not
+        # depend on their further checks), then the verdict with those checks.
+        self._memory_label = np.full(predictor.n_samples, -1, dtype=np.int8)
+        self._label = self._memory_label
         #: Further checks ``(q, s_target) -> bool`` (True: free) of obstacles with no memory,
         #: e.g. one that appeared during a run (:meth:`with_checks`); failing one is ``"new"``.
         self.extra_checks: tuple[Callable[[Array, Array], bool], ...] = ()
+        #: The same checks of many states at once (see :meth:`with_checks`), or None.
+        self.extra_batch: BatchCheck | None = None
 
-    def with_checks(self, checks: Sequence[Callable[[Array, Array], bool]]) -> VisualMotorSpace:
-        """The same space (its predictor and cached estimates shared) with further checks.
+    def with_checks(self, checks: Sequence[Callable[[Array, Array], bool]],
+                    batch: BatchCheck | None = None) -> VisualMotorSpace:
+        """The same space (its predictor, cached estimates and the memory's verdicts on the
+        stored samples shared) with further checks.
 
         Parameters
         ----------
         checks : sequence of callables ``(q (N,), s (M,)) -> bool``
             Each says whether the predicted target image ``s`` at ``q`` is free of an obstacle
             the memories do not hold (True: free).
+        batch : callable ``(q (B, N), s (B, M)) -> bool (B,)``, optional
+            All of ``checks`` of ``B`` states at once, the same verdicts (row ``b`` is True
+            exactly when every check passes at ``(q[b], s[b])``): the batched checks
+            (:meth:`free_batch`, the sample labels) use it instead of calling ``checks`` one
+            state at a time.
         """
+        if batch is not None and not callable(batch):
+            raise InputTypeError(f"batch must be a callable or None, got {type(batch).__name__}")
         out = VisualMotorSpace(self.predictor, self.q_lower, self.q_upper, self.image_size,
                                zeta_fov=self.zeta_fov, zeta_vov=self.zeta_vov,
                                joint_margin=self.joint_margin)
+        out._memory_label = self._memory_label
         out.extra_checks = tuple(checks)
+        out.extra_batch = batch if out.extra_checks else None
+        out._label = (np.full(self.predictor.n_samples, -1, dtype=np.int8) if out.extra_checks
+                      else out._memory_label)
         return out
 
     def _extra_free(self, q: Array, s: Array) -> bool:
         return all(check(q, s) for check in self.extra_checks)
+
+    def _extra_free_batch(self, q: Array, s: Array) -> NDArray[np.bool_]:
+        """:attr:`extra_checks` of ``B`` states (q (B, N), target images s (B, M))."""
+        if not self.extra_checks or len(q) == 0:
+            return np.ones(len(q), dtype=bool)
+        if self.extra_batch is not None:
+            return np.asarray(self.extra_batch(q, s), dtype=bool).reshape(len(q))
+        return np.array([self._extra_free(q[b], s[b]) for b in range(len(q))], dtype=bool)
 
     @classmethod
     def from_databases(
@@ -242,9 +270,8 @@ class VisualMotorSpace:
         """
         bad = self._bad_batch(q, f, partly_seen=True)
         if self.extra_checks:
-            s = f[:, : self.predictor.n_features]
-            for b in np.flatnonzero(~bad):
-                bad[b] = not self._extra_free(q[b], s[b])
+            rows = np.flatnonzero(~bad)
+            bad[rows] = ~self._extra_free_batch(q[rows], f[rows, : self.predictor.n_features])
         return ~bad
 
     def _bad_batch(self, q: Array, f: Array, partly_seen: bool) -> NDArray[np.bool_]:
@@ -289,6 +316,25 @@ class VisualMotorSpace:
             return None
         return State(q, f, J)
 
+    def states_batch(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """:meth:`state` of ``B`` float64 joint vectors ``q`` (B, N) at once (unchecked).
+
+        Returns
+        -------
+        f : ndarray, shape (B, M + sum M_k)
+            The predicted features (NaN rows where nothing is predicted).
+        J : ndarray, shape (B, M + sum M_k, N)
+        valid : ndarray of bool, shape (B,)
+            ``valid[b]`` is whether ``state(q[b])`` is not None: the prediction made (one
+            batch, :meth:`FeaturePredictor.predict_batch_unchecked`) and the checks of
+            :meth:`free_batch` passed.
+        """
+        f, J, ok = self.predictor.predict_batch_unchecked(q)
+        rows = np.flatnonzero(ok)
+        if rows.size:
+            ok[rows] = self.free_batch(q[rows], f[rows])
+        return f, J, ok
+
     def check(self, q: Any) -> StateCheck:
         """Whether ``q`` (N,) is a free state, with the prediction and the violations."""
         pred = self.predictor.predict(q)
@@ -328,22 +374,40 @@ class VisualMotorSpace:
 
     def _label_samples(self, idx: IntArray) -> None:
         """Label samples occupied when their reading lost a target point, their reading or its
-        robust version violates a constraint, or the robust fit of their target failed."""
+        robust version violates a constraint, or the robust fit of their target failed (the
+        memory's verdict, kept for every space sharing it), or, with :attr:`extra_checks`,
+        their robust version fails one of those."""
+        if self.extra_checks and self._label is self._memory_label:
+            # Further checks set on this space itself: its own labels from now on.
+            self._label = np.full(self.predictor.n_samples, -1, dtype=np.int8)
         todo = idx[self._label[idx] < 0]
         if todo.size == 0:
             return
         todo = np.unique(todo)
         pred = self.predictor
         m = pred.n_features
-        s_rob, _, ok = pred.sample_estimates(todo)
-        raw = pred.readings[todo]
-        q = pred.q[todo]
-        # The reading: any violation; its robust version: the planner's verdict (free_batch).
-        occupied = ~ok | np.isnan(raw[:, :m]).any(axis=1)
-        occupied |= self._bad_batch(q, raw, partly_seen=False)
+        fresh = todo[self._memory_label[todo] < 0]
+        if fresh.size:
+            s_rob, _, ok = pred.sample_estimates(fresh)
+            raw = pred.readings[fresh]
+            q = pred.q[fresh]
+            # The reading: any violation; its robust version: the planner's verdict.
+            occupied = ~ok | np.isnan(raw[:, :m]).any(axis=1)
+            occupied |= self._bad_batch(q, raw, partly_seen=False)
+            rows = np.flatnonzero(~occupied)
+            if rows.size:
+                occupied[rows] |= self._bad_batch(q[rows], s_rob[rows], partly_seen=True)
+            self._memory_label[fresh] = occupied.astype(np.int8)
+        if self._label is self._memory_label:
+            return
+        occupied = self._memory_label[todo] == 1
+        if not self.extra_checks:
+            self._label[todo] = occupied.astype(np.int8)
+            return
         rows = np.flatnonzero(~occupied)
         if rows.size:
-            occupied[rows] |= ~self.free_batch(q[rows], s_rob[rows])
+            s_rob, _, _ = pred.sample_estimates(todo[rows])
+            occupied[rows] = ~self._extra_free_batch(pred.q[todo[rows]], s_rob[:, :m])
         self._label[todo] = occupied.astype(np.int8)
 
     def occupied(self, idx: Any = None) -> NDArray[np.bool_]:
