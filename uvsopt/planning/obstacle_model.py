@@ -34,7 +34,8 @@ from uvsopt._validation import as_array, check_positive
 from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
 from uvsopt.errors import InputError
 
-__all__ = ["ObstacleModel", "ObstacleModelSettings", "exploration_motions", "swept_polygon"]
+__all__ = ["ObstacleModel", "ObstacleModelSettings", "exploration_motions", "hull_distances_batch",
+           "swept_polygon"]
 
 Array = NDArray[np.float64]
 
@@ -120,6 +121,49 @@ def swept_polygon(poly: Array, v: Array, steps: int) -> Array:
     lower, upper = half(pts), half(pts[::-1])
     hull = np.array(lower[:-1] + upper[:-1])
     return hull if len(hull) >= 3 else poly
+
+
+def hull_distances_batch(pts: Array, cloud: Array) -> tuple[Array, NDArray[np.bool_]]:
+    """Signed distances of ``B`` point sets to the convex hulls of ``B`` point clouds at once.
+
+    ``d[b]`` is, to rounding, ``signed_distance_unchecked(pts[b], swept)`` of the hull
+    ``swept`` that :func:`swept_polygon` builds from the same cloud (its polygon and its
+    shifted copy): the distance to the nearest hull edge, negative inside. A hull edge is an
+    ordered pair ``(i, j)`` of cloud points with every other point on its left or on it;
+    the boundary is the union of those edges (collinear points add edges on the same line,
+    not other boundary), and a point is inside when it is strictly left of every one.
+
+    Parameters
+    ----------
+    pts : ndarray, shape (B, m, 2)
+        Image points; a NaN row gives a NaN distance.
+    cloud : ndarray, shape (B, C, 2)
+        The hulls' points, finite.
+
+    Returns
+    -------
+    d : ndarray, shape (B, m)
+    proper : ndarray of bool, shape (B,)
+        Whether the hull has an interior (three points not on one line); where it has none,
+        ``d`` is not to be used (:func:`swept_polygon` then keeps the polygon itself).
+    """
+    B, C = cloud.shape[0], cloud.shape[1]
+    i, j = np.nonzero(~np.eye(C, dtype=bool))                    # every ordered pair (E,)
+    A, E = cloud[:, i], cloud[:, j] - cloud[:, i]                # (B, E, 2)
+    rel = cloud[:, None, :, :] - A[:, :, None, :]                # (B, E, C, 2)
+    cross = E[..., 0, None] * rel[..., 1] - E[..., 1, None] * rel[..., 0]  # (B, E, C)
+    edge = (cross >= 0.0).all(axis=2)                            # (B, E)
+    proper = (edge[..., None] & (cross > 0.0)).any(axis=(1, 2))
+    L2 = (E * E).sum(axis=2)
+    inv_L2 = np.divide(1.0, L2, out=np.zeros_like(L2), where=L2 > 0)
+    w = pts[:, :, None, :] - A[:, None, :, :]                    # (B, m, E, 2)
+    tt = np.clip((w * E[:, None]).sum(axis=3) * inv_L2[:, None], 0.0, 1.0)
+    dd = w - tt[..., None] * E[:, None]
+    r2 = np.where(edge[:, None], (dd * dd).sum(axis=3), np.inf)  # (B, m, E)
+    r = np.sqrt(r2.min(axis=2))
+    side = E[:, None, :, 0] * w[..., 1] - E[:, None, :, 1] * w[..., 0]
+    inside = np.where(edge[:, None], side > 0.0, True).all(axis=2)
+    return np.where(inside, -r, r), proper
 
 
 class ObstacleModel:
@@ -343,6 +387,41 @@ class ObstacleModel:
         z = np.broadcast_to(np.asarray(zeta, float), (B,))[inside]
         ok = np.where(np.isnan(d), True, d >= z[:, None]).all(axis=1)
         out[inside] = ok
+        return out
+
+    def free_states(self, q: Array, s_target: Array, zeta: Array | float) -> NDArray[np.bool_]:
+        """:meth:`free` of ``B`` states (joints ``q`` (B, N), target images ``s_target``
+        (B, M), safety distances ``zeta`` (B,) or one), the same verdicts to rounding: a
+        still obstacle's by :meth:`free_batch`, a moving one's swept image as the hull of its
+        polygon and the moved copy at each state (:func:`hull_distances_batch`). A model
+        whose class has its own :meth:`free` is asked state by state, as is a state whose
+        swept image has no interior."""
+        q = np.asarray(q, float)
+        s_target = np.asarray(s_target, float)
+        B = q.shape[0]
+        z = np.broadcast_to(np.asarray(zeta, float), (B,))
+        if type(self).free is not ObstacleModel.free:
+            return np.array([self.free(q[b], s_target[b], float(z[b])) for b in range(B)],
+                            dtype=bool)
+        if not self.sweeps or B == 0:
+            return self.free_batch(q, s_target, z)
+        out = np.ones(B, dtype=bool)
+        if not self.ready or self.q_ref is None or self.a is None or self.J is None:
+            return out
+        dq = q - self.q_ref
+        inside = np.flatnonzero(np.linalg.norm(dq, axis=1) <= self.settings.trust_radius)
+        if not inside.size:
+            return out
+        V = self.n_vertices
+        poly = (self.a[None] + dq[inside] @ self.J.T).reshape(-1, V, 2)
+        moved = poly + self.settings.horizon_steps * self.velocity.reshape(1, V, 2)
+        pts = s_target[inside].reshape(inside.size, -1, 2)
+        d, proper = hull_distances_batch(pts, np.concatenate([poly, moved], axis=1))
+        ok = np.where(np.isnan(d), True, d >= z[inside, None]).all(axis=1)
+        out[inside] = ok
+        for k in np.flatnonzero(~proper):
+            b = int(inside[k])
+            out[b] = self.free(q[b], s_target[b], float(z[b]))
         return out
 
     def margin(self, q: Array, s_target: Array) -> float:

@@ -407,8 +407,8 @@ class _Follower:
 
         ``exact=False``: the detour's screen (a moving obstacle's swept image approximated,
         see :meth:`ObstacleModel.free_batch`). ``exact=True``: the verdicts of
-        :meth:`checks`, batched where they can be (an obstacle whose image is not swept) and
-        state by state otherwise (the planning space's batched form of the checks)."""
+        :meth:`checks`, batched (:meth:`ObstacleModel.free_states`; the planning space's
+        batched form of the checks)."""
         z = self.problem.zeta_vov + self.settings.plan_margin_px
         r = self.settings.relax_radius
         q0 = np.asarray(q_start, float).copy()
@@ -423,9 +423,9 @@ class _Follower:
             u = np.minimum(d / r, 1.0)
             for m, m0 in zip(ready, m0s, strict=True):
                 zeta = m0 + u * (z - m0) if m0 < z else np.full(len(q), z)
-                if exact and m.sweeps:
+                if exact:
                     rows = np.flatnonzero(ok)
-                    ok[rows] = [m.free(q[b], s[b], float(zeta[b])) for b in rows]
+                    ok[rows] = m.free_states(q[rows], s[rows], zeta[rows])
                 else:
                     ok &= m.free_batch(q, s, zeta)
             return ok
