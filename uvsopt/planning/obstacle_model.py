@@ -147,7 +147,7 @@ def hull_distances_batch(pts: Array, cloud: Array) -> tuple[Array, NDArray[np.bo
         Whether the hull has an interior (three points not on one line); where it has none,
         ``d`` is not to be used (:func:`swept_polygon` then keeps the polygon itself).
     """
-    B, C = cloud.shape[0], cloud.shape[1]
+    C = cloud.shape[1]
     i, j = np.nonzero(~np.eye(C, dtype=bool))                    # every ordered pair (E,)
     A, E = cloud[:, i], cloud[:, j] - cloud[:, i]                # (B, E, 2)
     rel = cloud[:, None, :, :] - A[:, :, None, :]                # (B, E, C, 2)

@@ -262,6 +262,17 @@ class FeaturePredictor:
         _, idx = self._kdtree.query(q, k=min(int(k), self._P))
         return np.atleast_1d(idx)
 
+    def samples_near(self, q: Array, radius: float) -> IntArray:
+        """Indices (sorted, unique) of the stored samples within ``radius`` (rad) of any of
+        the joint vectors ``q`` (K, N)."""
+        check_positive(radius, "radius")
+        q = np.atleast_2d(np.asarray(q, float))
+        if q.shape[1] != self._N:
+            raise InputError(f"q must have {self._N} columns, got shape {q.shape}")
+        hits = self._kdtree.query_ball_point(q, float(radius))
+        out = np.unique(np.concatenate([np.asarray(h, dtype=np.intp) for h in hits]))
+        return out.astype(np.intp)
+
     def robust_target(self, p: int) -> tuple[Array, Array]:
         """Robust target features (M,) and joints (N,) of stored sample ``p`` (read-only views).
 

@@ -123,6 +123,11 @@ class ReplanSettings:
     local_radius : float
         States of the rest of the plan this near (rad) the current joints are left to the QP
         by the monitor (0: every state is checked).
+    repair_radius : float
+        The UVSBiRRT detour to a waypoint of the plan grows its trees toward the memory's
+        samples within this (rad) of the straight joint segment to that waypoint only
+        (:meth:`~uvsopt.planning.space.VisualMotorSpace.sampling_only`: a local search, which
+        gives up at once when none of them is free); 0: toward any sample, as the full plan.
     projective : bool
         Predict each new obstacle by projective transfer through the camera the memory
         implies (:class:`~uvsopt.planning.projective_model.ProjectiveObstacleModel`); False:
@@ -155,6 +160,7 @@ class ReplanSettings:
     warm_samples: int = 400
     relax_radius: float = 0.05
     local_radius: float = 0.0
+    repair_radius: float = 0.0
     projective: bool = False
     structure_samples: int = 40
 
@@ -166,6 +172,7 @@ class ReplanSettings:
         check_positive(self.blocked_radius, "blocked_radius")
         check_positive(self.relax_radius, "relax_radius")
         check_positive(self.local_radius, "local_radius", allow_zero=True)
+        check_positive(self.repair_radius, "repair_radius", allow_zero=True)
         check_positive(self.hysteresis_px, "hysteresis_px", allow_zero=True)
         check_positive(self.plan_margin_px, "plan_margin_px", allow_zero=True)
         check_positive(self.repair_time_limit, "repair_time_limit")
@@ -723,7 +730,9 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
         rest_ok = bool(space.states_batch(np.asarray(current.q[k:], float))[2].all())
         if rest_ok:
             head = plan(problem, q_now, current.s[k], planner, q_goal=current.q[k],
-                        time_limit=settings.repair_time_limit, rng=rng, space=space)
+                        time_limit=settings.repair_time_limit, rng=rng,
+                        space=_near_segment(space, q_now, current.q[k],
+                                            settings.repair_radius))
             if head.solved:
                 joined = dataclasses.replace(
                     head, planner="repair", q=np.vstack([head.q, current.q[k + 1:]]),
@@ -739,6 +748,18 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
     full = plan(problem, q_now, s_goal, planner, q_goal=q_goal, time_limit=budget, rng=rng,
                 space=space)
     return dataclasses.replace(full, total_time=time.perf_counter() - t0)
+
+
+def _near_segment(space: VisualMotorSpace, a: Array, b: Array, radius: float
+                  ) -> VisualMotorSpace:
+    """``space`` sampling only within ``radius`` (rad) of the joint segment ``a``-``b`` (the
+    space itself for ``radius`` 0 or when no sample is that near)."""
+    if radius <= 0:
+        return space
+    n = max(2, int(np.ceil(float(np.linalg.norm(b - a)) / (0.5 * radius))) + 1)
+    points = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+    pool = space.predictor.samples_near(points, radius)
+    return space.sampling_only(pool) if pool.size else space
 
 
 def _waypoints(the_plan: Plan, spacing_px: float) -> NDArray[np.intp]:

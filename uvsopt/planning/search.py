@@ -34,6 +34,8 @@ _STALL_PX = 1e-3
 _STALL_STEPS = 5
 # Walk steps predicted ahead and checked in one batch (lazy validity checks).
 _CHECK_EVERY = 8
+# Steps of the first batch (the batches then double up to _CHECK_EVERY).
+_FIRST_CHECK = 1
 # A shortcut segment holds at most this many states per waypoint it replaces, and its
 # spacing is refined at most this many times to meet the step bounds.
 _SEGMENT_GROWTH = 2.0
@@ -104,11 +106,13 @@ def _walk(
     within epsilon of ``s_target`` (and ``max_step`` of ``q_target``), TRAPPED when the next
     step violated a constraint, ADVANCED when the horizon ended or the walk stalled.
 
-    The checks are lazy: the walk predicts ``check_every`` steps ahead and checks them in one
-    batch, keeping the valid prefix. A step does not depend on whether the one before it was
-    valid, so the outcome and the states are those of a walk that checks every step before
-    taking the next. ``check_every=None``: no state is checked (the caller checks them, and
-    only when it would use them); TRAPPED then means only that nothing could be predicted.
+    The checks are lazy: the walk predicts steps ahead and checks them in one batch, keeping
+    the valid prefix; the batches grow from one step to ``check_every`` (1, 2, 4, ...: a walk
+    trapped at its first step predicts no step it discards). A step does not depend on
+    whether the one before it was valid, so the outcome and the states are those of a walk
+    that checks every step before taking the next. ``check_every=None``: no state is checked
+    (the caller checks them, and only when it would use them); TRAPPED then means only that
+    nothing could be predicted.
 
     ``max_length``: the walk gives up (ADVANCED) once the visual-motor length it has covered
     (as :func:`_length`, joints scaled by ``key_scale``) plus its distance to the target
@@ -120,6 +124,7 @@ def _walk(
     predict = space.predictor.predict_unchecked
     states: list[State] = []
     checked = 0
+    batch = min(_FIRST_CHECK, check_every or 1)
 
     def verified(outcome: str) -> tuple[str, list[State]] | None:
         """Check the pending states; the walk's end if one is invalid (or ``outcome``)."""
@@ -168,10 +173,11 @@ def _walk(
             covered += float(np.sqrt(ds @ ds + dqs @ dqs))
         st = State(q, out[0], out[1])
         states.append(st)
-        if check_every is not None and len(states) - checked >= check_every:
+        if check_every is not None and len(states) - checked >= batch:
             end = verified("")
             if end is not None:
                 return end
+            batch = min(2 * batch, check_every)
     return verified(ADVANCED)  # type: ignore[return-value]
 
 

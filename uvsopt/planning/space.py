@@ -125,6 +125,9 @@ class VisualMotorSpace:
         self.extra_checks: tuple[Callable[[Array, Array], bool], ...] = ()
         #: The same checks of many states at once (see :meth:`with_checks`), or None.
         self.extra_batch: BatchCheck | None = None
+        #: The stored samples :meth:`free_sampler` draws from (None: all; see
+        #: :meth:`sampling_only`).
+        self.sample_pool: IntArray | None = None
 
     def with_checks(self, checks: Sequence[Callable[[Array, Array], bool]],
                     batch: BatchCheck | None = None) -> VisualMotorSpace:
@@ -152,6 +155,30 @@ class VisualMotorSpace:
         out.extra_batch = batch if out.extra_checks else None
         out._label = (np.full(self.predictor.n_samples, -1, dtype=np.int8) if out.extra_checks
                       else out._memory_label)
+        return out
+
+    def sampling_only(self, samples: Any) -> VisualMotorSpace:
+        """The same space (predictor, checks and sample labels shared) whose
+        :meth:`free_sampler` draws only among the stored samples ``samples`` (a local search:
+        its trees grow toward those samples alone, and it fails at once when none is free).
+
+        Parameters
+        ----------
+        samples : array_like of int, shape (K,)
+            Sample indices, K >= 1.
+        """
+        idx = np.unique(np.asarray(samples, dtype=np.intp).reshape(-1))
+        P = self.predictor.n_samples
+        if idx.size == 0 or idx[0] < 0 or idx[-1] >= P:
+            raise InputError(f"samples must be 1 or more indices in [0, {P}), got "
+                             f"{idx.size} in [{idx.min() if idx.size else None}, "
+                             f"{idx.max() if idx.size else None}]")
+        out = VisualMotorSpace(self.predictor, self.q_lower, self.q_upper, self.image_size,
+                               zeta_fov=self.zeta_fov, zeta_vov=self.zeta_vov,
+                               joint_margin=self.joint_margin)
+        out._memory_label, out._label = self._memory_label, self._label
+        out.extra_checks, out.extra_batch = self.extra_checks, self.extra_batch
+        out.sample_pool = idx
         return out
 
     def _extra_free(self, q: Array, s: Array) -> bool:
@@ -426,15 +453,21 @@ class VisualMotorSpace:
         return self._label[rows] == 1
 
     def free_sampler(self, rng: np.random.Generator) -> Callable[[], int | None]:
-        """RANDOMSTATE: a function that draws a free sample's index (None when none is left)."""
+        """RANDOMSTATE: a function that draws a free sample's index (None when none is left),
+        among :attr:`sample_pool` when it is set."""
         P = self.predictor.n_samples
+        pool = self.sample_pool
         queue: list[int] = []
 
         def draw() -> int | None:
             while not queue:
-                if (self._label >= 0).all() and not (self._label == 0).any():
+                labels = self._label if pool is None else self._label[pool]
+                if (labels >= 0).all() and not (labels == 0).any():
                     return None
-                cand = rng.integers(P, size=_DRAW_BATCH)
+                if pool is None:
+                    cand = rng.integers(P, size=_DRAW_BATCH)
+                else:
+                    cand = pool[rng.integers(pool.size, size=_DRAW_BATCH)]
                 self._label_samples(cand)
                 queue.extend(int(p) for p in cand[self._label[cand] == 0][::-1])
             return queue.pop()

@@ -60,6 +60,9 @@ DEFAULTS: dict[str, Any] = {
     "replan_time_limit": 4.0,
     # Seconds for the short detour search back to the current plan (then the whole way).
     "repair_time_limit": 0.4,
+    # The repair's trees grow toward the memory's samples this near (rad) its joint segment
+    # only (0: toward any sample).
+    "repair_radius": 0.0,
     "max_replans": 12,
     "retry_steps": 15,
     "trust_radius": 0.2,
@@ -140,6 +143,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
         max_replans=exp["max_replans"], local_radius=exp["local_radius"],
+        repair_radius=exp["repair_radius"],
         blocked_radius=exp["blocked_radius"], projective=exp["obstacle_model"] == "projective",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
