@@ -157,3 +157,28 @@ def test_a_plan_on_shared_labels_is_the_plan_on_a_fresh_space(world):
     assert shared.status == fresh.status == "exact_solution"
     np.testing.assert_allclose(shared.q, fresh.q, rtol=0, atol=1e-9)
     np.testing.assert_allclose(shared.s, fresh.s, rtol=0, atol=1e-9)
+
+
+def test_samples_near_are_the_samples_within_the_radius(base):
+    pred = base.predictor
+    pts = np.array([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]])
+    got = pred.samples_near(pts, 0.25)
+    d = np.linalg.norm(pred.q[:, None, :] - pts[None], axis=2).min(axis=1)
+    np.testing.assert_array_equal(got, np.flatnonzero(d <= 0.25))
+    assert 0 < got.size < pred.n_samples
+
+
+def test_a_space_sampling_only_near_draws_only_those_samples(base):
+    checked = base.with_checks([wall], wall_batch)
+    pool = base.predictor.samples_near(np.zeros((1, 3)), 0.3)
+    local = checked.sampling_only(pool)
+    draw = local.free_sampler(np.random.default_rng(0))
+    got = {draw() for _ in range(200)}
+    assert None not in got and got <= set(pool.tolist())
+    # Its labels are the checked space's (shared), and every drawn sample is free there.
+    assert not checked.occupied(sorted(got)).any()
+    # No free sample in the pool: the sampler says so at once (a local search that fails).
+    blocked = base.with_checks([lambda q, s: False], lambda q, s: np.zeros(len(q), bool))
+    assert blocked.sampling_only(pool).free_sampler(np.random.default_rng(0))() is None
+    with pytest.raises(ValueError, match="samples"):
+        base.sampling_only([])
