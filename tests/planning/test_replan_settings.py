@@ -12,6 +12,7 @@ from uvsopt.planning.replan import ReplanSettings
 @pytest.mark.parametrize("kw, name", [
     ({"relax_radius": 0.0}, "relax_radius"),
     ({"local_radius": -0.1}, "local_radius"),
+    ({"repair_radius": -0.1}, "repair_radius"),
     ({"warm_samples": -1}, "warm_samples"),
     ({"repair_time_limit": 0.0}, "repair_time_limit"),
 ])

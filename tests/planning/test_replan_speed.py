@@ -21,6 +21,7 @@ from uvsopt.planning.obstacle_model import (
     hull_distances_batch,
     swept_polygon,
 )
+from uvsopt.planning.search import regrown
 from uvsopt.problem import VisualMotorProblem
 
 FAST = UVSPlannerSettings(k=30)
@@ -182,3 +183,59 @@ def test_a_space_sampling_only_near_draws_only_those_samples(base):
     assert blocked.sampling_only(pool).free_sampler(np.random.default_rng(0))() is None
     with pytest.raises(ValueError, match="samples"):
         base.sampling_only([])
+
+
+def test_the_nearest_samples_of_nearby_queries_are_the_trees(world):
+    dt, do = world.clean
+    space = VisualMotorSpace.from_databases(dt, [do], world.lower, world.upper, world.image,
+                                            FAST)
+    pred = space.predictor
+    rng = np.random.default_rng(6)
+    # Walk-like runs of small steps, with jumps between them (the kept neighbourhood is
+    # reused, then refreshed).
+    q, cached = rng.uniform(-0.9, 0.9, 3), 0
+    for i in range(600):
+        q = rng.uniform(-0.9, 0.9, 3) if i % 40 == 0 else q + rng.normal(0, 0.02, 3)
+        was = pred._near_centre
+        d, idx = pred._nearest(q)
+        cached += was is not None and pred._near_centre is was
+        want_d, want_idx = pred._kdtree.query(q, k=len(idx))
+        np.testing.assert_array_equal(idx, want_idx)
+        np.testing.assert_allclose(d, want_d, rtol=1e-12, atol=1e-15)
+    assert cached > 300  # most queries were answered without the tree
+
+
+def test_a_regrown_goal_tree_keeps_exactly_its_valid_nodes(world):
+    dt, do = world.clean
+    problem = VisualMotorProblem(dt, [do], world.lower, world.upper, world.image)
+    space = VisualMotorSpace.from_problem(problem, FAST)
+    s_goal = world.target_features(world.q_goal)
+    first = plan(problem, world.q_start, s_goal, FAST, q_goal=world.q_goal, rng=5, space=space)
+    assert first.solved and first.tree_sizes[1] > 3
+    q, parent = first.trees[1]
+    # A new obstacle round a node halfway along the tree (not at its root).
+    centre = q[len(q) // 2]
+    checked = space.with_checks(
+        [lambda x, s: bool(np.linalg.norm(x - centre) > 0.05)],
+        lambda x, s: np.linalg.norm(x - centre, axis=1) > 0.05)
+    root = checked.state(np.asarray(world.q_goal, float))
+    tree = regrown(checked, root, lambda a, b: a, first.trees[1])
+    # A node is kept when it and all its ancestors are valid now; the kept ones keep their
+    # parents.
+    valid = np.array([checked.state(x) is not None for x in q])
+    keep = valid.copy()
+    for i in range(1, len(q)):
+        keep[i] &= keep[parent[i]]
+    assert tree.n == keep.sum() and tree.n < len(q)  # the ball removed some
+    np.testing.assert_array_equal(tree.q[: tree.n], q[keep])
+    old_index = np.flatnonzero(keep)
+    for i in range(1, tree.n):
+        assert old_index[tree.parent[i]] == parent[old_index[i]]
+    # Another root: the root alone.
+    other = checked.state(np.asarray(world.q_start, float))
+    assert regrown(checked, other, lambda a, b: a, first.trees[1]).n == 1
+    # A plan started from it reaches the goal and is free in the checked space.
+    again = plan(problem, world.q_start, s_goal, FAST, q_goal=world.q_goal, rng=6,
+                 space=checked, goal_tree=first.trees[1])
+    assert again.solved
+    assert all(checked.state(x) is not None for x in again.q)

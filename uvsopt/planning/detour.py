@@ -8,8 +8,8 @@ memories' checks and the new obstacles' :attr:`~VisualMotorSpace.extra_checks`).
 points are the straight line's midpoint pushed ``r`` rad along each direction orthogonal to
 the line (both signs), ``r`` in ``radii``, then ``n_random`` random directions. The checks are
 lazy: every via point first (in one batch), then the candidates whose via point is free,
-shortest first, each path's states in one batch (the memory's prediction of each state, then
-the constraints of all at once, and the new obstacles' ``screen``, their checks batched).
+shortest first, each path's states in one batch (the memory's predictions, then the
+constraints of all at once, and the new obstacles' ``screen``, their checks batched).
 The search is bounded by ``max_checks`` state predictions, not by the clock, so it gives the
 same answer on a busy machine.
 
@@ -80,8 +80,8 @@ class _Budget:
 
 
 class _Checker:
-    """Exact checks of many states at once: the memory's prediction of each state (one at a
-    time), then the space's constraints and the new obstacles' checks in one batch."""
+    """Exact checks of many states at once: the memory's predictions of the states, then the
+    space's constraints and the new obstacles' checks, each in one batch."""
 
     def __init__(self, space: VisualMotorSpace, screen: Screen | None, budget: _Budget) -> None:
         self.space, self.screen, self.budget = space, screen, budget

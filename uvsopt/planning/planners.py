@@ -75,6 +75,9 @@ class UVSBiRRT(ob.Planner):
         self.settings = check_settings(settings)
         as_rng(rng)  # fail early on a bad rng
         self._rng = rng
+        #: A goal tree grown before to the same goal, ``(q (n, N), parent (n,))``, the next
+        #: :meth:`solve` starts from (what of it is still valid; bidirectional only), or None.
+        self.goal_tree: tuple[Array, IntArray] | None = None
         self.result: Plan | None = None
         self._trees: list[tuple[Array, IntArray, int, str]] = []
 
@@ -100,7 +103,8 @@ class UVSBiRRT(ob.Planner):
             out = SearchOutcome("invalid_start", [], [], 0, 0, 0.0, 0.0)
         else:
             out = search(self.space, oa.state_values(st, N), q_goal, self.settings,
-                          self._generator(), ptc.eval, self._bidirectional)
+                          self._generator(), ptc.eval, self._bidirectional,
+                          goal_tree=self.goal_tree)
         self.result = make_plan(self.space, out, q_goal, self.getName())
         self._trees = [
             (t.q[: t.n].copy(), t.parent[: t.n].copy(), k + 1, role)

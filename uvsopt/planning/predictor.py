@@ -44,6 +44,8 @@ _RADIUS_PROBES = 256
 _PREFETCH = 16
 # Steps ahead of a walk whose blended samples are fitted with the current one's.
 _PREFETCH_STEPS = 12
+# Samples around the last k-d tree query kept for the next queries nearby (a walk's steps).
+_NEAR_CACHE = 32
 
 
 @dataclass(frozen=True)
@@ -197,6 +199,12 @@ class FeaturePredictor:
             if exploration_radius is not None
             else self._default_radius()
         )
+        # The last query's neighbourhood (see _nearest): its centre, its samples (every
+        # sample nearer the centre than _near_r), their joints.
+        self._near_centre: Array | None = None
+        self._near_idx = np.empty(0, dtype=np.intp)
+        self._near_q = np.empty((0, self._N))
+        self._near_r = 0.0
 
     def _default_radius(self) -> float:
         probes = np.unique(np.linspace(0, self._P - 1, min(self._P, _RADIUS_PROBES)).astype(int))
@@ -357,6 +365,34 @@ class FeaturePredictor:
             J_obstacles=tuple(Jo.T.copy() for Jo in J_obs), nearest_distance=d1, status=status,
         )
 
+    def _nearest(self, q: Array) -> tuple[Array, IntArray]:
+        """Distances and indices of the ``n_transfer + 1`` samples nearest ``q``, nearest
+        first: the k-d tree's answer (to rounding, and up to the order of exact ties).
+
+        The last tree query kept the ``_NEAR_CACHE`` samples nearest its point ``c``: every
+        sample nearer ``c`` than ``r`` (the farthest of them). A sample outside them is at
+        least ``r - |q - c|`` from ``q``; when the wanted ones among them are all nearer than
+        that, they are the nearest of all, found without the tree."""
+        k = self._n_query
+        c = self._near_centre
+        if c is not None:
+            off = q - c
+            delta = float(np.sqrt(off @ off))
+            diff = self._near_q - q
+            dd = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            part = np.argpartition(dd, k - 1)[:k] if dd.size > k else np.arange(dd.size)
+            order = part[np.argsort(dd[part], kind="stable")]
+            if float(dd[order[-1]]) + delta < self._near_r:
+                return dd[order], self._near_idx[order]
+        K = min(max(_NEAR_CACHE, k), self._P)
+        d, idx = self._kdtree.query(q, k=K)
+        d, idx = np.atleast_1d(d), np.atleast_1d(idx)
+        self._near_centre = np.array(q, dtype=np.float64)
+        self._near_idx = idx
+        self._near_q = self._q[idx]
+        self._near_r = float("inf") if K == self._P else float(d[-1])
+        return d[:k], idx[:k]
+
     def predict_unchecked(
         self, q: Array, ahead: Array | None = None
     ) -> tuple[tuple[Array, Array] | None, float, str]:
@@ -370,8 +406,7 @@ class FeaturePredictor:
         robust fits costs about as much as four more samples in it); otherwise the nearest
         ``_PREFETCH``. Only which samples are fitted when depends on it, not the prediction.
         """
-        d, idx = self._kdtree.query(q, k=self._n_query)
-        d, idx = np.atleast_1d(d), np.atleast_1d(idx)
+        d, idx = self._nearest(q)
         d1 = float(d[0])
         if d1 > self._radius:
             return None, d1, "outside"

@@ -128,6 +128,10 @@ class ReplanSettings:
         samples within this (rad) of the straight joint segment to that waypoint only
         (:meth:`~uvsopt.planning.space.VisualMotorSpace.sampling_only`: a local search, which
         gives up at once when none of them is free); 0: toward any sample, as the full plan.
+    reuse_goal_tree : bool
+        A re-plan the whole way to the goal starts its goal tree from the last such plan's
+        (the first plan's at first), the nodes still valid with the new obstacles' checks
+        (:func:`uvsopt.planning.search.regrown`); False: from the goal alone.
     projective : bool
         Predict each new obstacle by projective transfer through the camera the memory
         implies (:class:`~uvsopt.planning.projective_model.ProjectiveObstacleModel`); False:
@@ -161,6 +165,7 @@ class ReplanSettings:
     relax_radius: float = 0.05
     local_radius: float = 0.0
     repair_radius: float = 0.0
+    reuse_goal_tree: bool = False
     projective: bool = False
     structure_samples: int = 40
 
@@ -182,6 +187,9 @@ class ReplanSettings:
         check_positive(self.warm_samples, "warm_samples", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
                        allow_zero=True)
+        if not isinstance(self.reuse_goal_tree, bool):
+            raise InputTypeError(f"reuse_goal_tree must be a bool, got "
+                                 f"{type(self.reuse_goal_tree).__name__}")
         if self.detour is not None and not isinstance(self.detour, DetourSettings):
             raise InputTypeError(f"detour must be a DetourSettings or None, got "
                                  f"{type(self.detour).__name__}")
@@ -374,6 +382,8 @@ class _Follower:
         self.rest_from = 0
         self.warmed = False
         self.warm_time = 0.0
+        #: The goal tree of the last plan the whole way to the goal (``Plan.trees[1]``).
+        self.goal_tree: tuple[Array, NDArray[np.intp]] | None = None
         #: The image the servo sees now (M,) or None (set by :func:`follow_replanning`).
         self.current_image: Callable[[], Array | None] | None = None
 
@@ -620,6 +630,8 @@ def follow_replanning(
     q_goal = None if the_plan.n_waypoints == 0 else the_plan.q[-1].copy()
     f = _Follower(problem, space, planner, settings, clock, camera, models, s_goal, q_goal, rng)
     f.current_image = lambda: source.last_s
+    if settings.reuse_goal_tree and len(the_plan.trees) == 2:
+        f.goal_tree = the_plan.trees[1]
     monitor = _Monitor(f)
     seg_settings = LoopSettings(
         max_steps=follow.segment_steps, tol_px=follow.pass_px, settle_steps=1,
@@ -668,9 +680,12 @@ def follow_replanning(
             checked = space.with_checks(f.checks(q_now, s_now),
                                         f.screen(q_now, s_now, exact=True))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
-                          f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now))
+                          f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now),
+                          f.goal_tree if settings.reuse_goal_tree else None)
             dt, cpu = time.perf_counter() - t1, time.thread_time() - c1
             method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
+            if settings.reuse_goal_tree and method == "full" and len(new.trees) == 2:
+                f.goal_tree = new.trees[1]
             f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
                            default=clock.steps)
@@ -714,7 +729,8 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
             settings: ReplanSettings, current: Plan, q_now: Array, s_goal: Array,
             q_goal: Array | None, local_goal: Array | None, rejoin: Sequence[int],
             rng: np.random.Generator,
-            screen: Callable[[Array, Array], Array] | None = None) -> Plan:
+            screen: Callable[[Array, Array], Array] | None = None,
+            goal_tree: tuple[Array, NDArray[np.intp]] | None = None) -> Plan:
     """A new plan from ``q_now``: first the local detour (:func:`~uvsopt.planning.detour.
     detour`, a bounded number of state checks) back onto a safe waypoint of the current plan
     past its unsafe part (``rejoin``); else a short UVSBiRRT search to ``local_goal`` joined to
@@ -746,7 +762,7 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
                 return joined
         budget = max(budget - (time.perf_counter() - t0), 0.05)
     full = plan(problem, q_now, s_goal, planner, q_goal=q_goal, time_limit=budget, rng=rng,
-                space=space)
+                space=space, goal_tree=goal_tree)
     return dataclasses.replace(full, total_time=time.perf_counter() - t0)
 
 

@@ -19,7 +19,7 @@ from uvsopt.control.law import uvs_step_unchecked
 from uvsopt.planning.settings import UVSPlannerSettings
 from uvsopt.planning.space import State, VisualMotorSpace
 
-__all__ = ["SearchOutcome", "SearchTree", "search"]
+__all__ = ["SearchOutcome", "SearchTree", "regrown", "search"]
 
 logger = logging.getLogger(__name__)
 
@@ -40,6 +40,8 @@ _FIRST_CHECK = 1
 # spacing is refined at most this many times to meet the step bounds.
 _SEGMENT_GROWTH = 2.0
 _SEGMENT_REFINE = 4
+# Nodes of an earlier goal tree taken into a new search at most (the first ones: near its root).
+_REUSED_NODES = 1500
 # Largest cond(J) of a walk step solved by the normal equations (else by the SVD).
 _NORMAL_COND = 1e4
 
@@ -257,8 +259,13 @@ def search(
     rng: np.random.Generator,
     should_stop: Callable[[], bool],
     bidirectional: bool,
+    goal_tree: tuple[Array, IntArray] | None = None,
 ) -> SearchOutcome:
-    """Algorithm 5 (bidirectional, with swap) or a goal-biased single-tree RRT, then shortcuts."""
+    """Algorithm 5 (bidirectional, with swap) or a goal-biased single-tree RRT, then shortcuts.
+
+    ``goal_tree``: the joints (n, N) and parents (n,) of a goal tree grown before to the same
+    goal (its root ``q_goal`` exactly), e.g. by the last re-plan; the bidirectional search
+    starts from what of it is still valid (:func:`regrown`) instead of the goal alone."""
     t0 = time.perf_counter()
 
     def done(status: str, trees: list[tuple[SearchTree, str]], it: int,
@@ -288,7 +295,7 @@ def search(
     t_start = SearchTree(start, key, M)
     trees: list[tuple[SearchTree, str]] = [(t_start, "start")]
     if bidirectional:
-        trees.append((SearchTree(goal, key, M), "goal"))
+        trees.append((regrown(space, goal, key, goal_tree), "goal"))
     draw = space.free_sampler(rng)
 
     def extend(tree: SearchTree, s_target: Array, q_target: Array) -> tuple[str, int]:
@@ -340,6 +347,29 @@ def search(
                     path = [t_start.state(i) for i in t_start.branch(new)] + [goal]
                     return _finish(space, path, trees, it, settings, rng, should_stop, t0, c)
     return done("failure", trees, settings.max_iterations)
+
+
+def regrown(space: VisualMotorSpace, root: State, key: Callable[[Array, Array], Array],
+            tree: tuple[Array, IntArray] | None, max_nodes: int = _REUSED_NODES) -> SearchTree:
+    """A search tree at ``root`` with the nodes of an earlier tree (joints (n, N), parents
+    (n,), parents before children, its root ``root.q``) that are valid in ``space`` now, and
+    whose ancestors all are: every node predicted again and checked in one batch (the first
+    ``max_nodes`` only). Its edges are walk steps between checked states, as those of a tree
+    grown now. A tree with another root gives the root alone."""
+    out = SearchTree(root, key, space.predictor.n_features)
+    if tree is None:
+        return out
+    q, parent = np.asarray(tree[0], float)[:max_nodes], np.asarray(tree[1])[:max_nodes]
+    if len(q) < 2 or parent[0] != -1 or not np.array_equal(q[0], root.q):
+        return out
+    f, J, valid = space.states_batch(q[1:])
+    index = np.full(len(q), -1, dtype=np.intp)
+    index[0] = 0
+    for i in range(1, len(q)):
+        p = int(parent[i])
+        if valid[i - 1] and 0 <= p < i and index[p] >= 0:
+            index[i] = out.add(State(q[i], f[i - 1], J[i - 1]), int(index[p]))
+    return out
 
 
 def _finish(

@@ -89,6 +89,7 @@ def plan(
     time_limit: float = 10.0,
     rng: np.random.Generator | int | None = None,
     space: VisualMotorSpace | None = None,
+    goal_tree: tuple[Any, Any] | None = None,
 ) -> Plan:
     """Plan an occlusion-, FOV- and joint-limit-free path to a goal image from memory alone.
 
@@ -116,6 +117,11 @@ def plan(
     space : VisualMotorSpace, optional
         A space built before (it caches the per-sample estimates, so repeated plans on the
         same databases are faster); built from the problem and settings otherwise.
+    goal_tree : (ndarray (n, N), ndarray (n,)), optional
+        The goal tree of an earlier plan to the same goal joints (``Plan.trees[1]``, e.g. of
+        the last re-plan): UVSBiRRT starts from its nodes still valid in ``space``
+        (:func:`uvsopt.planning.search.regrown`); ignored unless its root is the goal planned
+        to.
 
     Returns
     -------
@@ -176,7 +182,8 @@ def plan(
         return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0)
 
     q_planned = q_goal_arr if side is None else side.q
-    result = _solve_in_simple_setup(space, cls, settings, q_start, q_planned, time_limit, rng)
+    result = _solve_in_simple_setup(space, cls, settings, q_start, q_planned, time_limit, rng,
+                                    goal_tree)
     return dataclasses.replace(result, goal=goal, total_time=time.perf_counter() - t0,
                                goal_side=side)
 
@@ -211,6 +218,7 @@ def _solve_in_simple_setup(
     q_goal: Array,
     time_limit: float,
     rng: np.random.Generator,
+    goal_tree: tuple[Any, Any] | None = None,
 ) -> Plan:
     """Run the planner under ``og.SimpleSetup``; every OMPL object dies with this frame."""
     oa.quiet()
@@ -220,6 +228,7 @@ def _solve_in_simple_setup(
         ss.setStateValidityChecker(oa.validity_checker(space.is_valid, N))
         si = ss.getSpaceInformation()
         planner = cls(si, space, settings, rng=rng)
+        planner.goal_tree = goal_tree
         ss.setPlanner(planner)
         ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal))
         ss.solve(ob.timedPlannerTerminationCondition(float(time_limit)))

@@ -63,6 +63,8 @@ DEFAULTS: dict[str, Any] = {
     # The repair's trees grow toward the memory's samples this near (rad) its joint segment
     # only (0: toward any sample).
     "repair_radius": 0.0,
+    # A re-plan to the goal starts from the last one's goal tree (what is still valid).
+    "reuse_goal_tree": False,
     "max_replans": 12,
     "retry_steps": 15,
     "trust_radius": 0.2,
@@ -143,7 +145,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
         max_replans=exp["max_replans"], local_radius=exp["local_radius"],
-        repair_radius=exp["repair_radius"],
+        repair_radius=exp["repair_radius"], reuse_goal_tree=exp["reuse_goal_tree"],
         blocked_radius=exp["blocked_radius"], projective=exp["obstacle_model"] == "projective",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
