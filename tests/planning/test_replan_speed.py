@@ -201,7 +201,7 @@ def test_the_nearest_samples_of_nearby_queries_are_the_trees(world):
         cached += was is not None and pred._near_centre is was
         want_d, want_idx = pred._kdtree.query(q, k=len(idx))
         np.testing.assert_array_equal(idx, want_idx)
-        np.testing.assert_allclose(d, want_d, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(d, want_d)  # the same arithmetic, bit for bit
     assert cached > 300  # most queries were answered without the tree
 
 
@@ -239,3 +239,21 @@ def test_a_regrown_goal_tree_keeps_exactly_its_valid_nodes(world):
                  space=checked, goal_tree=first.trees[1])
     assert again.solved
     assert all(checked.state(x) is not None for x in again.q)
+
+
+def test_rows_predicted_together_are_the_single_predictions_bit_for_bit(world):
+    dt, do = world.outliers  # failed fits and lost points: the uncommon rows too
+    space = VisualMotorSpace.from_databases(dt, [do], world.lower, world.upper, world.image,
+                                            FAST)
+    pred = space.predictor
+    rng = np.random.default_rng(8)
+    q = np.vstack([rng.uniform(-0.95, 0.95, (150, 3)), rng.uniform(1.3, 2.0, (5, 3)),
+                   pred.q[:5]])
+    f, J, ok = pred.predict_rows_unchecked(q)
+    for b in range(len(q)):
+        out, _, _ = pred.predict_unchecked(q[b])
+        assert ok[b] == (out is not None), b
+        if out is not None:
+            np.testing.assert_array_equal(f[b], out[0])
+            np.testing.assert_array_equal(J[b], out[1])
+    assert 0 < ok.sum() < len(q)

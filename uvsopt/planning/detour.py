@@ -96,7 +96,7 @@ class _Checker:
         self.budget.used += n
         if n == 0:
             return out
-        Fa, Ja, pred = self.space.predictor.predict_batch_unchecked(np.asarray(Q[:n], float))
+        Fa, Ja, pred = self.space.predictor.predict_rows_unchecked(np.asarray(Q[:n], float))
         rows = np.flatnonzero(pred)
         if not rows.size:
             return out

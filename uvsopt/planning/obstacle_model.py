@@ -391,9 +391,10 @@ class ObstacleModel:
 
     def free_states(self, q: Array, s_target: Array, zeta: Array | float) -> NDArray[np.bool_]:
         """:meth:`free` of ``B`` states (joints ``q`` (B, N), target images ``s_target``
-        (B, M), safety distances ``zeta`` (B,) or one), the same verdicts to rounding: a
-        still obstacle's by :meth:`free_batch`, a moving one's swept image as the hull of its
-        polygon and the moved copy at each state (:func:`hull_distances_batch`). A model
+        (B, M), safety distances ``zeta`` (B,) or one), the same verdicts: a still
+        obstacle's polygons as :meth:`free` predicts them and their distances in one batch
+        (bit for bit), a moving one's swept image as the hull of its polygon and the moved
+        copy at each state (:func:`hull_distances_batch`, to rounding). A model
         whose class has its own :meth:`free` is asked state by state, as is a state whose
         swept image has no interior."""
         q = np.asarray(q, float)
@@ -403,19 +404,23 @@ class ObstacleModel:
         if type(self).free is not ObstacleModel.free:
             return np.array([self.free(q[b], s_target[b], float(z[b])) for b in range(B)],
                             dtype=bool)
-        if not self.sweeps or B == 0:
-            return self.free_batch(q, s_target, z)
         out = np.ones(B, dtype=bool)
-        if not self.ready or self.q_ref is None or self.a is None or self.J is None:
+        if B == 0 or not self.ready or self.q_ref is None or self.a is None or self.J is None:
             return out
         dq = q - self.q_ref
-        inside = np.flatnonzero(np.linalg.norm(dq, axis=1) <= self.settings.trust_radius)
+        inside = np.flatnonzero(
+            [float(np.linalg.norm(x)) <= self.settings.trust_radius for x in dq])
         if not inside.size:
             return out
         V = self.n_vertices
-        poly = (self.a[None] + dq[inside] @ self.J.T).reshape(-1, V, 2)
-        moved = poly + self.settings.horizon_steps * self.velocity.reshape(1, V, 2)
+        # Each polygon as predict_at computes it (the same products, bit for bit).
+        poly = np.array([self.a + self.J @ dq[b] for b in inside]).reshape(-1, V, 2)
         pts = s_target[inside].reshape(inside.size, -1, 2)
+        if not self.sweeps:
+            d = signed_distances_batch(pts, poly)
+            out[inside] = np.where(np.isnan(d), True, d >= z[inside, None]).all(axis=1)
+            return out
+        moved = poly + self.settings.horizon_steps * self.velocity.reshape(1, V, 2)
         d, proper = hull_distances_batch(pts, np.concatenate([poly, moved], axis=1))
         ok = np.where(np.isnan(d), True, d >= z[inside, None]).all(axis=1)
         out[inside] = ok

@@ -367,7 +367,7 @@ class FeaturePredictor:
 
     def _nearest(self, q: Array) -> tuple[Array, IntArray]:
         """Distances and indices of the ``n_transfer + 1`` samples nearest ``q``, nearest
-        first: the k-d tree's answer (to rounding, and up to the order of exact ties).
+        first: the k-d tree's answer (its distances bit for bit; up to the order of exact ties).
 
         The last tree query kept the ``_NEAR_CACHE`` samples nearest its point ``c``: every
         sample nearer ``c`` than ``r`` (the farthest of them). A sample outside them is at
@@ -379,7 +379,11 @@ class FeaturePredictor:
             off = q - c
             delta = float(np.sqrt(off @ off))
             diff = self._near_q - q
-            dd = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            # Squares summed joint by joint, in order: the tree's own arithmetic, bit for bit.
+            sq = diff[:, 0] * diff[:, 0]
+            for j in range(1, self._N):
+                sq += diff[:, j] * diff[:, j]
+            dd = np.sqrt(sq)
             part = np.argpartition(dd, k - 1)[:k] if dd.size > k else np.arange(dd.size)
             order = part[np.argsort(dd[part], kind="stable")]
             if float(dd[order[-1]]) + delta < self._near_r:
@@ -407,6 +411,11 @@ class FeaturePredictor:
         ``_PREFETCH``. Only which samples are fitted when depends on it, not the prediction.
         """
         d, idx = self._nearest(q)
+        return self._blend(q, d, idx, ahead)
+
+    def _blend(self, q: Array, d: Array, idx: IntArray, ahead: Array | None = None
+               ) -> tuple[tuple[Array, Array] | None, float, str]:
+        """:meth:`predict_unchecked` at ``q`` from its nearest samples ``idx`` (at ``d``)."""
         d1 = float(d[0])
         if d1 > self._radius:
             return None, d1, "outside"
@@ -458,6 +467,29 @@ class FeaturePredictor:
             J = np.einsum("jm,jmn->mn", Wf, np.nan_to_num(Ju)) / tot[:, None]
         J[~(tot > 0)] = np.nan
         return (f, J), d1, "ok"
+
+    def predict_rows_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """:meth:`predict_unchecked` of each row of ``q`` (B, N), bit for bit, with one k-d
+        tree query and one batch of robust fits for all rows (the blend row by row, the same
+        arithmetic); outputs as :meth:`predict_batch_unchecked`'s."""
+        B = q.shape[0]
+        M_all = self._raw.shape[1]
+        f = np.full((B, M_all), np.nan)
+        J = np.full((B, M_all, self._N), np.nan)
+        ok = np.zeros(B, dtype=bool)
+        if B == 0:
+            return f, J, ok
+        d, idx = self._kdtree.query(q, k=self._n_query)
+        d, idx = d.reshape(B, -1), idx.reshape(B, -1)
+        inside = d[:, 0] <= self._radius
+        if inside.any():
+            self._ensure(idx[inside, : self._n_use].ravel())
+        for b in np.flatnonzero(inside):
+            out, _, _ = self._blend(q[b], d[b], idx[b])
+            if out is not None:
+                f[b], J[b] = out
+                ok[b] = True
+        return f, J, ok
 
     def predict_batch_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
         """:meth:`predict_unchecked` at ``B`` float64 joint vectors at once (no input checks).

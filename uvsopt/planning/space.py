@@ -352,11 +352,11 @@ class VisualMotorSpace:
             The predicted features (NaN rows where nothing is predicted).
         J : ndarray, shape (B, M + sum M_k, N)
         valid : ndarray of bool, shape (B,)
-            ``valid[b]`` is whether ``state(q[b])`` is not None: the prediction made (one
-            batch, :meth:`FeaturePredictor.predict_batch_unchecked`) and the checks of
+            ``valid[b]`` is whether ``state(q[b])`` is not None: the prediction made (the
+            same, :meth:`FeaturePredictor.predict_rows_unchecked`) and the checks of
             :meth:`free_batch` passed.
         """
-        f, J, ok = self.predictor.predict_batch_unchecked(q)
+        f, J, ok = self.predictor.predict_rows_unchecked(q)
         rows = np.flatnonzero(ok)
         if rows.size:
             ok[rows] = self.free_batch(q[rows], f[rows])
