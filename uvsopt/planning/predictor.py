@@ -45,6 +45,8 @@ _RADIUS_PROBES = 256
 _PREFETCH = 16
 # Steps ahead of a walk whose blended samples are fitted with the current one's.
 _PREFETCH_STEPS = 12
+# Samples around the last k-d tree query kept for the next queries nearby (a walk's steps).
+_NEAR_CACHE = 32
 
 
 @dataclass(frozen=True)
@@ -206,6 +208,12 @@ class FeaturePredictor:
             if exploration_radius is not None
             else self._default_radius()
         )
+        # The last query's neighbourhood (see _nearest): its centre, its samples (every
+        # sample nearer the centre than _near_r), their joints.
+        self._near_centre: Array | None = None
+        self._near_idx = np.empty(0, dtype=np.intp)
+        self._near_q = np.empty((0, self._N))
+        self._near_r = 0.0
 
     def _default_radius(self) -> float:
         probes = np.unique(np.linspace(0, self._P - 1, min(self._P, _RADIUS_PROBES)).astype(int))
@@ -270,6 +278,17 @@ class FeaturePredictor:
         """Indices of the ``k`` stored samples nearest to ``q`` (N,), nearest first."""
         _, idx = self._kdtree.query(q, k=min(int(k), self._P))
         return np.atleast_1d(idx)
+
+    def samples_near(self, q: Array, radius: float) -> IntArray:
+        """Indices (sorted, unique) of the stored samples within ``radius`` (rad) of any of
+        the joint vectors ``q`` (K, N)."""
+        check_positive(radius, "radius")
+        q = np.atleast_2d(np.asarray(q, float))
+        if q.shape[1] != self._N:
+            raise InputError(f"q must have {self._N} columns, got shape {q.shape}")
+        hits = self._kdtree.query_ball_point(q, float(radius))
+        out = np.unique(np.concatenate([np.asarray(h, dtype=np.intp) for h in hits]))
+        return out.astype(np.intp)
 
     def robust_target(self, p: int) -> tuple[Array, Array]:
         """Robust target features (M,) and joints (N,) of stored sample ``p`` (read-only views).
@@ -355,6 +374,38 @@ class FeaturePredictor:
             J_obstacles=tuple(Jo.T.copy() for Jo in J_obs), nearest_distance=d1, status=status,
         )
 
+    def _nearest(self, q: Array) -> tuple[Array, IntArray]:
+        """Distances and indices of the ``n_transfer + 1`` samples nearest ``q``, nearest
+        first: the k-d tree's answer (its distances bit for bit; up to the order of exact ties).
+
+        The last tree query kept the ``_NEAR_CACHE`` samples nearest its point ``c``: every
+        sample nearer ``c`` than ``r`` (the farthest of them). A sample outside them is at
+        least ``r - |q - c|`` from ``q``; when the wanted ones among them are all nearer than
+        that, they are the nearest of all, found without the tree."""
+        k = self._n_query
+        c = self._near_centre
+        if c is not None:
+            off = q - c
+            delta = float(np.sqrt(off @ off))
+            diff = self._near_q - q
+            # Squares summed joint by joint, in order: the tree's own arithmetic, bit for bit.
+            sq = diff[:, 0] * diff[:, 0]
+            for j in range(1, self._N):
+                sq += diff[:, j] * diff[:, j]
+            dd = np.sqrt(sq)
+            part = np.argpartition(dd, k - 1)[:k] if dd.size > k else np.arange(dd.size)
+            order = part[np.argsort(dd[part], kind="stable")]
+            if float(dd[order[-1]]) + delta < self._near_r:
+                return dd[order], self._near_idx[order]
+        K = min(max(_NEAR_CACHE, k), self._P)
+        d, idx = self._kdtree.query(q, k=K)
+        d, idx = np.atleast_1d(d), np.atleast_1d(idx)
+        self._near_centre = np.array(q, dtype=np.float64)
+        self._near_idx = idx
+        self._near_q = self._q[idx]
+        self._near_r = float("inf") if K == self._P else float(d[-1])
+        return d[:k], idx[:k]
+
     def predict_unchecked(
         self, q: Array, ahead: Array | None = None
     ) -> tuple[tuple[Array, Array] | None, float, str]:
@@ -368,8 +419,12 @@ class FeaturePredictor:
         robust fits costs about as much as four more samples in it); otherwise the nearest
         ``_PREFETCH``. Only which samples are fitted when depends on it, not the prediction.
         """
-        d, idx = self._kdtree.query(q, k=self._n_query)
-        d, idx = np.atleast_1d(d), np.atleast_1d(idx)
+        d, idx = self._nearest(q)
+        return self._blend(q, d, idx, ahead)
+
+    def _blend(self, q: Array, d: Array, idx: IntArray, ahead: Array | None = None
+               ) -> tuple[tuple[Array, Array] | None, float, str]:
+        """:meth:`predict_unchecked` at ``q`` from its nearest samples ``idx`` (at ``d``)."""
         d1 = float(d[0])
         if d1 > self._radius:
             return None, d1, "outside"
@@ -421,6 +476,29 @@ class FeaturePredictor:
             J = np.einsum("jm,jmn->mn", Wf, np.nan_to_num(Ju)) / tot[:, None]
         J[~(tot > 0)] = np.nan
         return (f, J), d1, "ok"
+
+    def predict_rows_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """:meth:`predict_unchecked` of each row of ``q`` (B, N), bit for bit, with one k-d
+        tree query and one batch of robust fits for all rows (the blend row by row, the same
+        arithmetic); outputs as :meth:`predict_batch_unchecked`'s."""
+        B = q.shape[0]
+        M_all = self._raw.shape[1]
+        f = np.full((B, M_all), np.nan)
+        J = np.full((B, M_all, self._N), np.nan)
+        ok = np.zeros(B, dtype=bool)
+        if B == 0:
+            return f, J, ok
+        d, idx = self._kdtree.query(q, k=self._n_query)
+        d, idx = d.reshape(B, -1), idx.reshape(B, -1)
+        inside = d[:, 0] <= self._radius
+        if inside.any():
+            self._ensure(idx[inside, : self._n_use].ravel())
+        for b in np.flatnonzero(inside):
+            out, _, _ = self._blend(q[b], d[b], idx[b])
+            if out is not None:
+                f[b], J[b] = out
+                ok[b] = True
+        return f, J, ok
 
     def predict_batch_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
         """:meth:`predict_unchecked` at ``B`` float64 joint vectors at once (no input checks).

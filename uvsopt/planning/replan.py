@@ -123,6 +123,15 @@ class ReplanSettings:
     local_radius : float
         States of the rest of the plan this near (rad) the current joints are left to the QP
         by the monitor (0: every state is checked).
+    repair_radius : float
+        The UVSBiRRT detour to a waypoint of the plan grows its trees toward the memory's
+        samples within this (rad) of the straight joint segment to that waypoint only
+        (:meth:`~uvsopt.planning.space.VisualMotorSpace.sampling_only`: a local search, which
+        gives up at once when none of them is free); 0: toward any sample, as the full plan.
+    reuse_goal_tree : bool
+        A re-plan the whole way to the goal starts its goal tree from the last such plan's
+        (the first plan's at first), the nodes still valid with the new obstacles' checks
+        (:func:`uvsopt.planning.search.regrown`); False: from the goal alone.
     projective : bool
         Predict each new obstacle by projective transfer through the camera the memory
         implies (:class:`~uvsopt.planning.projective_model.ProjectiveObstacleModel`); False:
@@ -155,6 +164,8 @@ class ReplanSettings:
     warm_samples: int = 400
     relax_radius: float = 0.05
     local_radius: float = 0.0
+    repair_radius: float = 0.0
+    reuse_goal_tree: bool = False
     projective: bool = False
     structure_samples: int = 40
 
@@ -166,6 +177,7 @@ class ReplanSettings:
         check_positive(self.blocked_radius, "blocked_radius")
         check_positive(self.relax_radius, "relax_radius")
         check_positive(self.local_radius, "local_radius", allow_zero=True)
+        check_positive(self.repair_radius, "repair_radius", allow_zero=True)
         check_positive(self.hysteresis_px, "hysteresis_px", allow_zero=True)
         check_positive(self.plan_margin_px, "plan_margin_px", allow_zero=True)
         check_positive(self.repair_time_limit, "repair_time_limit")
@@ -175,6 +187,9 @@ class ReplanSettings:
         check_positive(self.warm_samples, "warm_samples", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
                        allow_zero=True)
+        if not isinstance(self.reuse_goal_tree, bool):
+            raise InputTypeError(f"reuse_goal_tree must be a bool, got "
+                                 f"{type(self.reuse_goal_tree).__name__}")
         if self.detour is not None and not isinstance(self.detour, DetourSettings):
             raise InputTypeError(f"detour must be a DetourSettings or None, got "
                                  f"{type(self.detour).__name__}")
@@ -367,6 +382,8 @@ class _Follower:
         self.rest_from = 0
         self.warmed = False
         self.warm_time = 0.0
+        #: The goal tree of the last plan the whole way to the goal (``Plan.trees[1]``).
+        self.goal_tree: tuple[Array, NDArray[np.intp]] | None = None
         #: The image the servo sees now (M,) or None (set by :func:`follow_replanning`).
         self.current_image: Callable[[], Array | None] | None = None
 
@@ -401,10 +418,14 @@ class _Follower:
             out.append(check)
         return out
 
-    def screen(self, q_start: Array, s_start: Array) -> Callable[[Array, Array], Array]:
-        """:meth:`checks` of many states at once, ``(q (B, N), s (B, M)) -> bool (B,)``
-        (the detour's screen; a moving obstacle's swept image approximated, see
-        :meth:`ObstacleModel.free_batch`)."""
+    def screen(self, q_start: Array, s_start: Array, *, exact: bool = False
+               ) -> Callable[[Array, Array], Array]:
+        """:meth:`checks` of many states at once, ``(q (B, N), s (B, M)) -> bool (B,)``.
+
+        ``exact=False``: the detour's screen (a moving obstacle's swept image approximated,
+        see :meth:`ObstacleModel.free_batch`). ``exact=True``: the verdicts of
+        :meth:`checks`, batched (:meth:`ObstacleModel.free_states`; the planning space's
+        batched form of the checks)."""
         z = self.problem.zeta_vov + self.settings.plan_margin_px
         r = self.settings.relax_radius
         q0 = np.asarray(q_start, float).copy()
@@ -412,10 +433,18 @@ class _Follower:
         m0s = [min(z, m.margin(q_start, s_start) - 2.0) for m in ready]
 
         def screen(q: Array, s: Array) -> Array:
-            u = np.minimum(np.linalg.norm(q - q0, axis=1) / r, 1.0)
             ok = np.ones(len(q), dtype=bool)
+            if not len(q):
+                return ok
+            d = np.array([float(np.linalg.norm(x - q0)) for x in q])
+            u = np.minimum(d / r, 1.0)
             for m, m0 in zip(ready, m0s, strict=True):
-                ok &= m.free_batch(q, s, m0 + u * (z - m0) if m0 < z else z)
+                zeta = m0 + u * (z - m0) if m0 < z else np.full(len(q), z)
+                if exact:
+                    rows = np.flatnonzero(ok)
+                    ok[rows] = m.free_states(q[rows], s[rows], zeta[rows])
+                else:
+                    ok &= m.free_batch(q, s, zeta)
             return ok
 
         return screen
@@ -601,6 +630,8 @@ def follow_replanning(
     q_goal = None if the_plan.n_waypoints == 0 else the_plan.q[-1].copy()
     f = _Follower(problem, space, planner, settings, clock, camera, models, s_goal, q_goal, rng)
     f.current_image = lambda: source.last_s
+    if settings.reuse_goal_tree and len(the_plan.trees) == 2:
+        f.goal_tree = the_plan.trees[1]
     monitor = _Monitor(f)
     seg_settings = LoopSettings(
         max_steps=follow.segment_steps, tol_px=follow.pass_px, settle_steps=1,
@@ -646,11 +677,15 @@ def follow_replanning(
             # The start's margin as the planner sees it: the memory's image at q_now.
             pred = space.predictor.predict(q_now)
             s_now = pred.s if pred.ok else res.s_used[-1]
-            checked = space.with_checks(f.checks(q_now, s_now))
+            checked = space.with_checks(f.checks(q_now, s_now),
+                                        f.screen(q_now, s_now, exact=True))
             new = _repair(problem, checked, planner, settings, current, q_now, s_goal, q_goal,
-                          f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now))
+                          f.repair_goal, f.rejoin, rng, f.screen(q_now, s_now),
+                          f.goal_tree if settings.reuse_goal_tree else None)
             dt, cpu = time.perf_counter() - t1, time.thread_time() - c1
             method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
+            if settings.reuse_goal_tree and method == "full" and len(new.trees) == 2:
+                f.goal_tree = new.trees[1]
             f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
                            default=clock.steps)
@@ -694,7 +729,8 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
             settings: ReplanSettings, current: Plan, q_now: Array, s_goal: Array,
             q_goal: Array | None, local_goal: Array | None, rejoin: Sequence[int],
             rng: np.random.Generator,
-            screen: Callable[[Array, Array], Array] | None = None) -> Plan:
+            screen: Callable[[Array, Array], Array] | None = None,
+            goal_tree: tuple[Array, NDArray[np.intp]] | None = None) -> Plan:
     """A new plan from ``q_now``: first the local detour (:func:`~uvsopt.planning.detour.
     detour`, a bounded number of state checks) back onto a safe waypoint of the current plan
     past its unsafe part (``rejoin``); else a short UVSBiRRT search to ``local_goal`` joined to
@@ -707,10 +743,12 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
             return dataclasses.replace(local, total_time=time.perf_counter() - t0)
     if local_goal is not None:
         k = int(np.argmin(np.linalg.norm(current.q - local_goal, axis=1)))
-        rest_ok = all(space.state(np.asarray(x, float)) is not None for x in current.q[k:])
+        rest_ok = bool(space.states_batch(np.asarray(current.q[k:], float))[2].all())
         if rest_ok:
             head = plan(problem, q_now, current.s[k], planner, q_goal=current.q[k],
-                        time_limit=settings.repair_time_limit, rng=rng, space=space)
+                        time_limit=settings.repair_time_limit, rng=rng,
+                        space=_near_segment(space, q_now, current.q[k],
+                                            settings.repair_radius))
             if head.solved:
                 joined = dataclasses.replace(
                     head, planner="repair", q=np.vstack([head.q, current.q[k + 1:]]),
@@ -724,8 +762,20 @@ def _repair(problem: VisualMotorProblem, space: VisualMotorSpace, planner: UVSPl
                 return joined
         budget = max(budget - (time.perf_counter() - t0), 0.05)
     full = plan(problem, q_now, s_goal, planner, q_goal=q_goal, time_limit=budget, rng=rng,
-                space=space)
+                space=space, goal_tree=goal_tree)
     return dataclasses.replace(full, total_time=time.perf_counter() - t0)
+
+
+def _near_segment(space: VisualMotorSpace, a: Array, b: Array, radius: float
+                  ) -> VisualMotorSpace:
+    """``space`` sampling only within ``radius`` (rad) of the joint segment ``a``-``b`` (the
+    space itself for ``radius`` 0 or when no sample is that near)."""
+    if radius <= 0:
+        return space
+    n = max(2, int(np.ceil(float(np.linalg.norm(b - a)) / (0.5 * radius))) + 1)
+    points = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+    pool = space.predictor.samples_near(points, radius)
+    return space.sampling_only(pool) if pool.size else space
 
 
 def _waypoints(the_plan: Plan, spacing_px: float) -> NDArray[np.intp]:
