@@ -29,9 +29,15 @@ from pathlib import Path
 
 import numpy as np
 
+from uvsopt.planning.camera_field import CameraFieldSettings
 from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings
-from uvsopt.planning.projective_model import ProjectiveObstacleModel, memory_known_points
+from uvsopt.planning.projective_model import (
+    FieldObstacleModel,
+    ProjectiveObstacleModel,
+    memory_known_points,
+)
 from uvsopt.planning.replan import ReplanSettings
+from uvsopt.projective import project
 from uvsopt.runners.replanning import (
     changing_world,
     experiment_settings,
@@ -43,7 +49,8 @@ from uvsopt.scenario import load_scenario
 DISTANCES = (0.05, 0.1, 0.2, 0.3)
 
 
-def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[str, list]:
+def run_seed(scenario: str, seed: int, walk: int, directions: int = 20,
+             field: CameraFieldSettings | None = None) -> dict[str, list]:
     cfg = load_scenario(scenario)
     exp = experiment_settings(cfg)
     rng = np.random.default_rng(seed)
@@ -59,6 +66,10 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
     linear = ObstacleModel(N, V, ms)
     kb, views = memory_known_points(space.predictor, ReplanSettings().structure_samples)
     proj = ProjectiveObstacleModel(N, V, kb, views, ms)
+    pred = space.predictor
+    camfield = FieldObstacleModel(N, V, kb, views, pred.q,
+                                  pred.readings.reshape(pred.n_samples, -1, 2),
+                                  pred.exploration_radius, ms, field)
 
     def true_known(Q: np.ndarray) -> np.ndarray:
         """The simulator's images of the known points (judging only: the memory's error
@@ -92,10 +103,11 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
         linear.observe(t, q, s_new)
         proj.observe(t, q, s_new, known=known)
         exact.observe(t, q, s_new, known=known)
-    names = ("linear", "projective", "projective_true_known", "memory_target",
-             "memory_known_obstacles")
+        camfield.observe(t, q, s_new, known=known)
+    names = ("linear", "projective", "camera_field", "projective_true_known", "memory_target",
+             "memory_known_obstacles", "field_known_points")
     out: dict[str, list] = {f"{m}_{d}": [] for m in names for d in DISTANCES}
-    if not (linear.ready and proj.ready):
+    if not (linear.ready and proj.ready and camfield.ready):
         return out
     t_now = len(steps) - 1
     for d in DISTANCES:
@@ -111,8 +123,14 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20) -> dict[
             out[f"memory_target_{d}"].append(float(np.nanmax(e_known[:m])))
             out[f"memory_known_obstacles_{d}"].append(
                 float(np.max(e_known[m:])) if np.isfinite(e_known[m:]).all() else np.nan)
+            # The interpolated camera's own error: its images of the known points.
+            assert camfield.field is not None
+            Pf = camfield.field.cameras_at(qq[None])[0]
+            yk = project(Pf, camfield.X_known) * camfield.scale + camfield.centre
+            out[f"field_known_points_{d}"].append(
+                float(np.linalg.norm(yk - true_known(qq)[0], axis=1).max()))
             for name, model in (("linear", linear), ("projective", proj),
-                                ("projective_true_known", exact)):
+                                ("camera_field", camfield), ("projective_true_known", exact)):
                 p = model.predict_at(qq, t_now, clip=False)
                 err = np.linalg.norm((p - truth).reshape(-1, 2), axis=1).max()
                 out[f"{name}_{d}"].append(float(err))
@@ -126,10 +144,17 @@ def main() -> int:
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--walk", type=int, default=0)
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--field-k", type=int, default=CameraFieldSettings.k)
+    p.add_argument("--field-degree", type=int, default=CameraFieldSettings.degree)
+    p.add_argument("--field-joint", type=int, default=int(CameraFieldSettings.joint))
+    p.add_argument("--field-gap", type=float, default=CameraFieldSettings.min_gap)
     args = p.parse_args()
     allr: dict[str, list] = {}
     for s in range(args.first_seed, args.first_seed + args.seeds):
-        r = run_seed(args.scenario, s, args.walk)
+        r = run_seed(args.scenario, s, args.walk,
+                     field=CameraFieldSettings(k=args.field_k, degree=args.field_degree,
+                                              joint=bool(args.field_joint),
+                                              min_gap=args.field_gap))
         for k, v in r.items():
             allr.setdefault(k, []).extend(v)
     summary = {}

@@ -39,11 +39,12 @@ from numpy.typing import NDArray
 from uvsopt._validation import check_positive
 from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
 from uvsopt.errors import InputError
+from uvsopt.planning.camera_field import CameraField, CameraFieldSettings, fit_camera_field
 from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings, swept_polygon
 from uvsopt.planning.predictor import FeaturePredictor
 from uvsopt.projective import project, projective_structure, resect, resect_batch
 
-__all__ = ["ProjectiveObstacleModel", "memory_known_points"]
+__all__ = ["FieldObstacleModel", "ProjectiveObstacleModel", "memory_known_points"]
 
 Array = NDArray[np.float64]
 
@@ -286,23 +287,32 @@ class ProjectiveObstacleModel(ObstacleModel):
 
     def _transfer(self, Q: Array, t: int) -> Array:
         """:meth:`_predict_batch` without the offset."""
-        assert self.X_known is not None
         B, V = len(Q), self.n_vertices
         out = np.full((B, V, 2), np.nan)
+        P = self._cameras(Q)
+        have = np.isfinite(P).all(axis=(1, 2))
+        if have.any():
+            out[have] = project(P[have], self._points(t)) * self.scale + self.centre
+        return out
+
+    def _cameras(self, Q: Array) -> Array:
+        """The cameras (B, 3, 4) at joints Q (B, N), resected from the memory's predicted
+        images of the known points (NaN: fewer than 6 predicted)."""
+        assert self.X_known is not None
+        B = len(Q)
+        P = np.full((B, 3, 4), np.nan)
         y = (np.asarray(self.known_batch(Q), float) - self.centre) / self.scale  # (B, n, 2)
         full = np.isfinite(y).all(axis=(1, 2))
-        X = self._points(t)
         if full.any():
-            P = resect_batch(self.X_known, y[full])
-            out[full] = project(P, X) * self.scale + self.centre
+            P[full] = resect_batch(self.X_known, y[full])
         for b in np.flatnonzero(~full):
             rows = np.isfinite(y[b]).all(axis=1)
             if rows.sum() < 6:
                 continue
             P1 = resect(self.X_known[rows], y[b][rows])
             if P1 is not None:
-                out[b] = project(P1, X) * self.scale + self.centre
-        return out
+                P[b] = P1
+        return P
 
     def _local(self, q: Array, t: int) -> None:
         """``a``, ``J`` and ``v`` at the current reading (finite differences)."""
@@ -405,6 +415,58 @@ class ProjectiveObstacleModel(ObstacleModel):
         z = np.broadcast_to(np.asarray(zeta, float), (B,))[have]
         out[have] = np.where(np.isnan(d), True, d >= z[:, None]).all(axis=1)
         return out
+
+
+class FieldObstacleModel(ProjectiveObstacleModel):
+    """:class:`ProjectiveObstacleModel` whose camera at any joints is interpolated from the
+    cameras resected at the memory's samples from their own readings
+    (:mod:`uvsopt.planning.camera_field`), not resected from the memory's predicted images.
+
+    Parameters
+    ----------
+    n_joints, n_vertices, known_batch, structure_views, settings
+        As for :class:`ProjectiveObstacleModel` (``known_batch`` gives the cameras where the
+        field fixes none).
+    sample_q : ndarray, shape (P, N)
+        The memory's joint readings.
+    sample_readings : ndarray, shape (P, n, 2)
+        Its readings of the known points (pixels, NaN: not tracked), the order of
+        ``structure_views``.
+    radius : float
+        Joints farther than this (rad) from every sample with a camera get no prediction.
+    field : CameraFieldSettings, optional
+    """
+
+    def __init__(self, n_joints: int, n_vertices: int, known_batch: Callable[[Array], Array],
+                 structure_views: Callable[[Array], Array], sample_q: Array,
+                 sample_readings: Array, radius: float,
+                 settings: ObstacleModelSettings | None = None,
+                 field: CameraFieldSettings | None = None) -> None:
+        super().__init__(n_joints, n_vertices, known_batch, structure_views, settings)
+        self.sample_q = np.asarray(sample_q, float)
+        self.sample_readings = np.asarray(sample_readings, float)
+        self.radius = float(radius)
+        self.field_settings = field if field is not None else CameraFieldSettings()
+        self.field: CameraField | None = None
+
+    def _structure(self, q: Array) -> bool:
+        if not super()._structure(q):
+            return False
+        y = (self.sample_readings - self.centre) / self.scale
+        self.field = fit_camera_field(self.X_known, self.sample_q, y, self.scale,
+                                      self.radius, self.field_settings)
+        return True
+
+    def _cameras(self, Q: Array) -> Array:
+        """The field's cameras at Q (B, N); where the field fixes none (too few samples near
+        that see points off the target's plane), the parent's, resected from the memory's
+        predicted images."""
+        assert self.field is not None
+        P = self.field.cameras_at(Q)
+        none = ~np.isfinite(P).all(axis=(1, 2))
+        if none.any():
+            P[none] = super()._cameras(Q[none])
+        return P
 
 
 def memory_known_points(predictor: FeaturePredictor, n_views: int

@@ -54,7 +54,11 @@ from uvsopt.planning.obstacle_model import (
     ObstacleModelSettings,
     exploration_motions,
 )
-from uvsopt.planning.projective_model import ProjectiveObstacleModel, memory_known_points
+from uvsopt.planning.projective_model import (
+    FieldObstacleModel,
+    ProjectiveObstacleModel,
+    memory_known_points,
+)
 from uvsopt.planning.result import Plan
 from uvsopt.planning.settings import UVSPlannerSettings
 from uvsopt.planning.space import VisualMotorSpace
@@ -127,6 +131,10 @@ class ReplanSettings:
         Predict each new obstacle by projective transfer through the camera the memory
         implies (:class:`~uvsopt.planning.projective_model.ProjectiveObstacleModel`); False:
         the local linear model (:class:`~uvsopt.planning.obstacle_model.ObstacleModel`).
+    camera_field : bool
+        With ``projective``: the camera at any joints interpolated from cameras of the
+        memory's samples' own readings
+        (:class:`~uvsopt.planning.projective_model.FieldObstacleModel`).
     structure_samples : int
         Memory samples near the joints whose images fix the known points' projective
         structure (the projective model).
@@ -156,6 +164,7 @@ class ReplanSettings:
     relax_radius: float = 0.05
     local_radius: float = 0.0
     projective: bool = False
+    camera_field: bool = False
     structure_samples: int = 40
 
     def __post_init__(self) -> None:
@@ -584,10 +593,17 @@ def follow_replanning(
     s_goal = as_array(s_goal, "s_goal", shape=(M,), allow_nan=True)
     clock = Clock(arm)
     if settings.projective:
-        known_batch, views = memory_known_points(space.predictor, settings.structure_samples)
-        models: list[ObstacleModel] = [
-            ProjectiveObstacleModel(N, int(v), known_batch, views, settings.model)
-            for v in new_obstacle_sizes]
+        pred = space.predictor
+        known_batch, views = memory_known_points(pred, settings.structure_samples)
+        if settings.camera_field:
+            readings = pred.readings.reshape(pred.n_samples, -1, 2)
+            models: list[ObstacleModel] = [
+                FieldObstacleModel(N, int(v), known_batch, views, pred.q, readings,
+                                   pred.exploration_radius, settings.model)
+                for v in new_obstacle_sizes]
+        else:
+            models = [ProjectiveObstacleModel(N, int(v), known_batch, views, settings.model)
+                      for v in new_obstacle_sizes]
     else:
         models = [ObstacleModel(N, int(v), settings.model) for v in new_obstacle_sizes]
     inner = MemorySource(problem.target_db, problem.obstacle_dbs, k=planner.k,

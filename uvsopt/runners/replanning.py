@@ -74,7 +74,9 @@ DEFAULTS: dict[str, Any] = {
     # The monitor leaves states of the rest of the plan this near the joints to the QP (rad).
     "local_radius": 0.0,
     # How a new obstacle's image is predicted: "projective" (transfer through the camera the
-    # memory implies, planning/projective_model.py) or "linear" (the local affine model).
+    # memory implies, planning/projective_model.py), "camera_field" (the same, the camera
+    # interpolated from the memory's samples' readings, planning/camera_field.py) or "linear"
+    # (the local affine model).
     "obstacle_model": "linear",
     # Put the first new obstacle, at the step it appears, where the first plan will be (sim
     # side): on the line of sight of a target point at this fraction of the plan's joint path,
@@ -94,9 +96,9 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
                 "check_resolution", "blocked_radius"):
         if not exp[key] > 0:
             raise ScenarioError(f"experiment.{key} must be > 0, got {exp[key]!r}")
-    if exp["obstacle_model"] not in ("projective", "linear"):
-        raise ScenarioError(f"experiment.obstacle_model must be 'projective' or 'linear', got "
-                            f"{exp['obstacle_model']!r}")
+    if exp["obstacle_model"] not in ("projective", "camera_field", "linear"):
+        raise ScenarioError(f"experiment.obstacle_model must be 'projective', 'camera_field' or "
+                            f"'linear', got {exp['obstacle_model']!r}")
     return exp
 
 
@@ -140,7 +142,9 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
         max_replans=exp["max_replans"], local_radius=exp["local_radius"],
-        blocked_radius=exp["blocked_radius"], projective=exp["obstacle_model"] == "projective",
+        blocked_radius=exp["blocked_radius"],
+        projective=exp["obstacle_model"] in ("projective", "camera_field"),
+        camera_field=exp["obstacle_model"] == "camera_field",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
 
 
