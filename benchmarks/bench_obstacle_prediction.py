@@ -68,8 +68,7 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20,
     proj = ProjectiveObstacleModel(N, V, kb, views, ms)
     pred = space.predictor
     camfield = FieldObstacleModel(N, V, kb, views, pred.q,
-                                  pred.readings.reshape(pred.n_samples, -1, 2),
-                                  pred.exploration_radius, ms, field)
+                                  pred.readings.reshape(pred.n_samples, -1, 2), ms, field)
 
     def true_known(Q: np.ndarray) -> np.ndarray:
         """The simulator's images of the known points (judging only: the memory's error
@@ -124,8 +123,7 @@ def run_seed(scenario: str, seed: int, walk: int, directions: int = 20,
             out[f"memory_known_obstacles_{d}"].append(
                 float(np.max(e_known[m:])) if np.isfinite(e_known[m:]).all() else np.nan)
             # The interpolated camera's own error: its images of the known points.
-            assert camfield.field is not None
-            Pf = camfield.field.cameras_at(qq[None])[0]
+            Pf = camfield.cameras(qq[None])[0]
             yk = project(Pf, camfield.X_known) * camfield.scale + camfield.centre
             out[f"field_known_points_{d}"].append(
                 float(np.linalg.norm(yk - true_known(qq)[0], axis=1).max()))
@@ -146,14 +144,12 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--field-k", type=int, default=CameraFieldSettings.k)
     p.add_argument("--field-degree", type=int, default=CameraFieldSettings.degree)
-    p.add_argument("--field-joint", type=int, default=int(CameraFieldSettings.joint))
     p.add_argument("--field-gap", type=float, default=CameraFieldSettings.min_gap)
     args = p.parse_args()
     allr: dict[str, list] = {}
     for s in range(args.first_seed, args.first_seed + args.seeds):
         r = run_seed(args.scenario, s, args.walk,
                      field=CameraFieldSettings(k=args.field_k, degree=args.field_degree,
-                                              joint=bool(args.field_joint),
                                               min_gap=args.field_gap))
         for k, v in r.items():
             allr.setdefault(k, []).extend(v)

@@ -1,24 +1,29 @@
-"""The camera at any joints, interpolated from cameras resected at the memory's samples.
+"""The camera at any joints, fitted to the memory's samples' own readings of the known points.
 
 Every stored sample ``j`` of the memory holds readings ``y_j`` (n, 2) of the known points (the
 target's, the known obstacles' vertices), whose projective structure ``X`` (n, 4) is fixed
-once. Each sample's camera is resected from its own readings, robustly (the memory's readings
-hold outliers: a point offset, lost or slid onto another):
+once. The camera ``K [R(q) | t(q)]``, in any fixed projective frame, has entries that are
+smooth functions of the joints. Around a centre ``q_c`` it is fitted as a polynomial of the
+joints (quadratic, or linear where the samples fix no quadratic),
 
-    P_j = resect(X[inliers], y_j[inliers]),
+    P(q) = sum_t phi_t(q - q_c) beta_t,   phi = (1, dq, dq_a dq_b),
 
-the points whose reprojection residual exceeds ``resect_px`` left out one at a time (the one
-whose removal explains the rest best), a sample with fewer than 6 consistent points skipped.
-The camera ``K [R(q) | t(q)]``, in any fixed projective frame, has entries that are smooth
-functions of the joints, so the camera at ``q`` is a local regression of the samples'
-cameras (unit Frobenius norm, signs made consistent with the nearest one) on ``q_j - q``:
+to the readings of the ``k`` samples nearest ``q_c`` at once: each reading of a point gives
+the two DLT equations ``y_u P^3 X - P^1 X = 0``, ``y_v P^3 X - P^2 X = 0``, linear in the
+coefficients, so the fit is one homogeneous least-squares problem (tricube weights in the
+joint distance, ``|beta_0| = 1``; the slopes are eliminated and ``beta_0`` is the smallest
+eigenvector of a 12 x 12 Schur complement). A sample with fewer than 6 points in view still
+constrains the field (a camera per sample would need 6). Only the camera's entries are a
+polynomial; the perspective division is not linearised.
 
-    vec P(q) = beta_0,   vec P_j ~ beta_0 + B (q_j - q) [+ quadratic terms],
-
-weighted by a tricube kernel over the ``k`` nearest samples with a camera, once refitted
-without the samples whose camera the fit misses by more than ``reject_px`` (reprojection of
-the known points). Only the camera's entries are interpolated; the perspective division is
-not linearised. Everything comes from readings: the samples' joints and images.
+The memory's readings hold outliers (a point offset, lost, or slid onto another): a sample
+with 7 or more points is resected on its own first and the points its camera misses by more
+than ``resect_px`` are left out (one at a time, the one whose removal explains the rest best);
+after a first fit the samples the field misses by more than ``reject_px`` (RMS, or 3 times the
+median, if larger) are left out and the field refitted. A field the samples do not fix (too
+few of them see points off the target's plane: the Schur complement's two smallest
+eigenvalues within ``min_gap``) or that misses the samples it kept is not returned.
+Everything comes from readings: the samples' joints and images.
 """
 
 from __future__ import annotations
@@ -32,38 +37,44 @@ from scipy.spatial import cKDTree
 from uvsopt._validation import check_positive
 from uvsopt.errors import InputError
 
-__all__ = ["CameraField", "CameraFieldSettings", "fit_camera_field", "robust_resect_batch"]
+__all__ = ["CameraField", "CameraFieldSettings", "LocalCamera", "fit_camera_field",
+           "robust_resect_batch"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
-#: Ridge (relative to the kernel weights' sum) on the slope terms of the local regression.
+#: Ridge (relative to the mean diagonal) on the slopes' normal equations.
 _RIDGE = 1e-9
 
 
 @dataclass(frozen=True)
 class CameraFieldSettings:
-    """How the camera at any joints is interpolated from the samples' cameras.
+    """How the camera at any joints is fitted to the memory's samples.
 
     Attributes
     ----------
     k : int
-        Nearest samples (with a camera) of each local regression.
+        Nearest samples of one local fit (about 0.25 rad around the centre for the WAM's and
+        the UR5's memories).
     degree : int
-        1: linear in ``q_j - q``; 2: with the quadratic terms too.
+        2: quadratic in ``q - q_c`` (linear where the samples fix no quadratic); 1: linear.
     resect_px : float
-        A sample's point whose reprojection residual exceeds this (px) is an outlier of its
-        resection.
+        A sample's point whose reprojection residual under the sample's own camera exceeds
+        this (px) is an outlier.
     reject_px : float
-        A sample whose camera the local fit misses by more than this (px, RMS reprojection of
-        the known points; or 3 times the median miss, if larger) is left out of the refit.
+        A sample the field misses by more than this (px, RMS reprojection of its points; or 3
+        times the median miss, if larger) is left out of the refit; a refitted field missing
+        its samples by more (weighted mean) is none.
+    min_gap : float
+        Smallest ratio of the Schur complement's second smallest eigenvalue to its smallest
+        (below: the samples do not fix the camera).
     """
 
-    k: int = 120
+    k: int = 1000
     degree: int = 2
     resect_px: float = 3.0
     reject_px: float = 3.0
-    joint: bool = True
     min_gap: float = 50.0
 
     def __post_init__(self) -> None:
@@ -72,7 +83,7 @@ class CameraFieldSettings:
             raise InputError(f"degree must be 1 or 2, got {self.degree!r}")
         check_positive(self.resect_px, "resect_px")
         check_positive(self.reject_px, "reject_px")
-        check_positive(self.k, "k", integer=True)
+        check_positive(self.min_gap, "min_gap")
 
 
 def _dlt_batch(X: Array, y: Array, mask: BoolArray) -> Array:
@@ -165,9 +176,25 @@ def _design(dq: Array, degree: int) -> Array:
     return np.concatenate([one, dq, dq[..., iu] * dq[..., ju]], axis=-1)
 
 
+@dataclass(frozen=True)
+class LocalCamera:
+    """The camera as a polynomial of the joints around ``q_c`` (module notes)."""
+
+    q_c: Array
+    beta: Array
+    degree: int
+    radius: float
+
+    def cameras(self, Q: Array) -> Array:
+        """Cameras (B, 3, 4) at joints Q (B, N) (unit norm at ``q_c``, not normalised
+        elsewhere: the scale of a camera changes no image)."""
+        Q = np.atleast_2d(np.asarray(Q, float))
+        return (_design(Q - self.q_c, self.degree) @ self.beta).reshape(len(Q), 3, 4)
+
+
 @dataclass
 class CameraField:
-    """Cameras resected at the memory's samples and their local regression (module notes).
+    """The memory's samples' readings of the known points, ready for local camera fits.
 
     Built by :func:`fit_camera_field`. Image coordinates are those of ``X`` (the caller's
     normalised ones: ``y = (s - centre) / scale``); ``scale`` turns them into pixels for the
@@ -176,79 +203,62 @@ class CameraField:
 
     X: Array
     q: Array
-    cameras: Array
     inliers: BoolArray
     y: Array
     M: Array
     scale: float
-    radius: float
     settings: CameraFieldSettings
     tree: cKDTree
 
+    def extend(self, q: Array, y: Array) -> None:
+        """Add samples: joints q (B, N), readings y (B, n, 2) of the known points (X's image
+        coordinates, NaN: not seen)."""
+        q = np.atleast_2d(np.asarray(q, float))
+        have, inl, yy, M = _samples(self.X, np.asarray(y, float).reshape(len(q), -1, 2),
+                                    self.scale, self.settings)
+        if not have.any():
+            return
+        self.q = np.vstack([self.q, q[have]])
+        self.inliers = np.concatenate([self.inliers, inl[have]])
+        self.y = np.concatenate([self.y, yy[have]])
+        self.M = np.concatenate([self.M, M[have]])
+        self.tree = cKDTree(self.q)
+
     @property
-    def n_cameras(self) -> int:
-        """Samples with a camera."""
+    def n_samples(self) -> int:
+        """Samples with 3 or more points."""
         return len(self.q)
 
-    def cameras_at(self, Q: Array) -> Array:
-        """The interpolated cameras (B, 3, 4) at joints Q (B, N); NaN where no sample with a
-        camera lies within ``radius`` or too few are near to fit."""
-        if self.settings.joint:
-            return self._cameras_joint(np.atleast_2d(np.asarray(Q, float)))
-        Q = np.atleast_2d(np.asarray(Q, float))
-        B, N = Q.shape
-        out = np.full((B, 3, 4), np.nan)
-        st = self.settings
-        n_terms = _design(np.zeros(N), st.degree).size
-        k = min(st.k, self.n_cameras)
-        if B == 0 or k < n_terms + 2:
-            return out
-        d, idx = self.tree.query(Q, k=k)
-        d, idx = d.reshape(B, k), idx.reshape(B, k)
-        inside = d[:, 0] <= self.radius
-        if not inside.any():
-            return out
-        d, idx, Qi = d[inside], idx[inside], Q[inside]
-        Pj = self.cameras[idx].reshape(len(idx), k, 12)
-        # Signs consistent with the nearest sample's camera (the norm is already 1).
-        sgn = np.sign(np.einsum("bkc,bc->bk", Pj, Pj[:, 0]))
-        Pj = Pj * np.where(sgn == 0, 1.0, sgn)[..., None]
-        h = d[:, -1:] * (1.0 + 1e-6) + 1e-12
-        w = (1.0 - (d / h) ** 3) ** 3                                   # (b, k)
-        Phi = _design(self.q[idx] - Qi[:, None, :], st.degree)          # (b, k, T)
-        beta = self._solve(Phi, Pj, w)
-        # The samples the fit misses (a camera resected from a wrong point set): out, refit.
-        fit_j = np.einsum("bkt,btc->bkc", Phi, beta).reshape(-1, 3, 4)
-        miss = self._miss(fit_j, Pj.reshape(-1, 3, 4)).reshape(len(idx), k)
-        thr = np.maximum(st.reject_px / self.scale, 3.0 * np.nanmedian(miss, axis=1))
-        w2 = np.where(miss <= thr[:, None], w, 0.0)
-        redo = (w2 > 0).sum(axis=1) >= n_terms + 2
-        if redo.any():
-            beta[redo] = self._solve(Phi[redo], Pj[redo], w2[redo])
-        P = beta[:, 0].reshape(-1, 3, 4)
-        P /= np.linalg.norm(P.reshape(len(P), -1), axis=1)[:, None, None]
-        out[inside] = P
-        return out
+    def local(self, q_c: Array) -> LocalCamera | None:
+        """The camera fitted around joints ``q_c`` (N,); None where the samples do not fix
+        one."""
+        q_c = np.asarray(q_c, float)
+        N = q_c.size
+        k = min(self.settings.k, self.n_samples)
+        if k < _design(np.zeros(N), 1).size + 2:
+            return None
+        d, idx = self.tree.query(q_c[None], k=k)
+        d, idx = d.reshape(1, k), idx.reshape(1, k)
+        for degree in range(self.settings.degree, 0, -1):
+            if k < _design(np.zeros(N), degree).size + 2:
+                continue
+            beta, good = self._fit(q_c[None], d, idx, degree)
+            if good[0]:
+                return LocalCamera(q_c=q_c.copy(), beta=beta[0], degree=degree,
+                                   radius=float(d[0, -1]))
+        return None
 
-    def _cameras_joint(self, Q: Array) -> Array:
-        B, N = Q.shape
-        out = np.full((B, 3, 4), np.nan)
+    def _fit(self, Qi: Array, d: Array, idx: IntArray, degree: int
+             ) -> tuple[Array, BoolArray]:
+        """The fields' coefficients (b, T, 12) around Qi (b, N) from the samples idx (b, k)
+        at distances d (b, k), and whether the samples fix each."""
         st = self.settings
-        T = _design(np.zeros(N), st.degree).size
-        k = min(st.k, self.n_cameras)
-        if B == 0 or k < T + 2:
-            return out
-        d, idx = self.tree.query(Q, k=k)
-        d, idx = d.reshape(B, k), idx.reshape(B, k)
-        inside = d[:, 0] <= self.radius
-        if not inside.any():
-            return out
-        d, idx, Qi = d[inside], idx[inside], Q[inside]
+        T = _design(np.zeros(Qi.shape[1]), degree).size
         h = d[:, -1:] * (1.0 + 1e-6) + 1e-12
         w = (1.0 - (d / h) ** 3) ** 3
-        Phi = _design(self.q[idx] - Qi[:, None, :], st.degree)          # (b, k, T)
+        Phi = _design(self.q[idx] - Qi[:, None, :], degree)             # (b, k, T)
         Mj = self.M[idx]                                                # (b, k, 12, 12)
-        beta, gap = self._joint_solve(Phi, Mj, w)                       # (b, T, 12)
+        beta, gap = _solve_field(Phi, Mj, w)                            # (b, T, 12)
         yj, mj = self.y[idx], self.inliers[idx]
         rms = self._sample_rms(Phi, beta, yj, mj)
         # The samples the field misses by far (a wrong point in a reading): out, refit.
@@ -256,17 +266,12 @@ class CameraField:
         w2 = np.where(rms <= thr[:, None], w, 0.0)
         redo = (w2 > 0).sum(axis=1) >= T + 2
         if redo.any():
-            beta[redo], gap[redo] = self._joint_solve(Phi[redo], Mj[redo], w2[redo])
+            beta[redo], gap[redo] = _solve_field(Phi[redo], Mj[redo], w2[redo])
             rms[redo] = self._sample_rms(Phi[redo], beta[redo], yj[redo], mj[redo])
-        # A camera the neighbours do not fix (too few of them see points off the target's
-        # plane: a near-null second direction), or one that does not explain them: none.
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"):
             fit = (w2 * np.where(np.isfinite(rms), rms, 0.0)).sum(axis=1) / w2.sum(axis=1)
-        good = (gap >= st.min_gap) & (fit * self.scale <= st.reject_px)
-        P = beta[:, 0].reshape(-1, 3, 4)
-        P[~good] = np.nan
-        out[inside] = P
-        return out
+        good = redo & (gap >= st.min_gap) & (fit * self.scale <= st.reject_px)
+        return beta, good
 
     def _sample_rms(self, Phi: Array, beta: Array, yj: Array, mj: BoolArray) -> Array:
         """RMS reprojection residual (b, k) of each sample's points under the field."""
@@ -279,49 +284,33 @@ class CameraField:
         rms = np.sqrt((r**2).sum(axis=2) / np.maximum(mj.sum(axis=2), 1))
         return np.where(np.isfinite(rms), rms, np.inf)
 
-    @staticmethod
-    def _joint_solve(Phi: Array, Mj: Array, w: Array) -> tuple[Array, Array]:
-        """The field's coefficients (b, T, 12) minimising the samples' algebraic error
-        sum_j w_j vec(P(q_j))^T M_j vec(P(q_j)), P(q_j) = sum_t Phi_jt beta_t, with
-        |beta_0| = 1 (the slopes eliminated: the smallest eigenvector of a Schur
-        complement)."""
-        b, k, T = Phi.shape
-        G = np.einsum("bk,bkt,bku,bkxy->btxuy", w, Phi, Phi, Mj).reshape(b, 12 * T, 12 * T)
-        G00, G0s, Gss = G[:, :12, :12], G[:, :12, 12:], G[:, 12:, 12:]
-        tr = np.trace(Gss, axis1=1, axis2=2)[:, None, None] / max(12 * (T - 1), 1)
-        Gss = Gss + 1e-9 * tr * np.eye(12 * (T - 1))
-        X = np.linalg.solve(Gss, np.swapaxes(G0s, 1, 2))                # (b, 12(T-1), 12)
-        S = G00 - G0s @ X
-        S = 0.5 * (S + np.swapaxes(S, 1, 2))
-        ev, U = np.linalg.eigh(S)
-        gap = ev[:, 1] / np.maximum(ev[:, 0], 1e-300)
-        b0 = U[:, :, 0]                                                 # (b, 12)
-        bs = -np.einsum("bsc,bc->bs", X, b0).reshape(b, T - 1, 12)
-        return np.concatenate([b0[:, None], bs], axis=1), gap
 
-    @staticmethod
-    def _solve(Phi: Array, Pj: Array, w: Array) -> Array:
-        """Weighted least squares (b, T, 12) of Pj (b, k, 12) on Phi (b, k, T)."""
-        G = np.einsum("bkt,bk,bku->btu", Phi, w, Phi)
-        T = Phi.shape[2]
-        ridge = _RIDGE * w.sum(axis=1)[:, None, None] * np.eye(T)
-        ridge[:, 0, 0] = 0.0
-        rhs = np.einsum("bkt,bk,bkc->btc", Phi, w, Pj)
-        return np.linalg.solve(G + ridge, rhs)
-
-    def _miss(self, P: Array, P_ref: Array) -> Array:
-        """RMS distance (C,) between the images of X by cameras P and P_ref (C, 3, 4)."""
-        z1 = np.einsum("cij,nj->cni", P, self.X)
-        z2 = np.einsum("cij,nj->cni", P_ref, self.X)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            e = z1[..., :2] / z1[..., 2:] - z2[..., :2] / z2[..., 2:]
-        r = np.sqrt(np.mean(np.sum(e**2, axis=2), axis=1))
-        return np.where(np.isfinite(r), r, np.inf)
+def _solve_field(Phi: Array, Mj: Array, w: Array) -> tuple[Array, Array]:
+    """The coefficients (b, T, 12) minimising the samples' algebraic error
+    sum_j w_j vec(P(q_j))^T M_j vec(P(q_j)), P(q_j) = sum_t Phi_jt beta_t, with
+    |beta_0| = 1 (the slopes eliminated: the smallest eigenvector of a Schur complement),
+    and the ratio (b,) of that complement's two smallest eigenvalues."""
+    b, k, T = Phi.shape
+    # G = sum_j w_j (Phi_j Phi_j^T) (x) M_j, as one matrix product per fit.
+    outer = (w[:, :, None, None] * Phi[:, :, :, None] * Phi[:, :, None, :]).reshape(b, k, -1)
+    G = (np.swapaxes(outer, 1, 2) @ Mj.reshape(b, k, 144)).reshape(b, T, T, 12, 12)
+    G = G.transpose(0, 1, 3, 2, 4).reshape(b, 12 * T, 12 * T)
+    G00, G0s, Gss = G[:, :12, :12], G[:, :12, 12:], G[:, 12:, 12:]
+    tr = np.trace(Gss, axis1=1, axis2=2)[:, None, None] / max(12 * (T - 1), 1)
+    Gss = Gss + _RIDGE * tr * np.eye(12 * (T - 1))
+    X = np.linalg.solve(Gss, np.swapaxes(G0s, 1, 2))                    # (b, 12(T-1), 12)
+    S = G00 - G0s @ X
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    ev, U = np.linalg.eigh(S)
+    gap = ev[:, 1] / np.maximum(ev[:, 0], 1e-300)
+    b0 = U[:, :, 0]                                                     # (b, 12)
+    bs = -np.einsum("bsc,bc->bs", X, b0).reshape(b, T - 1, 12)
+    return np.concatenate([b0[:, None], bs], axis=1), gap
 
 
-def fit_camera_field(X: Array, q: Array, y: Array, scale: float, radius: float,
+def fit_camera_field(X: Array, q: Array, y: Array, scale: float,
                      settings: CameraFieldSettings | None = None) -> CameraField:
-    """Resect every sample's camera and index them for :meth:`CameraField.cameras_at`.
+    """The samples' readings, their outliers labelled, ready for :meth:`CameraField.local`.
 
     Parameters
     ----------
@@ -333,8 +322,6 @@ def fit_camera_field(X: Array, q: Array, y: Array, scale: float, radius: float,
         The samples' readings of the known points, in X's image coordinates (NaN: not seen).
     scale : float
         Pixels per unit of those coordinates.
-    radius : float
-        Joints farther than this (rad) from every sample with a camera get none.
     settings : CameraFieldSettings, optional
     """
     st = settings if settings is not None else CameraFieldSettings()
@@ -344,15 +331,22 @@ def fit_camera_field(X: Array, q: Array, y: Array, scale: float, radius: float,
         raise InputError(f"q must be (P, N) and y (P, n, 2) with the same P, got {q.shape} "
                          f"and {y.shape}")
     check_positive(scale, "scale")
-    check_positive(radius, "radius")
     X = np.asarray(X, float)
+    have, inl, yy, M = _samples(X, y, scale, st)
+    return CameraField(X=X, q=q[have], inliers=inl[have], y=yy[have], M=M[have],
+                       scale=float(scale), settings=st,
+                       tree=cKDTree(q[have] if have.any() else q[:0]))
+
+
+def _samples(X: Array, y: Array, scale: float, st: CameraFieldSettings
+             ) -> tuple[BoolArray, BoolArray, Array, Array]:
+    """Which samples take part (P,) (3 or more points), the points used (P, n), the readings
+    (P, n, 2) and the algebraic-error blocks (P, 12, 12)."""
     P, inl = robust_resect_batch(X, y, st.resect_px / scale)
-    have = np.isfinite(P).all(axis=(1, 2))
-    if st.joint:
-        # Every sample with 3 or more points takes part; a resected one with its inliers.
-        tracked = np.isfinite(y).all(axis=2)
-        inl = np.where(have[:, None], inl, tracked)
-        have = inl.sum(axis=1) >= 3
+    resected = np.isfinite(P).all(axis=(1, 2))
+    # A sample with a camera of its own keeps its inliers; the others all their points.
+    inl = np.where(resected[:, None], inl, np.isfinite(y).all(axis=2))
+    have = inl.sum(axis=1) >= 3
     yy = np.where(inl[..., None], y, 0.0)
     A = np.zeros(y.shape[:2] + (2, 12))
     A[:, :, 0, 0:4] = X
@@ -361,7 +355,4 @@ def fit_camera_field(X: Array, q: Array, y: Array, scale: float, radius: float,
     A[:, :, 1, 8:12] = -yy[..., 1:2] * X
     A *= inl[..., None, None]
     M = np.einsum("pnra,pnrb->pab", A, A)
-    qh = q[have] if have.any() else np.zeros((1, q.shape[1])) + np.inf
-    return CameraField(X=X, q=q[have], cameras=P[have], inliers=inl[have], y=yy[have],
-                       M=M[have], scale=float(scale), radius=float(radius), settings=st,
-                       tree=cKDTree(qh))
+    return have, inl, yy, M

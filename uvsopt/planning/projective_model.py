@@ -39,7 +39,12 @@ from numpy.typing import NDArray
 from uvsopt._validation import check_positive
 from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
 from uvsopt.errors import InputError
-from uvsopt.planning.camera_field import CameraField, CameraFieldSettings, fit_camera_field
+from uvsopt.planning.camera_field import (
+    CameraField,
+    CameraFieldSettings,
+    LocalCamera,
+    fit_camera_field,
+)
 from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings, swept_polygon
 from uvsopt.planning.predictor import FeaturePredictor
 from uvsopt.projective import project, projective_structure, resect, resect_batch
@@ -63,6 +68,10 @@ _STRUCTURE_TRIALS = 20
 _STRUCTURE_PX = 1.5
 #: Readings used in a fit (the most recent).
 _MAX_READINGS = 400
+#: The field model's camera is refitted around the current joints once they are this far
+#: (rad) from its centre, or this many readings joined its samples.
+_REFIT_RAD = 0.02
+_REFIT_READINGS = 10
 
 
 class ProjectiveObstacleModel(ObstacleModel):
@@ -289,13 +298,13 @@ class ProjectiveObstacleModel(ObstacleModel):
         """:meth:`_predict_batch` without the offset."""
         B, V = len(Q), self.n_vertices
         out = np.full((B, V, 2), np.nan)
-        P = self._cameras(Q)
+        P = self.cameras(Q)
         have = np.isfinite(P).all(axis=(1, 2))
         if have.any():
             out[have] = project(P[have], self._points(t)) * self.scale + self.centre
         return out
 
-    def _cameras(self, Q: Array) -> Array:
+    def cameras(self, Q: Array) -> Array:
         """The cameras (B, 3, 4) at joints Q (B, N), resected from the memory's predicted
         images of the known points (NaN: fewer than 6 predicted)."""
         assert self.X_known is not None
@@ -418,54 +427,92 @@ class ProjectiveObstacleModel(ObstacleModel):
 
 
 class FieldObstacleModel(ProjectiveObstacleModel):
-    """:class:`ProjectiveObstacleModel` whose camera at any joints is interpolated from the
-    cameras resected at the memory's samples from their own readings
-    (:mod:`uvsopt.planning.camera_field`), not resected from the memory's predicted images.
+    """:class:`ProjectiveObstacleModel` whose camera at any joints is a polynomial of the
+    joints fitted to the memory's samples' own readings of the known points, and to the
+    readings since the obstacle appeared (:mod:`uvsopt.planning.camera_field`), not resected
+    from the memory's predicted images.
+
+    The polynomial is fitted around the current joints, again once they moved
+    ``_REFIT_RAD`` from its centre or ``_REFIT_READINGS`` readings joined; beyond the fit's
+    support, or where the samples fix none, the parent's camera is used.
 
     Parameters
     ----------
     n_joints, n_vertices, known_batch, structure_views, settings
         As for :class:`ProjectiveObstacleModel` (``known_batch`` gives the cameras where the
-        field fixes none).
+        field gives none).
     sample_q : ndarray, shape (P, N)
         The memory's joint readings.
     sample_readings : ndarray, shape (P, n, 2)
         Its readings of the known points (pixels, NaN: not tracked), the order of
         ``structure_views``.
-    radius : float
-        Joints farther than this (rad) from every sample with a camera get no prediction.
     field : CameraFieldSettings, optional
     """
 
     def __init__(self, n_joints: int, n_vertices: int, known_batch: Callable[[Array], Array],
                  structure_views: Callable[[Array], Array], sample_q: Array,
-                 sample_readings: Array, radius: float,
-                 settings: ObstacleModelSettings | None = None,
+                 sample_readings: Array, settings: ObstacleModelSettings | None = None,
                  field: CameraFieldSettings | None = None) -> None:
         super().__init__(n_joints, n_vertices, known_batch, structure_views, settings)
         self.sample_q = np.asarray(sample_q, float)
         self.sample_readings = np.asarray(sample_readings, float)
-        self.radius = float(radius)
         self.field_settings = field if field is not None else CameraFieldSettings()
         self.field: CameraField | None = None
+        #: The polynomial camera around the last centre (None: the samples fix none there).
+        self.camera: LocalCamera | None = None
+        self._centre_q: Array | None = None
+        #: The own readings already added to the field, and at the last fit of the camera.
+        self.field_readings = 0
+        self._fit_readings = 0
 
     def _structure(self, q: Array) -> bool:
         if not super()._structure(q):
             return False
         y = (self.sample_readings - self.centre) / self.scale
         self.field = fit_camera_field(self.X_known, self.sample_q, y, self.scale,
-                                      self.radius, self.field_settings)
+                                      self.field_settings)
+        self.field_readings = 0
+        self._refit_camera(np.asarray(q, float), force=True)
         return True
 
-    def _cameras(self, Q: Array) -> Array:
-        """The field's cameras at Q (B, N); where the field fixes none (too few samples near
-        that see points off the target's plane), the parent's, resected from the memory's
-        predicted images."""
+    def _refit_camera(self, q: Array, force: bool = False) -> None:
+        """Add the readings since the last call to the field's samples (their known points
+        are views of the same structure, along the executed motion) and refit the camera
+        around ``q`` when it is due."""
         assert self.field is not None
-        P = self.field.cameras_at(Q)
-        none = ~np.isfinite(P).all(axis=(1, 2))
-        if none.any():
-            P[none] = super()._cameras(Q[none])
+        n = len(self.known)
+        new = [i for i in range(self.field_readings, n)
+               if self.known[i].size == 2 * len(self.field.X)]
+        self.field_readings = n
+        if new:
+            self.field.extend(np.array([self.q[i] for i in new]),
+                              np.array([self._norm(self.known[i]) for i in new]))
+        due = (force or self._centre_q is None
+               or float(np.linalg.norm(q - self._centre_q)) > _REFIT_RAD
+               or n - self._fit_readings >= _REFIT_READINGS)
+        if due:
+            self.camera = self.field.local(q)
+            self._centre_q = q.copy()
+            self._fit_readings = n
+
+    def fit(self, q: Array, t: int) -> bool:
+        if self.field is not None:
+            self._refit_camera(np.asarray(q, float))
+        return super().fit(q, t)
+
+    def cameras(self, Q: Array) -> Array:
+        """The polynomial camera at Q (B, N) within its fit's support; elsewhere, or where
+        the samples fix none, the parent's, resected from the memory's predicted images."""
+        B = len(Q)
+        P = np.full((B, 3, 4), np.nan)
+        cam = self.camera
+        inside = np.zeros(B, dtype=bool)
+        if cam is not None:
+            inside = np.linalg.norm(Q - cam.q_c, axis=1) <= cam.radius
+            if inside.any():
+                P[inside] = cam.cameras(Q[inside])
+        if not inside.all():
+            P[~inside] = super().cameras(Q[~inside])
         return P
 
 

@@ -599,7 +599,7 @@ def follow_replanning(
             readings = pred.readings.reshape(pred.n_samples, -1, 2)
             models: list[ObstacleModel] = [
                 FieldObstacleModel(N, int(v), known_batch, views, pred.q, readings,
-                                   pred.exploration_radius, settings.model)
+                                   settings.model)
                 for v in new_obstacle_sizes]
         else:
             models = [ProjectiveObstacleModel(N, int(v), known_batch, views, settings.model)
