@@ -13,6 +13,9 @@ the maps themselves (the ground truth).
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -20,6 +23,10 @@ from uvsopt.constraints import violations
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning import UVSPlannerSettings, VisualMotorSpace
 from uvsopt.problem import VisualMotorProblem
+
+# The projective tests share pinhole_world.py; pytest's importlib mode does not put this
+# folder on sys.path by itself.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 IMAGE = (640.0, 480.0)
 LOWER = np.array([-1.0, -1.0, -1.0])

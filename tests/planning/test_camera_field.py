@@ -8,6 +8,7 @@ move it.
 
 import numpy as np
 import pytest
+from pinhole_world import KNOWN, NEW, image
 
 from uvsopt.errors import InputError
 from uvsopt.planning.camera_field import (
@@ -18,27 +19,6 @@ from uvsopt.planning.camera_field import (
 from uvsopt.planning.obstacle_model import ObstacleModelSettings, exploration_motions
 from uvsopt.planning.projective_model import FieldObstacleModel, ProjectiveObstacleModel
 from uvsopt.projective import project, projective_structure
-
-K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-KNOWN = np.array([[-0.1, -0.1, 0.5], [0.1, -0.1, 0.5], [0.1, 0.1, 0.5], [-0.1, 0.1, 0.5],
-                  [0.0, -0.05, 0.2], [0.04, -0.02, 0.2], [-0.03, -0.01, 0.2]])
-NEW = np.array([[-0.02, 0.01, 0.3], [0.0, 0.01, 0.3], [0.0, 0.03, 0.3], [-0.02, 0.03, 0.3]])
-
-
-def rot(axis, a):
-    c, s = np.cos(a), np.sin(a)
-    i, j = [k for k in range(3) if k != axis]
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
-    return R
-
-
-def image(q, pts):
-    """Pixels (n, 2) of world points at joints q (3,): the camera turns and moves with q."""
-    R = rot(1, 0.4 * q[0]) @ rot(0, 0.3 * q[1]) @ rot(2, 0.5 * q[2])
-    C = 0.1 * np.array([q[0], q[1], 0.5 * q[2]])
-    x = (pts - C) @ R @ K.T
-    return x[:, :2] / x[:, 2:]
 
 
 def samples(n=1500, spread=0.3, seed=0):

@@ -11,13 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.planning.conftest import target_features
 from uvsopt.errors import InputError
 from uvsopt.memory import VisualMotorDatabase
 from uvsopt.planning import FeaturePredictor, GoalSettings, UVSPlannerSettings
 
 
-def _memory(n: int, seed: int) -> VisualMotorDatabase:
+def _memory(target_features, n: int, seed: int) -> VisualMotorDatabase:
     rng = np.random.default_rng(seed)
     Q = rng.uniform(-1.0, 1.0, (n, 3))
     db = VisualMotorDatabase(3, 8)
@@ -25,15 +24,17 @@ def _memory(n: int, seed: int) -> VisualMotorDatabase:
     return db
 
 
-def _true_jacobian(q: np.ndarray, h: float = 1e-6) -> np.ndarray:
+def _true_jacobian(target_features, q: np.ndarray, h: float = 1e-6) -> np.ndarray:
     E = np.eye(3) * h
     return np.stack([(target_features(q + e) - target_features(q - e)) / (2 * h) for e in E],
                     axis=1)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_the_refit_predicts_a_curved_map_better(seed):
-    db = _memory(150, seed)  # K = 100 of 150 samples: neighbourhoods over most of the map
+def test_the_refit_predicts_a_curved_map_better(seed, world):
+    target_features = world.target_features
+    # K = 100 of 150 samples: neighbourhoods over most of the map
+    db = _memory(target_features, 150, seed)
     rng = np.random.default_rng(10 + seed)
     Q = rng.uniform(-0.7, 0.7, (60, 3))
     errs, jerrs = {}, {}
@@ -43,15 +44,15 @@ def test_the_refit_predicts_a_curved_map_better(seed):
         assert all(p.ok for p in preds)
         errs[curvature] = np.median([np.abs(p.s - target_features(q))
                                      for p, q in zip(preds, Q, strict=True)])
-        jerrs[curvature] = np.median([np.linalg.norm(p.J - _true_jacobian(q))
-                                      / np.linalg.norm(_true_jacobian(q))
+        jerrs[curvature] = np.median([np.linalg.norm(p.J - _true_jacobian(target_features, q))
+                                      / np.linalg.norm(_true_jacobian(target_features, q))
                                       for p, q in zip(preds, Q, strict=True)])
     assert errs["refit"] < 0.85 * errs["none"], errs
     assert jerrs["refit"] < 0.7 * jerrs["none"], jerrs
 
 
-def test_bad_curvature_is_refused():
-    db = _memory(50, 0)
+def test_bad_curvature_is_refused(world):
+    db = _memory(world.target_features, 50, 0)
     with pytest.raises(InputError, match="curvature"):
         FeaturePredictor(db, curvature="quadratic")
     with pytest.raises(InputError, match="curvature"):

@@ -477,20 +477,26 @@ class FeaturePredictor:
         J[~(tot > 0)] = np.nan
         return (f, J), d1, "ok"
 
-    def predict_rows_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
-        """:meth:`predict_unchecked` of each row of ``q`` (B, N), bit for bit, with one k-d
-        tree query and one batch of robust fits for all rows (the blend row by row, the same
-        arithmetic); outputs as :meth:`predict_batch_unchecked`'s."""
+    def _rows(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_], Array, IntArray,
+                                       NDArray[np.bool_]]:
+        """The empty outputs of a batch (B rows), the k-d tree's distances and indices of
+        each row's nearest samples, and the rows within the exploration radius."""
         B = q.shape[0]
         M_all = self._raw.shape[1]
         f = np.full((B, M_all), np.nan)
         J = np.full((B, M_all, self._N), np.nan)
         ok = np.zeros(B, dtype=bool)
         if B == 0:
-            return f, J, ok
+            return f, J, ok, np.zeros((0, 0)), np.zeros((0, 0), dtype=np.intp), ok.copy()
         d, idx = self._kdtree.query(q, k=self._n_query)
         d, idx = d.reshape(B, -1), idx.reshape(B, -1)
-        inside = d[:, 0] <= self._radius
+        return f, J, ok, d, idx, d[:, 0] <= self._radius
+
+    def predict_rows_unchecked(self, q: Array) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """:meth:`predict_unchecked` of each row of ``q`` (B, N), bit for bit, with one k-d
+        tree query and one batch of robust fits for all rows (the blend row by row, the same
+        arithmetic); outputs as :meth:`predict_batch_unchecked`'s."""
+        f, J, ok, d, idx, inside = self._rows(q)
         if inside.any():
             self._ensure(idx[inside, : self._n_use].ravel())
         for b in np.flatnonzero(inside):
@@ -519,16 +525,7 @@ class FeaturePredictor:
         ok : ndarray of bool, shape (B,)
             Whether row ``b`` was predicted (:meth:`predict_unchecked`'s status ``"ok"``).
         """
-        B = q.shape[0]
-        M_all = self._raw.shape[1]
-        f = np.full((B, M_all), np.nan)
-        J = np.full((B, M_all, self._N), np.nan)
-        ok = np.zeros(B, dtype=bool)
-        if B == 0:
-            return f, J, ok
-        d, idx = self._kdtree.query(q, k=self._n_query)
-        d, idx = d.reshape(B, -1), idx.reshape(B, -1)
-        inside = d[:, 0] <= self._radius
+        f, J, ok, d, idx, inside = self._rows(q)
         if not inside.any():
             return f, J, ok
         self._ensure(idx[inside].ravel())
