@@ -23,19 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from uvsopt.planning.uvsbirrt import plan
 from uvsopt.runners import planning as planning_runner
 from uvsopt.runners.replanning import (
     changing_world,
     experiment_settings,
+    first_plan,
     place_on_plan,
-    planning_problem,
     start_rotation,
 )
-from uvsopt.runners.variants import build_memory
 from uvsopt.scenario import load_scenario
 from uvsopt.sim.scene import Scene
-from uvsopt.sim.setup import goal_image
 from uvsopt.sim.world import World
 
 
@@ -62,13 +59,8 @@ def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     full_world, q0, motions, world, dyn_idx = changing_world(cfg)
     dyn = full_world.scene.obstacles[dyn_idx[0]]
-    q_goal, _ = planning_runner.draw_goal(cfg, exp, world, q0, rng)
-    s_goal = goal_image(world, q_goal, cfg["task"], rng)
-    target_db, obstacle_dbs, _ = build_memory(cfg, world, q0, rng, False)
-    settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)
-    first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
-                 algorithm=exp["algorithm"], time_limit=exp["time_limit"],
-                 rng=np.random.default_rng([seed, 2]), space=space)
+    fp = first_plan(cfg, exp, world, q0, seed, rng)
+    q_goal, first, settings, target_db = fp.q_goal, fp.plan, fp.settings, fp.target_db
     out: dict[str, Any] = {"seed": seed, "first_plan": first.status}
     if not first.solved:
         return out

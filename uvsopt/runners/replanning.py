@@ -23,6 +23,7 @@ cannot know it before): true occlusions, and steps whose true occlusion margin f
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -175,6 +176,38 @@ def planning_problem(cfg: dict[str, Any], exp: dict[str, Any], world: Any, targe
     return settings, problem, VisualMotorSpace.from_problem(problem, settings)
 
 
+@dataclass(frozen=True)
+class FirstPlan:
+    """What a re-planning run builds before the obstacle changes: the goal, the memories, the
+    planner's settings, problem and space, and the first plan."""
+
+    q_goal: np.ndarray
+    refused: dict[str, int]
+    s_goal: np.ndarray
+    target_db: Any
+    obstacle_dbs: list[Any]
+    memory_info: dict[str, Any]
+    settings: Any
+    problem: VisualMotorProblem
+    space: VisualMotorSpace
+    plan: Any
+
+
+def first_plan(cfg: dict[str, Any], exp: dict[str, Any], world: Any, q0: np.ndarray,
+               seed: int, rng: np.random.Generator, progress: bool = False) -> FirstPlan:
+    """The goal drawn, its image read, the memories built (all from ``rng``, in that order)
+    and the first plan made on the still world, as :func:`run` makes them."""
+    q_goal, refused = planning_runner.draw_goal(cfg, exp, world, q0, rng)
+    s_goal = goal_image(world, q_goal, cfg["task"], rng)
+    target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
+    settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)
+    first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
+                 algorithm=exp["algorithm"], time_limit=exp["time_limit"],
+                 rng=np.random.default_rng([seed, 2]), space=space)
+    return FirstPlan(q_goal, refused, s_goal, target_db, obstacle_dbs, mem_info, settings,
+                     problem, space, first)
+
+
 def after_view_metrics(system: ChangingSystem, bound_px: float) -> dict[str, Any]:
     """Ground truth after the new obstacles are fully in view (from one frame after)."""
     views = [system.fully_in_view_step(k) for k in range(len(system.dynamic_obstacles))]
@@ -319,15 +352,11 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                             "or velocity")
     dyn = [full_world.scene.obstacles[i] for i in dyn_idx]
     dyn_motions = [motions[i] for i in dyn_idx]
-    q_goal, refused = planning_runner.draw_goal(cfg, exp, world, q0, rng)
-    s_goal = goal_image(world, q_goal, cfg["task"], rng)
-    target_db, obstacle_dbs, mem_info = build_memory(cfg, world, q0, rng, progress)
-    settings, problem, space = planning_problem(cfg, exp, world, target_db, obstacle_dbs)
-    first = plan(problem, q0, s_goal, settings, q_goal=q_goal if exp["known_goal"] else None,
-                 algorithm=exp["algorithm"], time_limit=exp["time_limit"],
-                 rng=np.random.default_rng([seed, 2]), space=space)
+    fp = first_plan(cfg, exp, world, q0, seed, rng, progress)
+    q_goal, s_goal, first = fp.q_goal, fp.s_goal, fp.plan
+    problem, space = fp.problem, fp.space
     metrics: dict[str, Any] = {
-        **planning_runner.plan_metrics(first, q_goal), **mem_info, **refused}
+        **planning_runner.plan_metrics(first, q_goal), **fp.memory_info, **fp.refused}
     if not first.solved:
         # No plan, no run: the method's own status decides (as the planning runner's does).
         metrics.update({"success": bool(first.solved), "status": "no_plan",
