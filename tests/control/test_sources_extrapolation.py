@@ -156,3 +156,21 @@ def test_bad_settings_are_refused():
     with pytest.raises(InputError, match="extrapolation_sd"):
         MemorySource(db).extrapolation_keep(np.zeros(3), [Fit(A, np.ones(4, bool))],
                                             [world(np.zeros(3))])
+
+
+def test_an_obstacle_memory_not_aligned_with_the_target_uses_its_own_neighbours():
+    """An obstacle memory recorded apart from the target's (other joint samples, other size):
+    its vertex beyond the border is judged on its own nearest samples."""
+    rng = np.random.default_rng(4)
+    Qo = rng.uniform(-0.15, 0.15, (2000, 3))
+    So = world(Qo) + rng.normal(0.0, 0.3, (2000, 8))
+    So[Qo[:, 0] > 0.0, 2:4] = np.nan
+    obstacle = VisualMotorDatabase(3, 8)
+    obstacle.extend(Qo, So)
+    q = np.array([0.02, 0.0, 0.0])
+    src = MemorySource(memory(border=False), [obstacle], k=60, grow=False, extrapolation_sd=1.5)
+    src.estimate(q - STEP, world(q - STEP), (world(q - STEP),))
+    every = np.ones(4, bool)
+    keep = src.extrapolation_keep(q, [Fit(A, every), Fit(A, every)], [world(q), world(q)])
+    assert keep[0].tolist() == [False] * 4  # the target is tracked on every side
+    assert keep[1].tolist() == [False, True, False, False]
