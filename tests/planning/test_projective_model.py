@@ -8,6 +8,7 @@ model is not.
 import numpy as np
 from pinhole_world import KNOWN, NEW, image
 
+from uvsopt.constraints import signed_distance_unchecked
 from uvsopt.planning.obstacle_model import (
     ObstacleModel,
     ObstacleModelSettings,
@@ -104,3 +105,37 @@ def test_batched_check_equals_the_one_at_a_time_check():
     far = q + np.array([0.5, 0.0, 0.0])
     assert np.isnan(proj.predict_at(far, t)).all()
     assert proj.free(far, image(far, KNOWN[:4]).ravel(), 1e6)
+
+
+def test_free_states_are_the_one_at_a_time_verdicts_still_and_moving():
+    """:meth:`free_states` (the planner's and the monitor's batch) gives :meth:`free`'s
+    verdicts, for a still obstacle and for a drifting one (its swept image), with per-state
+    safety distances, some target points lost, and states beyond the trust radius."""
+    rng = np.random.default_rng(5)
+    for velocity, drift in ((False, np.zeros(3)), (True, np.array([0.0, -0.002, 0.0]))):
+        st = ObstacleModelSettings(delta=0.01, velocity=velocity, horizon_steps=20,
+                                   trust_radius=0.25)
+        proj = ProjectiveObstacleModel(3, 4, known_batch, structure_views, st)
+        q, _ = feed(proj, lambda t, d=drift: NEW + t * d, walk=30 if velocity else 0)
+        assert proj.sweeps == velocity
+        Q = q + rng.normal(0, 0.15, (60, 3))
+        S = np.array([image(x, KNOWN[:4]).ravel() for x in Q])
+        S[::7, 2:4] = np.nan
+        zeta = rng.uniform(0.0, 120.0, len(Q))
+        # half of them just inside the still image's distance: the sweep decides those
+        for i in range(1, len(Q), 2):
+            poly = proj.predict_at(Q[i], proj.t_ref)
+            pts = S[i].reshape(-1, 2)
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            if np.isfinite(poly).all():
+                zeta[i] = signed_distance_unchecked(pts, poly.reshape(-1, 2)).d.min() - 0.5
+        got = proj.free_states(Q, S, zeta)
+        one = np.array([proj.free(x, s, float(z)) for x, s, z in zip(Q, S, zeta, strict=True)])
+        assert np.array_equal(got, one)
+        # both verdicts occur, and some states lie beyond the trust radius (free)
+        assert got.any() and not got.all()
+        assert (np.linalg.norm(Q - proj.q_ref, axis=1) > 0.25).any()
+        if velocity:  # the swept image matters for some of them
+            now = np.array([proj.free(x, s, float(z), swept=False)
+                            for x, s, z in zip(Q, S, zeta, strict=True)])
+            assert (now != one).any()

@@ -448,6 +448,9 @@ class QPServo:
         self._q_hi = self.q_upper - st.joint_margin
         self._q_mid = 0.5 * (self.q_lower + self.q_upper)
         self._w_center = st.centering_weight / (0.5 * span) ** 2
+        #: The joint reference term (see :meth:`set_joint_reference`): off until set.
+        self._q_ref = np.zeros(N)
+        self._w_ref = 0.0
 
         self._build(N, c)
         self.build_time = time.perf_counter() - t0
@@ -642,6 +645,24 @@ class QPServo:
                 raise InputError(f"gradient_error must be >= 0, got {r.min()!r}")
         return self.step_unchecked(q, s, s_goal, J, s_obs, J_obs, r)
 
+    def set_joint_reference(self, q_ref: Any, weight: float) -> None:
+        """Add ``w_r ||dq + lam (q - q_ref)||^2`` to every following step's objective.
+
+        A secondary task in joint space: alone it would move the joints toward ``q_ref`` at
+        the image error's rate ``lam``. A plan follower gives the joints of the waypoint whose
+        image it servoes to: where the image term leaves a direction nearly free (the
+        estimated Jacobian near rank-deficient), the arm then stays on the planned joints,
+        where the plan's checks were made. ``weight`` in px^2/rad^2 (the image term's units:
+        an estimated Jacobian of a few hundred px/rad has ``J^T J`` of order 1e4-1e5, so a
+        weight of 1e3 leaves well-determined directions to the image); 0 turns it off.
+        """
+        w = float(check_positive(weight, "weight", allow_zero=True))
+        if w == 0.0:
+            self._w_ref = 0.0
+            return
+        self._q_ref = as_array(q_ref, "q_ref", (self.n_joints,)).copy()
+        self._w_ref = w
+
     def step_unchecked(
         self, q: Array, s: Array, s_goal: Array, J: Array, s_obs: Sequence[Array],
         J_obs: Sequence[Array], r: Array | None = None,
@@ -709,9 +730,11 @@ class QPServo:
         e = s - s_goal
         H = self._H
         H[:N, :N] = 2.0 * (J.T @ J)
-        H[self._diag, self._diag] += 2.0 * (st.mu + self._w_center)
+        H[self._diag, self._diag] += 2.0 * (st.mu + self._w_center + self._w_ref)
         g = self._g
         g[:N] = 2.0 * st.lam * (J.T @ e) + 2.0 * self._w_center * (q - self._q_mid)
+        if self._w_ref:
+            g[:N] += 2.0 * self._w_ref * st.lam * (q - self._q_ref)
         A = self._A
         A[:c, :N] = G_all
 
@@ -766,6 +789,8 @@ class QPServo:
             r @ r
             + st.mu * dq @ dq
             + d_center @ (self._w_center * d_center)
+            + (self._w_ref * float(np.sum((dq + st.lam * (q - self._q_ref)) ** 2))
+               if self._w_ref else 0.0)
             + (st.mu * dq @ dq if self._n_a else 0.0)
             + st.slack_weight * (slack.sum() + 0.5 * slack @ slack)
         )

@@ -45,7 +45,12 @@ from uvsopt.planning.camera_field import (
     LocalCamera,
     fit_camera_field,
 )
-from uvsopt.planning.obstacle_model import ObstacleModel, ObstacleModelSettings, swept_polygon
+from uvsopt.planning.obstacle_model import (
+    ObstacleModel,
+    ObstacleModelSettings,
+    hull_distances_batch,
+    swept_polygon,
+)
 from uvsopt.planning.predictor import FeaturePredictor
 from uvsopt.projective import project, projective_structure, resect, resect_batch
 
@@ -393,6 +398,46 @@ class ProjectiveObstacleModel(ObstacleModel):
         if poly is None or not len(pts):
             return float("inf")
         return float(np.min(signed_distance_unchecked(pts, poly).d))
+
+    def free_states(self, q: Array, s_target: Array, zeta: Array | float) -> NDArray[np.bool_]:
+        """:meth:`free` of ``B`` states (joints ``q`` (B, N), target images ``s_target``
+        (B, M), safety distances ``zeta`` (B,) or one), the same verdicts from one batch of
+        predictions: a still obstacle's polygons and their distances as :meth:`free` computes
+        them, a moving one's swept image as the hull of its polygons now and ``horizon_steps``
+        later (:func:`~uvsopt.planning.obstacle_model.hull_distances_batch`, to rounding;
+        a hull with no interior is asked of :meth:`free`)."""
+        q = np.asarray(q, float)
+        s_target = np.asarray(s_target, float)
+        B = q.shape[0]
+        out = np.ones(B, dtype=bool)
+        if B == 0 or not self.ready or self.q_ref is None:
+            return out
+        z = np.broadcast_to(np.asarray(zeta, float), (B,))
+        inside = np.flatnonzero(np.linalg.norm(q - self.q_ref, axis=1)
+                                <= self.settings.trust_radius)
+        if not inside.size:
+            return out
+        poly = self._predict_batch(q[inside], self.t_ref)                  # (b, V, 2)
+        have = np.isfinite(poly).all(axis=(1, 2))
+        swept = np.zeros(inside.size, dtype=bool)
+        if self._moving():
+            later = self._predict_batch(q[inside], self.t_ref + self.settings.horizon_steps)
+            swept = have & np.isfinite(later).all(axis=(1, 2))
+        still = have & ~swept
+        if still.any():
+            rows = inside[still]
+            d = signed_distances_batch(s_target[rows].reshape(rows.size, -1, 2), poly[still])
+            out[rows] = np.where(np.isnan(d), True, d >= z[rows, None]).all(axis=1)
+        if swept.any():
+            rows = inside[swept]
+            d, proper = hull_distances_batch(
+                s_target[rows].reshape(rows.size, -1, 2),
+                np.concatenate([poly[swept], later[swept]], axis=1))
+            out[rows] = np.where(np.isnan(d), True, d >= z[rows, None]).all(axis=1)
+            for k in np.flatnonzero(~proper):
+                b = int(rows[k])
+                out[b] = self.free(q[b], s_target[b], float(z[b]))
+        return out
 
     def free_batch(self, q: Array, s_target: Array, zeta: Array | float) -> NDArray[np.bool_]:
         """:meth:`free` of ``B`` states at once: joints ``q`` (B, N), target images

@@ -144,6 +144,12 @@ class ReplanSettings:
         With ``projective``: the camera at any joints interpolated from cameras of the
         memory's samples' own readings
         (:class:`~uvsopt.planning.projective_model.FieldObstacleModel`).
+    joint_weight : float
+        Weight (px^2/rad^2) of the QP's joint reference term
+        (:meth:`~uvsopt.control.qp.QPServo.set_joint_reference`): the servo toward a
+        waypoint's image is also pulled toward that waypoint's joints (the goal's joints in
+        the final servo), so that the arm stays where the plan was checked against the new
+        obstacle; 0: the image alone.
     structure_samples : int
         Memory samples near the joints whose images fix the known points' projective
         structure (the projective model).
@@ -177,8 +183,10 @@ class ReplanSettings:
     projective: bool = False
     camera_field: bool = False
     structure_samples: int = 40
+    joint_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        check_positive(self.joint_weight, "joint_weight", allow_zero=True)
         check_positive(self.structure_samples, "structure_samples", integer=True)
         if self.structure_samples < 3:
             raise InputError(f"structure_samples must be >= 3, got {self.structure_samples!r}")
@@ -492,9 +500,16 @@ class _Follower:
         # Within ``local_radius`` of the joints the QP keeps the margin: the monitor looks at
         # the plan beyond.
         near = self.settings.local_radius
-        bad = [k for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True))
-               if ss is not None and float(np.linalg.norm(qq - q)) > near
-               and any(not m.free(qq, ss, z) for m in ready)]
+        rows = [k for k, (qq, ss) in enumerate(zip(pts_q, pts_s, strict=True))
+                if ss is not None and float(np.linalg.norm(qq - q)) > near]
+        if not rows:
+            return None
+        Q = np.array([pts_q[k] for k in rows])
+        S = np.array([pts_s[k] for k in rows])
+        ok = np.ones(len(rows), dtype=bool)
+        for m in ready:   # every state in one batch (the verdicts of ``m.free``)
+            ok &= m.free_states(Q, S, z)
+        bad = [rows[i] for i in np.flatnonzero(~ok)]
         if not bad:
             return None
         # The repair's local goal: the first remaining waypoint past the last unsafe state
@@ -504,10 +519,13 @@ class _Follower:
         last = pts_q[bad[-1]]
         past = False
         zp = self.problem.zeta_vov + self.settings.plan_margin_px
-        for i, (wq, ws) in enumerate(zip(self.rest_q[:-1], self.rest_s[:-1], strict=True)):
+        free_w = np.ones(max(len(self.rest_q) - 1, 0), dtype=bool)
+        for m in ready:
+            free_w &= m.free_states(self.rest_q[:-1], self.rest_s[:-1], zp)
+        for i, wq in enumerate(self.rest_q[:-1]):
             past = past or bool(np.allclose(wq, last)) or (
                 np.linalg.norm(wq - q) > np.linalg.norm(last - q) + self.settings.resolution)
-            if past and all(m.free(wq, ws, zp) for m in ready):
+            if past and free_w[i]:
                 if self.repair_goal is None:
                     self.repair_goal = wq.copy()
                 self.rejoin.append(self.rest_from + i)
@@ -671,6 +689,10 @@ def follow_replanning(
             loop = dataclasses.replace(follow.final, max_steps=max(final_budget, 1))
         else:
             loop = seg_settings
+        if settings.joint_weight > 0:
+            q_ref = q_goal if final else current.q[waypoints[w_index]]
+            servo.set_joint_reference(q_ref if q_ref is not None else clock.read_joints(),
+                                      settings.joint_weight if q_ref is not None else 0.0)
         res = run_servo(clock, camera, target, source, law, loop, q_limits=problem.limits,
                         supervisor=monitor)
         segments.append(res)

@@ -89,6 +89,8 @@ DEFAULTS: dict[str, Any] = {
     # at its table's depth (its centre's z), choosing the point that leaves the current and
     # the goal images clearest; 0: where its table puts it.
     "place_on_plan": 0.0,
+    # The QP's pull toward the joints of the waypoint it servoes to (px^2/rad^2; 0: off).
+    "joint_weight": 0.0,
 }
 
 
@@ -152,7 +154,8 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         blocked_radius=exp["blocked_radius"],
         projective=exp["obstacle_model"] in ("projective", "camera_field"),
         camera_field=exp["obstacle_model"] == "camera_field",
-        retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"])
+        retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"],
+        joint_weight=float(exp["joint_weight"]))
 
 
 def changing_world(cfg: dict[str, Any]) -> tuple[World, np.ndarray, list[ObstacleMotion], World,
@@ -240,17 +243,18 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     ``depth`` m along the ray through one target point's image at the plan's joint waypoint at
     ``fraction`` of its path length. Of the target points, the one whose placement keeps the
     largest true occlusion margin at the start and at the goal is taken; when that is below
-    ``clearance_px``, fractions 0.1, 0.2 and 0.3 either side are tried too, in that order, until
-    one reaches it (the best is kept, and its clearance reported: below ``zeta_vov`` the goal
-    is truly blocked). The square is on the plan's way at any of these fractions; a goal
-    within a few pixels of the safety distance is one no servo can reach keeping it.
+    ``clearance_px``, fractions 0.1, 0.2 and 0.3 either side are tried too, in that order, then
+    0.05, 0.15, 0.25, 0.35 and 0.4 either side, until one reaches it (the best is kept, and its
+    clearance reported: below ``zeta_vov`` the goal is truly blocked). The square is on the
+    plan's way at any of these fractions; a goal within a few pixels of the safety distance is
+    one no servo can reach keeping it.
     """
     seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
     best: tuple[float, Obstacle, int, float] | None = None
     # The fraction given, and nearby ones when no point leaves the start and goal clear.
-    for f in (fraction, fraction - 0.1, fraction + 0.1, fraction - 0.2, fraction + 0.2,
-              fraction - 0.3, fraction + 0.3):
+    for f in (fraction, *(fraction + s * d for d in (0.1, 0.2, 0.3, 0.05, 0.15, 0.25, 0.35, 0.4)
+                          for s in (-1.0, 1.0))):
         i = int(np.searchsorted(arc, min(max(f, 0.05), 0.95) * arc[-1]))
         T = world.camera_pose(plan_q[min(i, len(plan_q) - 1)])
         R_rel = T[:3, :3] @ start_rotation.T
