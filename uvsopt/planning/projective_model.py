@@ -73,6 +73,9 @@ _STRUCTURE_TRIALS = 20
 _STRUCTURE_PX = 1.5
 #: Readings used in a fit (the most recent).
 _MAX_READINGS = 400
+#: Beyond the support of the camera fitted around the current joints, the field model's
+#: camera at joints q is the one fitted around q rounded to this grid (rad), fitted once.
+_CELL_RAD = 0.2
 #: The field model's camera is refitted around the current joints once they are this far
 #: (rad) from its centre, or this many readings joined its samples.
 _REFIT_RAD = 0.02
@@ -509,6 +512,8 @@ class FieldObstacleModel(ProjectiveObstacleModel):
         #: The own readings already added to the field, and at the last fit of the camera.
         self.field_readings = 0
         self._fit_readings = 0
+        #: Cameras fitted around grid points (``_CELL_RAD``) beyond the current one's support.
+        self._cells: dict[tuple[int, ...], LocalCamera | None] = {}
 
     def _structure(self, q: Array) -> bool:
         if not super()._structure(q):
@@ -517,6 +522,7 @@ class FieldObstacleModel(ProjectiveObstacleModel):
         self.field = fit_camera_field(self.X_known, self.sample_q, y, self.scale,
                                       self.field_settings)
         self.field_readings = 0
+        self._cells = {}
         self._refit_camera(np.asarray(q, float), force=True)
         return True
 
@@ -546,8 +552,10 @@ class FieldObstacleModel(ProjectiveObstacleModel):
         return super().fit(q, t)
 
     def cameras(self, Q: Array) -> Array:
-        """The polynomial camera at Q (B, N) within its fit's support; elsewhere, or where
-        the samples fix none, the parent's, resected from the memory's predicted images."""
+        """The polynomial camera at Q (B, N) within its fit's support; elsewhere the one
+        fitted around the nearest point of a ``_CELL_RAD`` grid (fitted once, then kept);
+        where neither covers a state, or the samples fix none, the parent's, resected from
+        the memory's predicted images."""
         B = len(Q)
         P = np.full((B, 3, 4), np.nan)
         cam = self.camera
@@ -556,6 +564,22 @@ class FieldObstacleModel(ProjectiveObstacleModel):
             inside = np.linalg.norm(Q - cam.q_c, axis=1) <= cam.radius
             if inside.any():
                 P[inside] = cam.cameras(Q[inside])
+        if not inside.all() and self.field is not None:
+            rest = np.flatnonzero(~inside)
+            keys = np.round(Q[rest] / _CELL_RAD).astype(np.int64)
+            cells, which = np.unique(keys, axis=0, return_inverse=True)
+            for c, key in enumerate(cells):
+                k = tuple(int(x) for x in key)
+                if k not in self._cells:
+                    self._cells[k] = self.field.local(np.asarray(key, float) * _CELL_RAD)
+                local = self._cells[k]
+                if local is None:
+                    continue
+                rows = rest[which.reshape(-1) == c]
+                near = rows[np.linalg.norm(Q[rows] - local.q_c, axis=1) <= local.radius]
+                if near.size:
+                    P[near] = local.cameras(Q[near])
+                    inside[near] = True
         if not inside.all():
             P[~inside] = super().cameras(Q[~inside])
         return P

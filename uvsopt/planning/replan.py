@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uvsopt._validation import as_array, check_positive
+from uvsopt.constraints import signed_distance_unchecked
 from uvsopt.control.law import image_error_rms
 from uvsopt.control.loop import Arm, Camera, LoopResult, LoopSettings, qp_law, run_servo
 from uvsopt.control.qp import QPServo, QPSettings
@@ -144,6 +145,13 @@ class ReplanSettings:
         With ``projective``: the camera at any joints interpolated from cameras of the
         memory's samples' own readings
         (:class:`~uvsopt.planning.projective_model.FieldObstacleModel`).
+    wait_steps : int
+        When the goal is predicted blocked by a *moving* new obstacle that its estimated image
+        velocity takes off the goal within this many steps (clear by ``zeta_vov +
+        plan_margin_px`` then and ``horizon_steps`` later), the arm holds where it is (the QP
+        keeps every margin, the obstacle's ``ds/dt`` included) for those steps, then re-plans,
+        instead of ending ``"blocked_by_new_obstacle"``; the steps held over a run are at most
+        this many. 0: never wait.
     joint_weight : float
         Weight (px^2/rad^2) of the QP's joint reference term
         (:meth:`~uvsopt.control.qp.QPServo.set_joint_reference`): the servo toward a
@@ -184,9 +192,11 @@ class ReplanSettings:
     camera_field: bool = False
     structure_samples: int = 40
     joint_weight: float = 0.0
+    wait_steps: int = 0
 
     def __post_init__(self) -> None:
         check_positive(self.joint_weight, "joint_weight", allow_zero=True)
+        check_positive(self.wait_steps, "wait_steps", integer=True, allow_zero=True)
         check_positive(self.structure_samples, "structure_samples", integer=True)
         if self.structure_samples < 3:
             raise InputError(f"structure_samples must be >= 3, got {self.structure_samples!r}")
@@ -476,6 +486,33 @@ class _Follower:
         return any(not m.free(self.q_goal, self.s_goal, self.problem.zeta_vov, swept=False)
                    for m in self.models if m.ready)
 
+    def goal_clear_in(self, budget: int) -> int | None:
+        """Steps (<= ``budget``) after which every new obstacle now predicted on the goal image
+        has moved off it by its estimated image velocity (clear by ``zeta_vov +
+        plan_margin_px``, and still ``horizon_steps`` later); None: a still one blocks it, or
+        none clears within the budget."""
+        if self.q_goal is None or budget <= 0:
+            return None
+        zeta = self.problem.zeta_vov
+        zp = zeta + self.settings.plan_margin_px
+        pts = np.asarray(self.s_goal, float).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+
+        def clear(m: ObstacleModel, dt: int, z: float) -> bool:
+            poly = m.predict_at(self.q_goal, m.t_ref + dt)
+            if not np.isfinite(poly).all() or not len(pts):
+                return True
+            return bool(np.all(signed_distance_unchecked(pts, poly.reshape(-1, 2)).d >= z))
+
+        blocking = [m for m in self.models if m.ready and not clear(m, 0, zeta)]
+        if not blocking or any(not np.any(m.velocity) for m in blocking):
+            return None
+        H = self.settings.model.horizon_steps
+        for k in range(1, budget + 1):
+            if all(clear(m, k, zp) and clear(m, k + H, zp) for m in blocking):
+                return k
+        return None
+
     def unsafe(self, q: Array) -> str | None:
         """Why the rest of the plan from ``q`` is predicted unsafe (None: it is not)."""
         ready = [m for m in self.models if m.ready]
@@ -676,6 +713,7 @@ def follow_replanning(
     plans = [the_plan]
     events: list[ReplanEvent] = []
     skipped = 0
+    waited = 0
     status = reason = ""
     current = the_plan
     waypoints = _waypoints(current, follow.spacing_px)
@@ -708,9 +746,28 @@ def follow_replanning(
             q_now = clock.read_joints()
             f.last_replan = clock.steps
             if f.goal_blocked(q_now):
-                status = "blocked_by_new_obstacle"
-                reason = "the goal image is predicted within zeta_vov of a new obstacle"
-                break
+                k = f.goal_clear_in(settings.wait_steps - waited)
+                if k is None:
+                    status = "blocked_by_new_obstacle"
+                    reason = "the goal image is predicted within zeta_vov of a new obstacle"
+                    break
+                # A moving obstacle passing over the goal: hold (the QP keeps the margins),
+                # then re-plan at once.
+                logger.info("step %d: the goal is blocked by a moving obstacle for about %d "
+                            "steps: holding", clock.steps, k)
+                here = source.last_s if source.last_s is not None else res.s_used[-1]
+                servo.set_joint_reference(None, 0.0)
+                held = run_servo(clock, camera, np.asarray(here, float), source, law,
+                                 dataclasses.replace(seg_settings, max_steps=k, tol_px=1e-9,
+                                                     settle_steps=k + 1), q_limits=problem.limits)
+                segments.append(held)
+                goals.append(np.asarray(here, float))
+                waited += held.steps
+                if held.status in ("lost_features", "infeasible"):
+                    status, reason = held.status, f"while holding: {held.reason}"
+                    break
+                f.last_replan = -10**9
+                continue
             t1, c1 = time.perf_counter(), time.thread_time()
             # The start's margin as the planner sees it: the memory's image at q_now.
             pred = space.predictor.predict(q_now)

@@ -91,6 +91,8 @@ DEFAULTS: dict[str, Any] = {
     "place_on_plan": 0.0,
     # The QP's pull toward the joints of the waypoint it servoes to (px^2/rad^2; 0: off).
     "joint_weight": 0.0,
+    # Steps the arm may hold while a moving obstacle passes over the goal (0: never wait).
+    "wait_steps": 0,
 }
 
 
@@ -155,7 +157,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         projective=exp["obstacle_model"] in ("projective", "camera_field"),
         camera_field=exp["obstacle_model"] == "camera_field",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"],
-        joint_weight=float(exp["joint_weight"]))
+        joint_weight=float(exp["joint_weight"]), wait_steps=int(exp["wait_steps"]))
 
 
 def changing_world(cfg: dict[str, Any]) -> tuple[World, np.ndarray, list[ObstacleMotion], World,
