@@ -155,9 +155,9 @@ class ReplanSettings:
     joint_weight : float
         Weight (px^2/rad^2) of the QP's joint reference term
         (:meth:`~uvsopt.control.qp.QPServo.set_joint_reference`): the servo toward a
-        waypoint's image is also pulled toward that waypoint's joints (the goal's joints in
-        the final servo), so that the arm stays where the plan was checked against the new
-        obstacle; 0: the image alone.
+        waypoint's image is also pulled toward that waypoint's joints, so that the arm stays
+        where the plan was checked against the new obstacle; 0: the image alone. Not in the
+        final servo (the goal image alone decides there: the goal joints are an estimate).
     structure_samples : int
         Memory samples near the joints whose images fix the known points' projective
         structure (the projective model).
@@ -727,10 +727,11 @@ def follow_replanning(
             loop = dataclasses.replace(follow.final, max_steps=max(final_budget, 1))
         else:
             loop = seg_settings
-        if settings.joint_weight > 0:
-            q_ref = q_goal if final else current.q[waypoints[w_index]]
-            servo.set_joint_reference(q_ref if q_ref is not None else clock.read_joints(),
-                                      settings.joint_weight if q_ref is not None else 0.0)
+        # The pull toward the waypoint's joints, not in the final servo: there the goal image
+        # alone decides (the goal joints are an estimate; a pull toward them holds the image
+        # error above the tolerance).
+        servo.set_joint_reference(None if final else current.q[waypoints[w_index]],
+                                  0.0 if final else settings.joint_weight)
         res = run_servo(clock, camera, target, source, law, loop, q_limits=problem.limits,
                         supervisor=monitor)
         segments.append(res)
