@@ -206,13 +206,13 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
              "--out", str(DATA / name)], name))
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
-    # its baseline on 20 fresh seeds each. The WAM scenarios run on 1080-1099 and the UR5 on
-    # 1060-1079: 1000-1079 of the WAM scenarios and 1000-1059 of the UR5 were spent on
-    # earlier versions.
+    # its baseline on 20 fresh seeds each: `replan_obstacle_appears` on 1100-1119 (1080-1099
+    # showed the final servo's joint-reference fault), `moving_obstacle` on 1080-1099, the UR5
+    # on 1060-1079; lower seeds were spent on earlier versions.
     out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
                        str(first), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
                       f"{sc}.json")
-                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 80),
+                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 100),
                                           ("replan_obstacle_ur5", 20, FRESH + 60),
                                           ("moving_obstacle", 20, FRESH + 80))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
