@@ -15,6 +15,8 @@ from uvsopt.planning.replan import ReplanSettings
     ({"repair_radius": -0.1}, "repair_radius"),
     ({"warm_samples": -1}, "warm_samples"),
     ({"repair_time_limit": 0.0}, "repair_time_limit"),
+    ({"joint_weight": -1.0}, "joint_weight"),
+    ({"wait_steps": -1}, "wait_steps"),
 ])
 def test_bad_values_are_refused_by_name(kw, name):
     with pytest.raises(ValueError, match=name):

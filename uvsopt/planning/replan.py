@@ -73,6 +73,7 @@ __all__ = [
     "ReplanSettings",
     "ReplanSource",
     "follow_replanning",
+    "goal_clears_in",
 ]
 
 logger = logging.getLogger(__name__)
@@ -300,6 +301,36 @@ class ReplanResult:
         return self.result.status
 
 
+def goal_clears_in(models: Sequence[ObstacleModel], q_goal: Array, s_goal: Array,
+                   zeta: float, zeta_clear: float, horizon: int, budget: int) -> int | None:
+    """Steps after which every model predicting its obstacle within ``zeta`` of the goal image
+    ``s_goal`` (M,) at ``q_goal`` now has moved off it by its estimated image velocity.
+
+    The answer is the first ``k <= budget`` at which each such obstacle keeps ``zeta_clear``
+    from the goal image, at ``k`` and still at ``k + horizon`` steps from its last fit.
+    None: no model blocks the goal now, a blocking one is still (no velocity), or none clears
+    within ``budget``.
+    """
+    pts = np.asarray(s_goal, float).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    q_goal = np.asarray(q_goal, float)
+
+    def clear(m: ObstacleModel, dt: int, z: float) -> bool:
+        poly = m.predict_at(q_goal, m.t_ref + dt)
+        if not np.isfinite(poly).all() or not len(pts):
+            return True
+        return bool(np.all(signed_distance_unchecked(pts, poly.reshape(-1, 2)).d >= z))
+
+    blocking = [m for m in models if m.ready and not clear(m, 0, zeta)]
+    if budget <= 0 or not blocking or any(not np.any(m.velocity) for m in blocking):
+        return None
+    for k in range(1, int(budget) + 1):
+        if all(clear(m, k, zeta_clear) and clear(m, k + horizon, zeta_clear)
+               for m in blocking):
+            return k
+    return None
+
+
 class Clock:
     """The arm, counting its commands: the decision side's step clock."""
 
@@ -487,31 +518,13 @@ class _Follower:
                    for m in self.models if m.ready)
 
     def goal_clear_in(self, budget: int) -> int | None:
-        """Steps (<= ``budget``) after which every new obstacle now predicted on the goal image
-        has moved off it by its estimated image velocity (clear by ``zeta_vov +
-        plan_margin_px``, and still ``horizon_steps`` later); None: a still one blocks it, or
-        none clears within the budget."""
-        if self.q_goal is None or budget <= 0:
+        """:func:`goal_clears_in` for this run's goal and new obstacles."""
+        if self.q_goal is None:
             return None
         zeta = self.problem.zeta_vov
-        zp = zeta + self.settings.plan_margin_px
-        pts = np.asarray(self.s_goal, float).reshape(-1, 2)
-        pts = pts[np.isfinite(pts).all(axis=1)]
-
-        def clear(m: ObstacleModel, dt: int, z: float) -> bool:
-            poly = m.predict_at(self.q_goal, m.t_ref + dt)
-            if not np.isfinite(poly).all() or not len(pts):
-                return True
-            return bool(np.all(signed_distance_unchecked(pts, poly.reshape(-1, 2)).d >= z))
-
-        blocking = [m for m in self.models if m.ready and not clear(m, 0, zeta)]
-        if not blocking or any(not np.any(m.velocity) for m in blocking):
-            return None
-        H = self.settings.model.horizon_steps
-        for k in range(1, budget + 1):
-            if all(clear(m, k, zp) and clear(m, k + H, zp) for m in blocking):
-                return k
-        return None
+        return goal_clears_in(self.models, self.q_goal, self.s_goal, zeta,
+                              zeta + self.settings.plan_margin_px,
+                              self.settings.model.horizon_steps, budget)
 
     def unsafe(self, q: Array) -> str | None:
         """Why the rest of the plan from ``q`` is predicted unsafe (None: it is not)."""
