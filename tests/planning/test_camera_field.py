@@ -147,3 +147,37 @@ def test_the_field_model_predicts_a_new_obstacle_exactly_far_from_its_readings()
         qq = q + 0.15 * d / np.linalg.norm(d)
         err = np.abs(model.predict_at(qq, t - 1, clip=False) - image(qq, NEW).ravel()).max()
         assert err < 0.2
+
+
+def test_beyond_its_support_the_field_model_takes_a_camera_fitted_near_the_state():
+    """States farther from the current joints than the current fit's samples reach get the
+    camera fitted around the nearest grid point (the samples' exact readings), not the one
+    resected from the memory's predicted images (off by 3 px on the points off the plane)."""
+    Q, Y = samples()
+
+    def known_batch(Qb):
+        out = np.array([image(q, KNOWN) for q in np.atleast_2d(Qb)])
+        out[:, 4:] += 3.0
+        return out
+
+    def views(q):
+        return Y[:20]
+
+    st = ObstacleModelSettings(delta=0.01, velocity=False, trust_radius=0.5)
+    model = FieldObstacleModel(3, 4, known_batch, views, Q, Y, st, CameraFieldSettings(k=300))
+    q, t = np.zeros(3), 0
+    for dq in [np.zeros(3), *exploration_motions(3, 0.01)]:
+        q = q + dq
+        model.observe(t, q, image(q, NEW).ravel(), known=image(q, KNOWN).ravel())
+        t += 1
+    assert model.ready and model.camera is not None
+    far = np.array([[0.17, 0.17, 0.17], [-0.17, 0.17, -0.17], [0.17, -0.17, 0.15]])
+    assert (np.linalg.norm(far - model.camera.q_c, axis=1) > model.camera.radius).all()
+    got = np.array([model.predict_at(x, t - 1) for x in far])
+    truth = np.array([image(x, NEW).ravel() for x in far])
+    assert np.abs(got - truth).max() < 0.5
+    # The memory-resected camera there is worse.
+    resected = ProjectiveObstacleModel.cameras(model, far)
+    assert np.isfinite(resected).all()
+    y = project(resected, model.X) * model.scale + model.centre + model.offset.reshape(1, 4, 2)
+    assert np.abs(y.reshape(3, -1) - truth).max() > 1.0
