@@ -62,3 +62,22 @@ def test_bad_reference_is_refused() -> None:
         servo.set_joint_reference(np.zeros(3), 1.0)
     with pytest.raises(InputError, match="weight"):
         servo.set_joint_reference(np.zeros(4), -1.0)
+
+
+def test_the_reference_fades_out_near_the_goal_image() -> None:
+    _, J, s = _problem(2)
+    J[:, 1] = 0.0  # joint 1 changes no feature: only the reference moves it
+    q = np.zeros(4)
+    q_ref = np.array([0.0, 0.1, 0.0, 0.0])
+    servo = QPServo(4, 8, -2 * np.ones(4), 2 * np.ones(4), SIZE, settings=QPSettings())
+    servo.set_joint_reference(q_ref, 1e4, fade_px=20.0)
+    full = 0.3 * 0.1 * 1e4 / (1e4 + 1.0)
+
+    def joint1(rms: float) -> float:
+        goal = s + rms  # every coordinate off by rms: that RMS image error
+        return float(servo.step(q, s, goal, J).dq[1])
+
+    assert joint1(25.0) == pytest.approx(full, rel=1e-6)        # at least fade_px: full
+    w_half = 1e4 * (12.5 - 5.0) / 15.0                           # linear between 5 and 20 px
+    assert joint1(12.5) == pytest.approx(0.3 * 0.1 * w_half / (w_half + 1.0), rel=1e-6)
+    assert joint1(4.0) == pytest.approx(0.0, abs=1e-9)          # below fade_px / 4: off

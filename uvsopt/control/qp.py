@@ -451,6 +451,7 @@ class QPServo:
         #: The joint reference term (see :meth:`set_joint_reference`): off until set.
         self._q_ref = np.zeros(N)
         self._w_ref = 0.0
+        self._fade_px = 0.0
 
         self._build(N, c)
         self.build_time = time.perf_counter() - t0
@@ -645,7 +646,7 @@ class QPServo:
                 raise InputError(f"gradient_error must be >= 0, got {r.min()!r}")
         return self.step_unchecked(q, s, s_goal, J, s_obs, J_obs, r)
 
-    def set_joint_reference(self, q_ref: Any, weight: float) -> None:
+    def set_joint_reference(self, q_ref: Any, weight: float, fade_px: float = 0.0) -> None:
         """Add ``w_r ||dq + lam (q - q_ref)||^2`` to every following step's objective.
 
         A secondary task in joint space: alone it would move the joints toward ``q_ref`` at
@@ -655,8 +656,14 @@ class QPServo:
         where the plan's checks were made. ``weight`` in px^2/rad^2 (the image term's units:
         an estimated Jacobian of a few hundred px/rad has ``J^T J`` of order 1e4-1e5, so a
         weight of 1e3 leaves well-determined directions to the image); 0 turns it off.
+
+        ``fade_px > 0``: near the goal image the term gives way to the image alone, so that
+        a reference that is only an estimate of the goal's joints cannot hold the image
+        error above the tolerance: ``w_r = weight`` while the RMS image error is at least
+        ``fade_px``, falling linearly to 0 at ``fade_px / 4``.
         """
         w = float(check_positive(weight, "weight", allow_zero=True))
+        self._fade_px = float(check_positive(fade_px, "fade_px", allow_zero=True))
         if w == 0.0:
             self._w_ref = 0.0
             return
@@ -728,13 +735,17 @@ class QPServo:
         self._ubx[:N] = ub
 
         e = s - s_goal
+        w_ref = self._w_ref
+        if w_ref and self._fade_px > 0.0:
+            rms = float(np.sqrt(np.mean(e * e)))
+            w_ref *= min(1.0, max(0.0, (rms - 0.25 * self._fade_px) / (0.75 * self._fade_px)))
         H = self._H
         H[:N, :N] = 2.0 * (J.T @ J)
-        H[self._diag, self._diag] += 2.0 * (st.mu + self._w_center + self._w_ref)
+        H[self._diag, self._diag] += 2.0 * (st.mu + self._w_center + w_ref)
         g = self._g
         g[:N] = 2.0 * st.lam * (J.T @ e) + 2.0 * self._w_center * (q - self._q_mid)
-        if self._w_ref:
-            g[:N] += 2.0 * self._w_ref * st.lam * (q - self._q_ref)
+        if w_ref:
+            g[:N] += 2.0 * w_ref * st.lam * (q - self._q_ref)
         A = self._A
         A[:c, :N] = G_all
 
@@ -789,8 +800,8 @@ class QPServo:
             r @ r
             + st.mu * dq @ dq
             + d_center @ (self._w_center * d_center)
-            + (self._w_ref * float(np.sum((dq + st.lam * (q - self._q_ref)) ** 2))
-               if self._w_ref else 0.0)
+            + (w_ref * float(np.sum((dq + st.lam * (q - self._q_ref)) ** 2))
+               if w_ref else 0.0)
             + (st.mu * dq @ dq if self._n_a else 0.0)
             + st.slack_weight * (slack.sum() + 0.5 * slack @ slack)
         )

@@ -157,8 +157,14 @@ class ReplanSettings:
         Weight (px^2/rad^2) of the QP's joint reference term
         (:meth:`~uvsopt.control.qp.QPServo.set_joint_reference`): the servo toward a
         waypoint's image is also pulled toward that waypoint's joints, so that the arm stays
-        where the plan was checked against the new obstacle; 0: the image alone. Not in the
-        final servo (the goal image alone decides there: the goal joints are an estimate).
+        where the plan was checked against the new obstacle; 0: the image alone. In the
+        final servo the pull is toward the goal's joints, fading out near the goal image
+        (``final_fade_px``).
+    final_fade_px : float
+        In the final servo the joint reference's weight is full while the RMS image error is
+        at least this, and falls to 0 at a quarter of it
+        (:meth:`~uvsopt.control.qp.QPServo.set_joint_reference`'s ``fade_px``); 0: off in
+        the final servo.
     structure_samples : int
         Memory samples near the joints whose images fix the known points' projective
         structure (the projective model).
@@ -193,10 +199,12 @@ class ReplanSettings:
     camera_field: bool = False
     structure_samples: int = 40
     joint_weight: float = 0.0
+    final_fade_px: float = 20.0
     wait_steps: int = 0
 
     def __post_init__(self) -> None:
         check_positive(self.joint_weight, "joint_weight", allow_zero=True)
+        check_positive(self.final_fade_px, "final_fade_px", allow_zero=True)
         check_positive(self.wait_steps, "wait_steps", integer=True, allow_zero=True)
         check_positive(self.structure_samples, "structure_samples", integer=True)
         if self.structure_samples < 3:
@@ -740,11 +748,15 @@ def follow_replanning(
             loop = dataclasses.replace(follow.final, max_steps=max(final_budget, 1))
         else:
             loop = seg_settings
-        # The pull toward the waypoint's joints, not in the final servo: there the goal image
-        # alone decides (the goal joints are an estimate; a pull toward them holds the image
-        # error above the tolerance).
-        servo.set_joint_reference(None if final else current.q[waypoints[w_index]],
-                                  0.0 if final else settings.joint_weight)
+        # The pull toward the waypoint's joints; in the final servo toward the goal's, fading
+        # out near the goal image, where the image alone decides (the goal joints are an
+        # estimate: a full pull toward them held the image error above the tolerance).
+        if final:
+            on = q_goal is not None and settings.final_fade_px > 0
+            servo.set_joint_reference(q_goal if on else None, settings.joint_weight if on
+                                      else 0.0, fade_px=settings.final_fade_px)
+        else:
+            servo.set_joint_reference(current.q[waypoints[w_index]], settings.joint_weight)
         res = run_servo(clock, camera, target, source, law, loop, q_limits=problem.limits,
                         supervisor=monitor)
         segments.append(res)
