@@ -35,6 +35,16 @@ def structure(Y):
     return X, centre, scale
 
 
+def explore(model):
+    """The exploratory motion from q = 0 with exact readings; the last joints and step + 1."""
+    q, t = np.zeros(3), 0
+    for dq in [np.zeros(3), *exploration_motions(3, 0.01)]:
+        q = q + dq
+        model.observe(t, q, image(q, NEW).ravel(), known=image(q, KNOWN).ravel())
+        t += 1
+    return q, t
+
+
 def field_error(field, X, centre, scale, q_c, Q):
     cam = field.local(q_c)
     assert cam is not None
@@ -134,11 +144,7 @@ def test_the_field_model_predicts_a_new_obstacle_exactly_far_from_its_readings()
     st = ObstacleModelSettings(delta=0.01, velocity=False)
     model = FieldObstacleModel(3, 4, known_batch, views, Q, Y, st,
                                CameraFieldSettings(k=600))
-    q, t = np.zeros(3), 0
-    for dq in [np.zeros(3), *exploration_motions(3, 0.01)]:
-        q = q + dq
-        model.observe(t, q, image(q, NEW).ravel(), known=image(q, KNOWN).ravel())
-        t += 1
+    q, t = explore(model)
     assert model.ready and model.camera is not None
     assert isinstance(model, ProjectiveObstacleModel)
     rng = np.random.default_rng(4)
@@ -165,11 +171,7 @@ def test_beyond_its_support_the_field_model_takes_a_camera_fitted_near_the_state
 
     st = ObstacleModelSettings(delta=0.01, velocity=False, trust_radius=0.5)
     model = FieldObstacleModel(3, 4, known_batch, views, Q, Y, st, CameraFieldSettings(k=300))
-    q, t = np.zeros(3), 0
-    for dq in [np.zeros(3), *exploration_motions(3, 0.01)]:
-        q = q + dq
-        model.observe(t, q, image(q, NEW).ravel(), known=image(q, KNOWN).ravel())
-        t += 1
+    q, t = explore(model)
     assert model.ready and model.camera is not None
     far = np.array([[0.17, 0.17, 0.17], [-0.17, 0.17, -0.17], [0.17, -0.17, 0.15]])
     assert (np.linalg.norm(far - model.camera.q_c, axis=1) > model.camera.radius).all()
