@@ -1,6 +1,7 @@
 """Trace one re-planning run against the simulator's truth: where it went and why it stopped.
 
     python benchmarks/replan_trace.py SCENARIO SEED [--set key=value ...] [--rows 25] [--log]
+        [--profile 30]
 
 Runs the method only (``experiment.baseline=false``) and prints, at about ``--rows`` steps:
 each obstacle's true occlusion margin (px; the obstacles with a memory first, then the new
@@ -9,14 +10,17 @@ to the goal joints, and how far the joints are from the plan being followed (the
 planned joints, and the joints of the planned image nearest the image seen). Then every
 re-plan (step, status, method, seconds, why) and the steps with a true margin below the
 judge's bound. ``--log`` also prints the follower's log of each re-plan (its search time and
-UVSBiRRT iterations). A diagnostic (sim side), not a result.
+UVSBiRRT iterations); ``--profile N`` runs it under cProfile and prints the N entries with the
+most cumulative time. A diagnostic (sim side), not a result.
 """
 
 from __future__ import annotations
 
 import argparse
 import bisect
+import cProfile
 import logging
+import pstats
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -35,6 +39,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--rows", type=int, default=25)
     p.add_argument("--log", action="store_true")
+    p.add_argument("--profile", type=int, default=0)
     args = p.parse_args()
     if args.log:
         logging.basicConfig(level=logging.WARNING, format="%(message)s")
@@ -50,8 +55,14 @@ def main() -> None:
         return judge(world, cfg, res, system, q_goal)
 
     runner.outcome_metrics = keep  # type: ignore[assignment]
+    profile = cProfile.Profile() if args.profile > 0 else None
     with tempfile.TemporaryDirectory() as tmp:
+        if profile is not None:
+            profile.enable()
         m = runner.run(cfg, seed=args.seed, out_dir=Path(tmp), figures=False)
+        if profile is not None:
+            profile.disable()
+            pstats.Stats(profile).sort_stats("cumulative").print_stats(args.profile)
     print({k: m.get(k) for k in ("success", "status", "stop_reason", "placed_clearance_px",
                                  "replans", "steps")})
     system, world, res, q_goal = kept["system"], kept["world"], kept["res"], kept["q_goal"]
