@@ -25,6 +25,7 @@ import numpy as np
 import uvsopt.planning.replan as replan_module
 import uvsopt.runners.replanning as runner
 from uvsopt.planning.obstacle_model import ObstacleModel
+from uvsopt.errors import ScenarioError
 from uvsopt.run import jsonable
 from uvsopt.scenario import load_scenario
 from uvsopt.sweep import one_blas_thread
@@ -75,8 +76,6 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args()
-    if args.scenario and not args.scenario.startswith("replan") and "moving" not in args.scenario:
-        raise SystemExit(f"a re-planning scenario is needed, got {args.scenario!r}")
     if args.trust != np.inf and args.trust <= 0:
         raise SystemExit(f"--trust must be > 0, got {args.trust}")
     _TRUST[0] = args.trust
@@ -88,7 +87,10 @@ def main() -> None:
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         cfg = load_scenario(args.scenario, overrides)
         with tempfile.TemporaryDirectory() as tmp, one_blas_thread():
-            m = runner.run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
+            try:
+                m = runner.run(cfg, seed=seed, out_dir=Path(tmp), figures=False)
+            except ScenarioError as err:
+                raise SystemExit(f"{args.scenario}: {err}") from None
         per_seed[seed] = m
         print(f"seed {seed}: {m['status']} success={m['success']} replans={m['replans']}",
               flush=True)
