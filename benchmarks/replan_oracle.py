@@ -24,8 +24,8 @@ import numpy as np
 
 import uvsopt.planning.replan as replan_module
 import uvsopt.runners.replanning as runner
-from uvsopt.planning.obstacle_model import ObstacleModel
 from uvsopt.errors import ScenarioError
+from uvsopt.planning.obstacle_model import ObstacleModel
 from uvsopt.run import jsonable
 from uvsopt.scenario import load_scenario
 from uvsopt.sweep import one_blas_thread
