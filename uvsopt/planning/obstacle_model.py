@@ -35,7 +35,7 @@ from uvsopt.constraints import signed_distance_unchecked, signed_distances_batch
 from uvsopt.errors import InputError
 
 __all__ = ["ObstacleModel", "ObstacleModelSettings", "exploration_motions", "hull_distances_batch",
-           "swept_polygon"]
+           "keep_distances", "swept_polygon"]
 
 Array = NDArray[np.float64]
 
@@ -164,6 +164,24 @@ def hull_distances_batch(pts: Array, cloud: Array) -> tuple[Array, NDArray[np.bo
     side = E[:, None, :, 0] * w[..., 1] - E[:, None, :, 1] * w[..., 0]
     inside = np.where(edge[:, None], side > 0.0, True).all(axis=2)
     return np.where(inside, -r, r), proper
+
+
+def keep_distances(pts: Array, poly: Array, zeta: Array,
+                   moved: Array | None = None) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Whether each of ``B`` point sets keeps its safety distance from its polygon.
+
+    ``pts`` (B, m, 2) image points (a NaN row counts as kept), ``poly`` (B, V, 2) polygons,
+    ``zeta`` (B,) px. With ``moved`` (B, V', 2), each polygon's swept image, the convex hull of
+    it and ``moved`` (:func:`hull_distances_batch`), is what must be kept from. Returns the
+    verdicts (B,) and whether each swept image has an interior (all True without ``moved``;
+    where False, the verdict is not to be used).
+    """
+    if moved is None:
+        d = signed_distances_batch(pts, poly)
+        proper = np.ones(len(pts), dtype=bool)
+    else:
+        d, proper = hull_distances_batch(pts, np.concatenate([poly, moved], axis=1))
+    return np.where(np.isnan(d), True, d >= zeta[:, None]).all(axis=1), proper
 
 
 class ObstacleModel:
@@ -415,15 +433,10 @@ class ObstacleModel:
         V = self.n_vertices
         # Each polygon as predict_at computes it (the same products, bit for bit).
         poly = np.array([self.a + self.J @ dq[b] for b in inside]).reshape(-1, V, 2)
-        pts = s_target[inside].reshape(inside.size, -1, 2)
-        if not self.sweeps:
-            d = signed_distances_batch(pts, poly)
-            out[inside] = np.where(np.isnan(d), True, d >= z[inside, None]).all(axis=1)
-            return out
-        moved = poly + self.settings.horizon_steps * self.velocity.reshape(1, V, 2)
-        d, proper = hull_distances_batch(pts, np.concatenate([poly, moved], axis=1))
-        ok = np.where(np.isnan(d), True, d >= z[inside, None]).all(axis=1)
-        out[inside] = ok
+        moved = (poly + self.settings.horizon_steps * self.velocity.reshape(1, V, 2)
+                 if self.sweeps else None)
+        out[inside], proper = keep_distances(s_target[inside].reshape(inside.size, -1, 2),
+                                             poly, z[inside], moved)
         for k in np.flatnonzero(~proper):
             b = int(inside[k])
             out[b] = self.free(q[b], s_target[b], float(z[b]))

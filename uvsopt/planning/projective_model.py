@@ -48,7 +48,7 @@ from uvsopt.planning.camera_field import (
 from uvsopt.planning.obstacle_model import (
     ObstacleModel,
     ObstacleModelSettings,
-    hull_distances_batch,
+    keep_distances,
     swept_polygon,
 )
 from uvsopt.planning.predictor import FeaturePredictor
@@ -423,20 +423,17 @@ class ProjectiveObstacleModel(ObstacleModel):
         poly = self._predict_batch(q[inside], self.t_ref)                  # (b, V, 2)
         have = np.isfinite(poly).all(axis=(1, 2))
         swept = np.zeros(inside.size, dtype=bool)
+        later: Array | None = None
         if self._moving():
             later = self._predict_batch(q[inside], self.t_ref + self.settings.horizon_steps)
             swept = have & np.isfinite(later).all(axis=(1, 2))
-        still = have & ~swept
-        if still.any():
-            rows = inside[still]
-            d = signed_distances_batch(s_target[rows].reshape(rows.size, -1, 2), poly[still])
-            out[rows] = np.where(np.isnan(d), True, d >= z[rows, None]).all(axis=1)
-        if swept.any():
-            rows = inside[swept]
-            d, proper = hull_distances_batch(
-                s_target[rows].reshape(rows.size, -1, 2),
-                np.concatenate([poly[swept], later[swept]], axis=1))
-            out[rows] = np.where(np.isnan(d), True, d >= z[rows, None]).all(axis=1)
+        for these, moved in ((have & ~swept, None), (swept, later)):
+            if not these.any():
+                continue
+            rows = inside[these]
+            out[rows], proper = keep_distances(
+                s_target[rows].reshape(rows.size, -1, 2), poly[these], z[rows],
+                None if moved is None else moved[these])
             for k in np.flatnonzero(~proper):
                 b = int(rows[k])
                 out[b] = self.free(q[b], s_target[b], float(z[b]))
