@@ -21,7 +21,9 @@ both judged by ground truth. The summary, per follower:
   ``replans_by_method``: re-plans by what found the plan (or tried last: ``detour``, the
   local detour; ``repair``, a UVSBiRRT detour; ``full``, UVSBiRRT to the goal);
   ``median_delay_steps``: median steps from the detection of the
-  obstacle (all vertices tracked) to the first new plan.
+  obstacle (all vertices tracked) to the first new plan;
+- ``placed_infeasible``: seeds whose placed obstacle passed no ground-truth test of a safe way
+  to the goal (``experiment.placement_oracle_s``; such a run has no way to reach the goal).
 """
 
 from __future__ import annotations
@@ -81,6 +83,7 @@ def summary(ms: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "replans_by_method": {k: methods.count(k) for k in sorted(set(methods))},
         "median_delay_steps": _median([m.get("detection_to_new_plan_steps") for m in ms]),
         "median_exploration_steps": _median([m.get("exploration_steps") for m in ms]),
+        "placed_infeasible": sum(m.get("placed_feasible") is False for m in ms),
     }
 
 

@@ -8,6 +8,8 @@ margins after it appeared are counted from the system's ground truth.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,52 @@ def test_replan_obstacle_appears_quick_with_the_projective_model(tmp_path):
     # The same exploration, then a first estimate (the structure fixed from the memory).
     assert m["exploration_steps"] == 8 and 20 < m["model_ready_step"] <= 28
     assert m["replan_status"] in REPLAN_STATUSES and m["replans"] <= 1
+
+
+def _placement_inputs():
+    from uvsopt.runners.replanning import changing_world, start_rotation
+
+    cfg = load_scenario("replan_obstacle_appears")
+    full, q0, _, world, dyn_idx = changing_world(cfg)
+    q_goal = np.asarray(cfg["task"]["goal"], float)
+    plan_q = q0 + np.linspace(0.0, 1.0, 40)[:, None] * (q_goal - q0)
+    return (world, full.scene.obstacles[dyn_idx[0]], 0.25, plan_q, 0.5, q0, q_goal,
+            start_rotation(cfg, world))
+
+
+def test_placement_with_a_feasibility_test_takes_the_first_candidate_that_passes():
+    from uvsopt.runners.replanning import place_on_plan
+
+    # 15 px: this straight joint path leaves about 20 px at best.
+    args = _placement_inputs()
+    place = functools.partial(place_on_plan, clearance_px=15.0)
+    plain, info = place(*args)
+    assert info["placed_feasible"] is None and info["placement_checks"] == 0
+    # A test that passes everything keeps the placement made without one.
+    same, info_ok = place(*args, feasible=lambda o: True)
+    assert np.array_equal(same.polygon, plain.polygon)
+    assert info_ok["placed_feasible"] is True and info_ok["placement_checks"] == 1
+    # Refusing the first candidate: the next one tried is kept, and it is elsewhere.
+    seen = []
+
+    def second(o):
+        seen.append(o.polygon.copy())
+        return len(seen) >= 2
+
+    other, info2 = place(*args, feasible=second)
+    assert info2["placed_feasible"] is True and info2["placement_checks"] == 2
+    assert np.array_equal(seen[0], plain.polygon) and np.array_equal(other.polygon, seen[1])
+    assert not np.allclose(other.polygon, plain.polygon)
+    assert info2["placed_clearance_px"] >= 15.0
+    # Refusing every candidate: at most max_checks tested, the untested choice kept.
+    calls = []
+    kept, info3 = place(*args, feasible=lambda o: calls.append(1) is None and False,
+                                max_checks=3)
+    assert len(calls) == 3 == info3["placement_checks"] and info3["placed_feasible"] is False
+    assert np.array_equal(kept.polygon, plain.polygon)
+
+
+def test_placement_oracle_key_is_checked():
+    cfg = load_scenario("replan_obstacle_appears", {"experiment.placement_oracle_s": -1.0})
+    with pytest.raises(ScenarioError, match="placement_oracle_s"):
+        experiment_settings(cfg)

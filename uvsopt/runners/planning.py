@@ -182,7 +182,7 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
             continue
         if not exp["solvable_goals"]:
             return q_goal, refused
-        check = _rrtconnect(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
+        check = rrtconnect_in_box(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["solvable_time_limit"],
                             exp["oracle_resolution"], simplify=False,
                             seed=1000 + attempt)
@@ -286,15 +286,17 @@ def oracle_rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray,
     The oracle plans over the whole joint range, to the true goal joints, and its path is
     simplified afterwards (``simplify_time_s``, not part of ``planning_time_s``).
     """
-    return _rrtconnect(world, q_start, q_goal, world.robot.lower, world.robot.upper,
+    return rrtconnect_in_box(world, q_start, q_goal, world.robot.lower, world.robot.upper,
                        settings.zeta_fov, settings.zeta_vov, settings.joint_margin, time_limit,
                        resolution, simplify=True, seed=seed)
 
 
-def _rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, zeta_fov: float, zeta_vov: float, joint_margin: float,
-                time_limit: float, resolution: float, *, simplify: bool,
-                seed: int) -> dict[str, Any]:
+def rrtconnect_in_box(world: World, q_start: np.ndarray, q_goal: np.ndarray,
+                      lower: np.ndarray, upper: np.ndarray, zeta_fov: float, zeta_vov: float,
+                      joint_margin: float, time_limit: float, resolution: float, *,
+                      simplify: bool, seed: int) -> dict[str, Any]:
+    """OMPL's RRTConnect on ground truth (``true_validity``) inside the joint box
+    ``lower``-``upper``, for ``time_limit`` s; the path simplified with ``simplify``."""
     import ompl.base as ob
     import ompl.geometric as og
     import ompl.util as ou

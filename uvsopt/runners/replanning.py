@@ -23,6 +23,7 @@ cannot know it before): true occlusions, and steps whose true occlusion margin f
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,10 @@ DEFAULTS: dict[str, Any] = {
     # at its table's depth (its centre's z), choosing the point that leaves the current and
     # the goal images clearest; 0: where its table puts it.
     "place_on_plan": 0.0,
+    # With place_on_plan: seconds of a ground-truth RRTConnect (sim side) inside the explored
+    # box that a placement must pass, from the joints where it appears to the goal, keeping
+    # every margin; 0: not tested (the obstacle may then leave no way to the goal at all).
+    "placement_oracle_s": 0.0,
     # The QP's pull toward the joints of the waypoint it servoes to (px^2/rad^2; 0: off).
     "joint_weight": 0.0,
     # Steps the arm may hold while a moving obstacle passes over the goal (0: never wait).
@@ -102,6 +107,9 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     planning_keys = {k: v for k, v in exp.items() if k in planning_runner.DEFAULTS}
     planning_runner.experiment_settings(
         {**cfg, "experiment": {**planning_keys, "direct_variants": [], "baselines": []}})
+    if exp["placement_oracle_s"] < 0:
+        raise ScenarioError(f"experiment.placement_oracle_s must be >= 0, got "
+                            f"{exp['placement_oracle_s']!r}")
     for key in ("replan_time_limit", "repair_time_limit", "trust_radius", "explore_delta",
                 "check_resolution", "blocked_radius"):
         if not exp[key] > 0:
@@ -237,8 +245,9 @@ def after_view_metrics(system: ChangingSystem, bound_px: float) -> dict[str, Any
 
 def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarray,
                   fraction: float, q_start: np.ndarray, q_goal: np.ndarray,
-                  start_rotation: np.ndarray,
-                  clearance_px: float = 30.0) -> tuple[Obstacle, dict[str, Any]]:
+                  start_rotation: np.ndarray, clearance_px: float = 30.0,
+                  feasible: Callable[[Obstacle], bool] | None = None,
+                  max_checks: int = 8) -> tuple[Obstacle, dict[str, Any]]:
     """The obstacle moved onto the plan's line of sight (sim side; see ``place_on_plan``).
 
     Its polygon keeps its shape and its orientation relative to the camera; it is centred
@@ -250,10 +259,19 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     clearance reported: below ``zeta_vov`` the goal is truly blocked). The square is on the
     plan's way at any of these fractions; a goal within a few pixels of the safety distance is
     one no servo can reach keeping it.
+
+    With ``feasible`` (a ground-truth test of the placed obstacle: is there a safe way from
+    ``q_start`` to ``q_goal``?), a placement is taken only when it also passes that test: the
+    candidates that leave ``clearance_px`` are tried in the same order (at each fraction the
+    clearest first), at most ``max_checks`` of them; when none passes, the placement chosen as
+    without the test is kept. ``info`` says whether the kept one passed (``placed_feasible``:
+    None when not tested) and how many were tested (``placement_checks``).
     """
     seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
     best: tuple[float, Obstacle, int, float] | None = None
+    plain: tuple[float, Obstacle, int, float] | None = None
+    checks = 0
     # The fraction given, and nearby ones when no point leaves the start and goal clear.
     for f in (fraction, *(fraction + s * d for d in (0.1, 0.2, 0.3, 0.05, 0.15, 0.25, 0.35, 0.4)
                           for s in (-1.0, 1.0))):
@@ -261,6 +279,7 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
         T = world.camera_pose(plan_q[min(i, len(plan_q) - 1)])
         R_rel = T[:3, :3] @ start_rotation.T
         local = (obstacle.polygon - obstacle.polygon.mean(axis=0)) @ R_rel.T
+        here: list[tuple[float, Obstacle, int, float]] = []
         for p, X in enumerate(world.scene.target):
             ray = (X - T[:3, 3]) / np.linalg.norm(X - T[:3, 3])
             centre = T[:3, 3] + ray * depth / float(ray @ T[:3, 2])
@@ -269,13 +288,29 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
                       mount=world.mount, tracker=world.tracker)
             clear = min(w.ground_truth(q_start).occlusion_margin_px,
                         w.ground_truth(q_goal).occlusion_margin_px)
+            here.append((clear, placed, p, f))
             if best is None or clear > best[0]:
                 best = (clear, placed, p, f)
-        if best is not None and best[0] >= clearance_px:
-            break
+        if plain is None and best is not None and best[0] >= clearance_px:
+            plain = best   # the choice without the test
+        if feasible is None:
+            if plain is not None:
+                break
+            continue
+        for c in sorted(here, key=lambda c: -c[0]):
+            if c[0] < clearance_px or checks >= max_checks:
+                break
+            checks += 1
+            if feasible(c[1]):
+                return c[1], {"placed_on_point": c[2], "placed_clearance_px": float(c[0]),
+                              "placed_at_fraction": float(c[3]), "placed_feasible": True,
+                              "placement_checks": checks}
+    best = plain if plain is not None else best
     assert best is not None
     return best[1], {"placed_on_point": best[2], "placed_clearance_px": float(best[0]),
-                     "placed_at_fraction": float(best[3])}
+                     "placed_at_fraction": float(best[3]),
+                     "placed_feasible": None if feasible is None else False,
+                     "placement_checks": checks}
 
 
 def _follow(cfg: dict[str, Any], exp: dict[str, Any], world: Any, q0: np.ndarray,
@@ -374,9 +409,26 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         depth = float(table["center"][2]) if table["frame"] == "start_camera" else 0.3
         original, rot = dyn[0], start_rotation(cfg, world)
 
+        lo, hi = planning_runner.explored_box(cfg, world, q0)
+        cache: dict[bytes, tuple[Obstacle, dict[str, Any]]] = {}
+
         def placer(q_now: np.ndarray) -> Obstacle:
-            placed, info = place_on_plan(world, original, depth, first.q,
-                                         exp["place_on_plan"], q_now, q_goal, rot)
+            key = np.asarray(q_now, float).tobytes()
+            if key not in cache:
+                feasible = None
+                if exp["placement_oracle_s"] > 0:
+                    def feasible(o: Obstacle, q_now: np.ndarray = q_now) -> bool:
+                        w = World(world.robot, world.camera,
+                                  Scene(world.scene.target, (*world.scene.obstacles, o)),
+                                  mount=world.mount, tracker=world.tracker)
+                        return bool(planning_runner.rrtconnect_in_box(
+                            w, q_now, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
+                            ctl["joint_margin"], exp["placement_oracle_s"], 0.01,
+                            simplify=False, seed=seed)["solved"])
+                cache[key] = place_on_plan(world, original, depth, first.q,
+                                           exp["place_on_plan"], q_now, q_goal, rot,
+                                           feasible=feasible)
+            placed, info = cache[key]
             metrics.update(info)
             return placed
 
