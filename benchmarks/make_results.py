@@ -206,16 +206,16 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
              "--out", str(DATA / name)], name))
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
-    # its baseline on 20 fresh seeds each: the WAM scenario on 1120-1139, the moving square on
-    # 1100-1119, the UR5 on 1080-1099. Lower seeds were spent on earlier versions (WAM
-    # 1080-1119 and moving 1080-1099 on this round's first two versions of the final servo's
-    # joint reference, UR5 1060-1064 on the second; docs/results.md).
+    # its baseline on 20 fresh seeds each: the WAM scenario on 1140-1159, the moving square on
+    # 1120-1139, the UR5 on 1100-1119. Lower seeds were spent on earlier versions (the last
+    # ones, WAM 1120-1139, moving 1100-1119, UR5 1080-1099, in docs/generated/replan_spent/;
+    # docs/results.md).
     out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
                        str(first), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
                       f"{sc}.json")
-                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 120),
-                                          ("replan_obstacle_ur5", 20, FRESH + 80),
-                                          ("moving_obstacle", 20, FRESH + 100))]
+                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 140),
+                                          ("replan_obstacle_ur5", 20, FRESH + 100),
+                                          ("moving_obstacle", 20, FRESH + 120))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]

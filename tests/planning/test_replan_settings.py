@@ -17,6 +17,7 @@ from uvsopt.planning.replan import ReplanSettings
     ({"repair_time_limit": 0.0}, "repair_time_limit"),
     ({"joint_weight": -1.0}, "joint_weight"),
     ({"wait_steps": -1}, "wait_steps"),
+    ({"stall_replans": -1}, "stall_replans"),
 ])
 def test_bad_values_are_refused_by_name(kw, name):
     with pytest.raises(ValueError, match=name):

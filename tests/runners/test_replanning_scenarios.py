@@ -127,3 +127,17 @@ def test_placement_oracle_key_is_checked():
     cfg = load_scenario("replan_obstacle_appears", {"experiment.placement_oracle_s": -1.0})
     with pytest.raises(ScenarioError, match="placement_oracle_s"):
         experiment_settings(cfg)
+
+
+def test_stall_replans_are_their_own_budget(tmp_path):
+    # The monitor's re-plans off: every re-plan is one after a servo ended off the plan (the
+    # quick mode's 10-step segments end so), within its budget, and none without one.
+    over = {**QUICK, "experiment.max_replans": 0, "experiment.baseline": False,
+            "controller.max_steps": 80}
+    cfg = load_scenario("replan_obstacle_appears", {**over, "experiment.stall_replans": 2})
+    m = run(cfg, seed=0, out_dir=tmp_path, figures=False)
+    assert 1 <= m["replans"] <= 2
+    assert m["replan_triggers"] == ["stall"] * m["replans"]
+    cfg = load_scenario("replan_obstacle_appears", {**over, "experiment.stall_replans": 0})
+    m = run(cfg, seed=0, out_dir=tmp_path, figures=False)
+    assert m["replans"] == 0 and m["replan_triggers"] == []

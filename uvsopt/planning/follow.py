@@ -261,7 +261,7 @@ def intermediate_goals(s: Any, spacing_px: float) -> IntArray:
     --------
     >>> s = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [30.0, 0.0], [31.0, 0.0]])
     >>> intermediate_goals(s, 15.0).tolist()
-    [1, 2, 3, 4]
+    [1, 2, 4]
     >>> intermediate_goals(s, 25.0).tolist()
     [2, 4]
     """

@@ -106,7 +106,13 @@ class ReplanSettings:
     time_limit : float
         Seconds a re-plan may search.
     max_replans : int
-        Re-plans allowed in one run.
+        Re-plans allowed in one run (those the monitor triggers).
+    stall_replans : int
+        Re-plans allowed, besides ``max_replans``, where the servo toward a waypoint ends
+        without reaching it or the final servo ends ``"blocked"`` while a new obstacle is
+        modelled (the arm held off the plan by the margins: the plan is re-made from there,
+        with every reading since); 0: that servo's status stands (skipped waypoint, or the
+        run's status).
     retry_steps : int
         Steps after a failed (or any) re-plan before the next is tried.
     max_exploration_steps : int
@@ -178,6 +184,7 @@ class ReplanSettings:
     """
 
     replan: bool = True
+    stall_replans: int = 0
     use_velocity: bool = True
     model: ObstacleModelSettings = field(default_factory=ObstacleModelSettings)
     resolution: float = 0.02
@@ -219,6 +226,7 @@ class ReplanSettings:
         check_positive(self.repair_time_limit, "repair_time_limit")
         check_positive(self.time_limit, "time_limit")
         check_positive(self.max_replans, "max_replans", integer=True, allow_zero=True)
+        check_positive(self.stall_replans, "stall_replans", integer=True, allow_zero=True)
         check_positive(self.retry_steps, "retry_steps", integer=True, allow_zero=True)
         check_positive(self.warm_samples, "warm_samples", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
@@ -257,6 +265,9 @@ class ReplanEvent:
     method : str
         What found the plan (or tried last): ``"detour"`` (the local detour), ``"repair"``
         (a UVSBiRRT detour to a waypoint of the plan) or ``"full"`` (UVSBiRRT to the goal).
+    trigger : str
+        ``"monitor"`` (the rest of the plan predicted unsafe) or ``"stall"`` (a servo ended
+        off the plan, :attr:`ReplanSettings.stall_replans`).
     """
 
     step: int
@@ -267,6 +278,7 @@ class ReplanEvent:
     reason: str
     cpu_time: float = 0.0
     method: str = "full"
+    trigger: str = "monitor"
 
 
 @dataclass(frozen=True)
@@ -735,6 +747,7 @@ def follow_replanning(
     events: list[ReplanEvent] = []
     skipped = 0
     waited = 0
+    stalls = 0
     status = reason = ""
     current = the_plan
     waypoints = _waypoints(current, follow.spacing_px)
@@ -764,7 +777,18 @@ def follow_replanning(
             goals.append(target)
         if final:
             final_budget -= res.steps
-        if res.status == "interrupted":
+        stalled = (settings.replan and stalls < settings.stall_replans
+                   and any(m.ready for m in models)
+                   and ((final and res.status == "blocked")
+                        or (not final and res.status == "max_steps")))
+        if stalled:
+            stalls += 1
+            f.pending = "replan"
+            # The whole way to the goal: the monitor's rejoin points belong to a state the
+            # arm has left.
+            f.repair_goal, f.rejoin = None, []
+            res = dataclasses.replace(res, reason=f"stalled off the plan: {res.reason}")
+        if res.status == "interrupted" or stalled:
             action, f.pending = f.pending, None
             if action == "explore":
                 f.explore(source)
@@ -807,11 +831,12 @@ def follow_replanning(
             method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
             if settings.reuse_goal_tree and method == "full" and len(new.trees) == 2:
                 f.goal_tree = new.trees[1]
-            f.replans += 1
+            f.replans += 0 if stalled else 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
                            default=clock.steps)
             events.append(ReplanEvent(clock.steps, detected, new.status, dt,
-                                      clock.steps - detected, res.reason, cpu, method))
+                                      clock.steps - detected, res.reason, cpu, method,
+                                      "stall" if stalled else "monitor"))
             logger.info("re-plan at step %d: %s by %s (%.3f s, CPU %.3f s; search %.3f s, "
                         "shortcut %.3f s, %d iterations): %s", clock.steps, new.status, method,
                         dt, cpu, new.search_time, new.shortcut_time, new.iterations, res.reason)
@@ -820,6 +845,9 @@ def follow_replanning(
                 plans.append(new)
                 waypoints = _waypoints(current, follow.spacing_px)
                 w_index = 0
+            elif stalled and not final:
+                skipped += 1
+                w_index += 1
             continue
         if res.status in ("lost_features", "infeasible"):
             status, reason = res.status, f"while following: {res.reason}"

@@ -68,6 +68,9 @@ DEFAULTS: dict[str, Any] = {
     # A re-plan to the goal starts from the last one's goal tree (what is still valid).
     "reuse_goal_tree": False,
     "max_replans": 12,
+    # Re-plans besides those, where a servo ends off the plan (a waypoint not reached, or the
+    # final servo blocked) while a new obstacle is modelled (0: none).
+    "stall_replans": 0,
     "retry_steps": 15,
     "trust_radius": 0.2,
     "horizon_steps": 30,
@@ -159,7 +162,8 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
     return ReplanSettings(
         replan=replan, use_velocity=velocity, model=model, resolution=exp["check_resolution"],
         time_limit=exp["replan_time_limit"], repair_time_limit=exp["repair_time_limit"],
-        max_replans=exp["max_replans"], local_radius=exp["local_radius"],
+        max_replans=exp["max_replans"], stall_replans=int(exp["stall_replans"]),
+        local_radius=exp["local_radius"],
         repair_radius=exp["repair_radius"], reuse_goal_tree=exp["reuse_goal_tree"],
         blocked_radius=exp["blocked_radius"],
         projective=exp["obstacle_model"] in ("projective", "camera_field"),
@@ -363,6 +367,7 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
         "replan_cpu_time_s": cpu,
         "replan_cpu_time_median_s": float(np.median(cpu)) if cpu else None,
         "replan_methods": [e.method for e in res.events],
+        "replan_triggers": [e.trigger for e in res.events],
         "detected_step": res.detected_steps[0] if res.detected_steps else None,
         "model_ready_step": res.ready_steps[0] if res.ready_steps else None,
         "detection_to_new_plan_steps": (solved[0].delay_steps if solved else None),
