@@ -215,7 +215,7 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                       f"{sc}.json")
                      for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 140),
                                           ("replan_obstacle_ur5", 20, FRESH + 100),
-                                          ("moving_obstacle", 20, FRESH + 120))]
+                                          ("moving_obstacle", 20, FRESH + 140))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]

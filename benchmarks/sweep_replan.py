@@ -83,7 +83,8 @@ def summary(ms: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "replans_by_method": {k: methods.count(k) for k in sorted(set(methods))},
         "median_delay_steps": _median([m.get("detection_to_new_plan_steps") for m in ms]),
         "median_exploration_steps": _median([m.get("exploration_steps") for m in ms]),
-        "placed_infeasible": sum(m.get("placed_feasible") is False for m in ms),
+        "placed_infeasible": sum(m.get("placed_feasible") is False
+                                 and (m.get("placement_checks") or 0) > 0 for m in ms),
     }
 
 

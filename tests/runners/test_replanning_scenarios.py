@@ -121,6 +121,13 @@ def test_placement_with_a_feasibility_test_takes_the_first_candidate_that_passes
                                 max_checks=3)
     assert len(calls) == 3 == info3["placement_checks"] and info3["placed_feasible"] is False
     assert np.array_equal(kept.polygon, plain.polygon)
+    # No candidate leaves the clearance: the placement kept is the one tested.
+    tested = []
+    far, info4 = place_on_plan(*args, clearance_px=1e3,
+                               feasible=lambda o: tested.append(o.polygon.copy()) is None)
+    assert info4["placement_checks"] == 1 and info4["placed_feasible"] is True
+    assert len(tested) == 1 and np.array_equal(tested[0], far.polygon)
+    assert info4["placed_clearance_px"] < 1e3
 
 
 def test_placement_oracle_key_is_checked():

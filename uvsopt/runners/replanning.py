@@ -268,8 +268,9 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     ``q_start`` to ``q_goal``?), a placement is taken only when it also passes that test: the
     candidates that leave ``clearance_px`` are tried in the same order (at each fraction the
     clearest first), at most ``max_checks`` of them; when none passes, the placement chosen as
-    without the test is kept. ``info`` says whether the kept one passed (``placed_feasible``:
-    None when not tested) and how many were tested (``placement_checks``).
+    without the test is kept (and tested, when no candidate left the clearance). ``info`` says
+    whether the kept one passed (``placed_feasible``: None without a test) and how many were
+    tested (``placement_checks``).
     """
     seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
@@ -311,9 +312,14 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
                               "placement_checks": checks}
     best = plain if plain is not None else best
     assert best is not None
+    verdict = None
+    if feasible is not None and checks == 0:
+        # No candidate left the clearance: the one kept is tested, so that its verdict is known.
+        checks, verdict = 1, bool(feasible(best[1]))
+    elif feasible is not None:
+        verdict = False
     return best[1], {"placed_on_point": best[2], "placed_clearance_px": float(best[0]),
-                     "placed_at_fraction": float(best[3]),
-                     "placed_feasible": None if feasible is None else False,
+                     "placed_at_fraction": float(best[3]), "placed_feasible": verdict,
                      "placement_checks": checks}
 
 
