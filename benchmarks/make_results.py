@@ -207,8 +207,8 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
     # its baseline on 20 fresh seeds each: the WAM scenario on 1140-1159, the moving square on
-    # 1120-1139, the UR5 on 1100-1119. Lower seeds were spent on earlier versions (the last
-    # ones, WAM 1120-1139, moving 1100-1119, UR5 1080-1099, in docs/generated/replan_spent/;
+    # 1140-1159 (1120-1139 spent on this round's first version of it), the UR5 on 1100-1119.
+    # Lower seeds were spent on earlier versions (docs/generated/replan_spent/,
     # docs/results.md).
     out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
                        str(first), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],

@@ -131,7 +131,7 @@ def test_refused_goals_are_counted_per_filter(monkeypatch):
         asked.append(seed)
         return {"solved": len(asked) > 2}
 
-    monkeypatch.setattr(planning, "_rrtconnect", oracle)
+    monkeypatch.setattr(planning, "rrtconnect_in_box", oracle)
     cfg = load_scenario("planning_wam4")
     world, q0 = build_world(cfg)
     for solvable, oracle_refusals, kept in ((False, 0, 1), (True, 2, 3)):

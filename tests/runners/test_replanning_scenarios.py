@@ -33,7 +33,10 @@ def test_replan_obstacle_appears_quick(tmp_path):
     # estimate needs the 2N = 8 exploratory steps (nothing else moved the arm meanwhile).
     assert m["detected_step"] == 20 and m["obstacle_in_view_step"] == 20
     assert m["exploration_steps"] == 8 and 20 < m["model_ready_step"] <= 28
-    assert m["replans"] <= 1 and len(m["replan_time_s"]) == m["replans"]
+    # One re-plan of the monitor's (the quick mode's budget), the scenario's stall re-plans.
+    triggers = m["replan_triggers"]
+    assert triggers.count("monitor") <= 1 and triggers.count("stall") <= 6
+    assert len(triggers) == m["replans"] == len(m["replan_time_s"])
     for key in ("occluded_steps_after_view", "occlusion_violation_steps_after_view",
                 "min_occlusion_margin_after_view_px"):
         assert key in m
@@ -77,7 +80,8 @@ def test_replan_obstacle_appears_quick_with_the_projective_model(tmp_path):
     assert m["planning_solved"]
     # The same exploration, then a first estimate (the structure fixed from the memory).
     assert m["exploration_steps"] == 8 and 20 < m["model_ready_step"] <= 28
-    assert m["replan_status"] in REPLAN_STATUSES and m["replans"] <= 1
+    assert m["replan_status"] in REPLAN_STATUSES
+    assert m["replan_triggers"].count("monitor") <= 1
 
 
 def _placement_inputs():

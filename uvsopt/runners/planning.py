@@ -183,9 +183,9 @@ def draw_goal(cfg: dict[str, Any], exp: dict[str, Any], world: World, q0: np.nda
         if not exp["solvable_goals"]:
             return q_goal, refused
         check = rrtconnect_in_box(world, q0, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
-                            ctl["joint_margin"], exp["solvable_time_limit"],
-                            exp["oracle_resolution"], simplify=False,
-                            seed=1000 + attempt)
+                                  ctl["joint_margin"], exp["solvable_time_limit"],
+                                  exp["oracle_resolution"], simplify=False,
+                                  seed=1000 + attempt)
         if check["solved"]:
             return q_goal, refused
         refused["refused_goals_oracle"] += 1
@@ -287,8 +287,8 @@ def oracle_rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray,
     simplified afterwards (``simplify_time_s``, not part of ``planning_time_s``).
     """
     return rrtconnect_in_box(world, q_start, q_goal, world.robot.lower, world.robot.upper,
-                       settings.zeta_fov, settings.zeta_vov, settings.joint_margin, time_limit,
-                       resolution, simplify=True, seed=seed)
+                             settings.zeta_fov, settings.zeta_vov, settings.joint_margin,
+                             time_limit, resolution, simplify=True, seed=seed)
 
 
 def rrtconnect_in_box(world: World, q_start: np.ndarray, q_goal: np.ndarray,

@@ -426,9 +426,9 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
         def placer(q_now: np.ndarray) -> Obstacle:
             key = np.asarray(q_now, float).tobytes()
             if key not in cache:
-                feasible = None
+                feasible: Callable[[Obstacle], bool] | None = None
                 if exp["placement_oracle_s"] > 0:
-                    def feasible(o: Obstacle, q_now: np.ndarray = q_now) -> bool:
+                    def way_to_goal(o: Obstacle, q_now: np.ndarray = q_now) -> bool:
                         w = World(world.robot, world.camera,
                                   Scene(world.scene.target, (*world.scene.obstacles, o)),
                                   mount=world.mount, tracker=world.tracker)
@@ -436,6 +436,8 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                             w, q_now, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["placement_oracle_s"], 0.01,
                             simplify=False, seed=seed)["solved"])
+
+                    feasible = way_to_goal
                 cache[key] = place_on_plan(world, original, depth, first.q,
                                            exp["place_on_plan"], q_now, q_goal, rot,
                                            feasible=feasible)
