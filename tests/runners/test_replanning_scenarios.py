@@ -20,6 +20,7 @@ from uvsopt.scenario import load_scenario
 
 QUICK = {"database.samples": 1500, "controller.max_steps": 40, "experiment.segment_steps": 10,
          "experiment.max_replans": 1, "experiment.replan_time_limit": 0.5,
+         "experiment.repair_time_limit": 0.2, "experiment.stall_replans": 1,
          "experiment.time_limit": 5.0}
 
 
@@ -33,9 +34,9 @@ def test_replan_obstacle_appears_quick(tmp_path):
     # estimate needs the 2N = 8 exploratory steps (nothing else moved the arm meanwhile).
     assert m["detected_step"] == 20 and m["obstacle_in_view_step"] == 20
     assert m["exploration_steps"] == 8 and 20 < m["model_ready_step"] <= 28
-    # One re-plan of the monitor's (the quick mode's budget), the scenario's stall re-plans.
+    # One re-plan of the monitor's and one after a stall (the quick mode's budgets).
     triggers = m["replan_triggers"]
-    assert triggers.count("monitor") <= 1 and triggers.count("stall") <= 6
+    assert triggers.count("monitor") <= 1 and triggers.count("stall") <= 1
     assert len(triggers) == m["replans"] == len(m["replan_time_s"])
     for key in ("occluded_steps_after_view", "occlusion_violation_steps_after_view",
                 "min_occlusion_margin_after_view_px"):
