@@ -831,7 +831,8 @@ def follow_replanning(
             method = {"detour": "detour", "repair": "repair"}.get(new.planner, "full")
             if settings.reuse_goal_tree and method == "full" and len(new.trees) == 2:
                 f.goal_tree = new.trees[1]
-            f.replans += 0 if stalled else 1
+            if not stalled:   # the stall re-plans have their own budget
+                f.replans += 1
             detected = min((m.seen_step for m in models if m.seen_step is not None),
                            default=clock.steps)
             events.append(ReplanEvent(clock.steps, detected, new.status, dt,
