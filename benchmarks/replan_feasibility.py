@@ -28,7 +28,6 @@ import uvsopt.runners.replanning as runner
 from uvsopt.errors import ScenarioError
 from uvsopt.run import jsonable
 from uvsopt.scenario import load_scenario
-from uvsopt.sim.scene import Scene
 from uvsopt.sim.world import World
 from uvsopt.sweep import one_blas_thread
 
@@ -58,12 +57,11 @@ def main() -> None:
 
     def place(world: Any, obstacle: Any, depth: float, plan_q: np.ndarray, fraction: float,
               q_start: np.ndarray, q_goal: np.ndarray, start_rotation: np.ndarray,
-              clearance_px: float = 30.0) -> Any:
+              **kwargs: Any) -> Any:
+        # The scenario's own placement (its feasibility test, if it sets one, included).
         placed, info = original(world, obstacle, depth, plan_q, fraction, q_start, q_goal,
-                                start_rotation, clearance_px)
-        full = World(world.robot, world.camera, Scene(world.scene.target,
-                                                      (*world.scene.obstacles, placed)),
-                     mount=world.mount, tracker=world.tracker)
+                                start_rotation, **kwargs)
+        full = world.with_obstacles((*world.scene.obstacles, placed))
         raise _Placed(full, np.asarray(q_start, float).copy(), np.asarray(q_goal, float), info)
 
     runner.place_on_plan = place  # type: ignore[assignment]

@@ -32,7 +32,6 @@ from uvsopt.runners.replanning import (
     start_rotation,
 )
 from uvsopt.scenario import load_scenario
-from uvsopt.sim.scene import Scene
 from uvsopt.sim.world import World
 
 
@@ -69,9 +68,7 @@ def run_seed(scenario: str, seed: int, time_limit: float) -> dict[str, Any]:
     placed, info = place_on_plan(world, dyn, depth, first.q, exp["place_on_plan"], q0, q_goal,
                                  start_rotation(cfg, world))
     out.update(info)
-    w = World(world.robot, world.camera,
-              Scene(world.scene.target, (*world.scene.obstacles, placed)),
-              mount=world.mount, tracker=world.tracker)
+    w = world.with_obstacles((*world.scene.obstacles, placed))
     lo, hi = target_db.q.min(axis=0), target_db.q.max(axis=0)
     bound = settings.zeta_vov - 3.0 * float(cfg["tracker"]["noise_px"])
     r = planning_runner.oracle_rrtconnect(world, q0, q_goal, settings, time_limit, 0.01,

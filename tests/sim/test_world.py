@@ -76,3 +76,16 @@ def test_simulated_system_clips_and_counts_limit_violations(world):
     sys.command(np.zeros(4))
     assert not sys.log[-1].commanded_outside_limits
     assert len(sys.log) == 3
+
+
+def test_with_obstacles_replaces_the_obstacles_only(world):
+    world, q = world
+    wall = Obstacle(np.array([[-1.0, -1.0, 0.3], [1.0, -1.0, 0.3], [1.0, 1.0, 0.3],
+                              [-1.0, 1.0, 0.3]]), (0, 1, 2, 3))
+    other = world.with_obstacles((wall,))
+    assert other.scene.obstacles == (wall,)
+    assert other.robot is world.robot and other.camera is world.camera
+    assert other.mount is world.mount and other.tracker is world.tracker
+    np.testing.assert_array_equal(other.true_features(q), world.true_features(q))
+    bare = world.with_obstacles(())
+    assert bare.scene.obstacles == () and bare.ground_truth(q).occlusion_margin_px == np.inf

@@ -42,7 +42,7 @@ from uvsopt.runners._settings import merge_experiment
 from uvsopt.runners.judge import judge_servo, save_trajectory
 from uvsopt.runners.variants import build_memory, qp_settings
 from uvsopt.sim.dynamic import ChangingSystem, ObstacleMotion, split_world
-from uvsopt.sim.scene import Obstacle, Scene
+from uvsopt.sim.scene import Obstacle
 from uvsopt.sim.setup import build_world, goal_image
 from uvsopt.sim.world import World
 
@@ -289,8 +289,7 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
             ray = (X - T[:3, 3]) / np.linalg.norm(X - T[:3, 3])
             centre = T[:3, 3] + ray * depth / float(ray @ T[:3, 2])
             placed = Obstacle(centre + local, obstacle.tracked, name=obstacle.name)
-            w = World(world.robot, world.camera, Scene(world.scene.target, (placed,)),
-                      mount=world.mount, tracker=world.tracker)
+            w = world.with_obstacles((placed,))
             clear = min(w.ground_truth(q_start).occlusion_margin_px,
                         w.ground_truth(q_goal).occlusion_margin_px)
             here.append((clear, placed, p, f))
@@ -429,9 +428,7 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                 feasible: Callable[[Obstacle], bool] | None = None
                 if exp["placement_oracle_s"] > 0:
                     def way_to_goal(o: Obstacle, q_now: np.ndarray = q_now) -> bool:
-                        w = World(world.robot, world.camera,
-                                  Scene(world.scene.target, (*world.scene.obstacles, o)),
-                                  mount=world.mount, tracker=world.tracker)
+                        w = world.with_obstacles((*world.scene.obstacles, o))
                         return bool(planning_runner.rrtconnect_in_box(
                             w, q_now, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["placement_oracle_s"], 0.01,

@@ -112,9 +112,7 @@ def split_world(world: World, motions: Sequence[ObstacleMotion]) -> tuple[World,
                          f"({len(world.scene.obstacles)}), got {len(motions)}")
     dynamic = [i for i, m in enumerate(motions) if m.dynamic]
     static = tuple(o for i, o in enumerate(world.scene.obstacles) if i not in dynamic)
-    out = World(world.robot, world.camera, Scene(world.scene.target, static),
-                mount=world.mount, tracker=world.tracker)
-    return out, dynamic
+    return world.with_obstacles(static), dynamic
 
 
 @dataclass

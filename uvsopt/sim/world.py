@@ -17,7 +17,7 @@ from uvsopt._validation import as_array, as_rng
 from uvsopt.constraints import polygon_signed_distance
 from uvsopt.sim.camera import CameraMount, PinholeCamera
 from uvsopt.sim.robot import Robot
-from uvsopt.sim.scene import Scene
+from uvsopt.sim.scene import Obstacle, Scene
 from uvsopt.sim.tracker import Tracker
 
 Array = NDArray[np.float64]
@@ -63,6 +63,12 @@ class World:
         self.mount = mount or CameraMount()
         self.tracker = tracker or Tracker()
         self._link_from_camera = self.mount.link_from_camera
+
+    def with_obstacles(self, obstacles: tuple[Obstacle, ...]) -> World:
+        """This world (robot, camera, target, mount, tracker) with ``obstacles`` instead of its
+        own."""
+        return World(self.robot, self.camera, Scene(self.scene.target, tuple(obstacles)),
+                     mount=self.mount, tracker=self.tracker)
 
     @property
     def n_joints(self) -> int:
