@@ -49,10 +49,9 @@ QUICK: dict[str, list[str]] = {
         "experiment.noise_free=false",
         "experiment.six_point=false",
     ],
-    # A few faults of each family (the campaign test runs them all).
+    # A few faults: a tracker, a timing and a frame fault (the campaign test runs them all).
     "fault_campaign": ["experiment.seeds=1", "experiment.quick=true",
-                       'experiment.faults=["none","dropout=0.3","burst=10","swap=10",'
-                       '"database=0.4","latency=2","joint_lag=0.05","frame_drop=0.2"]',
+                       'experiment.faults=["none","swap=10","joint_lag=0.05","frame_drop=0.2"]',
                        # the pixel runs: one image fault (the campaign test runs the others)
                        'experiment.quick_pixel_faults=["cover=30"]'],
     "planning": ["experiment.baselines=[]", "task.goal_frames=2"],

@@ -27,12 +27,20 @@ SHAPES: dict[str, Array] = {
 }
 
 
+def _cross(a: Array, b: Array) -> Array:
+    """The cross product of two 3-vectors (``np.cross``'s arithmetic, without its overhead:
+    the ground-truth checks call it millions of times)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _plane_basis(normal: Array) -> tuple[Array, Array]:
     n = normal / np.linalg.norm(normal)
     helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(helper, n)
+    e1 = _cross(helper, n)
     e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
+    return e1, _cross(n, e1)
 
 
 def planar_points(
@@ -133,7 +141,7 @@ class Scene:
 def segment_hits_polygon(origin: Array, ends: Array, polygon: Array) -> NDArray[np.bool_]:
     """Whether each segment origin -> ends[i] crosses the planar polygon (V, 3)."""
     p0 = polygon[0]
-    n = np.cross(polygon[1] - p0, polygon[2] - p0)
+    n = _cross(polygon[1] - p0, polygon[2] - p0)
     n /= np.linalg.norm(n)
     d = ends - origin
     denom = d @ n

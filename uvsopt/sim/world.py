@@ -23,6 +23,13 @@ from uvsopt.sim.tracker import Tracker
 Array = NDArray[np.float64]
 
 
+
+def _median(x: Array) -> float:
+    """``np.median`` of a short 1-D array, the same number, without its overhead."""
+    v = np.sort(x)
+    n = len(v)
+    return float(v[n // 2]) if n % 2 else float((v[n // 2 - 1] + v[n // 2]) / 2.0)
+
 @dataclass(frozen=True)
 class Reading:
     """One reading of the camera: target features and each obstacle's tracked features."""
@@ -129,15 +136,16 @@ class World:
         in_front = target_cam[:, 2] > 1e-6
         px = self.camera.project(target_cam)
         margin = np.inf
+        target_depth = _median(target_cam[:, 2])
         for obs in self.scene.obstacles:
             if len(obs.polygon) < 3:
                 continue
             poly_cam = (obs.polygon - C) @ R
             if np.any(poly_cam[:, 2] <= 1e-6) or not np.all(in_front):
                 continue
-            d = polygon_signed_distance(px, self.camera.project(poly_cam))[0]
             # An obstacle behind the target plane cannot hide it: only count closer ones.
-            if np.median(poly_cam[:, 2]) < np.median(target_cam[:, 2]):
+            if _median(poly_cam[:, 2]) < target_depth:
+                d = polygon_signed_distance(px, self.camera.project(poly_cam))[0]
                 margin = min(margin, float(np.min(d)))
         occluded = self.scene.occluded(C) & in_front
         return GroundTruth(
