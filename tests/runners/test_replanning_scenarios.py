@@ -133,12 +133,58 @@ def test_placement_with_a_feasibility_test_takes_the_first_candidate_that_passes
     assert info4["placement_checks"] == 1 and info4["placed_feasible"] is True
     assert len(tested) == 1 and np.array_equal(tested[0], far.polygon)
     assert info4["placed_clearance_px"] < 1e3
+    # ... and when it fails, the others are tried clearest first, down to min_clearance_px.
+    clears = []
+
+    def third(o):
+        w = args[0].with_obstacles((o,))
+        clears.append(min(w.ground_truth(args[5]).occlusion_margin_px,
+                          w.ground_truth(args[6]).occlusion_margin_px))
+        return len(clears) >= 3
+
+    near, info5 = place_on_plan(*args, clearance_px=1e3, min_clearance_px=5.0, feasible=third)
+    assert info5["placed_feasible"] is True and info5["placement_checks"] == 3
+    assert clears == sorted(clears, reverse=True) and min(clears) >= 5.0
+    assert info5["placed_clearance_px"] == pytest.approx(clears[-1])
+    # None leaves min_clearance_px: only the kept one is tested.
+    none, info6 = place_on_plan(*args, clearance_px=1e3, min_clearance_px=1e3,
+                                feasible=lambda o: False)
+    assert info6["placement_checks"] == 1 and info6["placed_feasible"] is False
+    assert np.array_equal(none.polygon, far.polygon)
 
 
 def test_placement_oracle_key_is_checked():
     cfg = load_scenario("replan_obstacle_appears", {"experiment.placement_oracle_s": -1.0})
     with pytest.raises(ScenarioError, match="placement_oracle_s"):
         experiment_settings(cfg)
+    cfg = load_scenario("replan_obstacle_appears", {"experiment.placement_oracle_checks": -1})
+    with pytest.raises(ScenarioError, match="placement_oracle_checks"):
+        experiment_settings(cfg)
+
+
+def test_the_ground_truth_search_ends_on_its_check_budget():
+    # Seed 3 finds the way in some hundreds of checks (1 s or so); a budget of 200 ends the
+    # search first, long before its 60 s, the same way twice; a budget above its need changes
+    # nothing.
+    from uvsopt.runners.planning import explored_box, rrtconnect_in_box
+    from uvsopt.runners.replanning import changing_world
+
+    cfg = load_scenario("replan_obstacle_appears")
+    full, q0, _, _, _ = changing_world(cfg)
+    lo, hi = explored_box(cfg, full, q0)
+    goal = np.asarray(cfg["task"]["goal"], float)
+
+    def search(checks):
+        return rrtconnect_in_box(full, q0, goal, lo, hi, 10.0, 14.0, 0.05, 60.0, 0.01,
+                                 simplify=False, seed=3, max_checks=checks)
+
+    free = search(0)
+    assert free["solved"] and free["validity_checks"] > 300
+    a, b = search(200), search(200)
+    assert not a["solved"] and a["planning_time_s"] < 30.0
+    assert 200 <= a["validity_checks"] < 260 and a["validity_checks"] == b["validity_checks"]
+    c = search(free["validity_checks"] + 1)
+    assert c["solved"] and c["validity_checks"] == free["validity_checks"]
 
 
 def test_stall_replans_are_their_own_budget(tmp_path):

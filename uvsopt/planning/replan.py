@@ -181,6 +181,11 @@ class ReplanSettings:
         The goal is declared blocked by a new obstacle only when the goal joints are within
         this (rad) of the current ones: farther, the local prediction cannot decide it (the
         re-plan fails instead, and is tried again as the arm comes nearer).
+    memory_box : float or None
+        The QP keeps the joints inside the box of the target memory's samples at the start
+        (their readings' joint range), widened by this (rad) on each side and cut to the joint
+        limits: beyond it the memory's estimates, and so every margin the QP keeps, are
+        extrapolated. None: the joint limits alone.
     """
 
     replan: bool = True
@@ -208,8 +213,11 @@ class ReplanSettings:
     joint_weight: float = 0.0
     final_fade_px: float = 20.0
     wait_steps: int = 0
+    memory_box: float | None = None
 
     def __post_init__(self) -> None:
+        if self.memory_box is not None:
+            check_positive(self.memory_box, "memory_box", allow_zero=True)
         check_positive(self.joint_weight, "joint_weight", allow_zero=True)
         check_positive(self.final_fade_px, "final_fade_px", allow_zero=True)
         check_positive(self.wait_steps, "wait_steps", integer=True, allow_zero=True)
@@ -319,6 +327,33 @@ class ReplanResult:
     def status(self) -> str:
         """The run's status: the follower's, or ``"blocked_by_new_obstacle"``."""
         return self.result.status
+
+
+def servo_box(problem: VisualMotorProblem, widen: float | None) -> tuple[Array, Array]:
+    """The joint box the follower's QP keeps: the target memory's samples' joint range widened
+    by ``widen`` (rad) and cut to the joint limits; ``None``: the joint limits.
+
+    Where the box is narrower than ``2 * joint_margin`` on a joint (a memory that hardly moved
+    it), that joint keeps its limits.
+
+    >>> import numpy as np
+    >>> from uvsopt.memory import VisualMotorDatabase
+    >>> db = VisualMotorDatabase(2, 2)
+    >>> _ = db.extend([[0.0, -0.5], [0.4, 0.5]], [[1.0, 2.0], [3.0, 4.0]])
+    >>> problem = VisualMotorProblem(db, [], [-1.0, -1.0], [1.0, 0.6], (640, 480))
+    >>> lo, hi = servo_box(problem, 0.2)
+    >>> lo.tolist(), hi.tolist()
+    ([-0.2, -0.7], [0.6000000000000001, 0.6])
+    """
+    lo, hi = problem.q_lower.copy(), problem.q_upper.copy()
+    if widen is None or len(problem.target_db) == 0:
+        return lo, hi
+    q = problem.target_db.q
+    box_lo = np.maximum(q.min(axis=0) - widen, lo)
+    box_hi = np.minimum(q.max(axis=0) + widen, hi)
+    wide = box_hi - box_lo > 2.0 * problem.joint_margin + 1e-9
+    lo[wide], hi[wide] = box_lo[wide], box_hi[wide]
+    return lo, hi
 
 
 def goal_clears_in(models: Sequence[ObstacleModel], q_goal: Array, s_goal: Array,
@@ -728,7 +763,8 @@ def follow_replanning(
     source = ReplanSource(inner, models, clock, use_velocity=settings.use_velocity)
     qp = dataclasses.replace(qp, zeta_fov=problem.zeta_fov, zeta_vov=problem.zeta_vov,
                              joint_margin=problem.joint_margin)
-    servo = QPServo(N, M, problem.q_lower, problem.q_upper, problem.image_size,
+    q_lo, q_hi = servo_box(problem, settings.memory_box)
+    servo = QPServo(N, M, q_lo, q_hi, problem.image_size,
                     obstacle_sizes=[*problem.obstacle_sizes, *new_obstacle_sizes], settings=qp)
     law = qp_law(servo)
     q_goal = None if the_plan.n_waypoints == 0 else the_plan.q[-1].copy()

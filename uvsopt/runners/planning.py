@@ -26,6 +26,7 @@ the controller's too, so planner and servo keep the same constraints.
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from pathlib import Path
@@ -294,9 +295,11 @@ def oracle_rrtconnect(world: World, q_start: np.ndarray, q_goal: np.ndarray,
 def rrtconnect_in_box(world: World, q_start: np.ndarray, q_goal: np.ndarray,
                       lower: np.ndarray, upper: np.ndarray, zeta_fov: float, zeta_vov: float,
                       joint_margin: float, time_limit: float, resolution: float, *,
-                      simplify: bool, seed: int) -> dict[str, Any]:
+                      simplify: bool, seed: int, max_checks: int = 0) -> dict[str, Any]:
     """OMPL's RRTConnect on ground truth (``true_validity``) inside the joint box
-    ``lower``-``upper``, for ``time_limit`` s; the path simplified with ``simplify``."""
+    ``lower``-``upper``, for ``time_limit`` s or, with ``max_checks > 0``, until it has made
+    that many validity checks if sooner (a bound the machine's load cannot move: with the
+    seed, the answer repeats); the path simplified with ``simplify``."""
     import ompl.base as ob
     import ompl.geometric as og
     import ompl.util as ou
@@ -323,8 +326,18 @@ def rrtconnect_in_box(world: World, q_start: np.ndarray, q_goal: np.ndarray,
     ss.setPlanner(og.RRTConnect(si))
     ss.setStartAndGoalStates(oa.new_state(si, q_start), oa.new_state(si, q_goal))
     t0, c0 = time.perf_counter(), time.process_time()
-    status = ss.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
+    ptc = ob.timedPlannerTerminationCondition(float(time_limit))
+    if max_checks > 0:
+        counted = ob.PlannerTerminationCondition(lambda: calls[0] >= max_checks)
+        ptc = ob.plannerOrTerminationCondition(ptc, counted)
+    status = ss.solve(ptc)
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    # Dropped here: a condition that wraps a Python callable otherwise outlives the
+    # interpreter's bindings, and nanobind reports it as leaked at exit.
+    del ptc
+    if max_checks > 0:
+        del counted
+        gc.collect()
     solved = bool(ss.haveExactSolutionPath())
     path = np.empty((0, N))
     simplify_time = 0.0

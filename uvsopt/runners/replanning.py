@@ -97,10 +97,16 @@ DEFAULTS: dict[str, Any] = {
     # box that a placement must pass, from the joints where it appears to the goal, keeping
     # every margin; 0: not tested (the obstacle may then leave no way to the goal at all).
     "placement_oracle_s": 0.0,
+    # With placement_oracle_s: the test also ends after this many validity checks (0: on its
+    # clock alone); a bound the machine's load cannot move, so the placement repeats.
+    "placement_oracle_checks": 0,
     # The QP's pull toward the joints of the waypoint it servoes to (px^2/rad^2; 0: off).
     "joint_weight": 0.0,
     # Steps the arm may hold while a moving obstacle passes over the goal (0: never wait).
     "wait_steps": 0,
+    # The QP keeps the joints inside the target memory's samples' joint range widened by this
+    # (rad), where its estimates hold (ReplanSettings.memory_box); negative: the joint limits.
+    "memory_box": -1.0,
 }
 
 
@@ -110,6 +116,9 @@ def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     planning_keys = {k: v for k, v in exp.items() if k in planning_runner.DEFAULTS}
     planning_runner.experiment_settings(
         {**cfg, "experiment": {**planning_keys, "direct_variants": [], "baselines": []}})
+    if exp["placement_oracle_checks"] < 0:
+        raise ScenarioError(f"experiment.placement_oracle_checks must be >= 0, got "
+                            f"{exp['placement_oracle_checks']!r}")
     if exp["placement_oracle_s"] < 0:
         raise ScenarioError(f"experiment.placement_oracle_s must be >= 0, got "
                             f"{exp['placement_oracle_s']!r}")
@@ -169,7 +178,8 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         projective=exp["obstacle_model"] in ("projective", "camera_field"),
         camera_field=exp["obstacle_model"] == "camera_field",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"],
-        joint_weight=float(exp["joint_weight"]), wait_steps=int(exp["wait_steps"]))
+        joint_weight=float(exp["joint_weight"]), wait_steps=int(exp["wait_steps"]),
+        memory_box=None if exp["memory_box"] < 0 else float(exp["memory_box"]))
 
 
 def changing_world(cfg: dict[str, Any]) -> tuple[World, np.ndarray, list[ObstacleMotion], World,
@@ -251,7 +261,8 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
                   fraction: float, q_start: np.ndarray, q_goal: np.ndarray,
                   start_rotation: np.ndarray, clearance_px: float = 30.0,
                   feasible: Callable[[Obstacle], bool] | None = None,
-                  max_checks: int = 8) -> tuple[Obstacle, dict[str, Any]]:
+                  max_checks: int = 8, min_clearance_px: float = 0.0
+                  ) -> tuple[Obstacle, dict[str, Any]]:
     """The obstacle moved onto the plan's line of sight (sim side; see ``place_on_plan``).
 
     Its polygon keeps its shape and its orientation relative to the camera; it is centred
@@ -267,16 +278,18 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     With ``feasible`` (a ground-truth test of the placed obstacle: is there a safe way from
     ``q_start`` to ``q_goal``?), a placement is taken only when it also passes that test: the
     candidates that leave ``clearance_px`` are tried in the same order (at each fraction the
-    clearest first), at most ``max_checks`` of them; when none passes, the placement chosen as
-    without the test is kept (and tested, when no candidate left the clearance). ``info`` says
-    whether the kept one passed (``placed_feasible``: None without a test) and how many were
-    tested (``placement_checks``).
+    clearest first); when none passes, the others that leave ``min_clearance_px`` (the safety
+    distance: below it the goal itself is blocked), clearest first; at most ``max_checks`` in
+    all. When none passes, the placement chosen as without the test is kept (and tested, when
+    no candidate was). ``info`` says whether the kept one passed (``placed_feasible``: None
+    without a test) and how many were tested (``placement_checks``).
     """
     seg = np.linalg.norm(np.diff(plan_q, axis=0), axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
     best: tuple[float, Obstacle, int, float] | None = None
     plain: tuple[float, Obstacle, int, float] | None = None
     checks = 0
+    tried: list[tuple[float, Obstacle, int, float]] = []
     # The fraction given, and nearby ones when no point leaves the start and goal clear.
     for f in (fraction, *(fraction + s * d for d in (0.1, 0.2, 0.3, 0.05, 0.15, 0.25, 0.35, 0.4)
                           for s in (-1.0, 1.0))):
@@ -303,7 +316,18 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
             continue
         for c in sorted(here, key=lambda c: -c[0]):
             if c[0] < clearance_px or checks >= max_checks:
-                break
+                tried.append(c)
+                continue
+            checks += 1
+            if feasible(c[1]):
+                return c[1], {"placed_on_point": c[2], "placed_clearance_px": float(c[0]),
+                              "placed_at_fraction": float(c[3]), "placed_feasible": True,
+                              "placement_checks": checks}
+    if feasible is not None:
+        # Nearer the start or the goal image, yet outside the safety distance there.
+        for c in sorted(tried, key=lambda c: -c[0]):
+            if c[0] >= clearance_px or c[0] < min_clearance_px or checks >= max_checks:
+                continue
             checks += 1
             if feasible(c[1]):
                 return c[1], {"placed_on_point": c[2], "placed_clearance_px": float(c[0]),
@@ -432,12 +456,14 @@ def run(cfg: dict[str, Any], *, seed: int, out_dir: Path, view: bool = False,
                         return bool(planning_runner.rrtconnect_in_box(
                             w, q_now, q_goal, lo, hi, ctl["zeta_fov"], ctl["zeta_vov"],
                             ctl["joint_margin"], exp["placement_oracle_s"], 0.01,
-                            simplify=False, seed=seed)["solved"])
+                            simplify=False, seed=seed,
+                            max_checks=int(exp["placement_oracle_checks"]))["solved"])
 
                     feasible = way_to_goal
                 cache[key] = place_on_plan(world, original, depth, first.q,
                                            exp["place_on_plan"], q_now, q_goal, rot,
-                                           feasible=feasible)
+                                           feasible=feasible,
+                                           min_clearance_px=ctl["zeta_vov"])
             placed, info = cache[key]
             metrics.update(info)
             return placed
