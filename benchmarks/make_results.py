@@ -206,17 +206,16 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
              "--out", str(DATA / name)], name))
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
-    # its baseline on 20 fresh seeds each: the WAM scenario on 1160-1179, the moving square on
-    # 1160-1179 (their re-plans bounded by iterations; 1140-1159 and 1120-1159 were spent on
-    # this round's versions with clock limits), the UR5 on 1100-1119 (clock limits).
+    # its baseline on 20 fresh seeds each: the WAM scenario and the moving square on 1180-1199
+    # (their re-plans bounded by iterations), the UR5 on 1120-1139 (clock limits).
     # Lower seeds were spent on earlier versions (docs/generated/replan_spent/,
     # docs/results.md).
     out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
                        str(first), "--jobs", "2", "--out", str(DATA / f"{sc}.json")],
                       f"{sc}.json")
-                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 160),
-                                          ("replan_obstacle_ur5", 20, FRESH + 100),
-                                          ("moving_obstacle", 20, FRESH + 160))]
+                     for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 180),
+                                          ("replan_obstacle_ur5", 20, FRESH + 120),
+                                          ("moving_obstacle", 20, FRESH + 180))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]

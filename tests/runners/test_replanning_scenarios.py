@@ -199,3 +199,44 @@ def test_stall_replans_are_their_own_budget(tmp_path):
     cfg = load_scenario("replan_obstacle_appears", {**over, "experiment.stall_replans": 0})
     m = run(cfg, seed=0, out_dir=tmp_path, figures=False)
     assert m["replans"] == 0 and m["replan_triggers"] == []
+
+
+def test_the_memory_box_bounds_the_followers_joints(tmp_path, monkeypatch):
+    # With experiment.memory_box = 0 the QP's joint bounds are the target memory's samples'
+    # range (cut to the limits), and every executed joint stays inside it, shrunk by the joint
+    # margin, but for the arm's joint noise.
+    import uvsopt.planning.replan as replan
+
+    boxes = []
+
+    def recorded(problem, widen):
+        lo, hi = servo_box(problem, widen)
+        q = problem.target_db.q
+        boxes.append((widen, lo, hi, q.min(axis=0), q.max(axis=0), problem.joint_margin))
+        return lo, hi
+
+    servo_box = replan.servo_box
+    monkeypatch.setattr(replan, "servo_box", recorded)
+    cfg = load_scenario("replan_obstacle_appears", {**QUICK, "experiment.memory_box": 0.0,
+                                                    "experiment.baseline": False})
+    run(cfg, seed=0, out_dir=tmp_path, figures=False)
+    assert len(boxes) == 1
+    widen, lo, hi, q_min, q_max, margin = boxes[0]
+    assert widen == 0.0
+    assert np.allclose(lo, np.maximum(q_min, cfg_limits(cfg)[0]))
+    assert np.allclose(hi, np.minimum(q_max, cfg_limits(cfg)[1]))
+    with np.load(tmp_path / "trajectory.npz") as z:
+        q = z["q"]
+    noise = 3.0 * cfg["robot"]["joint_noise"] + 1e-9
+    assert (q >= lo + margin - noise).all() and (q <= hi - margin + noise).all()
+    # The settings refuse a negative widening; the scenario key's negative value turns it off.
+    from uvsopt.errors import InputError
+    with pytest.raises(InputError, match="memory_box"):
+        replan.ReplanSettings(memory_box=-0.1)
+
+
+def cfg_limits(cfg):
+    from uvsopt.runners.replanning import changing_world
+
+    full, *_ = changing_world(cfg)
+    return full.robot.lower, full.robot.upper
