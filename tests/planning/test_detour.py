@@ -111,3 +111,39 @@ def test_the_batched_screen_gives_the_same_detour_as_the_checks_one_by_one(space
     # A screen that passes nothing leaves nothing to check.
     assert detour(checked, old, old.q[2], [9, 10], rng=0,
                   screen=lambda q, s: np.zeros(len(q), bool)) is None
+
+
+def test_coarse_first_checks_give_the_detour_of_checking_every_state(space, monkeypatch):
+    # The path's every fourth state first: the same detour and the same count of checks
+    # charged as predicting every state at once (stride 1, as before), fewer states predicted.
+    import functools
+
+    from uvsopt.planning import detour as detour_module
+
+    checked = space.with_checks([ball_free])
+    old = straight_plan(space, np.array([-0.3, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]))
+    predicted = []
+    rows = checked.predictor.predict_rows_unchecked
+
+    def counting(Q):
+        predicted.append(len(Q))
+        return rows(Q)
+
+    monkeypatch.setattr(checked.predictor, "predict_rows_unchecked", counting)
+    path = detour_module._Checker.path
+    runs = {}
+    for stride in (1, 4):
+        monkeypatch.setattr(detour_module._Checker, "path",
+                            functools.partialmethod(path, stride=stride))
+        for rejoin in ((9,), (6, 9, 10)):
+            predicted.clear()
+            got = detour(checked, old, old.q[2], list(rejoin), DetourSettings(max_checks=2000),
+                         rng=5, screen=ball_screen)
+            assert got is not None
+            runs[stride, rejoin] = (got, sum(predicted))
+    for rejoin in ((9,), (6, 9, 10)):
+        (a, n_all), (b, n_coarse) = runs[1, rejoin], runs[4, rejoin]
+        assert np.array_equal(a.q, b.q) and a.iterations == b.iterations
+        assert n_all >= a.iterations  # stride 1 predicts every state it charges (and the
+        # plan's rest, checked once)
+        assert n_coarse < n_all  # the blocked paths stopped early

@@ -90,13 +90,17 @@ class _Checker:
     def states(self, Q: Array) -> list[State | None]:
         """The valid state at each row of ``Q`` (B, N) or None (also once the budget is out:
         the first ``budget.left`` rows are predicted, in one batch)."""
-        out: list[State | None] = [None] * len(Q)
         n = max(0, min(len(Q), self.budget.left))
         self.budget.left -= n
         self.budget.used += n
-        if n == 0:
+        return self._predicted(Q[:n]) + [None] * (len(Q) - n)
+
+    def _predicted(self, Q: Array) -> list[State | None]:
+        """The valid state at each row of ``Q`` or None, outside the budget."""
+        out: list[State | None] = [None] * len(Q)
+        if len(Q) == 0:
             return out
-        Fa, Ja, pred = self.space.predictor.predict_rows_unchecked(np.asarray(Q[:n], float))
+        Fa, Ja, pred = self.space.predictor.predict_rows_unchecked(np.asarray(Q, float))
         rows = np.flatnonzero(pred)
         if not rows.size:
             return out
@@ -109,16 +113,37 @@ class _Checker:
                 out[i] = State(Qr[j], F[j], Js[j])
         return out
 
-    def path(self, pts: Sequence[Array], resolution: float) -> list[State] | None:
-        """The states after ``pts[0]`` along the polyline ``pts`` (None: one is invalid)."""
+    def path(self, pts: Sequence[Array], resolution: float, stride: int = 4
+             ) -> list[State] | None:
+        """The states after ``pts[0]`` along the polyline ``pts`` (None: one is invalid, or the
+        budget does not cover them all).
+
+        The whole path is charged to the budget, as if every state were predicted, but every
+        ``stride``-th state is predicted first and the others only when those are all valid:
+        the verdicts and the budget's count are those of checking every state, and a blocked
+        path costs about a ``stride``-th of the work."""
         Q = []
         for a, b in zip(pts[:-1], pts[1:], strict=True):
             n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
             Q.append(a + np.linspace(0.0, 1.0, n + 1)[1:, None] * (b - a))
-        states = self.states(np.vstack(Q))
-        if any(s is None for s in states):
+        Qa = np.vstack(Q)
+        n = len(Qa)
+        charged = min(n, self.budget.left)
+        self.budget.left -= charged
+        self.budget.used += charged
+        if charged < n:
             return None
-        return [s for s in states if s is not None]
+        coarse = np.zeros(n, bool)
+        coarse[stride - 1::stride] = True
+        out: list[State | None] = [None] * n
+        for rows in (np.flatnonzero(coarse), np.flatnonzero(~coarse)):
+            if rows.size:
+                got = self._predicted(Qa[rows])
+                if any(s is None for s in got):
+                    return None
+                for i, s in zip(rows, got, strict=True):
+                    out[i] = s
+        return [s for s in out if s is not None]
 
 
 def _directions(d: Array, n_random: int, rng: np.random.Generator) -> list[Array]:
