@@ -113,9 +113,11 @@ def test_the_batched_screen_gives_the_same_detour_as_the_checks_one_by_one(space
                   screen=lambda q, s: np.zeros(len(q), bool)) is None
 
 
-def test_coarse_first_checks_give_the_detour_of_checking_every_state(space, monkeypatch):
-    # The path's every fourth state first: the same detour and the same count of checks
-    # charged as predicting every state at once (stride 1, as before), fewer states predicted.
+def test_lazy_checks_give_the_detour_of_checking_everything_at_once(space, monkeypatch):
+    # Via points predicted a chunk at a time as the candidates reach them, a path's every
+    # fourth state first: the same detour and the same count of checks charged as predicting
+    # every via point in one batch and every state of a path at once (chunk unbounded, stride
+    # 1: the search as first written), with fewer states predicted.
     import functools
 
     from uvsopt.planning import detour as detour_module
@@ -132,7 +134,8 @@ def test_coarse_first_checks_give_the_detour_of_checking_every_state(space, monk
     monkeypatch.setattr(checked.predictor, "predict_rows_unchecked", counting)
     path = detour_module._Checker.path
     runs = {}
-    for stride in (1, 4):
+    for chunk, stride in ((10**9, 1), (16, 4)):
+        monkeypatch.setattr(detour_module, "_VIA_CHUNK", chunk)
         monkeypatch.setattr(detour_module._Checker, "path",
                             functools.partialmethod(path, stride=stride))
         for rejoin in ((9,), (6, 9, 10)):
@@ -142,8 +145,9 @@ def test_coarse_first_checks_give_the_detour_of_checking_every_state(space, monk
             assert got is not None
             runs[stride, rejoin] = (got, sum(predicted))
     for rejoin in ((9,), (6, 9, 10)):
-        (a, n_all), (b, n_coarse) = runs[1, rejoin], runs[4, rejoin]
-        assert np.array_equal(a.q, b.q) and a.iterations == b.iterations
-        assert n_all >= a.iterations  # stride 1 predicts every state it charges (and the
-        # plan's rest, checked once)
-        assert n_coarse < n_all  # the blocked paths stopped early
+        (a, n_all), (b, n_lazy) = runs[1, rejoin], runs[4, rejoin]
+        assert np.array_equal(a.q, b.q) and np.array_equal(a.s, b.s)
+        assert a.iterations == b.iterations
+        # Predicting everything: every check charged is made (and the plan's rest, once).
+        assert n_all >= a.iterations
+        assert n_lazy < n_all

@@ -73,6 +73,10 @@ class DetourSettings:
         check_positive(self.resolution, "resolution")
 
 
+#: Via points predicted together as the candidates reach them.
+_VIA_CHUNK = 16
+
+
 class _Budget:
     def __init__(self, n: int) -> None:
         self.left = n
@@ -93,10 +97,10 @@ class _Checker:
         n = max(0, min(len(Q), self.budget.left))
         self.budget.left -= n
         self.budget.used += n
-        return self._predicted(Q[:n]) + [None] * (len(Q) - n)
+        return self.predicted(Q[:n]) + [None] * (len(Q) - n)
 
-    def _predicted(self, Q: Array) -> list[State | None]:
-        """The valid state at each row of ``Q`` or None, outside the budget."""
+    def predicted(self, Q: Array) -> list[State | None]:
+        """The valid state at each row of ``Q`` or None, not counted in the budget."""
         out: list[State | None] = [None] * len(Q)
         if len(Q) == 0:
             return out
@@ -138,7 +142,7 @@ class _Checker:
         out: list[State | None] = [None] * n
         for rows in (np.flatnonzero(coarse), np.flatnonzero(~coarse)):
             if rows.size:
-                got = self._predicted(Qa[rows])
+                got = self.predicted(Qa[rows])
                 if any(s is None for s in got):
                     return None
                 for i, s in zip(rows, got, strict=True):
@@ -232,14 +236,31 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
     # points are checked first, all at once, in that order.
     order = sorted(range(len(cands)), key=lambda i: (cands[i][0], i))
     with_via = [i for i in order if cands[i][2] is not None]
-    via_ok = dict.fromkeys(order, True)
-    got = checker.states(np.array([cands[i][2] for i in with_via]))
-    via_ok.update({i: g is not None for i, g in zip(with_via, got, strict=True)})
+    # Every via point is charged to the budget at once (as if checked in one batch), but they
+    # are predicted in that order, a chunk at a time, as the candidates reach them.
+    n_via = min(len(with_via), budget.left)
+    budget.left -= n_via
+    budget.used += n_via
+    rank = {i: r for r, i in enumerate(with_via)}
+    via_known: dict[int, bool] = {}
+
+    def via_free(i: int) -> bool:
+        if i not in rank:
+            return True
+        r = rank[i]
+        if r >= n_via:
+            return False
+        if i not in via_known:
+            chunk = with_via[r:min(r + _VIA_CHUNK, n_via)]
+            got = checker.predicted(np.array([cands[j][2] for j in chunk]))
+            via_known.update({j: g is not None for j, g in zip(chunk, got, strict=True)})
+        return via_known[i]
+
     for i in order:
         if budget.left <= 0:
             break
         _, k, via = cands[i]
-        if not via_ok[i] or not rest_free(k):
+        if not via_free(i) or not rest_free(k):
             continue
         pts = [q_now, current.q[k]] if via is None else [q_now, via, current.q[k]]
         states = checker.path(pts, st.resolution)
