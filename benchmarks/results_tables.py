@@ -634,16 +634,25 @@ def replan() -> str:
             rows.append([f"`{sc}`", seeds_label(x["seeds"]), label,
                          f"**{s['success']}** / {s['seeds']}", s["occluded_after_view"],
                          s["violation_after_view"], fmt(s["min_margin_after_view_px"], 1),
-                         s["replanned"], s["blocked"], s["replans"],
+                         s["replanned"], s["blocked"], blocked_claims(s), s["replans"],
                          fmt(s["median_replan_time_s"]), fmt(s["max_replan_time_s"]),
                          fmt(s.get("median_replan_cpu_s")),
                          methods(s.get("replans_by_method")),
                          fmt(s["median_delay_steps"], 0)])
     return table(["scenario", "seeds", "follower", "success", "seeds occluded after view",
                   "seeds below 8.5 px after view", "min true occlusion margin after view (px)",
-                  "replanned", "blocked", "re-plans", "median re-plan time (s)",
+                  "replanned", "blocked", "blocked by the new obstacle (truly)", "re-plans",
+                  "median re-plan time (s)",
                   "max re-plan time (s)", "median re-plan CPU (s)", "re-plans by method",
                   "median detection-to-plan delay (steps)"], rows)
+
+
+def blocked_claims(s: dict[str, Any]) -> str:
+    """``2 (1)``: seeds ended ``blocked_by_new_obstacle`` and those where the goal truly was
+    within the safety distance at the end (- where the sweep predates the count)."""
+    if "blocked_claims_true" not in s:
+        return "-"
+    return f"{s['blocked_by_new_obstacle']} ({s['blocked_claims_true']})"
 
 
 def methods(counts: dict[str, int] | None) -> str:

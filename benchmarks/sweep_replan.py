@@ -23,7 +23,10 @@ both judged by ground truth. The summary, per follower:
   ``median_delay_steps``: median steps from the detection of the
   obstacle (all vertices tracked) to the first new plan;
 - ``placed_infeasible``: seeds whose placed obstacle passed no ground-truth test of a safe way
-  to the goal (``experiment.placement_oracle_s``; such a run has no way to reach the goal).
+  to the goal (``experiment.placement_oracle_s``; such a run has no way to reach the goal);
+- ``blocked_by_new_obstacle``: seeds that ended so, and ``blocked_claims_true`` those of them
+  where the goal truly was within ``zeta_vov`` of a new obstacle at the last step (its true
+  occlusion margin there, ``goal_true_margin_at_end_px`` per seed).
 """
 
 from __future__ import annotations
@@ -85,6 +88,9 @@ def summary(ms: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "median_exploration_steps": _median([m.get("exploration_steps") for m in ms]),
         "placed_infeasible": sum(m.get("placed_feasible") is False
                                  and (m.get("placement_checks") or 0) > 0 for m in ms),
+        "blocked_by_new_obstacle": sum(m.get("status") == "blocked_by_new_obstacle"
+                                       for m in ms),
+        "blocked_claims_true": sum(m.get("blocked_claim_true") is True for m in ms),
     }
 
 

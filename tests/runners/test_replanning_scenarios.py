@@ -38,6 +38,10 @@ def test_replan_obstacle_appears_quick(tmp_path):
     triggers = m["replan_triggers"]
     assert triggers.count("monitor") <= 1 and triggers.count("stall") <= 1
     assert len(triggers) == m["replans"] == len(m["replan_time_s"])
+    # The goal's true margin at the end: the square stays where it was placed, and its
+    # placement kept the start and the goal this clear at least.
+    assert m["goal_true_margin_at_end_px"] >= m["placed_clearance_px"] - 1e-9
+    assert (m["blocked_claim_true"] is None) == (m["status"] != "blocked_by_new_obstacle")
     for key in ("occluded_steps_after_view", "occlusion_violation_steps_after_view",
                 "min_occlusion_margin_after_view_px"):
         assert key in m

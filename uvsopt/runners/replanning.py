@@ -382,6 +382,13 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
     solved = [e for e in res.events if e.status == "exact_solution"]
     view = after_view_metrics(system, m["margin_bound_px"])
     first_new = solved[0].step if solved else None
+    # Is a "blocked_by_new_obstacle" true? The goal's true occlusion margin to the new
+    # obstacles where they are at the last step, against the safety distance.
+    scene, present = system.scene_at(system.step)
+    new = scene.obstacles[len(system.base_world.scene.obstacles):]
+    goal_margin = (float(system.base_world.with_obstacles(new).ground_truth(q_goal)
+                         .occlusion_margin_px) if present else float("inf"))
+    blocked = res.status == "blocked_by_new_obstacle"
     return {
         "success": m.pop("success"),
         "status": res.status,
@@ -406,6 +413,9 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
         "warm_time_s": res.warm_time,
         "steps": len(system.log) - 1,
         "skipped_goals": res.result.skipped_goals,
+        "goal_true_margin_at_end_px": goal_margin if np.isfinite(goal_margin) else None,
+        "blocked_claim_true": (goal_margin < cfg["controller"]["zeta_vov"]) if blocked
+        else None,
         **m,
         **view,
         "follow_time_s": res.result.follow_time,
