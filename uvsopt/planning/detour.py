@@ -73,7 +73,7 @@ class DetourSettings:
         check_positive(self.resolution, "resolution")
 
 
-#: Via points predicted together as the candidates reach them.
+#: Via points predicted first, the shortest candidates' (the others in one batch after).
 _VIA_CHUNK = 16
 
 
@@ -236,8 +236,8 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
     # points are checked first, all at once, in that order.
     order = sorted(range(len(cands)), key=lambda i: (cands[i][0], i))
     with_via = [i for i in order if cands[i][2] is not None]
-    # Every via point is charged to the budget at once (as if checked in one batch), but they
-    # are predicted in that order, a chunk at a time, as the candidates reach them.
+    # Every via point is charged to the budget at once (as if checked in one batch), but only
+    # the shortest candidates' are predicted first, the others when the search reaches them.
     n_via = min(len(with_via), budget.left)
     budget.left -= n_via
     budget.used += n_via
@@ -251,7 +251,9 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
         if r >= n_via:
             return False
         if i not in via_known:
-            chunk = with_via[r:min(r + _VIA_CHUNK, n_via)]
+            # The first chunk, then all the others at once (one call each: the batch's
+            # fixed cost is most of a small one's).
+            chunk = with_via[r:min(r + _VIA_CHUNK, n_via) if r == 0 else n_via]
             got = checker.predicted(np.array([cands[j][2] for j in chunk]))
             via_known.update({j: g is not None for j, g in zip(chunk, got, strict=True)})
         return via_known[i]
