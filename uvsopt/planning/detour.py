@@ -73,10 +73,6 @@ class DetourSettings:
         check_positive(self.resolution, "resolution")
 
 
-#: Via points predicted first, the shortest candidates' (the others in one batch after).
-_VIA_CHUNK = 16
-
-
 class _Budget:
     def __init__(self, n: int) -> None:
         self.left = n
@@ -94,17 +90,13 @@ class _Checker:
     def states(self, Q: Array) -> list[State | None]:
         """The valid state at each row of ``Q`` (B, N) or None (also once the budget is out:
         the first ``budget.left`` rows are predicted, in one batch)."""
+        out: list[State | None] = [None] * len(Q)
         n = max(0, min(len(Q), self.budget.left))
         self.budget.left -= n
         self.budget.used += n
-        return self.predicted(Q[:n]) + [None] * (len(Q) - n)
-
-    def predicted(self, Q: Array) -> list[State | None]:
-        """The valid state at each row of ``Q`` or None, not counted in the budget."""
-        out: list[State | None] = [None] * len(Q)
-        if len(Q) == 0:
+        if n == 0:
             return out
-        Fa, Ja, pred = self.space.predictor.predict_rows_unchecked(np.asarray(Q, float))
+        Fa, Ja, pred = self.space.predictor.predict_rows_unchecked(np.asarray(Q[:n], float))
         rows = np.flatnonzero(pred)
         if not rows.size:
             return out
@@ -117,37 +109,16 @@ class _Checker:
                 out[i] = State(Qr[j], F[j], Js[j])
         return out
 
-    def path(self, pts: Sequence[Array], resolution: float, stride: int = 4
-             ) -> list[State] | None:
-        """The states after ``pts[0]`` along the polyline ``pts`` (None: one is invalid, or the
-        budget does not cover them all).
-
-        The whole path is charged to the budget, as if every state were predicted, but every
-        ``stride``-th state is predicted first and the others only when those are all valid:
-        the verdicts and the budget's count are those of checking every state, and a blocked
-        path costs about a ``stride``-th of the work."""
+    def path(self, pts: Sequence[Array], resolution: float) -> list[State] | None:
+        """The states after ``pts[0]`` along the polyline ``pts`` (None: one is invalid)."""
         Q = []
         for a, b in zip(pts[:-1], pts[1:], strict=True):
             n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
             Q.append(a + np.linspace(0.0, 1.0, n + 1)[1:, None] * (b - a))
-        Qa = np.vstack(Q)
-        n = len(Qa)
-        charged = min(n, self.budget.left)
-        self.budget.left -= charged
-        self.budget.used += charged
-        if charged < n:
+        states = self.states(np.vstack(Q))
+        if any(s is None for s in states):
             return None
-        coarse = np.zeros(n, bool)
-        coarse[stride - 1::stride] = True
-        out: list[State | None] = [None] * n
-        for rows in (np.flatnonzero(coarse), np.flatnonzero(~coarse)):
-            if rows.size:
-                got = self.predicted(Qa[rows])
-                if any(s is None for s in got):
-                    return None
-                for i, s in zip(rows, got, strict=True):
-                    out[i] = s
-        return [s for s in out if s is not None]
+        return [s for s in states if s is not None]
 
 
 def _directions(d: Array, n_random: int, rng: np.random.Generator) -> list[Array]:
@@ -236,33 +207,14 @@ def detour(space: VisualMotorSpace, current: Plan, q_now: Array, rejoin: Sequenc
     # points are checked first, all at once, in that order.
     order = sorted(range(len(cands)), key=lambda i: (cands[i][0], i))
     with_via = [i for i in order if cands[i][2] is not None]
-    # Every via point is charged to the budget at once (as if checked in one batch), but only
-    # the shortest candidates' are predicted first, the others when the search reaches them.
-    n_via = min(len(with_via), budget.left)
-    budget.left -= n_via
-    budget.used += n_via
-    rank = {i: r for r, i in enumerate(with_via)}
-    via_known: dict[int, bool] = {}
-
-    def via_free(i: int) -> bool:
-        if i not in rank:
-            return True
-        r = rank[i]
-        if r >= n_via:
-            return False
-        if i not in via_known:
-            # The first chunk, then all the others at once (one call each: the batch's
-            # fixed cost is most of a small one's).
-            chunk = with_via[r:min(r + _VIA_CHUNK, n_via) if r == 0 else n_via]
-            got = checker.predicted(np.array([cands[j][2] for j in chunk]))
-            via_known.update({j: g is not None for j, g in zip(chunk, got, strict=True)})
-        return via_known[i]
-
+    via_ok = dict.fromkeys(order, True)
+    got = checker.states(np.array([cands[i][2] for i in with_via]))
+    via_ok.update({i: g is not None for i, g in zip(with_via, got, strict=True)})
     for i in order:
         if budget.left <= 0:
             break
         _, k, via = cands[i]
-        if not via_free(i) or not rest_free(k):
+        if not via_ok[i] or not rest_free(k):
             continue
         pts = [q_now, current.q[k]] if via is None else [q_now, via, current.q[k]]
         states = checker.path(pts, st.resolution)
