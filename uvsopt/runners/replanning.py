@@ -320,9 +320,7 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
                 continue
             checks += 1
             if feasible(c[1]):
-                return c[1], {"placed_on_point": c[2], "placed_clearance_px": float(c[0]),
-                              "placed_at_fraction": float(c[3]), "placed_feasible": True,
-                              "placement_checks": checks}
+                return c[1], _placement_info(c, True, checks)
     if feasible is not None:
         # Nearer the start or the goal image, yet outside the safety distance there.
         for c in sorted(tried, key=lambda c: -c[0]):
@@ -330,9 +328,7 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
                 continue
             checks += 1
             if feasible(c[1]):
-                return c[1], {"placed_on_point": c[2], "placed_clearance_px": float(c[0]),
-                              "placed_at_fraction": float(c[3]), "placed_feasible": True,
-                              "placement_checks": checks}
+                return c[1], _placement_info(c, True, checks)
     best = plain if plain is not None else best
     assert best is not None
     verdict = None
@@ -341,9 +337,15 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
         checks, verdict = 1, bool(feasible(best[1]))
     elif feasible is not None:
         verdict = False
-    return best[1], {"placed_on_point": best[2], "placed_clearance_px": float(best[0]),
-                     "placed_at_fraction": float(best[3]), "placed_feasible": verdict,
-                     "placement_checks": checks}
+    return best[1], _placement_info(best, verdict, checks)
+
+
+def _placement_info(c: tuple[float, Obstacle, int, float], verdict: bool | None,
+                    checks: int) -> dict[str, Any]:
+    """The metrics of a placement ``(clearance, obstacle, point, fraction)``."""
+    return {"placed_on_point": c[2], "placed_clearance_px": float(c[0]),
+            "placed_at_fraction": float(c[3]), "placed_feasible": verdict,
+            "placement_checks": checks}
 
 
 def _follow(cfg: dict[str, Any], exp: dict[str, Any], world: Any, q0: np.ndarray,
