@@ -186,12 +186,6 @@ class ReplanSettings:
         (their readings' joint range), widened by this (rad) on each side and cut to the joint
         limits: beyond it the memory's estimates, and so every margin the QP keeps, are
         extrapolated. None: the joint limits alone.
-    explore_probe : bool
-        The exploratory motion moves each joint a quarter of its step first and reads the new
-        obstacles' measured margin (:func:`measured_margin`, readings only); when the probe
-        narrowed it, the joint's excursion goes the other way (from ``+delta/4`` to
-        ``-3 delta/4`` and back), else on to ``+delta`` and back. Three steps a joint instead
-        of two; each joint moves ``delta`` either way. False: each joint ``+delta`` and back.
     """
 
     replan: bool = True
@@ -220,7 +214,6 @@ class ReplanSettings:
     final_fade_px: float = 20.0
     wait_steps: int = 0
     memory_box: float | None = None
-    explore_probe: bool = False
 
     def __post_init__(self) -> None:
         if self.memory_box is not None:
@@ -246,9 +239,6 @@ class ReplanSettings:
         check_positive(self.warm_samples, "warm_samples", integer=True, allow_zero=True)
         check_positive(self.max_exploration_steps, "max_exploration_steps", integer=True,
                        allow_zero=True)
-        if not isinstance(self.explore_probe, bool):
-            raise InputTypeError(f"explore_probe must be a bool, got "
-                                 f"{type(self.explore_probe).__name__}")
         if not isinstance(self.reuse_goal_tree, bool):
             raise InputTypeError(f"reuse_goal_tree must be a bool, got "
                                  f"{type(self.reuse_goal_tree).__name__}")
@@ -364,33 +354,6 @@ def servo_box(problem: VisualMotorProblem, widen: float | None) -> tuple[Array, 
     wide = box_hi - box_lo > 2.0 * problem.joint_margin + 1e-9
     lo[wide], hi[wide] = box_lo[wide], box_hi[wide]
     return lo, hi
-
-
-#: The exploratory probe's share of the step (``explore_probe``).
-_PROBE = 0.25
-
-
-def measured_margin(s: Any, s_new: Sequence[Any]) -> float | None:
-    """The smallest signed image distance (px) of the tracked target points ``s`` (2m,) to the
-    polygons of the new obstacles' tracked vertices ``s_new`` (each (2V,), NaN where not
-    tracked): a reading, no model; None when no point or no polygon of three is tracked.
-
-    >>> square = [0.0, 0.0, 10.0, 0.0, 10.0, 10.0, 0.0, 10.0]
-    >>> measured_margin([15.0, 5.0, 5.0, -4.0], [square])
-    4.0
-    >>> measured_margin([15.0, 5.0], [[0.0, 0.0, float("nan"), 0.0, 10.0, 10.0]]) is None
-    True
-    """
-    p = np.asarray(s, float).reshape(-1, 2)
-    p = p[np.isfinite(p).all(axis=1)]
-    best = None
-    for v in s_new:
-        poly = np.asarray(v, float).reshape(-1, 2)
-        if len(p) == 0 or len(poly) < 3 or not np.isfinite(poly).all():
-            continue
-        d = float(np.min(signed_distance_unchecked(p, poly)[0]))
-        best = d if best is None else min(best, d)
-    return best
 
 
 def goal_clears_in(models: Sequence[ObstacleModel], q_goal: Array, s_goal: Array,
@@ -706,54 +669,24 @@ class _Follower:
         return f"the plan is predicted unsafe: {why}"
 
     def explore(self, source: ReplanSource) -> int:
-        """The exploratory motion (each joint +delta and back; with ``explore_probe``, a half
-        step first, reversed when it narrows the measured margin), within the budget."""
+        """The exploratory motion (each joint +delta and back), within the budget."""
         N = self.problem.n_joints
-        delta = self.settings.model.delta
+        motions = exploration_motions(N, self.settings.model.delta)
         lo, hi = self.problem.limits
         done = 0
-
-        def step(dq: Array) -> float | None:
-            """Command ``dq`` and read; the new obstacles' measured margin (None: not made)."""
-            nonlocal done
+        for dq in motions:
             if self.explored + done >= self.settings.max_exploration_steps:
-                return None
+                break
             q = self.clock.read_joints()
             if np.any(q + dq < lo + self.problem.joint_margin) or np.any(
                     q + dq > hi - self.problem.joint_margin):
-                return None
+                continue
             self.clock.command(dq)
             done += 1
             q = self.clock.read_joints()
             s = np.asarray(self.camera.read_features(), float)
             so = tuple(getattr(self.camera, "read_obstacle_features", lambda: ())())
             source.estimate(q, s, so)  # the models learn; the memory grows
-            return measured_margin(s, so[len(so) - len(self.models):])
-
-        if not self.settings.explore_probe:
-            for dq in exploration_motions(N, delta):
-                step(dq)
-        else:
-            so0 = tuple(getattr(self.camera, "read_obstacle_features", lambda: ())())
-            m0 = measured_margin(np.asarray(self.camera.read_features(), float),
-                                 so0[len(so0) - len(self.models):])
-            f = _PROBE
-            for j in range(N):
-                e = np.zeros(N)
-                e[j] = delta
-                m1 = step(f * e)
-                if m1 is None:
-                    continue
-                if m0 is not None and m1 < m0:
-                    # The probe narrowed the margin: the joint's excursion goes the other way.
-                    if step(-e) is not None:
-                        step((1.0 - f) * e)
-                    else:
-                        step(-f * e)
-                elif step((1.0 - f) * e) is not None:
-                    step(-e)
-                else:
-                    step(-f * e)
         # A motion that could not be made at all (every joint at its margin) spends the budget:
         # the model then waits for the readings along the executed motion.
         self.explored = self.explored + done if done else self.settings.max_exploration_steps

@@ -107,9 +107,6 @@ DEFAULTS: dict[str, Any] = {
     # The QP keeps the joints inside the target memory's samples' joint range widened by this
     # (rad), where its estimates hold (ReplanSettings.memory_box); negative: the joint limits.
     "memory_box": -1.0,
-    # The exploratory motion probes each joint with a quarter step and reverses a joint whose
-    # probe narrows the new obstacle's measured margin (ReplanSettings.explore_probe).
-    "explore_probe": False,
 }
 
 
@@ -182,8 +179,7 @@ def replan_settings(exp: dict[str, Any], *, replan: bool, velocity: bool) -> Rep
         camera_field=exp["obstacle_model"] == "camera_field",
         retry_steps=exp["retry_steps"], max_exploration_steps=exp["max_exploration_steps"],
         joint_weight=float(exp["joint_weight"]), wait_steps=int(exp["wait_steps"]),
-        memory_box=None if exp["memory_box"] < 0 else float(exp["memory_box"]),
-        explore_probe=bool(exp["explore_probe"]))
+        memory_box=None if exp["memory_box"] < 0 else float(exp["memory_box"]))
 
 
 def changing_world(cfg: dict[str, Any]) -> tuple[World, np.ndarray, list[ObstacleMotion], World,
