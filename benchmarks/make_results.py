@@ -206,8 +206,9 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
              "--out", str(DATA / name)], name))
     out["planning"] = plan
     # An obstacle with no memory appears (or moves) mid-run: the re-planning follower beside
-    # its baseline on 20 fresh seeds each: the WAM scenario and the moving square on 1180-1199
-    # (their re-plans bounded by iterations), the UR5 on 1120-1139 (clock limits).
+    # its baseline on 20 fresh seeds each: the WAM scenario on 1180-1199, the moving square on
+    # 1200-1219 (their re-plans bounded by iterations; the moving square's 1180-1199 were spent
+    # on its 200-step wait), the UR5 on 1120-1139 (clock limits).
     # Lower seeds were spent on earlier versions (docs/generated/replan_spent/,
     # docs/results.md).
     out["replan"] = [([PY, _bench("sweep_replan"), sc, "--seeds", str(n), "--first-seed",
@@ -215,7 +216,7 @@ def commands() -> dict[str, list[tuple[list[str], str]]]:
                       f"{sc}.json")
                      for sc, n, first in (("replan_obstacle_appears", 20, FRESH + 180),
                                           ("replan_obstacle_ur5", 20, FRESH + 120),
-                                          ("moving_obstacle", 20, FRESH + 180))]
+                                          ("moving_obstacle", 20, FRESH + 200))]
     out["faults"] = [(_uvsopt_run("fault_campaign", "fault_campaign", [],
                                   extra=["--workers", "1"]),
                       "fault_campaign.json")]
