@@ -23,12 +23,12 @@ from uvsopt.sim.tracker import Tracker
 Array = NDArray[np.float64]
 
 
-
 def _median(x: Array) -> float:
     """``np.median`` of a short 1-D array, the same number, without its overhead."""
     v = np.sort(x)
     n = len(v)
     return float(v[n // 2]) if n % 2 else float((v[n // 2 - 1] + v[n // 2]) / 2.0)
+
 
 @dataclass(frozen=True)
 class Reading:
