@@ -289,7 +289,7 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
     best: tuple[float, Obstacle, int, float] | None = None
     plain: tuple[float, Obstacle, int, float] | None = None
     checks = 0
-    tried: list[tuple[float, Obstacle, int, float]] = []
+    nearer: list[tuple[float, Obstacle, int, float]] = []   # below clearance_px
     # The fraction given, and nearby ones when no point leaves the start and goal clear.
     for f in (fraction, *(fraction + s * d for d in (0.1, 0.2, 0.3, 0.05, 0.15, 0.25, 0.35, 0.4)
                           for s in (-1.0, 1.0))):
@@ -315,17 +315,19 @@ def place_on_plan(world: Any, obstacle: Obstacle, depth: float, plan_q: np.ndarr
                 break
             continue
         for c in sorted(here, key=lambda c: -c[0]):
-            if c[0] < clearance_px or checks >= max_checks:
-                tried.append(c)
+            if c[0] < clearance_px:
+                nearer.append(c)
+                continue
+            if checks >= max_checks:
                 continue
             checks += 1
             if feasible(c[1]):
                 return c[1], _placement_info(c, True, checks)
     if feasible is not None:
         # Nearer the start or the goal image, yet outside the safety distance there.
-        for c in sorted(tried, key=lambda c: -c[0]):
-            if c[0] >= clearance_px or c[0] < min_clearance_px or checks >= max_checks:
-                continue
+        for c in sorted(nearer, key=lambda c: -c[0]):
+            if c[0] < min_clearance_px or checks >= max_checks:
+                break
             checks += 1
             if feasible(c[1]):
                 return c[1], _placement_info(c, True, checks)
@@ -386,10 +388,10 @@ def outcome_metrics(world: Any, cfg: dict[str, Any], res: ReplanResult, system: 
     first_new = solved[0].step if solved else None
     # Is a "blocked_by_new_obstacle" true? The goal's true occlusion margin to the new
     # obstacles where they are at the last step, against the safety distance.
-    scene, present = system.scene_at(system.step)
+    scene, _ = system.scene_at(system.step)
     new = scene.obstacles[len(system.base_world.scene.obstacles):]
     goal_margin = (float(system.base_world.with_obstacles(new).ground_truth(q_goal)
-                         .occlusion_margin_px) if present else float("inf"))
+                         .occlusion_margin_px) if new else float("inf"))
     blocked = res.status == "blocked_by_new_obstacle"
     return {
         "success": m.pop("success"),
